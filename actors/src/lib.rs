@@ -1,0 +1,12 @@
+//! The actors: environments, exploration and the actor process.
+//!
+//! Owns: the environments ([`cartpole`], behind [`env::Environment`]), the ε schedules
+//! ([`epsilon`]), one environment stream with its action choice and pending transitions
+//! ([`stream`]), and the process loop that connects streams to zenoh ([`process`]).
+//! Uses the learner's model definition for inference only; never trains.
+
+pub mod cartpole;
+pub mod env;
+pub mod epsilon;
+pub mod process;
+pub mod stream;

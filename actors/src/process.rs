@@ -1,0 +1,299 @@
+//! The actor process: hosts the environment streams of its assignment, keeps a copy of each
+//! run's policy, publishes transitions and episode stats, and follows the weights.
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, bail};
+use burn::prelude::Device;
+use zenoh::Wait;
+use zenoh::handlers::FifoChannel;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::{Sample, SampleKind};
+
+use bpa_learner::model::{MlpQNet, greedy_actions};
+use bpa_learner::process::net_shape;
+use bpa_protocol::keys::Channel;
+use bpa_protocol::messages::{Control, PolicyWeights};
+use bpa_protocol::plan::{ActorAssignment, Plan};
+use bpa_protocol::rejects::Rejects;
+use bpa_protocol::{Keys, decode, encode};
+
+use crate::stream::{Greedy, Stream, StreamState};
+
+/// Steps a stream runs before the loop looks at the network again.
+const STEPS_PER_TURN: usize = 64;
+/// How long an actor waits for the learner to appear.
+const LEARNER_WAIT: Duration = Duration::from_secs(60);
+
+/// A run's policy as this process knows it.
+struct RunPolicy {
+    net: MlpQNet,
+    version: u64,
+    device: Device,
+    obs_dim: usize,
+}
+
+impl Greedy for RunPolicy {
+    fn greedy(&mut self, obs: &[f32]) -> usize {
+        greedy_actions(&self.net, obs, self.obs_dim, &self.device)[0]
+    }
+}
+
+#[derive(Debug, Default, serde::Serialize)]
+pub struct ActorReport {
+    pub episodes: u64,
+    pub transitions: u64,
+    pub rejected: std::collections::BTreeMap<String, u64>,
+    pub stop_reason: String,
+}
+
+/// Runs the streams of `assignment` to their last episode (or until a `Stop`).
+pub fn run(
+    plan: &Plan,
+    assignment: &ActorAssignment,
+    session: &zenoh::Session,
+) -> Result<ActorReport> {
+    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let shape = net_shape(plan);
+    let device = Device::flex();
+    let mut streams: Vec<Stream> = assignment
+        .slots
+        .iter()
+        .map(|&(run, actor)| Stream::new(plan, run, actor))
+        .collect();
+    let mut run_ids: Vec<u32> = assignment.slots.iter().map(|s| s.0).collect();
+    run_ids.sort_unstable();
+    run_ids.dedup();
+    // policies[k] belongs to run_ids[k]
+    let mut policies: Vec<RunPolicy> = run_ids
+        .iter()
+        .map(|_| RunPolicy {
+            net: MlpQNet::new(&shape, &device),
+            version: 0,
+            device: device.clone(),
+            obs_dim: shape.obs_dim,
+        })
+        .collect();
+    let slot_of = |run: u32| run_ids.binary_search(&run).ok();
+    let served = Served {
+        keys: &keys,
+        plan,
+        run_ids: &run_ids,
+    };
+    let mut have_weights = vec![false; run_ids.len()];
+
+    // Weights of every served run arrive on one channel.
+    let (tx, weights_rx) = mpsc::channel::<Sample>();
+    let mut subscribers = Vec::new();
+    for &run in &run_ids {
+        let tx = tx.clone();
+        let key = keys.run_channel(&plan.runs[run as usize].name, Channel::Weights);
+        let sub = session
+            .declare_subscriber(key)
+            .callback(move |s| {
+                let _ = tx.send(s);
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?;
+        subscribers.push(sub);
+    }
+    let control = session
+        .declare_subscriber(keys.control())
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to control: {e}"))?;
+    let learner = session
+        .liveliness()
+        .declare_subscriber(keys.alive("learner"))
+        .history(true)
+        .with(FifoChannel::new(16))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("watching the learner: {e}"))?;
+    let publish = |channel: Channel, run: u32| {
+        session
+            .declare_publisher(keys.run_channel(&plan.runs[run as usize].name, channel))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring a publisher: {e}"))
+    };
+    let transition_pubs = streams
+        .iter()
+        .map(|s| publish(Channel::Transitions, s.run))
+        .collect::<Result<Vec<_>>>()?;
+    let stats_pubs = streams
+        .iter()
+        .map(|s| publish(Channel::Stats, s.run))
+        .collect::<Result<Vec<_>>>()?;
+
+    // Wait for the learner, then fetch each run's current weights from its queryable.
+    let deadline = Instant::now() + LEARNER_WAIT;
+    let mut learner_up = false;
+    while !learner_up {
+        if Instant::now() > deadline {
+            bail!(
+                "no learner for experiment `{}` appeared within {LEARNER_WAIT:?}",
+                plan.config.name
+            );
+        }
+        if let Ok(Some(s)) = learner.recv_timeout(Duration::from_millis(100)) {
+            learner_up = s.kind() == SampleKind::Put;
+        }
+    }
+    let mut rejects = Rejects::default();
+    for (k, &run) in run_ids.iter().enumerate() {
+        let key = keys.run_channel(&plan.runs[run as usize].name, Channel::Weights);
+        while !have_weights[k] {
+            if Instant::now() > deadline {
+                bail!("the learner did not answer the weights query on {key}");
+            }
+            let replies = session
+                .get(&key)
+                .timeout(Duration::from_secs(2))
+                .wait()
+                .map_err(|e| anyhow::anyhow!("querying {key}: {e}"))?;
+            while let Ok(reply) = replies.recv() {
+                if let Ok(sample) = reply.result() {
+                    apply_weights(sample, run, &mut policies[k], &mut rejects);
+                    have_weights[k] = true;
+                }
+            }
+            if !have_weights[k] {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+    tracing::info!(streams = streams.len(), runs = run_ids.len(), "actor ready");
+
+    let mut report = ActorReport::default();
+    let batch_size = plan.config.actors.batch_transitions;
+    loop {
+        if let Ok(Some(sample)) = control.try_recv() {
+            match decode::<Control>(&sample.payload().to_bytes()) {
+                Ok(Control::Stop { reason }) => {
+                    report.stop_reason = reason;
+                    break;
+                }
+                Err(e) => rejects.reject("control", sample.key_expr().as_str(), e.label(), &e),
+            }
+        }
+        while let Ok(Some(s)) = learner.try_recv() {
+            if s.kind() == SampleKind::Delete {
+                bail!("the learner went away");
+            }
+        }
+        while let Ok(sample) = weights_rx.try_recv() {
+            on_weights(sample, &served, &mut policies, &mut rejects, &mut streams);
+        }
+        let mut stepped = false;
+        for (i, stream) in streams.iter_mut().enumerate() {
+            if stream.state != StreamState::Running {
+                continue;
+            }
+            stepped = true;
+            let k = slot_of(stream.run).unwrap_or(0);
+            let ended = stream.run_steps(&mut policies[k], STEPS_PER_TURN);
+            if ended.is_some() || stream.pending_len() >= batch_size {
+                if let Some(batch) = stream.take_batch() {
+                    report.transitions += batch.len() as u64;
+                    transition_pubs[i]
+                        .put(encode(&batch)?)
+                        .wait()
+                        .map_err(|e| anyhow::anyhow!("publishing transitions: {e}"))?;
+                }
+            }
+            if let Some(stats) = ended {
+                report.episodes += 1;
+                stats_pubs[i]
+                    .put(encode(&stats)?)
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("publishing stats: {e}"))?;
+            }
+        }
+        if streams.iter().all(|s| s.state == StreamState::Finished) {
+            report.stop_reason = "every episode done".into();
+            break;
+        }
+        if !stepped {
+            if let Ok(sample) = weights_rx.recv_timeout(Duration::from_millis(20)) {
+                on_weights(sample, &served, &mut policies, &mut rejects, &mut streams);
+            }
+        }
+    }
+    drop(subscribers);
+    report.rejected = rejects.to_map();
+    tracing::info!(episodes = report.episodes, rejected = rejects.total(), reason = %report.stop_reason, "actor stopping");
+    Ok(report)
+}
+
+/// Which runs this process serves, to route incoming weights.
+struct Served<'a> {
+    keys: &'a Keys,
+    plan: &'a Plan,
+    run_ids: &'a [u32],
+}
+
+/// Routes one weights sample to its run's policy and wakes that run's waiting streams.
+fn on_weights(
+    sample: Sample,
+    served: &Served,
+    policies: &mut [RunPolicy],
+    rejects: &mut Rejects,
+    streams: &mut [Stream],
+) {
+    let key = sample.key_expr().as_str().to_string();
+    let run = served
+        .keys
+        .run_of(&key)
+        .and_then(|name| served.plan.runs.iter().find(|r| r.name == name));
+    let Some(k) = run.and_then(|r| served.run_ids.binary_search(&r.index).ok()) else {
+        rejects.reject("weights", &key, "unknown-run", &"not a run of this actor");
+        return;
+    };
+    let run = served.run_ids[k];
+    if let Some(version) = apply_weights(&sample, run, &mut policies[k], rejects) {
+        for s in streams.iter_mut().filter(|s| s.run == run) {
+            s.weights_arrived(version);
+        }
+    }
+}
+
+/// Loads weights from `sample` into `policy` if they are newer; returns their version.
+fn apply_weights(
+    sample: &Sample,
+    run: u32,
+    policy: &mut RunPolicy,
+    rejects: &mut Rejects,
+) -> Option<u64> {
+    let key = sample.key_expr().as_str();
+    let weights = match decode::<PolicyWeights>(&sample.payload().to_bytes()) {
+        Ok(w) => w,
+        Err(e) => {
+            rejects.reject("weights", key, e.label(), &e);
+            return None;
+        }
+    };
+    if weights.run != run {
+        rejects.reject(
+            "weights",
+            key,
+            "run-mismatch",
+            &format!("message says run {}", weights.run),
+        );
+        return None;
+    }
+    if weights.version < policy.version {
+        return Some(policy.version);
+    }
+    match policy.net.clone().load_bytes(&weights.record) {
+        Ok(net) => {
+            policy.net = net;
+            policy.version = weights.version;
+            Some(weights.version)
+        }
+        Err(e) => {
+            rejects.reject("weights", key, "bad-record", &e);
+            None
+        }
+    }
+}

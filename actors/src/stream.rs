@@ -1,0 +1,224 @@
+//! One environment stream: an environment of one run, its generator, its ε-greedy choice, the
+//! transitions waiting to be sent and the finished episodes. No networking here.
+
+use std::time::Instant;
+
+use bpa_protocol::messages::{
+    EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob,
+};
+use bpa_protocol::plan::{EpsilonConfig, Plan, StoredReward};
+use bpa_protocol::rng::{Rng, derive_seed};
+
+use crate::env::{Environment, make_env};
+use crate::epsilon::epsilon;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamState {
+    /// Stepping.
+    Running,
+    /// Sync schedule: waits for weights of at least this version before the next episode.
+    Waiting { version: u64 },
+    /// Every episode is done.
+    Finished,
+}
+
+/// Transitions gathered since the last batch was sent.
+#[derive(Debug, Default)]
+struct Pending {
+    states: Vec<f32>,
+    actions: Vec<u8>,
+    rewards: Vec<f32>,
+    next_states: Vec<f32>,
+    flags: Vec<u8>,
+    episodes_done_at_start: u64,
+}
+
+pub struct Stream {
+    pub run: u32,
+    pub actor: u32,
+    env: Box<dyn Environment>,
+    rng: Rng,
+    epsilon: EpsilonConfig,
+    stored_reward: StoredReward,
+    sync: bool,
+    warmup: u64,
+    total_episodes: u64,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    pending: Pending,
+    pub state: StreamState,
+    /// Episodes finished so far (the current episode's index).
+    pub episodes_done: u64,
+    total_steps: u64,
+    ep_steps: u32,
+    ep_reward: f64,
+    ep_epsilon: f64,
+    ep_started: Instant,
+}
+
+/// A greedy policy to consult: returns the action for an observation.
+pub trait Greedy {
+    fn greedy(&mut self, obs: &[f32]) -> usize;
+}
+
+impl Stream {
+    pub fn new(plan: &Plan, run: u32, actor: u32) -> Self {
+        let spec = &plan.runs[run as usize];
+        let env = make_env(&plan.config.env);
+        let dim = env.obs_dim();
+        let mut stream = Stream {
+            run,
+            actor,
+            env,
+            rng: Rng::new(derive_seed(spec.seed, "actor", u64::from(actor))),
+            epsilon: plan.config.epsilon.clone(),
+            stored_reward: plan.config.dqn.stored_reward,
+            sync: plan.config.schedule == bpa_protocol::plan::Schedule::Sync,
+            warmup: plan.config.warmup_episodes,
+            total_episodes: plan.config.warmup_episodes + plan.recorded_episodes_of(actor),
+            obs: vec![0.0; dim],
+            next_obs: vec![0.0; dim],
+            pending: Pending::default(),
+            state: StreamState::Running,
+            episodes_done: 0,
+            total_steps: 0,
+            ep_steps: 0,
+            ep_reward: 0.0,
+            ep_epsilon: 0.0,
+            ep_started: Instant::now(),
+        };
+        stream.state = if stream.sync {
+            StreamState::Waiting { version: 0 }
+        } else {
+            StreamState::Running
+        };
+        if stream.total_episodes == 0 {
+            stream.state = StreamState::Finished;
+        }
+        stream.begin_episode();
+        stream
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs.len()
+    }
+
+    fn begin_episode(&mut self) {
+        self.env.reset(&mut self.rng);
+        self.env.observe(&mut self.obs);
+        self.ep_steps = 0;
+        self.ep_reward = 0.0;
+        self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
+        self.ep_started = Instant::now();
+    }
+
+    /// Weights of `version` arrived for this stream's run: a waiting stream may go on.
+    pub fn weights_arrived(&mut self, version: u64) {
+        if let StreamState::Waiting { version: need } = self.state {
+            if version >= need {
+                self.state = StreamState::Running;
+            }
+        }
+    }
+
+    /// Runs up to `max_steps` steps; returns the stats of an episode that ended, if one did.
+    pub fn run_steps(&mut self, policy: &mut dyn Greedy, max_steps: usize) -> Option<EpisodeStats> {
+        for _ in 0..max_steps {
+            if self.state != StreamState::Running {
+                return None;
+            }
+            if let Some(stats) = self.step(policy) {
+                return Some(stats);
+            }
+        }
+        None
+    }
+
+    fn step(&mut self, policy: &mut dyn Greedy) -> Option<EpisodeStats> {
+        if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
+            self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
+        }
+        let action = if self.rng.chance(self.ep_epsilon) {
+            self.rng.below(self.env.num_actions() as u64) as usize
+        } else {
+            policy.greedy(&self.obs)
+        };
+        let outcome = self.env.step(action);
+        self.env.observe(&mut self.next_obs);
+        self.total_steps += 1;
+        self.ep_steps += 1;
+        self.ep_reward += outcome.reward;
+        let ended = outcome.terminated || outcome.truncated;
+        let (stored, terminal) = match self.stored_reward {
+            StoredReward::Env => (outcome.reward, outcome.terminated),
+            // Authors' code: -1 when the pole falls, +2 at the step limit; both end the target.
+            StoredReward::Paper if outcome.terminated => (-1.0, true),
+            StoredReward::Paper if outcome.truncated => (2.0, true),
+            StoredReward::Paper => (outcome.reward, false),
+        };
+        let p = &mut self.pending;
+        if p.actions.is_empty() {
+            p.episodes_done_at_start = self.episodes_done;
+        }
+        p.states.extend_from_slice(&self.obs);
+        p.actions.push(action as u8);
+        p.rewards.push(stored as f32);
+        p.next_states.extend_from_slice(&self.next_obs);
+        p.flags.push(
+            if terminal { FLAG_TERMINATED } else { 0 } | if ended { FLAG_EPISODE_END } else { 0 },
+        );
+        std::mem::swap(&mut self.obs, &mut self.next_obs);
+        if !ended {
+            return None;
+        }
+        let stats = EpisodeStats {
+            run: self.run,
+            actor: self.actor,
+            episode: self.episodes_done,
+            recorded: self.episodes_done >= self.warmup,
+            reward: self.ep_reward,
+            steps: self.ep_steps,
+            interactions: 0,
+            reuses: 0,
+            epsilon: self.ep_epsilon,
+            wall_ms: self.ep_started.elapsed().as_millis() as u64,
+        };
+        self.episodes_done += 1;
+        self.state = if self.episodes_done >= self.total_episodes {
+            StreamState::Finished
+        } else if self.sync {
+            StreamState::Waiting {
+                version: self.episodes_done,
+            }
+        } else {
+            StreamState::Running
+        };
+        if self.state != StreamState::Finished {
+            self.begin_episode();
+        }
+        Some(stats)
+    }
+
+    pub fn pending_len(&self) -> usize {
+        self.pending.actions.len()
+    }
+
+    /// Takes the pending transitions as a batch (None when there are none).
+    pub fn take_batch(&mut self) -> Option<TransitionBatch> {
+        if self.pending.actions.is_empty() {
+            return None;
+        }
+        let p = std::mem::take(&mut self.pending);
+        Some(TransitionBatch {
+            run: self.run,
+            actor: self.actor,
+            obs_dim: self.obs.len() as u32,
+            states: f32_blob(&p.states),
+            actions: p.actions.into(),
+            rewards: f32_blob(&p.rewards),
+            next_states: f32_blob(&p.next_states),
+            flags: p.flags.into(),
+            episodes_done: p.episodes_done_at_start,
+        })
+    }
+}

@@ -1,0 +1,142 @@
+//! One run's DQN: online and target networks, optimiser, and the update, in the paper's order.
+//! No networking here.
+
+use burn::module::Module;
+use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+
+use bpa_protocol::plan::{DqnConfig, Loss};
+use bpa_protocol::rng::Rng;
+
+use crate::model::{MlpQNet, NetShape};
+use crate::replay::{Minibatch, Replay};
+
+pub struct Dqn {
+    config: DqnConfig,
+    train_device: Device,
+    infer_device: Device,
+    /// Trained network, on the autodiff device.
+    online: MlpQNet,
+    /// Frozen copy that gives the bootstrap values, on the inference device.
+    target: MlpQNet,
+    optimizer: ModuleOptimizer,
+    updates: u64,
+    minibatch: Minibatch,
+}
+
+impl Dqn {
+    /// A fresh agent whose initial weights depend on `seed` only.
+    pub fn new(shape: &NetShape, config: &DqnConfig, seed: u64) -> Self {
+        let infer_device = Device::flex();
+        let train_device = infer_device.clone().autodiff();
+        // burn's initialisers draw from a global generator: seed it right before building.
+        train_device.seed(seed);
+        let online = MlpQNet::new(shape, &train_device);
+        let target = online.valid();
+        let optimizer = AdamConfig::new()
+            .with_epsilon(config.adam_epsilon as f32)
+            .init();
+        Dqn {
+            config: config.clone(),
+            train_device,
+            infer_device,
+            online,
+            target,
+            optimizer,
+            updates: 0,
+            minibatch: Minibatch::default(),
+        }
+    }
+
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// One gradient step on a minibatch drawn from `replay`; returns the loss.
+    pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> f32 {
+        let (b, d) = (self.config.batch_size, replay.obs_dim());
+        replay.sample(b, rng, &mut self.minibatch);
+        let mb = &self.minibatch;
+
+        // 1. Bootstrap values from the target network: max_a' Q_target(s', a'), or with double
+        //    DQN Q_target(s', argmax_a' Q_online(s', a')).
+        let next = Tensor::<2>::from_data(
+            TensorData::new(mb.next_states.clone(), [b, d]),
+            &self.infer_device,
+        );
+        let next_q_target = self.target.forward(next.clone()); // [b, actions]
+        let next_value = if self.config.double_dqn {
+            let best = self.online.valid().forward(next).argmax(1); // [b, 1]
+            next_q_target.gather(1, best) // [b, 1]
+        } else {
+            next_q_target.max_dim(1) // [b, 1]
+        };
+        let next_value: Vec<f32> = next_value
+            .into_data()
+            .try_into_vec()
+            .unwrap_or_else(|_| vec![0.0; b]);
+
+        // 2. Targets y = r + γ · (1 - terminated) · next value.
+        let gamma = self.config.gamma as f32;
+        let y: Vec<f32> = (0..b)
+            .map(|i| mb.rewards[i] + gamma * mb.not_done[i] * next_value[i])
+            .collect();
+        let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &self.train_device);
+
+        // 3. Q(s, a) of the actions taken, and the loss between the two.
+        let states = Tensor::<2>::from_data(
+            TensorData::new(mb.states.clone(), [b, d]),
+            &self.train_device,
+        );
+        let actions = Tensor::<2, Int>::from_data(
+            TensorData::new(mb.actions.clone(), [b, 1]),
+            &self.train_device,
+        );
+        let q = self.online.forward(states).gather(1, actions); // [b, 1]
+        let loss = match self.config.loss {
+            Loss::Mse => MseLoss::new().forward(q, y, Reduction::Mean),
+            Loss::Huber => HuberLossConfig::new(1.0)
+                .init()
+                .forward(q, y, Reduction::Mean),
+        };
+        let loss_value = loss
+            .clone()
+            .into_data()
+            .try_into_vec::<f32>()
+            .ok()
+            .and_then(|v| v.first().copied());
+
+        // 4. Adam step.
+        let grads = GradientsParams::from_grads(loss.backward(), &self.online);
+        let online = self.online.clone();
+        self.online = self
+            .optimizer
+            .step(self.config.learning_rate, online, grads);
+        self.updates += 1;
+        if self.config.target_update_every_updates > 0
+            && self.updates % self.config.target_update_every_updates == 0
+        {
+            self.sync_target();
+        }
+        loss_value.unwrap_or(f32::NAN)
+    }
+
+    /// Copies the online network into the target network.
+    pub fn sync_target(&mut self) {
+        self.target = self.online.valid();
+    }
+
+    /// The policy (online network) weights as bytes.
+    pub fn policy_bytes(&self) -> Result<Vec<u8>, String> {
+        self.online.valid().to_bytes()
+    }
+
+    /// Writes the policy to a burnpack checkpoint file.
+    pub fn save_policy(&self, path: &std::path::Path) -> Result<(), String> {
+        self.online
+            .valid()
+            .save_file(path)
+            .map_err(|e| format!("{}: {e:?}", path.display()))
+    }
+}

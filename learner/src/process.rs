@@ -1,0 +1,239 @@
+//! The learner process: transitions in, weights out, for every run of the plan.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannel;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+
+use bpa_protocol::keys::Channel;
+use bpa_protocol::messages::{Control, PolicyWeights, TransitionBatch};
+use bpa_protocol::plan::Plan;
+use bpa_protocol::rejects::Rejects;
+use bpa_protocol::{Keys, decode, encode};
+
+use crate::model::NetShape;
+use crate::trainer::RunTrainer;
+
+/// CartPole's observation and action counts (the only environment so far).
+pub fn net_shape(plan: &Plan) -> NetShape {
+    NetShape {
+        obs_dim: 4,
+        hidden: plan.config.dqn.hidden.clone(),
+        actions: 2,
+    }
+}
+
+/// What the learner did, written at exit.
+#[derive(Debug, Default, serde::Serialize)]
+pub struct LearnerReport {
+    pub transitions: u64,
+    pub updates: BTreeMap<String, u64>,
+    pub rejected: BTreeMap<String, u64>,
+    pub stop_reason: String,
+}
+
+pub struct LearnerOptions {
+    /// Where to write `<run>.bpk` policy checkpoints at exit.
+    pub checkpoint_dir: Option<PathBuf>,
+    /// Exit when the launcher's liveliness token disappears.
+    pub follow_launcher: bool,
+}
+
+/// Serves every run of `plan` on `session` until a `Stop` control (or the launcher vanishes).
+pub fn run(
+    plan: &Plan,
+    session: &zenoh::Session,
+    options: &LearnerOptions,
+) -> Result<LearnerReport> {
+    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let shape = net_shape(plan);
+    let mut trainers: Vec<RunTrainer> = plan
+        .runs
+        .iter()
+        .map(|r| RunTrainer::new(&shape, &plan.config.dqn, r.seed))
+        .collect();
+    let mut latest: Vec<Vec<u8>> = Vec::with_capacity(trainers.len());
+    for (run, t) in plan.runs.iter().zip(&trainers) {
+        let weights = PolicyWeights {
+            run: run.index,
+            version: 0,
+            updates: 0,
+            record: t.dqn().policy_bytes().map_err(anyhow::Error::msg)?.into(),
+        };
+        latest.push(encode(&weights)?);
+    }
+    let index_of: BTreeMap<&str, usize> = plan
+        .runs
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r.name.as_str(), i))
+        .collect();
+
+    let publishers = plan
+        .runs
+        .iter()
+        .map(|r| {
+            session
+                .declare_publisher(keys.run_channel(&r.name, Channel::Weights))
+                .congestion_control(CongestionControl::Block)
+                .wait()
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!("declaring weight publishers: {e}"))?;
+    let transitions = session
+        .declare_subscriber(keys.all_runs(Channel::Transitions))
+        .with(FifoChannel::new(1024))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to transitions: {e}"))?;
+    let control = session
+        .declare_subscriber(keys.control())
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to control: {e}"))?;
+    let queries = session
+        .declare_queryable(keys.all_runs(Channel::Weights))
+        .with(FifoChannel::new(256))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the weights queryable: {e}"))?;
+    let launcher = session
+        .liveliness()
+        .declare_subscriber(keys.alive("launcher"))
+        .history(true)
+        .with(FifoChannel::new(16))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("watching the launcher: {e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive("learner"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the learner token: {e}"))?;
+    tracing::info!(runs = plan.runs.len(), "learner ready");
+
+    let mut rejects = Rejects::default();
+    let mut report = LearnerReport::default();
+    let mut launcher_seen = false;
+    let started = Instant::now();
+    loop {
+        // Control first: a stop ends the loop after what has arrived is handled.
+        if let Ok(Some(sample)) = control.try_recv() {
+            match decode::<Control>(&sample.payload().to_bytes()) {
+                Ok(Control::Stop { reason }) => {
+                    report.stop_reason = reason;
+                    break;
+                }
+                Err(e) => rejects.reject("control", sample.key_expr().as_str(), e.label(), &e),
+            }
+        }
+        while let Ok(Some(sample)) = launcher.try_recv() {
+            match sample.kind() {
+                SampleKind::Put => launcher_seen = true,
+                SampleKind::Delete if options.follow_launcher => {
+                    report.stop_reason = "the launcher went away".into();
+                    return finish(plan, &trainers, options, report, rejects);
+                }
+                SampleKind::Delete => {}
+            }
+        }
+        if options.follow_launcher && !launcher_seen && started.elapsed() > Duration::from_secs(30)
+        {
+            report.stop_reason = "no launcher appeared within 30 s".into();
+            break;
+        }
+        while let Ok(Some(query)) = queries.try_recv() {
+            let key = query.key_expr().as_str().to_string();
+            match keys.run_of(&key).and_then(|r| index_of.get(r)) {
+                Some(&i) => {
+                    if let Err(e) = query
+                        .reply(query.key_expr().clone(), latest[i].clone())
+                        .wait()
+                    {
+                        tracing::warn!("replying to a weights query on {key}: {e}");
+                    }
+                }
+                None => rejects.reject("weights-query", &key, "unknown-run", &"no such run"),
+            }
+        }
+        let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(5)) else {
+            continue;
+        };
+        let key = sample.key_expr().as_str();
+        let batch = match decode::<TransitionBatch>(&sample.payload().to_bytes()) {
+            Ok(b) => b,
+            Err(e) => {
+                rejects.reject("transitions", key, e.label(), &e);
+                continue;
+            }
+        };
+        let Some(&i) = keys.run_of(key).and_then(|r| index_of.get(r)) else {
+            rejects.reject(
+                "transitions",
+                key,
+                "unknown-run",
+                &"no such run in this experiment",
+            );
+            continue;
+        };
+        if batch.run as usize != i {
+            rejects.reject(
+                "transitions",
+                key,
+                "run-mismatch",
+                &format!("message says run {}", batch.run),
+            );
+            continue;
+        }
+        if let Err(e) = batch.check_shapes() {
+            rejects.reject("transitions", key, "bad-shape", &e);
+            continue;
+        }
+        let consumed = match trainers[i].consume(&batch) {
+            Ok(c) => c,
+            Err(e) => {
+                rejects.reject("transitions", key, "bad-shape", &e);
+                continue;
+            }
+        };
+        report.transitions += consumed.transitions as u64;
+        if consumed.episodes_ended > 0 {
+            let t = &trainers[i];
+            let weights = PolicyWeights {
+                run: i as u32,
+                version: t.episodes(),
+                updates: t.dqn().updates(),
+                record: t.dqn().policy_bytes().map_err(anyhow::Error::msg)?.into(),
+            };
+            latest[i] = encode(&weights)?;
+            publishers[i]
+                .put(latest[i].clone())
+                .wait()
+                .map_err(|e| anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name))?;
+        }
+    }
+    finish(plan, &trainers, options, report, rejects)
+}
+
+fn finish(
+    plan: &Plan,
+    trainers: &[RunTrainer],
+    options: &LearnerOptions,
+    mut report: LearnerReport,
+    rejects: Rejects,
+) -> Result<LearnerReport> {
+    for (run, t) in plan.runs.iter().zip(trainers) {
+        report.updates.insert(run.name.clone(), t.dqn().updates());
+        if let Some(dir) = &options.checkpoint_dir {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            t.dqn()
+                .save_policy(&dir.join(format!("{}.bpk", run.name)))
+                .map_err(anyhow::Error::msg)?;
+        }
+    }
+    report.rejected = rejects.to_map();
+    tracing::info!(transitions = report.transitions, rejected = rejects.total(), reason = %report.stop_reason, "learner stopping");
+    Ok(report)
+}

@@ -1,0 +1,139 @@
+//! Every key expression of BPA is built here, and only here.
+//!
+//! | key | who puts / declares | what |
+//! |---|---|---|
+//! | `bpa/<exp>/<run>/transitions` | actor | [`TransitionBatch`](crate::messages::TransitionBatch) |
+//! | `bpa/<exp>/<run>/weights` | learner (put, and a queryable for the latest) | [`PolicyWeights`](crate::messages::PolicyWeights) |
+//! | `bpa/<exp>/<run>/stats` | actor | [`EpisodeStats`](crate::messages::EpisodeStats) |
+//! | `bpa/<exp>/<run>/advice` | advisor service (queryable) | [`AdviceQuery`](crate::messages::AdviceQuery) → [`AdviceReply`](crate::messages::AdviceReply) |
+//! | `bpa/<exp>/<run>/ppr` | advisor service | [`PprUpdate`](crate::messages::PprUpdate) |
+//! | `bpa/<exp>/control` | launcher | [`Control`](crate::messages::Control) |
+//! | `bpa/<exp>/alive/<role>` | every process (liveliness token) | presence |
+
+/// The per-run channels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channel {
+    Transitions,
+    Weights,
+    Stats,
+    Advice,
+    Ppr,
+}
+
+impl Channel {
+    pub const ALL: [Channel; 5] = [
+        Channel::Transitions,
+        Channel::Weights,
+        Channel::Stats,
+        Channel::Advice,
+        Channel::Ppr,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Channel::Transitions => "transitions",
+            Channel::Weights => "weights",
+            Channel::Stats => "stats",
+            Channel::Advice => "advice",
+            Channel::Ppr => "ppr",
+        }
+    }
+}
+
+const ROOT: &str = "bpa";
+
+/// Checks that `chunk` can stand as one chunk of a key expression and of a file name.
+pub fn check_chunk(chunk: &str) -> Result<(), String> {
+    let ok = !chunk.is_empty()
+        && chunk
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
+        && !chunk.starts_with('.');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "`{chunk}` must be non-empty and use only letters, digits, `-`, `_` and `.` (not first)"
+        ))
+    }
+}
+
+/// Key builder for one experiment.
+#[derive(Debug, Clone)]
+pub struct Keys {
+    experiment: String,
+}
+
+impl Keys {
+    pub fn new(experiment: &str) -> Result<Self, String> {
+        check_chunk(experiment)?;
+        Ok(Keys {
+            experiment: experiment.to_string(),
+        })
+    }
+
+    pub fn experiment(&self) -> &str {
+        &self.experiment
+    }
+
+    /// `bpa/<exp>/<run>/<channel>`
+    pub fn run_channel(&self, run: &str, channel: Channel) -> String {
+        format!("{ROOT}/{}/{run}/{}", self.experiment, channel.name())
+    }
+
+    /// `bpa/<exp>/*/<channel>`: the channel of every run.
+    pub fn all_runs(&self, channel: Channel) -> String {
+        format!("{ROOT}/{}/*/{}", self.experiment, channel.name())
+    }
+
+    /// `bpa/<exp>/control`
+    pub fn control(&self) -> String {
+        format!("{ROOT}/{}/control", self.experiment)
+    }
+
+    /// `bpa/<exp>/alive/<role>`: the liveliness token of one process.
+    pub fn alive(&self, role: &str) -> String {
+        format!("{ROOT}/{}/alive/{role}", self.experiment)
+    }
+
+    /// The run chunk of a per-run key of this experiment, if `key` is one.
+    pub fn run_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+        let rest = rest
+            .strip_prefix(self.experiment.as_str())?
+            .strip_prefix('/')?;
+        let (run, channel) = rest.split_once('/')?;
+        Channel::ALL
+            .iter()
+            .any(|c| c.name() == channel)
+            .then_some(run)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_the_documented_scheme() {
+        let k = Keys::new("smoke").unwrap();
+        assert_eq!(
+            k.run_channel("cartpole-baseline-none-s0", Channel::Weights),
+            "bpa/smoke/cartpole-baseline-none-s0/weights"
+        );
+        assert_eq!(k.all_runs(Channel::Transitions), "bpa/smoke/*/transitions");
+        assert_eq!(k.control(), "bpa/smoke/control");
+        assert_eq!(k.alive("learner"), "bpa/smoke/alive/learner");
+        assert_eq!(k.run_of("bpa/smoke/r1/stats"), Some("r1"));
+        assert_eq!(k.run_of("bpa/other/r1/stats"), None);
+        assert_eq!(k.run_of("bpa/smoke/r1/nonsense"), None);
+    }
+
+    #[test]
+    fn chunks_with_key_syntax_are_refused() {
+        for bad in ["", "a/b", "a*", "$x", "a b", ".hidden", "a?"] {
+            assert!(check_chunk(bad).is_err(), "{bad}");
+        }
+        assert!(check_chunk("cartpole-paper_v1.2").is_ok());
+    }
+}

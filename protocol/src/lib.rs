@@ -1,0 +1,26 @@
+//! The contract between BPA processes.
+//!
+//! Owns: the wire types of every channel, their one codec (envelope with magic, protocol version
+//! and message kind, then postcard), the key expressions (built here and nowhere else), the plan
+//! the launcher hands to each process, seed derivation, and the zenoh session helper.
+//! Must not depend on burn, environments or the launcher: every process links it.
+//!
+//! Modules:
+//! - [`codec`]: `encode` / `decode` with typed errors (version, kind, truncated, trailing, size).
+//! - [`messages`]: the message types, by channel.
+//! - [`keys`]: the key space `bpa/<experiment>/<run>/<channel>`.
+//! - [`plan`]: the resolved experiment every process reads (runs, hyperparameters, placement).
+//! - [`rng`]: a small seedable generator and the seed derivation for runs and actors.
+//! - [`session`]: opening a zenoh session from the embedded default or from endpoints / a file.
+//! - [`rejects`]: counting and logging malformed messages without ever ending a receive loop.
+
+pub mod codec;
+pub mod keys;
+pub mod messages;
+pub mod plan;
+pub mod rejects;
+pub mod rng;
+pub mod session;
+
+pub use codec::{DecodeError, EncodeError, Message, MessageKind, PROTOCOL_VERSION, decode, encode};
+pub use keys::Keys;

@@ -1,0 +1,213 @@
+//! The message types, one section per channel (see `docs/ARCHITECTURE.md` for the key of each).
+//!
+//! Float arrays travel as little-endian byte blobs (`serde_bytes`), never element by element.
+//! `run` is the index of the run in the [`crate::plan::Plan`]; receivers check it against the key.
+
+use serde::{Deserialize, Serialize};
+use serde_bytes::ByteBuf;
+
+use crate::codec::{Message, MessageKind};
+
+/// Packs `f32`s into a little-endian blob.
+pub fn f32_blob(values: &[f32]) -> ByteBuf {
+    let mut bytes = Vec::with_capacity(values.len() * 4);
+    for v in values {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    ByteBuf::from(bytes)
+}
+
+/// Unpacks a little-endian `f32` blob; `None` when its length is not a multiple of 4.
+pub fn f32s_of(blob: &[u8]) -> Option<Vec<f32>> {
+    if blob.len() % 4 != 0 {
+        return None;
+    }
+    Some(
+        blob.chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+    )
+}
+
+// ---- transitions: actor -> learner ------------------------------------------------------------
+
+/// Bit 0 of a transition flag: the episode terminated (no bootstrapping from the next state).
+pub const FLAG_TERMINATED: u8 = 1;
+/// Bit 1: the episode ended here (terminated or truncated by the step limit).
+pub const FLAG_EPISODE_END: u8 = 2;
+
+/// Consecutive transitions of one environment stream of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransitionBatch {
+    pub run: u32,
+    /// Actor index within the run (several actors may feed one run).
+    pub actor: u32,
+    /// Length of one observation, in `f32`s.
+    pub obs_dim: u32,
+    /// `len × obs_dim` f32, little endian.
+    pub states: ByteBuf,
+    pub actions: ByteBuf,
+    /// `len` f32: the reward stored for learning (may differ from the environment's).
+    pub rewards: ByteBuf,
+    pub next_states: ByteBuf,
+    /// `len` bytes of `FLAG_*` bits.
+    pub flags: ByteBuf,
+    /// Episodes this actor had finished before the first transition of the batch.
+    pub episodes_done: u64,
+}
+
+impl TransitionBatch {
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+    /// Checks that every blob has the length the batch claims.
+    pub fn check_shapes(&self) -> Result<(), String> {
+        let n = self.len();
+        let d = self.obs_dim as usize;
+        let checks = [
+            ("states", self.states.len(), n * d * 4),
+            ("next_states", self.next_states.len(), n * d * 4),
+            ("rewards", self.rewards.len(), n * 4),
+            ("flags", self.flags.len(), n),
+        ];
+        for (name, got, want) in checks {
+            if got != want {
+                return Err(format!(
+                    "{name} has {got} bytes, {want} expected for {n} transitions"
+                ));
+            }
+        }
+        if d == 0 && n > 0 {
+            return Err("obs_dim is 0".into());
+        }
+        Ok(())
+    }
+}
+
+impl Message for TransitionBatch {
+    const KIND: MessageKind = MessageKind::TransitionBatch;
+}
+
+// ---- weights: learner -> actors ---------------------------------------------------------------
+
+/// The current policy of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyWeights {
+    pub run: u32,
+    /// Episodes of the run the learner had consumed when it published these weights
+    /// (`sync` actors wait for `version >= episodes they finished`).
+    pub version: u64,
+    /// Gradient updates made so far.
+    pub updates: u64,
+    /// burn record bytes (burnpack) of the Q-network.
+    pub record: ByteBuf,
+}
+
+impl Message for PolicyWeights {
+    const KIND: MessageKind = MessageKind::PolicyWeights;
+}
+
+// ---- stats: actor -> launcher -----------------------------------------------------------------
+
+/// One finished episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeStats {
+    pub run: u32,
+    pub actor: u32,
+    /// Index of the episode within this actor's stream, warm-up episodes included.
+    pub episode: u64,
+    /// False for the unrecorded warm-up episodes.
+    pub recorded: bool,
+    /// The environment's reward (for CartPole: the number of steps), not the stored reward.
+    pub reward: f64,
+    pub steps: u32,
+    /// Steps on which advice was given.
+    pub interactions: u32,
+    /// Steps on which a PPR action was reused.
+    pub reuses: u32,
+    pub epsilon: f64,
+    /// Wall milliseconds the episode took in the actor (waiting for weights included).
+    pub wall_ms: u64,
+}
+
+impl Message for EpisodeStats {
+    const KIND: MessageKind = MessageKind::EpisodeStats;
+}
+
+// ---- control: launcher -> everyone ------------------------------------------------------------
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Control {
+    /// Every run is finished (or the experiment is aborted): flush, save and exit.
+    Stop { reason: String },
+}
+
+impl Message for Control {
+    const KIND: MessageKind = MessageKind::Control;
+}
+
+// ---- advice: actor <-> advisor service (query / reply) ----------------------------------------
+
+/// Advice requests for several environments of one run, batched.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdviceQuery {
+    pub run: u32,
+    pub actor: u32,
+    /// Environment index within the actor, one per state.
+    pub envs: Vec<u32>,
+    pub obs_dim: u32,
+    /// `envs.len() × obs_dim` f32.
+    pub states: ByteBuf,
+    /// The run's step counter of each query (PPR decay is per step of the run).
+    pub steps: Vec<u64>,
+}
+
+impl Message for AdviceQuery {
+    const KIND: MessageKind = MessageKind::AdviceQuery;
+}
+
+/// What the advisor said for each environment of a query, in the same order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdviceReply {
+    pub run: u32,
+    pub advice: Vec<Advice>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Advice {
+    pub env: u32,
+    /// `None`: the advisor was not available on this step.
+    pub action: Option<u8>,
+    /// The k-means cluster of the state (persistent agents store advice under it).
+    pub cluster: u32,
+}
+
+impl Message for AdviceReply {
+    const KIND: MessageKind = MessageKind::AdviceReply;
+}
+
+// ---- ppr: advisor service -> actors -----------------------------------------------------------
+
+/// Changes to a run's shared cluster → action table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PprUpdate {
+    pub run: u32,
+    /// The run's step counter the probabilities refer to.
+    pub step: u64,
+    pub entries: Vec<PprEntry>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PprEntry {
+    pub cluster: u32,
+    pub action: u8,
+    /// Reuse probability at `step`.
+    pub probability: f32,
+}
+
+impl Message for PprUpdate {
+    const KIND: MessageKind = MessageKind::PprUpdate;
+}

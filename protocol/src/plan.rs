@@ -1,0 +1,407 @@
+//! The resolved experiment: what the launcher hands to every process (as `plan.json`).
+//!
+//! The same structs are what an experiment file deserialises into (after its preset is merged
+//! underneath it), so every field is documented once, here, and every default lives in the
+//! preset files of `deploy/experiments/presets/`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::keys::check_chunk;
+use crate::session::SessionArgs;
+
+/// When the learner trains relative to the actors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Schedule {
+    /// The paper's order: an episode ends, the learner trains, the actor waits for those weights
+    /// before its next episode. Reproducible from the seed.
+    Sync,
+    /// Actors never wait and act on the latest weights they have (Ape-X style).
+    Async,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EnvKind {
+    Cartpole,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    pub kind: EnvKind,
+    /// Episode step limit (truncation): 200 for CartPole-v0, 500 for v1.
+    pub max_steps: u32,
+    /// Pole angle at which the episode terminates, degrees (gymnasium: 12; paper text: 15).
+    pub angle_threshold_deg: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AgentKind {
+    Baseline,
+    NonPersistent,
+    Persistent,
+}
+
+impl AgentKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            AgentKind::Baseline => "baseline",
+            AgentKind::NonPersistent => "non-persistent",
+            AgentKind::Persistent => "persistent",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Loss {
+    Mse,
+    Huber,
+}
+
+/// The reward the learner stores (the episode's recorded reward is always the environment's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StoredReward {
+    /// The environment's reward.
+    Env,
+    /// The authors' code: -1 on the step where the pole falls, +2 on reaching the step limit,
+    /// the environment's reward otherwise.
+    Paper,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DqnConfig {
+    /// Hidden layer widths of the MLP Q-network (ReLU between layers).
+    pub hidden: Vec<usize>,
+    pub learning_rate: f64,
+    pub gamma: f64,
+    pub loss: Loss,
+    /// Adam's epsilon.
+    pub adam_epsilon: f64,
+    pub replay_capacity: usize,
+    pub batch_size: usize,
+    /// Transitions the replay must hold before the first update.
+    pub learning_starts: usize,
+    /// Train after every this many transitions; 0 = once at the end of each episode.
+    pub train_every_steps: u64,
+    /// Minibatch updates per training event.
+    pub updates_per_train: u32,
+    /// Copy the online network into the target after this many updates; 0 = at every episode end.
+    pub target_update_every_updates: u64,
+    /// Double DQN targets (online argmax, target value).
+    pub double_dqn: bool,
+    pub stored_reward: StoredReward,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "schedule", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum EpsilonConfig {
+    /// The authors' code, per episode `e`: `ε_e = max(min, min(start·decay^e, 1 - log10((e+1)·decay)))`.
+    Paper { start: f64, decay: f64, min: f64 },
+    /// Linear in environment steps from `start` to `end` over `steps`, then `end`.
+    Linear { start: f64, end: f64, steps: u64 },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorsConfig {
+    /// Actor processes the launcher starts; runs are dealt to them round robin.
+    pub processes: u32,
+    /// Actors (environment streams) per run; more than 1 needs `schedule = "async"`.
+    pub per_run: u32,
+    /// Transitions per published batch (an episode end always flushes).
+    pub batch_transitions: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridConfig {
+    pub agents: Vec<AgentKind>,
+    /// Advisor profiles; `none` for baseline agents (the advisor service arrives with issue 3).
+    pub advisors: Vec<String>,
+}
+
+/// An experiment file after its preset has been merged underneath it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Names the results folder and the key space `bpa/<name>/…`.
+    pub name: String,
+    /// Which preset file lies underneath (`paper` or `tuned`).
+    pub preset: String,
+    pub schedule: Schedule,
+    /// Recorded episodes per run.
+    pub episodes: u64,
+    /// Unrecorded episodes before them (the authors' code runs 5).
+    pub warmup_episodes: u64,
+    pub seeds: Vec<u64>,
+    /// Stop a run early once its average-100 reward reaches this (0 = never).
+    pub stop_at_average: f64,
+    /// The average-100 reward that counts as solved in the report (195 for v0, 475 for v1).
+    pub solved_at: f64,
+    pub env: EnvConfig,
+    pub grid: GridConfig,
+    pub dqn: DqnConfig,
+    pub epsilon: EpsilonConfig,
+    pub actors: ActorsConfig,
+    #[serde(default)]
+    pub zenoh: SessionArgs,
+}
+
+/// One (environment, agent, advisor, seed).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    pub index: u32,
+    /// `<env>-<agent>-<advisor>-s<seed>`: folder name and key chunk.
+    pub name: String,
+    pub agent: AgentKind,
+    pub advisor: String,
+    pub seed: u64,
+}
+
+/// Configuration of one run group (what `summary.json` aggregates over seeds).
+impl RunSpec {
+    pub fn configuration(&self, env: &str) -> String {
+        format!("{env}-{}-{}", self.agent.name(), self.advisor)
+    }
+}
+
+/// A bad value: names the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("field `{field}`: {message}")]
+pub struct FieldError {
+    pub field: String,
+    pub message: String,
+}
+
+fn field_error(field: &str, message: impl Into<String>) -> FieldError {
+    FieldError {
+        field: field.to_string(),
+        message: message.into(),
+    }
+}
+
+fn check(ok: bool, field: &str, message: &str) -> Result<(), FieldError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(field_error(field, message))
+    }
+}
+
+impl EnvKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EnvKind::Cartpole => "cartpole",
+        }
+    }
+}
+
+impl ExperimentConfig {
+    /// Checks every value a deserialiser cannot check by type.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check_chunk(&self.name).map_err(|m| field_error("name", m))?;
+        check(self.episodes > 0, "episodes", "must be at least 1")?;
+        check(
+            !self.seeds.is_empty(),
+            "seeds",
+            "must list at least one seed",
+        )?;
+        let mut seeds = self.seeds.clone();
+        seeds.sort_unstable();
+        seeds.dedup();
+        check(
+            seeds.len() == self.seeds.len(),
+            "seeds",
+            "must not repeat a seed",
+        )?;
+        check(
+            self.env.max_steps > 0,
+            "env.max_steps",
+            "must be at least 1",
+        )?;
+        check(
+            self.env.angle_threshold_deg > 0.0 && self.env.angle_threshold_deg < 90.0,
+            "env.angle_threshold_deg",
+            "must lie in (0, 90) degrees",
+        )?;
+        check(
+            !self.grid.agents.is_empty(),
+            "grid.agents",
+            "must list at least one agent kind",
+        )?;
+        for advisor in &self.grid.advisors {
+            check_chunk(advisor).map_err(|m| field_error("grid.advisors", m))?;
+        }
+        for agent in &self.grid.agents {
+            check(
+                *agent == AgentKind::Baseline,
+                "grid.agents",
+                "only `baseline` agents exist so far: advised agents need the advisor service",
+            )?;
+        }
+        let d = &self.dqn;
+        check(
+            !d.hidden.is_empty() && d.hidden.iter().all(|&h| h > 0),
+            "dqn.hidden",
+            "must list positive layer widths",
+        )?;
+        check(
+            d.learning_rate > 0.0 && d.learning_rate.is_finite(),
+            "dqn.learning_rate",
+            "must be positive",
+        )?;
+        check(
+            (0.0..=1.0).contains(&d.gamma),
+            "dqn.gamma",
+            "must lie in [0, 1]",
+        )?;
+        check(d.adam_epsilon > 0.0, "dqn.adam_epsilon", "must be positive")?;
+        check(d.batch_size > 0, "dqn.batch_size", "must be at least 1")?;
+        check(
+            d.replay_capacity >= d.batch_size,
+            "dqn.replay_capacity",
+            "must hold at least one batch",
+        )?;
+        check(
+            d.learning_starts >= d.batch_size,
+            "dqn.learning_starts",
+            "must be at least dqn.batch_size",
+        )?;
+        check(
+            d.updates_per_train > 0,
+            "dqn.updates_per_train",
+            "must be at least 1",
+        )?;
+        match self.epsilon {
+            EpsilonConfig::Paper { start, decay, min } => {
+                check(
+                    (0.0..=1.0).contains(&start),
+                    "epsilon.start",
+                    "must lie in [0, 1]",
+                )?;
+                check(
+                    decay > 0.0 && decay <= 1.0,
+                    "epsilon.decay",
+                    "must lie in (0, 1]",
+                )?;
+                check(
+                    (0.0..=start).contains(&min),
+                    "epsilon.min",
+                    "must lie in [0, epsilon.start]",
+                )?;
+            }
+            EpsilonConfig::Linear { start, end, steps } => {
+                check(
+                    (0.0..=1.0).contains(&start),
+                    "epsilon.start",
+                    "must lie in [0, 1]",
+                )?;
+                check(
+                    (0.0..=1.0).contains(&end),
+                    "epsilon.end",
+                    "must lie in [0, 1]",
+                )?;
+                check(steps > 0, "epsilon.steps", "must be at least 1")?;
+            }
+        }
+        let a = &self.actors;
+        check(a.processes > 0, "actors.processes", "must be at least 1")?;
+        check(a.per_run > 0, "actors.per_run", "must be at least 1")?;
+        check(
+            a.per_run == 1 || self.schedule == Schedule::Async,
+            "actors.per_run",
+            "several actors per run need schedule = \"async\" (sync runs are one stream each)",
+        )?;
+        check(
+            a.batch_transitions > 0,
+            "actors.batch_transitions",
+            "must be at least 1",
+        )?;
+        self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
+        Ok(())
+    }
+
+    /// The run list: agents × advisors × seeds (baseline agents take advisor `none` only).
+    pub fn expand_runs(&self) -> Vec<RunSpec> {
+        let mut runs = Vec::new();
+        for &agent in &self.grid.agents {
+            let advisors: Vec<String> = if agent == AgentKind::Baseline {
+                vec!["none".to_string()]
+            } else {
+                self.grid
+                    .advisors
+                    .iter()
+                    .filter(|a| a.as_str() != "none")
+                    .cloned()
+                    .collect()
+            };
+            for advisor in advisors {
+                for &seed in &self.seeds {
+                    let name = format!(
+                        "{}-{}-{advisor}-s{seed}",
+                        self.env.kind.name(),
+                        agent.name()
+                    );
+                    runs.push(RunSpec {
+                        index: runs.len() as u32,
+                        name,
+                        agent,
+                        advisor: advisor.clone(),
+                        seed,
+                    });
+                }
+            }
+        }
+        runs
+    }
+}
+
+/// Which runs and actor slots one actor process hosts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorAssignment {
+    /// `(run index, actor index within the run)`.
+    pub slots: Vec<(u32, u32)>,
+}
+
+/// Everything every process needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub config: ExperimentConfig,
+    pub runs: Vec<RunSpec>,
+}
+
+impl Plan {
+    pub fn new(config: ExperimentConfig) -> Result<Self, FieldError> {
+        config.validate()?;
+        let runs = config.expand_runs();
+        Ok(Plan { config, runs })
+    }
+
+    /// Deals the actor slots of every run to `processes` actor processes, round robin.
+    pub fn assignments(&self, processes: u32) -> Vec<ActorAssignment> {
+        let n = processes.max(1) as usize;
+        let mut out = vec![ActorAssignment { slots: Vec::new() }; n];
+        let mut next = 0usize;
+        for run in &self.runs {
+            for actor in 0..self.config.actors.per_run {
+                out[next % n].slots.push((run.index, actor));
+                next += 1;
+            }
+        }
+        out.retain(|a| !a.slots.is_empty());
+        out
+    }
+
+    /// Recorded episodes actor `actor` of a run contributes: the run's `episodes` split evenly
+    /// over its `actors.per_run` streams. Each stream also runs `warmup_episodes` first.
+    pub fn recorded_episodes_of(&self, actor: u32) -> u64 {
+        let n = u64::from(self.config.actors.per_run);
+        let e = self.config.episodes;
+        e / n + u64::from(u64::from(actor) < e % n)
+    }
+}

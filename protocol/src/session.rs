@@ -1,0 +1,102 @@
+//! Opening a zenoh session.
+//!
+//! The embedded default needs nothing installed: peer mode, listening on 127.0.0.1 (a free
+//! port), multicast scouting off; processes find each other through the `connect` endpoint the
+//! launcher hands them, then gossip. On several machines, give `mode`, `listen` and `connect`
+//! (a zenoh router, or another peer's listener), or a whole zenoh config file.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// How to reach the other processes. Serves the experiment file's `[zenoh]` table and the flags.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionArgs {
+    /// `peer` (default), `client` or `router`.
+    #[serde(default)]
+    pub mode: Option<String>,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`. Default: `tcp/127.0.0.1:0`.
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to, e.g. `tcp/10.0.0.5:7447`.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// A zenoh config file (json5); `mode`, `listen` and `connect` are applied on top of it.
+    #[serde(default)]
+    pub config_file: Option<PathBuf>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("zenoh config: {0}")]
+    Config(String),
+    #[error("opening the zenoh session: {0}")]
+    Open(String),
+}
+
+impl SessionArgs {
+    pub fn validate(&self) -> Result<(), String> {
+        if let Some(mode) = &self.mode {
+            if !["peer", "client", "router"].contains(&mode.as_str()) {
+                return Err(format!("mode `{mode}` must be peer, client or router"));
+            }
+        }
+        for e in self.listen.iter().chain(&self.connect) {
+            if !e.contains('/') {
+                return Err(format!("endpoint `{e}` must look like tcp/HOST:PORT"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The zenoh config these arguments describe.
+    pub fn to_config(&self) -> Result<zenoh::Config, SessionError> {
+        self.validate().map_err(SessionError::Config)?;
+        let cfg_err = |e: zenoh::Error| SessionError::Config(e.to_string());
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| SessionError::Config(format!("{}: {e}", path.display())))?,
+            None => {
+                let mut c = zenoh::Config::default();
+                c.insert_json5("scouting/multicast/enabled", "false")
+                    .map_err(cfg_err)?;
+                c.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#)
+                    .map_err(cfg_err)?;
+                c
+            }
+        };
+        let mode = self.mode.as_deref().unwrap_or("peer");
+        config.insert_json5("mode", &json(&mode)).map_err(cfg_err)?;
+        if !self.listen.is_empty() {
+            config
+                .insert_json5("listen/endpoints", &json(&self.listen))
+                .map_err(cfg_err)?;
+        }
+        if !self.connect.is_empty() {
+            config
+                .insert_json5("connect/endpoints", &json(&self.connect))
+                .map_err(cfg_err)?;
+        }
+        Ok(config)
+    }
+
+    /// Opens the session (blocking).
+    pub fn open(&self) -> Result<zenoh::Session, SessionError> {
+        use zenoh::Wait;
+        let config = self.to_config()?;
+        zenoh::open(config)
+            .wait()
+            .map_err(|e| SessionError::Open(e.to_string()))
+    }
+}
+
+fn json<T: Serialize + ?Sized>(value: &T) -> String {
+    serde_json::to_string(value).unwrap_or_default()
+}
+
+/// A free TCP port on 127.0.0.1, for a launcher that wants its peers to connect to it.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(listener.local_addr()?.port())
+}
