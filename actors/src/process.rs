@@ -163,6 +163,11 @@ pub fn run(
             }
         }
     }
+    for s in &mut streams {
+        if let Some(k) = slot_of(s.run) {
+            s.weights_arrived(policies[k].version);
+        }
+    }
     tracing::info!(streams = streams.len(), runs = run_ids.len(), "actor ready");
 
     let mut report = ActorReport::default();

@@ -1,1 +1,19 @@
+//! The `bpa` binary's library: experiment files, the launcher, results, report and plots,
+//! benchmarks. `main.rs` only parses arguments and calls [`cli::main`]; tests call the same.
+//!
+//! Modules:
+//! - [`experiment`]: experiment files merged over presets, strict parsing, field-naming errors.
+//! - [`launcher`]: `bpa run`: child processes, supervision, progress, results as episodes end.
+//! - [`results`]: `episodes.csv` and the per-run / per-configuration figures.
+//! - [`report`]: `summary.json` and `report.md`.
+//! - [`plot`]: `rewards.png`.
+//! - [`bench`]: `bpa bench`.
+//! - [`cli`]: the subcommands.
 
+pub mod bench;
+pub mod cli;
+pub mod experiment;
+pub mod launcher;
+pub mod plot;
+pub mod report;
+pub mod results;

@@ -139,8 +139,6 @@ pub struct ExperimentConfig {
     /// Unrecorded episodes before them (the authors' code runs 5).
     pub warmup_episodes: u64,
     pub seeds: Vec<u64>,
-    /// Stop a run early once its average-100 reward reaches this (0 = never).
-    pub stop_at_average: f64,
     /// The average-100 reward that counts as solved in the report (195 for v0, 475 for v1).
     pub solved_at: f64,
     pub env: EnvConfig,

@@ -1,0 +1,236 @@
+//! Command-line interface of `bpa`. Thin: parse, build options, call a library function.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use zenoh::Wait;
+
+use bpa_protocol::session::SessionArgs;
+
+use crate::experiment::load_plan;
+use crate::launcher::{RunOptions, peak_rss_mb, run_experiment};
+use crate::report::ProcessReport;
+
+#[derive(Parser)]
+#[command(
+    name = "bpa",
+    version,
+    about = "Broad-persistent advising: distributed DQN actors, learner and advisor over zenoh",
+    long_about = "Runs the experiments of 'A Broad-persistent Advising Approach for Deep Interactive \
+Reinforcement Learning in Robotic Environments' (Nguyen, Cruz, Dazeley).\n\n\
+`bpa run FILE.toml` starts everything on this machine. On several machines, run `bpa run FILE.toml \
+--listen tcp/0.0.0.0:7447 --local learner` on one and `bpa actor FILE.toml --index I --of N \
+--connect tcp/HOST:7447` on the others."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run an experiment: learner + actors as child processes, results under --out.
+    Run(RunArgs),
+    /// Run the learner of an experiment (started by `bpa run`, or by hand on another host).
+    Learner(LearnerArgs),
+    /// Run one actor process of an experiment (started by `bpa run`, or by hand).
+    Actor(ActorArgs),
+    /// Rewrite summary.json, report.md and rewards.png of a results folder from its CSV files.
+    Report {
+        /// The experiment's results folder (holds plan.json and runs/).
+        dir: PathBuf,
+    },
+    /// Measure speed: CartPole steps, transport into the learner's replay, DQN updates.
+    Bench(crate::bench::BenchArgs),
+}
+
+/// Zenoh settings; flags override the experiment file's `[zenoh]` table.
+#[derive(Args, Clone, Default)]
+pub struct ZenohFlags {
+    /// peer (default), client or router.
+    #[arg(long)]
+    pub mode: Option<String>,
+    /// Endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to (repeatable), e.g. tcp/10.0.0.5:7447.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// A zenoh json5 config file.
+    #[arg(long = "zenoh-config")]
+    pub config_file: Option<PathBuf>,
+}
+
+impl ZenohFlags {
+    pub fn over(&self, base: &SessionArgs) -> SessionArgs {
+        let mut s = base.clone();
+        if self.mode.is_some() {
+            s.mode.clone_from(&self.mode);
+        }
+        if !self.listen.is_empty() {
+            s.listen.clone_from(&self.listen);
+        }
+        if !self.connect.is_empty() {
+            s.connect.clone_from(&self.connect);
+        }
+        if self.config_file.is_some() {
+            s.config_file.clone_from(&self.config_file);
+        }
+        s
+    }
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// Experiment file (TOML), e.g. deploy/experiments/cartpole-paper.toml.
+    pub experiment: PathBuf,
+    /// Results root: the experiment writes OUT/<name>/.
+    #[arg(long, default_value = "results")]
+    pub out: PathBuf,
+    /// Replace the experiment's existing results folder.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Number of actor processes (overrides actors.processes).
+    #[arg(long)]
+    pub actor_processes: Option<u32>,
+    /// Which roles to start here: learner, actors, or both (comma separated).
+    #[arg(long, default_value = "learner,actors", value_delimiter = ',')]
+    pub local: Vec<String>,
+    /// No progress bars (one line per finished run instead).
+    #[arg(long)]
+    pub no_progress: bool,
+    #[command(flatten)]
+    pub zenoh: ZenohFlags,
+}
+
+#[derive(Args)]
+pub struct LearnerArgs {
+    /// Experiment file (TOML) or plan.json.
+    pub plan: PathBuf,
+    /// Write <run>.bpk policy checkpoints here at exit.
+    #[arg(long)]
+    pub checkpoints: Option<PathBuf>,
+    /// Write a JSON report (rejected messages, peak memory) here at exit.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Keep running when the launcher goes away (for a learner started by hand).
+    #[arg(long)]
+    pub standalone: bool,
+    #[command(flatten)]
+    pub zenoh: ZenohFlags,
+}
+
+#[derive(Args)]
+pub struct ActorArgs {
+    /// Experiment file (TOML) or plan.json.
+    pub plan: PathBuf,
+    /// This process's index among the actor processes.
+    #[arg(long, default_value_t = 0)]
+    pub index: usize,
+    /// How many actor processes share the experiment's runs.
+    #[arg(long, default_value_t = 1)]
+    pub of: u32,
+    /// Write a JSON report here at exit.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    #[command(flatten)]
+    pub zenoh: ZenohFlags,
+}
+
+fn write_report(path: Option<&Path>, report: ProcessReport) -> Result<()> {
+    if let Some(p) = path {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+pub fn main(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run(a) => {
+            let plan = load_plan(&a.experiment)?;
+            let options = RunOptions {
+                out: a.out,
+                session: a.zenoh.over(&plan.config.zenoh),
+                spawn_learner: a.local.iter().any(|r| r == "learner"),
+                spawn_actors: a.local.iter().any(|r| r == "actors"),
+                actor_processes: a.actor_processes,
+                overwrite: a.overwrite,
+                progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            let (dir, summary) = run_experiment(&a.experiment, &options)?;
+            println!("results: {}", dir.display());
+            for c in &summary.configurations {
+                println!(
+                    "  {:<36} final avg-100 {:>6.1} ± {:<5.1} mean reward {:>6.1}",
+                    c.configuration,
+                    c.final_average_100_mean,
+                    c.final_average_100_std,
+                    c.mean_reward
+                );
+            }
+            println!(
+                "  wall time {:.1} s; report: {}",
+                summary.wall_seconds,
+                dir.join("report.md").display()
+            );
+            Ok(())
+        }
+        Command::Learner(a) => {
+            let plan = load_plan(&a.plan)?;
+            let session = a.zenoh.over(&plan.config.zenoh).open()?;
+            let options = bpa_learner::process::LearnerOptions {
+                checkpoint_dir: a.checkpoints,
+                follow_launcher: !a.standalone,
+            };
+            let result = bpa_learner::process::run(&plan, &session, &options);
+            let _ = session.close().wait();
+            let r = result?;
+            write_report(
+                a.report.as_deref(),
+                ProcessReport {
+                    role: "learner".into(),
+                    rejected: r.rejected,
+                    peak_rss_mb: peak_rss_mb(),
+                    stop_reason: r.stop_reason,
+                },
+            )
+        }
+        Command::Actor(a) => {
+            let plan = load_plan(&a.plan)?;
+            let assignments = plan.assignments(a.of);
+            let assignment = assignments.get(a.index).with_context(|| {
+                format!(
+                    "--index {} but only {} actor processes have work",
+                    a.index,
+                    assignments.len()
+                )
+            })?;
+            let session = a.zenoh.over(&plan.config.zenoh).open()?;
+            let result = bpa_actors::process::run(&plan, assignment, &session);
+            let _ = session.close().wait();
+            let r = result?;
+            write_report(
+                a.report.as_deref(),
+                ProcessReport {
+                    role: format!("actor-{}", a.index),
+                    rejected: r.rejected,
+                    peak_rss_mb: peak_rss_mb(),
+                    stop_reason: r.stop_reason,
+                },
+            )
+        }
+        Command::Report { dir } => {
+            let plan = load_plan(&dir.join("plan.json"))?;
+            let summary = crate::report::write_all(&plan, &dir, f64::NAN, Vec::new())?;
+            println!(
+                "rewrote {} ({} runs)",
+                dir.join("report.md").display(),
+                summary.runs.len()
+            );
+            Ok(())
+        }
+        Command::Bench(args) => crate::bench::main(&args),
+    }
+}

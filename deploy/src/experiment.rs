@@ -1,0 +1,200 @@
+//! Experiment files: TOML, merged over a preset, deserialised strictly, validated.
+//! A bad file is an error that names the file and the field.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use bpa_protocol::plan::{ExperimentConfig, Plan};
+
+/// The presets, compiled in so that `bpa run` works from any folder. They are also the files
+/// `deploy/experiments/presets/*.toml`, where every value is commented with its source.
+pub const PRESETS: &[(&str, &str)] = &[
+    ("paper", include_str!("../experiments/presets/paper.toml")),
+    ("tuned", include_str!("../experiments/presets/tuned.toml")),
+];
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: {message}")]
+    File { file: PathBuf, message: String },
+    #[error("{file}: field `{field}`: {message}")]
+    Field {
+        file: PathBuf,
+        field: String,
+        message: String,
+    },
+}
+
+fn file_error(file: &Path, message: impl Into<String>) -> ConfigError {
+    ConfigError::File {
+        file: file.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+fn field_error(file: &Path, field: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Field {
+        file: file.to_path_buf(),
+        field: field.to_string(),
+        message: message.into(),
+    }
+}
+
+/// Lays `over` on top of `under`; a table that names a different `schedule` replaces the
+/// one below instead of merging (its fields differ per schedule).
+fn merge(under: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (under.get_mut(&key), value) {
+            (Some(toml::Value::Table(u)), toml::Value::Table(o))
+                if u.get("schedule").is_none()
+                    || u.get("schedule") == o.get("schedule")
+                    || o.get("schedule").is_none() =>
+            {
+                merge(u, o)
+            }
+            (_, v) => {
+                under.insert(key, v);
+            }
+        }
+    }
+}
+
+/// Parses an experiment file's text; `file` names it in errors.
+pub fn parse_experiment(file: &Path, text: &str) -> Result<ExperimentConfig, ConfigError> {
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| file_error(file, e.to_string()))?;
+    let preset_name = match table.get("preset") {
+        Some(toml::Value::String(s)) => s.clone(),
+        Some(_) => return Err(field_error(file, "preset", "must be a string")),
+        None => {
+            return Err(field_error(
+                file,
+                "preset",
+                "missing: name a preset (`paper` or `tuned`)",
+            ));
+        }
+    };
+    let Some((_, preset_text)) = PRESETS.iter().find(|(n, _)| *n == preset_name) else {
+        let known: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+        return Err(field_error(
+            file,
+            "preset",
+            format!("unknown preset `{preset_name}`; known: {known:?}"),
+        ));
+    };
+    let mut merged: toml::Table = preset_text.parse().map_err(|e: toml::de::Error| {
+        file_error(file, format!("preset `{preset_name}` does not parse: {e}"))
+    })?;
+    merge(&mut merged, table);
+    let config: ExperimentConfig = serde_path_to_error::deserialize(toml::Value::Table(merged))
+        .map_err(|e| {
+            let path = e.path().to_string();
+            let message = e.into_inner().to_string();
+            // serde reports a missing or unknown field one level up; name it from the message.
+            let field = if path == "." {
+                missing_or_unknown(&message).unwrap_or_default()
+            } else {
+                path
+            };
+            if field.is_empty() {
+                file_error(file, message)
+            } else {
+                field_error(file, &field, message)
+            }
+        })?;
+    config
+        .validate()
+        .map_err(|e| field_error(file, &e.field, e.message))?;
+    Ok(config)
+}
+
+fn missing_or_unknown(message: &str) -> Option<String> {
+    let start = message.find('`')? + 1;
+    let end = start + message[start..].find('`')?;
+    Some(message[start..end].to_string())
+}
+
+/// Reads and parses an experiment file, or a `plan.json` written by `bpa run`.
+pub fn load_plan(path: &Path) -> Result<Plan, ConfigError> {
+    let text =
+        std::fs::read_to_string(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+    if path.extension().is_some_and(|e| e == "json") {
+        let mut de = serde_json::Deserializer::from_str(&text);
+        let plan = Plan::deserialize(&mut de).map_err(|e| file_error(path, e.to_string()))?;
+        plan.config
+            .validate()
+            .map_err(|e| field_error(path, &e.field, e.message))?;
+        return Ok(plan);
+    }
+    let config = parse_experiment(path, &text)?;
+    Plan::new(config).map_err(|e| field_error(path, &e.field, e.message))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<ExperimentConfig, String> {
+        parse_experiment(Path::new("x.toml"), text).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn presets_fill_in_every_value() {
+        let c = parse("name = \"t\"\npreset = \"paper\"\n").unwrap();
+        assert_eq!(c.dqn.hidden, vec![24, 24]);
+        assert_eq!(c.episodes, 500);
+        let c = parse(
+            "name = \"t\"\npreset = \"tuned\"\n[dqn]\nbatch_size = 64\nlearning_starts = 64\n",
+        )
+        .unwrap();
+        assert_eq!(c.dqn.batch_size, 64);
+        assert_eq!(c.env.max_steps, 500);
+    }
+
+    #[test]
+    fn errors_name_the_file_and_the_field() {
+        let e = parse("name = \"t\"\npreset = \"paper\"\n[dqn]\nlerning_rate = 0.1\n").unwrap_err();
+        assert!(
+            e.contains("x.toml") && e.contains("dqn") && e.contains("lerning_rate"),
+            "{e}"
+        );
+        let e = parse("name = \"t\"\npreset = \"paper\"\n[dqn]\ngamma = 1.5\n").unwrap_err();
+        assert!(e.contains("field `dqn.gamma`"), "{e}");
+        let e = parse("name = \"t\"\npreset = \"paper\"\nepisodes = \"many\"\n").unwrap_err();
+        assert!(e.contains("episodes"), "{e}");
+        let e = parse("name = \"t\"\n").unwrap_err();
+        assert!(e.contains("field `preset`"), "{e}");
+        let e = parse("name = \"a/b\"\npreset = \"paper\"\n").unwrap_err();
+        assert!(e.contains("field `name`"), "{e}");
+        let e = parse("name = \"t\"\npreset = \"paper\"\n[actors]\nper_run = 2\n").unwrap_err();
+        assert!(
+            e.contains("field `actors.per_run`") && e.contains("async"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_table_with_another_schedule_replaces_the_preset_one() {
+        let c = parse("name = \"t\"\npreset = \"paper\"\n[epsilon]\nschedule = \"linear\"\nstart = 1.0\nend = 0.1\nsteps = 10\n").unwrap();
+        assert!(matches!(
+            c.epsilon,
+            bpa_protocol::plan::EpsilonConfig::Linear { steps: 10, .. }
+        ));
+    }
+
+    #[test]
+    fn shipped_experiment_files_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                load_plan(&path).unwrap_or_else(|e| panic!("{e}"));
+                n += 1;
+            }
+        }
+        assert!(n >= 2);
+    }
+}

@@ -1,0 +1,390 @@
+//! `bpa run`: expands an experiment into runs, starts the learner and the actors as child
+//! processes, supervises them (a child that dies is reported, never restarted), shows progress,
+//! and writes the results as episodes end.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannel;
+use zenoh::qos::CongestionControl;
+
+use bpa_protocol::keys::Channel;
+use bpa_protocol::messages::{Control, EpisodeStats};
+use bpa_protocol::plan::Plan;
+use bpa_protocol::rejects::Rejects;
+use bpa_protocol::session::{SessionArgs, free_loopback_port};
+use bpa_protocol::{Keys, decode, encode};
+
+use crate::report::{ProcessReport, Summary, write_all};
+use crate::results::{AVERAGE_WINDOW, EpisodeLog};
+
+/// How long a finished actor's last stats may take to arrive.
+const STATS_GRACE: Duration = Duration::from_secs(10);
+/// How long children get to exit after `Stop`.
+const EXIT_GRACE: Duration = Duration::from_secs(30);
+
+pub struct RunOptions {
+    /// Results root; the experiment writes `<out>/<name>/`.
+    pub out: PathBuf,
+    /// Zenoh settings for the launcher (and, with `connect` filled in, for its children).
+    pub session: SessionArgs,
+    /// Start the learner here (else one is started by hand elsewhere).
+    pub spawn_learner: bool,
+    /// Start the actor processes here.
+    pub spawn_actors: bool,
+    /// Override of `actors.processes`.
+    pub actor_processes: Option<u32>,
+    /// Replace an existing results folder.
+    pub overwrite: bool,
+    /// Draw progress bars (else one line per finished run).
+    pub progress: bool,
+}
+
+struct ChildProc {
+    role: String,
+    child: Child,
+    log: PathBuf,
+    report: PathBuf,
+    /// Runs whose episodes this child produces (actors only).
+    runs: Vec<u32>,
+    exited: Option<(ExitStatus, Instant)>,
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+/// Peak resident memory of this process, from /proc (0 where unavailable).
+pub fn peak_rss_mb() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+struct RunProgress {
+    log: EpisodeLog,
+    rewards: Vec<f64>,
+    bar: ProgressBar,
+    done: bool,
+}
+
+/// Runs the experiment at `path` to its end and writes its results folder.
+pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Summary)> {
+    let mut plan = crate::experiment::load_plan(path)?;
+    if let Some(n) = options.actor_processes {
+        if n == 0 {
+            bail!("--actor-processes must be at least 1");
+        }
+        plan.config.actors.processes = n;
+    }
+    let out = options.out.join(&plan.config.name);
+    if out.join("runs").exists() {
+        if !options.overwrite {
+            bail!(
+                "{} already holds results; pass --overwrite to replace them, or --out elsewhere",
+                out.display()
+            );
+        }
+        std::fs::remove_dir_all(&out).with_context(|| format!("removing {}", out.display()))?;
+    }
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let plan_path = out.join("plan.json");
+    std::fs::write(&plan_path, serde_json::to_string_pretty(&plan)?)
+        .context("writing plan.json")?;
+    std::fs::write(
+        out.join("config.json"),
+        serde_json::to_string_pretty(&plan.config)?,
+    )
+    .context("writing config.json")?;
+
+    // Our session: on loopback by default, on a free port the children connect to.
+    let mut session_args = options.session.clone();
+    if session_args.listen.is_empty() && session_args.config_file.is_none() {
+        session_args.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
+    }
+    let session = session_args.open()?;
+    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let stats = session
+        .declare_subscriber(keys.all_runs(Channel::Stats))
+        .with(FifoChannel::new(4096))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to stats: {e}"))?;
+    let control = session
+        .declare_publisher(keys.control())
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the control publisher: {e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive("launcher"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the launcher token: {e}"))?;
+
+    let child_connect: Vec<String> = session_args
+        .listen
+        .iter()
+        .map(|l| l.replace("0.0.0.0", "127.0.0.1"))
+        .collect();
+    let exe = std::env::current_exe().context("locating the bpa binary")?;
+    let spawn = |role: &str, extra: &[String], runs: Vec<u32>| -> Result<ChildProc> {
+        let log = logs.join(format!("{role}.log"));
+        let report = logs.join(format!("{role}.json"));
+        let mut cmd = Command::new(&exe);
+        cmd.arg(role.split('-').next().unwrap_or(role))
+            .arg(&plan_path)
+            .args(extra)
+            .arg("--report")
+            .arg(&report);
+        for c in &child_connect {
+            cmd.arg("--connect").arg(c);
+        }
+        if let Some(f) = &session_args.config_file {
+            cmd.arg("--zenoh-config").arg(f);
+        }
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(File::create(&log).with_context(|| format!("creating {}", log.display()))?)
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+            )
+            .spawn()
+            .with_context(|| format!("starting the {role} process"))?;
+        Ok(ChildProc {
+            role: role.to_string(),
+            child,
+            log,
+            report,
+            runs,
+            exited: None,
+        })
+    };
+
+    let started = Instant::now();
+    let mut children = Vec::new();
+    if options.spawn_learner {
+        let ckpt = out.join("checkpoints").display().to_string();
+        children.push(spawn(
+            "learner",
+            &["--checkpoints".into(), ckpt],
+            Vec::new(),
+        )?);
+    }
+    let assignments = plan.assignments(plan.config.actors.processes);
+    if options.spawn_actors {
+        let n = assignments.len();
+        for (i, a) in assignments.iter().enumerate() {
+            let args = [
+                "--index".to_string(),
+                i.to_string(),
+                "--of".to_string(),
+                n.to_string(),
+            ];
+            let runs = a.slots.iter().map(|s| s.0).collect();
+            children.push(spawn(&format!("actor-{i}"), &args, runs)?);
+        }
+    }
+
+    let multi = MultiProgress::with_draw_target(if options.progress {
+        ProgressDrawTarget::stderr()
+    } else {
+        ProgressDrawTarget::hidden()
+    });
+    let style = ProgressStyle::with_template(
+        "{prefix:<36} {bar:28.cyan/blue} {pos:>4}/{len} {msg} {elapsed}",
+    )
+    .unwrap_or_else(|_| ProgressStyle::default_bar());
+    let mut runs: Vec<RunProgress> = Vec::new();
+    for spec in &plan.runs {
+        let bar = multi.add(ProgressBar::new(plan.config.episodes));
+        bar.set_style(style.clone());
+        bar.set_prefix(spec.name.clone());
+        runs.push(RunProgress {
+            log: EpisodeLog::create(&out, &spec.name)?,
+            rewards: Vec::new(),
+            bar,
+            done: false,
+        });
+    }
+
+    let mut rejects = Rejects::default();
+    let result = supervise(
+        &plan,
+        &keys,
+        &stats,
+        &mut runs,
+        &mut children,
+        &mut rejects,
+        &multi,
+        options.progress,
+    );
+    let reason = match &result {
+        Ok(()) => "every run finished".to_string(),
+        Err(e) => format!("aborted: {e}"),
+    };
+    let _ = control
+        .put(encode(&Control::Stop {
+            reason: reason.clone(),
+        })?)
+        .wait();
+    shut_down(&mut children);
+    for r in &runs {
+        r.bar.finish_and_clear();
+    }
+    drop(stats);
+    let _ = session.close().wait();
+
+    let mut processes = vec![ProcessReport {
+        role: "launcher".into(),
+        rejected: rejects.to_map(),
+        peak_rss_mb: peak_rss_mb(),
+        stop_reason: reason,
+    }];
+    for c in &children {
+        let report = std::fs::read_to_string(&c.report)
+            .ok()
+            .and_then(|t| serde_json::from_str::<ProcessReport>(&t).ok());
+        processes.push(report.unwrap_or(ProcessReport {
+            role: c.role.clone(),
+            stop_reason: "no report".into(),
+            ..Default::default()
+        }));
+    }
+    let summary = write_all(&plan, &out, started.elapsed().as_secs_f64(), processes)?;
+    result.map(|()| (out, summary))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn supervise(
+    plan: &Plan,
+    keys: &Keys,
+    stats: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    runs: &mut [RunProgress],
+    children: &mut [ChildProc],
+    rejects: &mut Rejects,
+    multi: &MultiProgress,
+    progress: bool,
+) -> Result<()> {
+    let mut last_check = Instant::now();
+    while runs.iter().any(|r| !r.done) {
+        if let Ok(Some(sample)) = stats.recv_timeout(Duration::from_millis(50)) {
+            let key = sample.key_expr().as_str();
+            match decode::<EpisodeStats>(&sample.payload().to_bytes()) {
+                Err(e) => rejects.reject("stats", key, e.label(), &e),
+                Ok(s) => {
+                    let by_key = keys
+                        .run_of(key)
+                        .and_then(|name| plan.runs.iter().position(|r| r.name == name));
+                    match by_key {
+                        Some(i) if i == s.run as usize => {
+                            record(plan, &mut runs[i], &s, multi, progress)?
+                        }
+                        _ => rejects.reject(
+                            "stats",
+                            key,
+                            "run-mismatch",
+                            &format!("message says run {}", s.run),
+                        ),
+                    }
+                }
+            }
+        }
+        if last_check.elapsed() > Duration::from_millis(200) {
+            last_check = Instant::now();
+            check_children(children, runs)?;
+        }
+    }
+    Ok(())
+}
+
+fn record(
+    plan: &Plan,
+    run: &mut RunProgress,
+    s: &EpisodeStats,
+    multi: &MultiProgress,
+    progress: bool,
+) -> Result<()> {
+    if !s.recorded || run.done {
+        return Ok(());
+    }
+    run.log.append(s)?;
+    run.rewards.push(s.reward);
+    let window = &run.rewards[run.rewards.len().saturating_sub(AVERAGE_WINDOW)..];
+    let avg = window.iter().sum::<f64>() / window.len() as f64;
+    run.bar.set_position(run.log.rows);
+    run.bar.set_message(format!("avg100 {avg:>6.1}"));
+    if run.log.rows >= plan.config.episodes {
+        run.done = true;
+        let line = format!(
+            "{} done: {} episodes, average-100 {avg:.1}",
+            run.bar.prefix(),
+            run.log.rows
+        );
+        if progress {
+            let _ = multi.println(line);
+        } else {
+            eprintln!("{line}");
+        }
+    }
+    Ok(())
+}
+
+fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()> {
+    for c in children.iter_mut() {
+        if c.exited.is_none() {
+            if let Some(status) = c.child.try_wait()? {
+                c.exited = Some((status, Instant::now()));
+            }
+        }
+        let Some((status, when)) = c.exited else {
+            continue;
+        };
+        let runs_done = !c.runs.is_empty() && c.runs.iter().all(|&r| runs[r as usize].done);
+        let fine =
+            status.success() && (runs_done || (!c.runs.is_empty() && when.elapsed() < STATS_GRACE));
+        if !fine {
+            bail!(
+                "the {} process exited ({status}) before the experiment finished; last lines of {}:\n{}",
+                c.role,
+                c.log.display(),
+                tail(&c.log, 15)
+            );
+        }
+    }
+    Ok(())
+}
+
+fn shut_down(children: &mut [ChildProc]) {
+    let deadline = Instant::now() + EXIT_GRACE;
+    for c in children.iter_mut() {
+        while c.exited.is_none() {
+            match c.child.try_wait() {
+                Ok(Some(status)) => c.exited = Some((status, Instant::now())),
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                _ => {
+                    let _ = c.child.kill();
+                    let _ = c.child.wait();
+                    eprintln!(
+                        "the {} process did not stop within {EXIT_GRACE:?} and was killed",
+                        c.role
+                    );
+                    break;
+                }
+            }
+        }
+    }
+}

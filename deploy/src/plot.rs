@@ -1,0 +1,149 @@
+//! `rewards.png`: average-100 reward per episode, mean line and spread band (± one standard
+//! deviation over seeds) per configuration; one panel per group (the paper's Fig. 5.1 layout).
+
+use std::path::Path;
+use std::sync::Once;
+
+use anyhow::{Result, anyhow};
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+static FONT: Once = Once::new();
+const FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+fn register_font() {
+    FONT.call_once(|| {
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT_BYTES);
+    });
+}
+
+/// One line of a panel: a configuration and the average-100 curve of each of its seeds.
+pub struct Series {
+    pub label: String,
+    pub curves: Vec<Vec<f64>>,
+}
+
+pub struct Panel {
+    pub title: String,
+    pub series: Vec<Series>,
+}
+
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+/// Mean and standard deviation over the curves at each episode (up to the shortest curve).
+fn band(curves: &[Vec<f64>]) -> Vec<(f64, f64)> {
+    let len = curves.iter().map(Vec::len).min().unwrap_or(0);
+    (0..len)
+        .map(|i| {
+            let vals: Vec<f64> = curves.iter().map(|c| c[i]).collect();
+            crate::results::mean_std(&vals)
+        })
+        .collect()
+}
+
+pub fn plot_rewards(
+    path: &Path,
+    panels: &[Panel],
+    y_label: &str,
+    threshold: Option<f64>,
+) -> Result<()> {
+    register_font();
+    let width = 900;
+    let height = 420 * panels.len().max(1) as u32;
+    let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let areas = root.split_evenly((panels.len().max(1), 1));
+    for (panel, area) in panels.iter().zip(areas) {
+        let episodes = panel
+            .series
+            .iter()
+            .flat_map(|s| s.curves.iter().map(Vec::len))
+            .max()
+            .unwrap_or(1)
+            .max(2);
+        let y_max = panel
+            .series
+            .iter()
+            .flat_map(|s| s.curves.iter().flatten())
+            .cloned()
+            .fold(threshold.unwrap_or(1.0), f64::max)
+            * 1.05;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(&panel.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0f64..episodes as f64, 0f64..y_max)
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("episode")
+            .y_desc(y_label)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        if let Some(t) = threshold {
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.0, t), (episodes as f64, t)],
+                    BLACK.mix(0.4).stroke_width(1),
+                ))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(format!("solved ({t})"))
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK.mix(0.4)));
+        }
+        for (k, series) in panel.series.iter().enumerate() {
+            let colour = COLOURS[k % COLOURS.len()];
+            let stats = band(&series.curves);
+            let upper: Vec<(f64, f64)> = stats
+                .iter()
+                .enumerate()
+                .map(|(i, (m, s))| (i as f64, m + s))
+                .collect();
+            let lower: Vec<(f64, f64)> = stats
+                .iter()
+                .enumerate()
+                .map(|(i, (m, s))| (i as f64, (m - s).max(0.0)))
+                .collect();
+            let polygon: Vec<(f64, f64)> = upper
+                .iter()
+                .cloned()
+                .chain(lower.iter().rev().cloned())
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    polygon,
+                    colour.mix(0.18).filled(),
+                )))
+                .map_err(|e| anyhow!("{e}"))?;
+            chart
+                .draw_series(LineSeries::new(
+                    stats.iter().enumerate().map(|(i, (m, _))| (i as f64, *m)),
+                    colour.stroke_width(2),
+                ))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(format!("{} ({} seeds)", series.label, series.curves.len()))
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.3))
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
+    Ok(())
+}

@@ -1,0 +1,200 @@
+//! `summary.json` and `report.md`, written from the CSV files of the results folder.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use bpa_protocol::plan::Plan;
+
+use crate::plot::{Panel, Series, plot_rewards};
+use crate::results::{ConfigurationSummary, RunSummary, summarise, summarise_run};
+
+/// What one child process said about itself at exit.
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
+pub struct ProcessReport {
+    pub role: String,
+    pub rejected: BTreeMap<String, u64>,
+    pub peak_rss_mb: f64,
+    pub stop_reason: String,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub experiment: String,
+    pub preset: String,
+    pub schedule: String,
+    pub env: String,
+    pub episodes: u64,
+    pub solved_at: f64,
+    pub wall_seconds: f64,
+    pub complete: bool,
+    pub configurations: Vec<ConfigurationSummary>,
+    pub runs: Vec<RunSummary>,
+    pub processes: Vec<ProcessReport>,
+}
+
+/// Reads the results folder and writes `summary.json`, `report.md` and `rewards.png`.
+pub fn write_all(
+    plan: &Plan,
+    out: &Path,
+    wall_seconds: f64,
+    processes: Vec<ProcessReport>,
+) -> Result<Summary> {
+    let runs = (0..plan.runs.len())
+        .map(|i| summarise_run(plan, out, i))
+        .collect::<Result<Vec<_>>>()?;
+    let configurations = summarise(plan, &runs);
+    let summary = Summary {
+        experiment: plan.config.name.clone(),
+        preset: plan.config.preset.clone(),
+        schedule: format!("{:?}", plan.config.schedule).to_lowercase(),
+        env: plan.config.env.kind.name().to_string(),
+        episodes: plan.config.episodes,
+        solved_at: plan.config.solved_at,
+        wall_seconds,
+        complete: runs
+            .iter()
+            .all(|r| r.episodes as u64 >= plan.config.episodes),
+        configurations,
+        runs,
+        processes,
+    };
+    let json = serde_json::to_string_pretty(&summary)?;
+    std::fs::write(out.join("summary.json"), json).context("writing summary.json")?;
+    let panels = vec![Panel {
+        title: format!("{}: average-100 reward", plan.config.name),
+        series: summary
+            .configurations
+            .iter()
+            .map(|c| Series {
+                label: c.configuration.clone(),
+                curves: plan
+                    .runs
+                    .iter()
+                    .zip(&summary.runs)
+                    .filter(|(s, _)| s.configuration(&c.env) == c.configuration)
+                    .map(|(_, r)| r.average_100.clone())
+                    .collect(),
+            })
+            .collect(),
+    }];
+    plot_rewards(
+        &out.join("rewards.png"),
+        &panels,
+        "average-100 reward",
+        Some(plan.config.solved_at),
+    )?;
+    std::fs::write(out.join("report.md"), markdown(plan, &summary)).context("writing report.md")?;
+    Ok(summary)
+}
+
+fn fmt_solved(first: &[Option<usize>]) -> String {
+    first
+        .iter()
+        .map(|f| f.map_or("never".to_string(), |e| e.to_string()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn markdown(plan: &Plan, s: &Summary) -> String {
+    let c = &plan.config;
+    let mut md = String::new();
+    let _ = writeln!(md, "# {}\n", s.experiment);
+    let _ = writeln!(
+        md,
+        "Preset `{}`, schedule `{}`, {} recorded episodes per run (after {} warm-up), seeds {:?}, \
+         {} with {} steps at most and a {}° angle limit. Wall time {:.1} s{}.\n",
+        c.preset,
+        s.schedule,
+        c.episodes,
+        c.warmup_episodes,
+        c.seeds,
+        s.env,
+        c.env.max_steps,
+        c.env.angle_threshold_deg,
+        s.wall_seconds,
+        if s.complete {
+            ""
+        } else {
+            " — **incomplete: some runs did not finish**"
+        }
+    );
+    let _ = writeln!(md, "![average-100 reward per episode](rewards.png)\n");
+    let _ = writeln!(md, "## Per configuration\n");
+    let _ = writeln!(
+        md,
+        "| configuration | seeds | mean reward | final avg-100 (mean ± std) | first episode with avg-100 ≥ {} | interactions per run | share of steps |",
+        c.solved_at
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    for k in &s.configurations {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.1} | {:.1} ± {:.1} | {} | {:.0} | {:.2} % |",
+            k.configuration,
+            k.seeds.len(),
+            k.mean_reward,
+            k.final_average_100_mean,
+            k.final_average_100_std,
+            fmt_solved(&k.episodes_to_solve),
+            k.interactions_mean,
+            100.0 * k.interaction_share
+        );
+    }
+    let _ = writeln!(md, "\n## Per run\n");
+    let _ = writeln!(
+        md,
+        "| run | episodes | mean reward | final avg-100 | first solved | steps |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    for r in &s.runs {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.1} | {:.1} | {} | {} |",
+            r.run,
+            r.episodes,
+            r.mean_reward,
+            r.final_average_100,
+            fmt_solved(&[r.first_solved_episode]),
+            r.steps
+        );
+    }
+    let _ = writeln!(md, "\n## Processes\n");
+    let _ = writeln!(
+        md,
+        "| process | peak memory | rejected messages | stopped because |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|");
+    for p in &s.processes {
+        let rejected = if p.rejected.is_empty() {
+            "none".to_string()
+        } else {
+            p.rejected
+                .iter()
+                .map(|(k, v)| format!("{k}: {v}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {:.0} MB | {} | {} |",
+            p.role, p.peak_rss_mb, rejected, p.stop_reason
+        );
+    }
+    let _ = writeln!(md, "\n## Departures from the paper and the authors' code\n");
+    let _ = writeln!(md, "{}", DEPARTURES);
+    md
+}
+
+const DEPARTURES: &str = "\
+- Optimiser: Adam, where the authors' Keras code uses Nadam (burn has no Nadam).
+- Loss: the squared (or Huber) error of the action taken. Keras fits the whole Q-vector with the \
+other outputs as their own targets, which averages the same error over both actions: the same \
+gradient direction at half the scale.
+- The `tuned` preset is ours, not the paper's: Double DQN, Huber loss, linear exploration, \
+training every few steps; see `deploy/experiments/presets/tuned.toml`.
+- Episodes are reported as the environment's reward (steps balanced); the learner stores the \
+authors' shaped reward (-1 on a fall, +2 at the limit) under the `paper` preset.";

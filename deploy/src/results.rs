@@ -1,0 +1,233 @@
+//! The results folder of DESIGN.md §4: `runs/<run>/episodes.csv` appended as episodes end,
+//! and the per-configuration figures that `summary.json`, `report.md` and the plots share.
+//! Everything here is computed from the CSV files, so a crashed experiment still reports.
+
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use bpa_protocol::messages::EpisodeStats;
+use bpa_protocol::plan::Plan;
+
+pub const EPISODES_HEADER: &str = "episode,reward,steps,interactions,reuses,epsilon,wall_ms";
+/// The window of the running average the paper reports.
+pub const AVERAGE_WINDOW: usize = 100;
+
+pub fn run_dir(out: &Path, run: &str) -> PathBuf {
+    out.join("runs").join(run)
+}
+
+/// One run's `episodes.csv`, opened for appending; every row is written through at once.
+pub struct EpisodeLog {
+    file: File,
+    pub rows: u64,
+}
+
+impl EpisodeLog {
+    pub fn create(out: &Path, run: &str) -> Result<Self> {
+        let dir = run_dir(out, run);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let path = dir.join("episodes.csv");
+        let mut file = OpenOptions::new()
+            .create_new(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("creating {}", path.display()))?;
+        writeln!(file, "{EPISODES_HEADER}")?;
+        Ok(EpisodeLog { file, rows: 0 })
+    }
+
+    /// Appends a recorded episode as row number `self.rows`.
+    pub fn append(&mut self, s: &EpisodeStats) -> Result<()> {
+        writeln!(
+            self.file,
+            "{},{},{},{},{},{},{}",
+            self.rows, s.reward, s.steps, s.interactions, s.reuses, s.epsilon, s.wall_ms
+        )?;
+        self.rows += 1;
+        Ok(())
+    }
+}
+
+/// A row read back from `episodes.csv`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeRow {
+    pub reward: f64,
+    pub steps: u64,
+    pub interactions: u64,
+    pub reuses: u64,
+}
+
+pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut rows = Vec::new();
+    for (n, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let parse = |i: usize| -> Result<f64> {
+            f.get(i)
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("{}:{}: bad column {i}", path.display(), n + 1))
+        };
+        rows.push(EpisodeRow {
+            reward: parse(1)?,
+            steps: parse(2)? as u64,
+            interactions: parse(3)? as u64,
+            reuses: parse(4)? as u64,
+        });
+    }
+    Ok(rows)
+}
+
+/// Average of the last `AVERAGE_WINDOW` rewards after each episode.
+pub fn running_average(rewards: &[f64]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(rewards.len());
+    let mut sum = 0.0;
+    for i in 0..rewards.len() {
+        sum += rewards[i];
+        if i >= AVERAGE_WINDOW {
+            sum -= rewards[i - AVERAGE_WINDOW];
+        }
+        out.push(sum / (i + 1).min(AVERAGE_WINDOW) as f64);
+    }
+    out
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub run: String,
+    pub seed: u64,
+    pub episodes: usize,
+    pub mean_reward: f64,
+    pub final_average_100: f64,
+    /// First episode (0-based) whose average-100 reached the experiment's `solved_at`.
+    pub first_solved_episode: Option<usize>,
+    pub steps: u64,
+    pub interactions: u64,
+    pub reuses: u64,
+    /// Average-100 after each episode (for plots; not serialised).
+    #[serde(skip)]
+    pub average_100: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ConfigurationSummary {
+    pub configuration: String,
+    pub env: String,
+    pub agent: String,
+    pub advisor: String,
+    pub seeds: Vec<u64>,
+    pub runs_complete: usize,
+    pub final_average_100_mean: f64,
+    pub final_average_100_std: f64,
+    pub mean_reward: f64,
+    pub episodes_to_solve: Vec<Option<usize>>,
+    pub interactions_mean: f64,
+    pub interaction_share: f64,
+    pub reuses_mean: f64,
+}
+
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary> {
+    let spec = &plan.runs[index];
+    let rows = read_episodes(&run_dir(out, &spec.name).join("episodes.csv"))?;
+    let rewards: Vec<f64> = rows.iter().map(|r| r.reward).collect();
+    let average_100 = running_average(&rewards);
+    Ok(RunSummary {
+        run: spec.name.clone(),
+        seed: spec.seed,
+        episodes: rows.len(),
+        mean_reward: mean_std(&rewards).0,
+        final_average_100: average_100.last().copied().unwrap_or(f64::NAN),
+        first_solved_episode: average_100.iter().position(|a| *a >= plan.config.solved_at),
+        steps: rows.iter().map(|r| r.steps).sum(),
+        interactions: rows.iter().map(|r| r.interactions).sum(),
+        reuses: rows.iter().map(|r| r.reuses).sum(),
+        average_100,
+    })
+}
+
+/// Groups runs by configuration, in the plan's order.
+pub fn summarise(plan: &Plan, runs: &[RunSummary]) -> Vec<ConfigurationSummary> {
+    let env = plan.config.env.kind.name();
+    let mut out: Vec<ConfigurationSummary> = Vec::new();
+    for (spec, run) in plan.runs.iter().zip(runs) {
+        let name = spec.configuration(env);
+        if !out.iter().any(|c| c.configuration == name) {
+            out.push(ConfigurationSummary {
+                configuration: name.clone(),
+                env: env.to_string(),
+                agent: spec.agent.name().to_string(),
+                advisor: spec.advisor.clone(),
+                seeds: Vec::new(),
+                runs_complete: 0,
+                final_average_100_mean: 0.0,
+                final_average_100_std: 0.0,
+                mean_reward: 0.0,
+                episodes_to_solve: Vec::new(),
+                interactions_mean: 0.0,
+                interaction_share: 0.0,
+                reuses_mean: 0.0,
+            });
+        }
+        let c = out
+            .iter_mut()
+            .find(|c| c.configuration == name)
+            .expect("just inserted");
+        c.seeds.push(spec.seed);
+        c.episodes_to_solve.push(run.first_solved_episode);
+        if run.episodes as u64 >= plan.config.episodes {
+            c.runs_complete += 1;
+        }
+    }
+    for c in &mut out {
+        let members: Vec<&RunSummary> = plan
+            .runs
+            .iter()
+            .zip(runs)
+            .filter(|(s, _)| s.configuration(env) == c.configuration)
+            .map(|(_, r)| r)
+            .collect();
+        let finals: Vec<f64> = members.iter().map(|r| r.final_average_100).collect();
+        (c.final_average_100_mean, c.final_average_100_std) = mean_std(&finals);
+        c.mean_reward = mean_std(&members.iter().map(|r| r.mean_reward).collect::<Vec<_>>()).0;
+        let interactions: Vec<f64> = members.iter().map(|r| r.interactions as f64).collect();
+        c.interactions_mean = mean_std(&interactions).0;
+        let steps: u64 = members.iter().map(|r| r.steps).sum();
+        let advised: u64 = members.iter().map(|r| r.interactions).sum();
+        c.interaction_share = if steps > 0 {
+            advised as f64 / steps as f64
+        } else {
+            0.0
+        };
+        c.reuses_mean = mean_std(&members.iter().map(|r| r.reuses as f64).collect::<Vec<_>>()).0;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn running_average_uses_the_last_hundred() {
+        let rewards: Vec<f64> = (0..150).map(|i| if i < 50 { 0.0 } else { 1.0 }).collect();
+        let avg = running_average(&rewards);
+        assert_eq!(avg[0], 0.0);
+        assert_eq!(avg[99], 0.5);
+        assert_eq!(avg[149], 1.0);
+        assert!((avg[59] - 10.0 / 60.0).abs() < 1e-12);
+    }
+}
