@@ -1,6 +1,298 @@
-//! `bpa bench` (filled in below).
+//! `bpa bench`: speed figures, each beside a baseline measured in the same run.
+//!
+//! - `cartpole`: environment steps per second (random actions, resets included); the script
+//!   `benches/cartpole_vs_gymnasium.sh` sets it against gymnasium's CartPole-v1 on this machine.
+//! - `transport`: transitions per second from 2 actor processes into the learner's replay over
+//!   zenoh on loopback (a real `bpa run` of a random-action experiment), beside the rate of
+//!   decoding and inserting the same batches in one process without zenoh.
+//! - `learner`: DQN updates per second (batch 128) for the paper's 24-24 MLP and wider ones,
+//!   beside single-state inference.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde_json::json;
+
+use bpa_actors::cartpole::CartPole;
+use bpa_actors::env::Environment;
+use bpa_learner::dqn::Dqn;
+use bpa_learner::model::{MlpQNet, NetShape, greedy_actions};
+use bpa_learner::replay::Replay;
+use bpa_learner::trainer::RunTrainer;
+use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob};
+use bpa_protocol::plan::{DqnConfig, Loss, StoredReward};
+use bpa_protocol::rng::Rng;
+use bpa_protocol::{decode, encode};
+
 #[derive(clap::Args)]
-pub struct BenchArgs {}
-pub fn main(_a: &BenchArgs) -> anyhow::Result<()> {
+pub struct BenchArgs {
+    /// cartpole, transport, learner or all.
+    #[arg(default_value = "all")]
+    pub what: String,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// CartPole steps to time.
+    #[arg(long, default_value_t = 5_000_000)]
+    pub steps: u64,
+    /// Transitions per actor process in the transport benchmark.
+    #[arg(long, default_value_t = 4_000_000)]
+    pub transitions: u64,
+    /// Where the transport benchmark writes its (throw-away) results.
+    #[arg(long, default_value = "target/bench-results")]
+    pub out: PathBuf,
+}
+
+pub fn main(args: &BenchArgs) -> Result<()> {
+    let mut report = serde_json::Map::new();
+    let all = args.what == "all";
+    if !all && !["cartpole", "transport", "learner"].contains(&args.what.as_str()) {
+        anyhow::bail!(
+            "unknown benchmark `{}`: cartpole, transport, learner or all",
+            args.what
+        );
+    }
+    if all || args.what == "cartpole" {
+        report.insert("cartpole".into(), bench_cartpole(args.steps));
+    }
+    if all || args.what == "learner" {
+        report.insert("learner".into(), bench_learner()?);
+    }
+    if all || args.what == "transport" {
+        report.insert("transport".into(), bench_transport(args)?);
+    }
+    let value = serde_json::Value::Object(report);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else {
+        print_text(&value);
+    }
     Ok(())
+}
+
+fn print_text(value: &serde_json::Value) {
+    if let Some(map) = value.as_object() {
+        for (section, figures) in map {
+            println!("{section}:");
+            if let Some(f) = figures.as_object() {
+                for (k, v) in f {
+                    println!("  {k:<44} {v}");
+                }
+            }
+        }
+    }
+}
+
+fn bench_cartpole(steps: u64) -> serde_json::Value {
+    let mut env = CartPole::new(12.0, 500);
+    let mut rng = Rng::new(1);
+    env.reset(&mut rng);
+    let mut obs = [0f32; 4];
+    let mut episodes = 0u64;
+    let start = Instant::now();
+    for _ in 0..steps {
+        let action = (rng.next_u64() & 1) as usize;
+        let out = env.step(action);
+        env.observe(&mut obs);
+        if out.terminated || out.truncated {
+            env.reset(&mut rng);
+            episodes += 1;
+        }
+    }
+    let secs = start.elapsed().as_secs_f64();
+    std::hint::black_box(obs);
+    json!({ "steps": steps, "episodes": episodes, "seconds": secs, "steps_per_second": steps as f64 / secs })
+}
+
+fn dqn_config(hidden: Vec<usize>) -> DqnConfig {
+    DqnConfig {
+        hidden,
+        learning_rate: 1e-3,
+        gamma: 0.99,
+        loss: Loss::Mse,
+        adam_epsilon: 1e-8,
+        replay_capacity: 10_000,
+        batch_size: 128,
+        learning_starts: 128,
+        train_every_steps: 1,
+        updates_per_train: 1,
+        target_update_every_updates: 100,
+        double_dqn: false,
+        stored_reward: StoredReward::Env,
+    }
+}
+
+fn bench_learner() -> Result<serde_json::Value> {
+    let mut rng = Rng::new(3);
+    let mut replay = Replay::new(4, 10_000);
+    for _ in 0..10_000 {
+        let s: Vec<f32> = (0..4).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        replay.push(&s, (rng.next_u64() & 1) as u8, 1.0, &s, rng.chance(0.05));
+    }
+    let mut out = serde_json::Map::new();
+    let mut baseline = 0.0;
+    for hidden in [vec![24, 24], vec![64, 64], vec![128, 128]] {
+        let label = format!("{}-{}", hidden[0], hidden[1]);
+        let shape = NetShape {
+            obs_dim: 4,
+            hidden: hidden.clone(),
+            actions: 2,
+        };
+        let mut dqn = Dqn::new(&shape, &dqn_config(hidden), 1);
+        for _ in 0..50 {
+            dqn.update(&replay, &mut rng);
+        }
+        let n = 1000;
+        let start = Instant::now();
+        for _ in 0..n {
+            dqn.update(&replay, &mut rng);
+        }
+        let rate = n as f64 / start.elapsed().as_secs_f64();
+        if baseline == 0.0 {
+            baseline = rate;
+        }
+        out.insert(
+            format!("updates_per_second_mlp_{label}_batch_128"),
+            json!(rate.round()),
+        );
+        out.insert(
+            format!("ratio_vs_mlp_24-24_{label}"),
+            json!((rate / baseline * 1000.0).round() / 1000.0),
+        );
+    }
+    let device = burn::prelude::Device::flex();
+    let shape = NetShape {
+        obs_dim: 4,
+        hidden: vec![24, 24],
+        actions: 2,
+    };
+    let net = MlpQNet::new(&shape, &device);
+    let state = [0.01f32, 0.02, 0.03, 0.04];
+    let n = 20_000;
+    let start = Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(greedy_actions(&net, &state, 4, &device));
+    }
+    let inference = n as f64 / start.elapsed().as_secs_f64();
+    out.insert(
+        "single_state_inferences_per_second_mlp_24-24".into(),
+        json!(inference.round()),
+    );
+    out.insert(
+        "ratio_inference_vs_update_mlp_24-24".into(),
+        json!((inference / baseline * 10.0).round() / 10.0),
+    );
+    Ok(serde_json::Value::Object(out))
+}
+
+/// Random-action CartPole batches as an actor would send them.
+fn synthetic_batches(count: usize, len: usize) -> Vec<Vec<u8>> {
+    let mut env = CartPole::new(12.0, 500);
+    let mut rng = Rng::new(5);
+    env.reset(&mut rng);
+    let mut obs = [0f32; 4];
+    (0..count)
+        .map(|_| {
+            let (mut s, mut a, mut r, mut n, mut f) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..len {
+                env.observe(&mut obs);
+                s.extend_from_slice(&obs);
+                let action = (rng.next_u64() & 1) as u8;
+                let out = env.step(action as usize);
+                env.observe(&mut obs);
+                n.extend_from_slice(&obs);
+                a.push(action);
+                r.push(1.0f32);
+                let end = out.terminated || out.truncated;
+                f.push(
+                    if out.terminated { FLAG_TERMINATED } else { 0 }
+                        | if end { FLAG_EPISODE_END } else { 0 },
+                );
+                if end {
+                    env.reset(&mut rng);
+                }
+            }
+            let batch = TransitionBatch {
+                run: 0,
+                actor: 0,
+                obs_dim: 4,
+                states: f32_blob(&s),
+                actions: a.into(),
+                rewards: f32_blob(&r),
+                next_states: f32_blob(&n),
+                flags: f.into(),
+                episodes_done: 0,
+            };
+            encode(&batch).unwrap_or_default()
+        })
+        .collect()
+}
+
+const TRANSPORT_BATCH: usize = 4096;
+
+fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
+    // Baseline: decode and insert in one process, no zenoh, no environment stepping.
+    let batches = synthetic_batches(64, TRANSPORT_BATCH);
+    let mut config = dqn_config(vec![24, 24]);
+    config.replay_capacity = 1_000_000;
+    config.learning_starts = usize::MAX;
+    config.train_every_steps = 0;
+    config.target_update_every_updates = 1;
+    let shape = NetShape {
+        obs_dim: 4,
+        hidden: vec![24, 24],
+        actions: 2,
+    };
+    let mut trainer = RunTrainer::new(&shape, &config, 0);
+    let rounds = 8;
+    let start = Instant::now();
+    for _ in 0..rounds {
+        for bytes in &batches {
+            let batch: TransitionBatch = decode(bytes)?;
+            trainer.consume(&batch).map_err(anyhow::Error::msg)?;
+        }
+    }
+    let in_process =
+        (rounds * batches.len() * TRANSPORT_BATCH) as f64 / start.elapsed().as_secs_f64();
+
+    // The real thing: `bpa run` of a random-action experiment, 2 actor processes, async.
+    let file = args.out.join("bench-transport.toml");
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    // Random CartPole episodes last ~22 steps: episodes ≈ transitions / 22 per actor.
+    let episodes = (args.transitions / 22).max(1) * 2;
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"bench-transport\"\npreset = \"tuned\"\nschedule = \"async\"\nepisodes = {episodes}\nseeds = [0, 1]\n\
+             [dqn]\nreplay_capacity = 1000000\nlearning_starts = 1000000000\n\
+             [epsilon]\nschedule = \"linear\"\nstart = 1.0\nend = 1.0\nsteps = 1\n\
+             [actors]\nprocesses = 2\nbatch_transitions = {TRANSPORT_BATCH}\n"
+        ),
+    )?;
+    let options = crate::launcher::RunOptions {
+        out: args.out.clone(),
+        session: Default::default(),
+        spawn_learner: true,
+        spawn_actors: true,
+        actor_processes: None,
+        overwrite: true,
+        progress: false,
+    };
+    let (_, summary) = crate::launcher::run_experiment(&file, &options)?;
+    let learner = summary
+        .processes
+        .iter()
+        .find(|p| p.role == "learner")
+        .context("no learner report")?;
+    let rate = learner.transitions as f64 / learner.active_seconds.max(1e-9);
+    Ok(json!({
+        "transitions": learner.transitions,
+        "seconds_first_to_last_batch": learner.active_seconds,
+        "transitions_per_second_2_actors_zenoh": rate.round(),
+        "transitions_per_second_in_process_decode_insert": in_process.round(),
+        "ratio_zenoh_vs_in_process": (rate / in_process * 1000.0).round() / 1000.0,
+    }))
 }

@@ -194,6 +194,8 @@ pub fn main(cli: Cli) -> Result<()> {
                     rejected: r.rejected,
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
+                    transitions: r.transitions,
+                    active_seconds: r.active_seconds,
                 },
             )
         }
@@ -218,6 +220,8 @@ pub fn main(cli: Cli) -> Result<()> {
                     rejected: r.rejected,
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
+                    transitions: r.transitions,
+                    active_seconds: 0.0,
                 },
             )
         }

@@ -251,6 +251,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         rejected: rejects.to_map(),
         peak_rss_mb: peak_rss_mb(),
         stop_reason: reason,
+        ..Default::default()
     }];
     for c in &children {
         let report = std::fs::read_to_string(&c.report)

@@ -19,6 +19,12 @@ pub struct ProcessReport {
     pub rejected: BTreeMap<String, u64>,
     pub peak_rss_mb: f64,
     pub stop_reason: String,
+    /// Transitions the process sent (actors) or put into replay (learner).
+    #[serde(default)]
+    pub transitions: u64,
+    /// Learner: seconds from the first transition batch to the last.
+    #[serde(default)]
+    pub active_seconds: f64,
 }
 
 #[derive(Debug, Serialize)]

@@ -32,6 +32,8 @@ pub fn net_shape(plan: &Plan) -> NetShape {
 #[derive(Debug, Default, serde::Serialize)]
 pub struct LearnerReport {
     pub transitions: u64,
+    /// Seconds from the first transition batch to the last.
+    pub active_seconds: f64,
     pub updates: BTreeMap<String, u64>,
     pub rejected: BTreeMap<String, u64>,
     pub stop_reason: String,
@@ -117,6 +119,7 @@ pub fn run(
     let mut rejects = Rejects::default();
     let mut report = LearnerReport::default();
     let mut launcher_seen = false;
+    let mut first_batch: Option<Instant> = None;
     let started = Instant::now();
     loop {
         // Control first: a stop ends the loop after what has arrived is handled.
@@ -199,6 +202,8 @@ pub fn run(
             }
         };
         report.transitions += consumed.transitions as u64;
+        let first = *first_batch.get_or_insert_with(Instant::now);
+        report.active_seconds = first.elapsed().as_secs_f64();
         if consumed.episodes_ended > 0 {
             let t = &trainers[i];
             let weights = PolicyWeights {

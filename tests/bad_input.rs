@@ -1,0 +1,192 @@
+//! Garbage, truncated messages and a wrong protocol version on every channel of a running
+//! experiment: nothing exits, each is counted and logged once, the results are unchanged.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+use bpa_protocol::keys::Channel;
+use bpa_protocol::messages::{Control, EpisodeStats, PolicyWeights, TransitionBatch};
+use bpa_protocol::session::{SessionArgs, free_loopback_port};
+use bpa_protocol::{Keys, encode};
+
+const RUN: &str = "cartpole-baseline-none-s0";
+
+/// The three bad variants of a valid message: garbage, truncated, wrong version.
+fn bad_variants(valid: Vec<u8>) -> [Vec<u8>; 3] {
+    let truncated = valid[..valid.len() - 3].to_vec();
+    let mut wrong_version = valid;
+    wrong_version[2] = 99;
+    [b"\x00\x13garbage\xff".to_vec(), truncated, wrong_version]
+}
+
+fn wait_until(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) {
+    let deadline = Instant::now() + limit;
+    while !ok() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
+    let dir = scratch("bad-input");
+    let file = write_experiment(
+        &dir,
+        "bad-input",
+        "preset = \"tuned\"\nepisodes = 200\nseeds = [0]\n",
+    );
+    let (clean, dirty) = (dir.join("clean"), dir.join("dirty"));
+    run_ok(&file, &clean, &["--no-progress"]);
+
+    let port = free_loopback_port().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut child = bpa()
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(&dirty)
+        .args(["--no-progress", "--listen", &endpoint])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let csv = dirty.join("bad-input/runs").join(RUN).join("episodes.csv");
+    wait_until("the first episode", Duration::from_secs(60), || {
+        std::fs::read_to_string(&csv).is_ok_and(|t| t.lines().count() > 1)
+    });
+
+    let session = SessionArgs {
+        connect: vec![endpoint],
+        ..Default::default()
+    }
+    .open()
+    .unwrap();
+    let keys = Keys::new("bad-input").unwrap();
+    let batch = TransitionBatch {
+        run: 0,
+        actor: 0,
+        obs_dim: 4,
+        states: vec![0u8; 32].into(),
+        actions: vec![0u8, 1].into(),
+        rewards: vec![0u8; 8].into(),
+        next_states: vec![0u8; 32].into(),
+        flags: vec![0u8, 2].into(),
+        episodes_done: 0,
+    };
+    let weights = PolicyWeights {
+        run: 0,
+        version: 1_000,
+        updates: 0,
+        record: vec![7u8; 64].into(),
+    };
+    let stats = EpisodeStats {
+        run: 0,
+        actor: 0,
+        episode: 0,
+        recorded: true,
+        reward: 500.0,
+        steps: 500,
+        interactions: 0,
+        reuses: 0,
+        epsilon: 0.0,
+        wall_ms: 0,
+    };
+    let stop = Control::Stop {
+        reason: "an impostor says stop".into(),
+    };
+    let channels = [
+        (
+            keys.run_channel(RUN, Channel::Transitions),
+            encode(&batch).unwrap(),
+        ),
+        (
+            keys.run_channel(RUN, Channel::Weights),
+            encode(&weights).unwrap(),
+        ),
+        (
+            keys.run_channel(RUN, Channel::Stats),
+            encode(&stats).unwrap(),
+        ),
+        (keys.control(), encode(&stop).unwrap()),
+    ];
+    for (key, valid) in channels {
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .unwrap();
+        wait_until(
+            &format!("a subscriber on {key}"),
+            Duration::from_secs(30),
+            || {
+                publisher
+                    .matching_status()
+                    .wait()
+                    .is_ok_and(|m| m.matching())
+            },
+        );
+        for bad in bad_variants(valid) {
+            publisher.put(bad).wait().unwrap();
+        }
+    }
+
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "the experiment did not finish");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    session.close().wait().unwrap();
+    assert!(status.success(), "the experiment failed: {status}");
+
+    // Correct results: the same episodes as the clean run (sync mode is deterministic).
+    assert_eq!(
+        episodes_without_wall(&clean.join("bad-input"), RUN),
+        episodes_without_wall(&dirty.join("bad-input"), RUN)
+    );
+
+    // Counted once each, per process and channel.
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dirty.join("bad-input/summary.json")).unwrap(),
+    )
+    .unwrap();
+    let rejected = |role: &str| -> serde_json::Value {
+        summary["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["role"] == role)
+            .unwrap()["rejected"]
+            .clone()
+    };
+    let expect = |channel: &str| {
+        serde_json::json!({
+            format!("{channel}/bad-magic"): 1, format!("{channel}/truncated"): 1, format!("{channel}/wrong-version"): 1
+        })
+    };
+    let merged = |a: serde_json::Value, b: serde_json::Value| {
+        let mut m = a.as_object().unwrap().clone();
+        m.extend(b.as_object().unwrap().clone());
+        serde_json::Value::Object(m)
+    };
+    assert_eq!(
+        rejected("learner"),
+        merged(expect("control"), expect("transitions"))
+    );
+    assert_eq!(
+        rejected("actor-0"),
+        merged(expect("control"), expect("weights"))
+    );
+    assert_eq!(rejected("launcher"), expect("stats"));
+
+    // Logged once each.
+    let log = std::fs::read_to_string(dirty.join("bad-input/logs/learner.log")).unwrap();
+    assert_eq!(log.matches("rejected message").count(), 6, "{log}");
+}

@@ -1,0 +1,60 @@
+//! Helpers for the black-box tests: the `bpa` binary, scratch folders, results.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn bpa() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_bpa"))
+}
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+pub fn experiment(name: &str) -> PathBuf {
+    repo_root().join("deploy/experiments").join(name)
+}
+
+/// A fresh scratch folder under the target directory.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch folder");
+    dir
+}
+
+/// Runs `bpa run FILE --out OUT EXTRA…` and returns its output; panics with stderr on failure.
+pub fn run_ok(file: &Path, out: &Path, extra: &[&str]) -> Output {
+    let output = bpa()
+        .arg("run")
+        .arg(file)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .expect("starting bpa");
+    assert!(
+        output.status.success(),
+        "bpa run failed ({}):\n{}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    output
+}
+
+/// `episodes.csv` of a run without its `wall_ms` column.
+pub fn episodes_without_wall(results: &Path, run: &str) -> String {
+    let path = results.join("runs").join(run).join("episodes.csv");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.lines()
+        .map(|l| l.rsplit_once(',').map_or(l, |(head, _)| head).to_string())
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+pub fn write_experiment(dir: &Path, name: &str, body: &str) -> PathBuf {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, format!("name = \"{name}\"\n{body}")).expect("writing experiment");
+    path
+}

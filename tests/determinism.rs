@@ -1,0 +1,39 @@
+//! Sync runs are reproducible from their seeds, whatever the placement of runs on actors.
+
+mod common;
+
+use common::*;
+
+const RUNS: [&str; 3] = [
+    "cartpole-baseline-none-s0",
+    "cartpole-baseline-none-s1",
+    "cartpole-baseline-none-s2",
+];
+
+#[test]
+fn sync_runs_repeat_exactly_on_one_or_three_actor_processes() {
+    let file = experiment("cartpole-baseline-smoke.toml");
+    let (a, b, c) = (scratch("det-a"), scratch("det-b"), scratch("det-c"));
+    run_ok(&file, &a, &["--no-progress"]);
+    run_ok(&file, &b, &["--no-progress"]);
+    run_ok(&file, &c, &["--no-progress", "--actor-processes", "3"]);
+    let name = "cartpole-baseline-smoke";
+    for run in RUNS {
+        let first = episodes_without_wall(&a.join(name), run);
+        assert_eq!(
+            first,
+            episodes_without_wall(&b.join(name), run),
+            "{run}: two runs differ"
+        );
+        assert_eq!(
+            first,
+            episodes_without_wall(&c.join(name), run),
+            "{run}: 1 vs 3 actor processes differ"
+        );
+    }
+    // The seeds really differ (the comparison above is not vacuous).
+    assert_ne!(
+        episodes_without_wall(&a.join(name), RUNS[0]),
+        episodes_without_wall(&a.join(name), RUNS[1])
+    );
+}

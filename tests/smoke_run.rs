@@ -1,0 +1,99 @@
+//! `bpa run` of the smoke experiment writes every file of DESIGN.md §4.
+
+mod common;
+
+use common::*;
+
+#[test]
+fn smoke_experiment_writes_every_result_file() {
+    let out = scratch("smoke");
+    let output = run_ok(
+        &experiment("cartpole-baseline-smoke.toml"),
+        &out,
+        &["--no-progress"],
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("cartpole-baseline-none"), "{stdout}");
+    let dir = out.join("cartpole-baseline-smoke");
+    for seed in 0..3 {
+        let csv = std::fs::read_to_string(
+            dir.join(format!("runs/cartpole-baseline-none-s{seed}/episodes.csv")),
+        )
+        .unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(
+            lines[0],
+            "episode,reward,steps,interactions,reuses,epsilon,wall_ms"
+        );
+        assert_eq!(lines.len(), 31, "30 episodes and a header");
+        for (i, line) in lines[1..].iter().enumerate() {
+            let f: Vec<&str> = line.split(',').collect();
+            assert_eq!(f.len(), 7);
+            assert_eq!(f[0], i.to_string());
+            assert_eq!(f[1], f[2], "CartPole's reward is its step count");
+            let steps: u32 = f[2].parse().unwrap();
+            assert!((8..=200).contains(&steps), "{line}");
+        }
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["complete"], true);
+    let configs = summary["configurations"].as_array().unwrap();
+    assert_eq!(configs.len(), 1);
+    assert_eq!(configs[0]["seeds"].as_array().unwrap().len(), 3);
+    assert!(configs[0]["final_average_100_mean"].as_f64().unwrap() > 5.0);
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(
+        report.contains("| cartpole-baseline-none | 3 |"),
+        "{report}"
+    );
+    let png = std::fs::read(dir.join("rewards.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(png.len() > 10_000, "a real plot, not an empty image");
+    assert!(dir.join("config.json").exists() && dir.join("plan.json").exists());
+    assert!(
+        dir.join("checkpoints/cartpole-baseline-none-s0.bpk")
+            .exists()
+    );
+}
+
+#[test]
+fn an_existing_results_folder_is_not_overwritten_silently() {
+    let out = scratch("no-overwrite");
+    run_ok(
+        &experiment("cartpole-baseline-smoke.toml"),
+        &out,
+        &["--no-progress"],
+    );
+    let again = bpa()
+        .args(["run", "--no-progress", "--out"])
+        .arg(&out)
+        .arg(experiment("cartpole-baseline-smoke.toml"))
+        .output()
+        .unwrap();
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--overwrite"));
+}
+
+#[test]
+fn a_bad_experiment_file_names_the_file_and_the_field() {
+    let dir = scratch("bad-config");
+    let file = write_experiment(
+        &dir,
+        "bad",
+        "preset = \"paper\"\n[dqn]\nlearning_rate = -1.0\n",
+    );
+    let output = bpa()
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let err = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        err.contains("bad.toml") && err.contains("dqn.learning_rate"),
+        "{err}"
+    );
+}
