@@ -1,0 +1,100 @@
+//! The wire format, pinned: golden bytes of version 1 and the typed decode errors.
+
+use bpa_protocol::messages::*;
+use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
+
+fn stats() -> EpisodeStats {
+    EpisodeStats {
+        run: 2, actor: 1, episode: 300, recorded: true, reward: 195.0, steps: 195,
+        interactions: 7, reuses: 3, epsilon: 0.5, wall_ms: 12,
+    }
+}
+
+#[test]
+fn golden_bytes_of_version_1() {
+    assert_eq!(PROTOCOL_VERSION, 1);
+    // magic "BP", version 1 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
+    assert_eq!(
+        encode(&stats()).unwrap(),
+        [
+            b'B', b'P', 1, 0, 3, // envelope
+            2, 1, 0xAC, 0x02, 1, // run, actor, episode 300 (varint), recorded
+            0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
+            0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
+            0, 0, 0, 0, 0, 0, 0xE0, 0x3F, // epsilon 0.5
+            12, // wall_ms
+        ]
+    );
+    assert_eq!(encode(&Control::Stop { reason: "ok".into() }).unwrap(), [b'B', b'P', 1, 0, 4, 0, 2, b'o', b'k']);
+    let batch = TransitionBatch {
+        run: 0, actor: 0, obs_dim: 1,
+        states: f32_blob(&[1.0]), actions: vec![1u8].into(), rewards: f32_blob(&[-1.0]),
+        next_states: f32_blob(&[0.0]), flags: vec![FLAG_TERMINATED | FLAG_EPISODE_END].into(), episodes_done: 4,
+    };
+    assert_eq!(
+        encode(&batch).unwrap(),
+        [
+            b'B', b'P', 1, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
+            4, 0, 0, 0x80, 0x3F, // states: [1.0] as a 4-byte blob
+            1, 1, // actions
+            4, 0, 0, 0x80, 0xBF, // rewards: [-1.0]
+            4, 0, 0, 0, 0, // next_states
+            1, 3, // flags
+            4, // episodes_done
+        ]
+    );
+}
+
+#[test]
+fn every_message_round_trips() {
+    let w = PolicyWeights { run: 1, version: 9, updates: 80, record: vec![1, 2, 3].into() };
+    assert_eq!(decode::<PolicyWeights>(&encode(&w).unwrap()).unwrap(), w);
+    assert_eq!(decode::<EpisodeStats>(&encode(&stats()).unwrap()).unwrap(), stats());
+    let q = AdviceQuery { run: 0, actor: 1, envs: vec![0, 3], obs_dim: 1, states: f32_blob(&[0.5, 0.25]), steps: vec![10, 11] };
+    assert_eq!(decode::<AdviceQuery>(&encode(&q).unwrap()).unwrap(), q);
+    let r = AdviceReply { run: 0, advice: vec![Advice { env: 3, action: Some(1), cluster: 2 }, Advice { env: 0, action: None, cluster: 0 }] };
+    assert_eq!(decode::<AdviceReply>(&encode(&r).unwrap()).unwrap(), r);
+    let p = PprUpdate { run: 4, step: 99, entries: vec![PprEntry { cluster: 1, action: 0, probability: 0.75 }] };
+    assert_eq!(decode::<PprUpdate>(&encode(&p).unwrap()).unwrap(), p);
+}
+
+#[test]
+fn bad_input_gets_typed_errors() {
+    let good = encode(&stats()).unwrap();
+    assert!(matches!(decode::<EpisodeStats>(&[]), Err(DecodeError::Truncated(_))));
+    assert!(matches!(decode::<EpisodeStats>(b"BP\x01"), Err(DecodeError::Truncated(_))));
+    assert_eq!(decode::<EpisodeStats>(b"XX\x01\x00\x03"), Err(DecodeError::BadMagic));
+    let mut wrong = good.clone();
+    wrong[2] = 2;
+    assert_eq!(decode::<EpisodeStats>(&wrong), Err(DecodeError::WrongVersion { got: 2, expected: 1 }));
+    assert_eq!(decode::<PolicyWeights>(&good), Err(DecodeError::WrongKind { got: 3, expected: MessageKind::PolicyWeights }));
+    for cut in 5..good.len() {
+        assert!(matches!(decode::<EpisodeStats>(&good[..cut]), Err(DecodeError::Truncated(_))), "cut at {cut}");
+    }
+    let mut long = good.clone();
+    long.extend_from_slice(&[0, 0]);
+    assert_eq!(decode::<EpisodeStats>(&long), Err(DecodeError::TrailingBytes(2)));
+    let huge = vec![0u8; bpa_protocol::codec::MAX_MESSAGE_BYTES + 1];
+    assert!(matches!(decode::<EpisodeStats>(&huge), Err(DecodeError::TooLarge { .. })));
+    // A bool byte that is neither 0 nor 1 is malformed, not a panic.
+    let mut bad_bool = good;
+    bad_bool[9] = 7;
+    assert!(matches!(decode::<EpisodeStats>(&bad_bool), Err(DecodeError::Malformed { .. })));
+}
+
+#[test]
+fn random_bytes_never_panic() {
+    let mut rng = bpa_protocol::rng::Rng::new(11);
+    for _ in 0..20_000 {
+        let len = rng.below(64) as usize;
+        let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
+        if len >= 5 && rng.chance(0.5) {
+            bytes[..5].copy_from_slice(&[b'B', b'P', 1, 0, 1 + rng.below(7) as u8]);
+        }
+        let _ = decode::<TransitionBatch>(&bytes);
+        let _ = decode::<PolicyWeights>(&bytes);
+        let _ = decode::<EpisodeStats>(&bytes);
+        let _ = decode::<Control>(&bytes);
+        let _ = decode::<AdviceReply>(&bytes);
+    }
+}
