@@ -122,6 +122,21 @@ impl Dqn {
         loss_value.unwrap_or(f32::NAN)
     }
 
+    /// Q-values of the online network for a batch of states (`[n × obs_dim]`, flat).
+    pub fn q_values(&self, states: &[f32], obs_dim: usize) -> Vec<f32> {
+        let n = states.len() / obs_dim;
+        let input = Tensor::<2>::from_data(
+            TensorData::new(states.to_vec(), [n, obs_dim]),
+            &self.infer_device,
+        );
+        self.online
+            .valid()
+            .forward(input)
+            .into_data()
+            .try_into_vec()
+            .unwrap_or_default()
+    }
+
     /// Copies the online network into the target network.
     pub fn sync_target(&mut self) {
         self.target = self.online.valid();

@@ -95,3 +95,55 @@ pub fn greedy_actions(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shape() -> NetShape {
+        NetShape {
+            obs_dim: 4,
+            hidden: vec![8],
+            actions: 2,
+        }
+    }
+
+    #[test]
+    fn weights_round_trip_through_bytes() {
+        let device = Device::flex();
+        let a = MlpQNet::new(&shape(), &device);
+        let b = MlpQNet::new(&shape(), &device)
+            .load_bytes(&a.to_bytes().unwrap())
+            .unwrap();
+        let s = [0.1f32, -0.2, 0.3, 0.05];
+        let qa = a.forward(Tensor::<2>::from_data(
+            TensorData::new(s.to_vec(), [1, 4]),
+            &device,
+        ));
+        let qb = b.forward(Tensor::<2>::from_data(
+            TensorData::new(s.to_vec(), [1, 4]),
+            &device,
+        ));
+        assert_eq!(qa.into_data(), qb.into_data());
+    }
+
+    #[test]
+    fn foreign_bytes_are_an_error_not_a_panic() {
+        let device = Device::flex();
+        let net = MlpQNet::new(&shape(), &device);
+        assert!(net.clone().load_bytes(&[7u8; 64]).is_err());
+        assert!(net.clone().load_bytes(&[]).is_err());
+        let other = MlpQNet::new(
+            &NetShape {
+                obs_dim: 4,
+                hidden: vec![16],
+                actions: 2,
+            },
+            &device,
+        );
+        assert!(
+            net.load_bytes(&other.to_bytes().unwrap()).is_err(),
+            "a record of another shape must not load"
+        );
+    }
+}

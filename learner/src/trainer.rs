@@ -11,6 +11,7 @@ use crate::replay::Replay;
 
 pub struct RunTrainer {
     config: DqnConfig,
+    actions: usize,
     dqn: Dqn,
     replay: Replay,
     rng: Rng,
@@ -31,6 +32,7 @@ impl RunTrainer {
     pub fn new(shape: &NetShape, config: &DqnConfig, run_seed: u64) -> Self {
         RunTrainer {
             config: config.clone(),
+            actions: shape.actions,
             dqn: Dqn::new(shape, config, derive_seed(run_seed, "init", 0)),
             replay: Replay::new(shape.obs_dim, config.replay_capacity),
             rng: Rng::new(derive_seed(run_seed, "replay", 0)),
@@ -78,6 +80,16 @@ impl RunTrainer {
         let states = f32s_of(&batch.states).ok_or("states blob")?;
         let next_states = f32s_of(&batch.next_states).ok_or("next_states blob")?;
         let rewards = f32s_of(&batch.rewards).ok_or("rewards blob")?;
+        if let Some(a) = batch
+            .actions
+            .iter()
+            .find(|&&a| usize::from(a) >= self.actions)
+        {
+            return Err(format!(
+                "action {a} but this run has {} actions",
+                self.actions
+            ));
+        }
         let mut done = Consumed::default();
         for i in 0..batch.len() {
             let flags = batch.flags[i];
@@ -106,5 +118,118 @@ impl RunTrainer {
             }
         }
         Ok(done)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bpa_protocol::messages::f32_blob;
+    use bpa_protocol::plan::{Loss, StoredReward};
+
+    fn config(train_every_steps: u64) -> DqnConfig {
+        DqnConfig {
+            hidden: vec![8],
+            learning_rate: 1e-3,
+            gamma: 0.99,
+            loss: Loss::Mse,
+            adam_epsilon: 1e-8,
+            replay_capacity: 100,
+            batch_size: 4,
+            learning_starts: 4,
+            train_every_steps,
+            updates_per_train: 2,
+            target_update_every_updates: 0,
+            double_dqn: false,
+            stored_reward: StoredReward::Env,
+        }
+    }
+
+    fn batch(n: usize, end_at: Option<usize>, action: u8) -> TransitionBatch {
+        let mut flags = vec![0u8; n];
+        if let Some(e) = end_at {
+            flags[e] = FLAG_EPISODE_END;
+        }
+        TransitionBatch {
+            run: 0,
+            actor: 0,
+            obs_dim: 4,
+            states: f32_blob(&vec![0.1; n * 4]),
+            actions: vec![action; n].into(),
+            rewards: f32_blob(&vec![1.0; n]),
+            next_states: f32_blob(&vec![0.2; n * 4]),
+            flags: flags.into(),
+            episodes_done: 0,
+        }
+    }
+
+    #[test]
+    fn episode_schedule_trains_once_per_episode_end_after_learning_starts() {
+        let shape = NetShape {
+            obs_dim: 4,
+            hidden: vec![8],
+            actions: 2,
+        };
+        let mut t = RunTrainer::new(&shape, &config(0), 1);
+        // 3 transitions ending an episode: below learning_starts, no update.
+        assert_eq!(
+            t.consume(&batch(3, Some(2), 1)).unwrap(),
+            Consumed {
+                transitions: 3,
+                episodes_ended: 1,
+                updates: 0
+            }
+        );
+        assert_eq!(t.consume(&batch(5, None, 0)).unwrap().updates, 0);
+        assert_eq!(
+            t.consume(&batch(2, Some(1), 0)).unwrap(),
+            Consumed {
+                transitions: 2,
+                episodes_ended: 1,
+                updates: 2
+            }
+        );
+        assert_eq!(t.episodes(), 2);
+    }
+
+    #[test]
+    fn step_schedule_trains_every_n_transitions_whatever_the_batching() {
+        let shape = NetShape {
+            obs_dim: 4,
+            hidden: vec![8],
+            actions: 2,
+        };
+        let mut one = RunTrainer::new(&shape, &config(3), 1);
+        let mut many = RunTrainer::new(&shape, &config(3), 1);
+        let updates_one = one.consume(&batch(12, None, 1)).unwrap().updates;
+        let updates_many: u64 = (0..4)
+            .map(|_| many.consume(&batch(3, None, 1)).unwrap().updates)
+            .sum();
+        // Transitions 6, 9, 12 train (replay holds >= 4 from the 4th on): 3 events × 2 updates.
+        assert_eq!((updates_one, updates_many), (6, 6));
+        let probe = [0.1f32, 0.2, -0.1, 0.0];
+        let q = one.dqn().q_values(&probe, 4);
+        assert_eq!(q, many.dqn().q_values(&probe, 4));
+        let fresh = RunTrainer::new(&shape, &config(3), 1);
+        assert_ne!(
+            q,
+            fresh.dqn().q_values(&probe, 4),
+            "the updates changed the network"
+        );
+    }
+
+    #[test]
+    fn out_of_range_actions_and_wrong_shapes_are_refused() {
+        let shape = NetShape {
+            obs_dim: 4,
+            hidden: vec![8],
+            actions: 2,
+        };
+        let mut t = RunTrainer::new(&shape, &config(1), 1);
+        assert!(t.consume(&batch(2, None, 5)).is_err());
+        let mut b = batch(2, None, 0);
+        b.obs_dim = 3;
+        assert!(t.consume(&b).is_err());
+        assert_eq!(t.replay_len(), 0);
     }
 }

@@ -5,8 +5,16 @@ use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
 
 fn stats() -> EpisodeStats {
     EpisodeStats {
-        run: 2, actor: 1, episode: 300, recorded: true, reward: 195.0, steps: 195,
-        interactions: 7, reuses: 3, epsilon: 0.5, wall_ms: 12,
+        run: 2,
+        actor: 1,
+        episode: 300,
+        recorded: true,
+        reward: 195.0,
+        steps: 195,
+        interactions: 7,
+        reuses: 3,
+        epsilon: 0.5,
+        wall_ms: 12,
     }
 }
 
@@ -22,14 +30,26 @@ fn golden_bytes_of_version_1() {
             0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
             0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
             0, 0, 0, 0, 0, 0, 0xE0, 0x3F, // epsilon 0.5
-            12, // wall_ms
+            12,   // wall_ms
         ]
     );
-    assert_eq!(encode(&Control::Stop { reason: "ok".into() }).unwrap(), [b'B', b'P', 1, 0, 4, 0, 2, b'o', b'k']);
+    assert_eq!(
+        encode(&Control::Stop {
+            reason: "ok".into()
+        })
+        .unwrap(),
+        [b'B', b'P', 1, 0, 4, 0, 2, b'o', b'k']
+    );
     let batch = TransitionBatch {
-        run: 0, actor: 0, obs_dim: 1,
-        states: f32_blob(&[1.0]), actions: vec![1u8].into(), rewards: f32_blob(&[-1.0]),
-        next_states: f32_blob(&[0.0]), flags: vec![FLAG_TERMINATED | FLAG_EPISODE_END].into(), episodes_done: 4,
+        run: 0,
+        actor: 0,
+        obs_dim: 1,
+        states: f32_blob(&[1.0]),
+        actions: vec![1u8].into(),
+        rewards: f32_blob(&[-1.0]),
+        next_states: f32_blob(&[0.0]),
+        flags: vec![FLAG_TERMINATED | FLAG_EPISODE_END].into(),
+        episodes_done: 4,
     };
     assert_eq!(
         encode(&batch).unwrap(),
@@ -47,39 +67,112 @@ fn golden_bytes_of_version_1() {
 
 #[test]
 fn every_message_round_trips() {
-    let w = PolicyWeights { run: 1, version: 9, updates: 80, record: vec![1, 2, 3].into() };
+    let w = PolicyWeights {
+        run: 1,
+        version: 9,
+        updates: 80,
+        record: vec![1, 2, 3].into(),
+    };
     assert_eq!(decode::<PolicyWeights>(&encode(&w).unwrap()).unwrap(), w);
-    assert_eq!(decode::<EpisodeStats>(&encode(&stats()).unwrap()).unwrap(), stats());
-    let q = AdviceQuery { run: 0, actor: 1, envs: vec![0, 3], obs_dim: 1, states: f32_blob(&[0.5, 0.25]), steps: vec![10, 11] };
+    assert_eq!(
+        decode::<EpisodeStats>(&encode(&stats()).unwrap()).unwrap(),
+        stats()
+    );
+    let q = AdviceQuery {
+        run: 0,
+        actor: 1,
+        envs: vec![0, 3],
+        obs_dim: 1,
+        states: f32_blob(&[0.5, 0.25]),
+        steps: vec![10, 11],
+    };
     assert_eq!(decode::<AdviceQuery>(&encode(&q).unwrap()).unwrap(), q);
-    let r = AdviceReply { run: 0, advice: vec![Advice { env: 3, action: Some(1), cluster: 2 }, Advice { env: 0, action: None, cluster: 0 }] };
+    let r = AdviceReply {
+        run: 0,
+        advice: vec![
+            Advice {
+                env: 3,
+                action: Some(1),
+                cluster: 2,
+            },
+            Advice {
+                env: 0,
+                action: None,
+                cluster: 0,
+            },
+        ],
+    };
     assert_eq!(decode::<AdviceReply>(&encode(&r).unwrap()).unwrap(), r);
-    let p = PprUpdate { run: 4, step: 99, entries: vec![PprEntry { cluster: 1, action: 0, probability: 0.75 }] };
+    let p = PprUpdate {
+        run: 4,
+        step: 99,
+        entries: vec![PprEntry {
+            cluster: 1,
+            action: 0,
+            probability: 0.75,
+        }],
+    };
     assert_eq!(decode::<PprUpdate>(&encode(&p).unwrap()).unwrap(), p);
 }
 
 #[test]
 fn bad_input_gets_typed_errors() {
     let good = encode(&stats()).unwrap();
-    assert!(matches!(decode::<EpisodeStats>(&[]), Err(DecodeError::Truncated(_))));
-    assert!(matches!(decode::<EpisodeStats>(b"BP\x01"), Err(DecodeError::Truncated(_))));
-    assert_eq!(decode::<EpisodeStats>(b"XX\x01\x00\x03"), Err(DecodeError::BadMagic));
+    assert!(matches!(
+        decode::<EpisodeStats>(&[]),
+        Err(DecodeError::Truncated(_))
+    ));
+    assert!(matches!(
+        decode::<EpisodeStats>(b"BP\x01"),
+        Err(DecodeError::Truncated(_))
+    ));
+    assert_eq!(
+        decode::<EpisodeStats>(b"XX\x01\x00\x03"),
+        Err(DecodeError::BadMagic)
+    );
     let mut wrong = good.clone();
     wrong[2] = 2;
-    assert_eq!(decode::<EpisodeStats>(&wrong), Err(DecodeError::WrongVersion { got: 2, expected: 1 }));
-    assert_eq!(decode::<PolicyWeights>(&good), Err(DecodeError::WrongKind { got: 3, expected: MessageKind::PolicyWeights }));
+    assert_eq!(
+        decode::<EpisodeStats>(&wrong),
+        Err(DecodeError::WrongVersion {
+            got: 2,
+            expected: 1
+        })
+    );
+    assert_eq!(
+        decode::<PolicyWeights>(&good),
+        Err(DecodeError::WrongKind {
+            got: 3,
+            expected: MessageKind::PolicyWeights
+        })
+    );
     for cut in 5..good.len() {
-        assert!(matches!(decode::<EpisodeStats>(&good[..cut]), Err(DecodeError::Truncated(_))), "cut at {cut}");
+        assert!(
+            matches!(
+                decode::<EpisodeStats>(&good[..cut]),
+                Err(DecodeError::Truncated(_))
+            ),
+            "cut at {cut}"
+        );
     }
     let mut long = good.clone();
     long.extend_from_slice(&[0, 0]);
-    assert_eq!(decode::<EpisodeStats>(&long), Err(DecodeError::TrailingBytes(2)));
+    assert_eq!(
+        decode::<EpisodeStats>(&long),
+        Err(DecodeError::TrailingBytes(2))
+    );
     let huge = vec![0u8; bpa_protocol::codec::MAX_MESSAGE_BYTES + 1];
-    assert!(matches!(decode::<EpisodeStats>(&huge), Err(DecodeError::TooLarge { .. })));
+    assert!(matches!(
+        decode::<EpisodeStats>(&huge),
+        Err(DecodeError::TooLarge { .. })
+    ));
     // A bool byte that is neither 0 nor 1 is malformed, not a panic.
     let mut bad_bool = good;
     bad_bool[9] = 7;
-    assert!(matches!(decode::<EpisodeStats>(&bad_bool), Err(DecodeError::Malformed { .. })));
+    assert!(matches!(
+        decode::<EpisodeStats>(&bad_bool),
+        Err(DecodeError::Malformed { .. })
+    ));
 }
 
 #[test]
