@@ -14,10 +14,11 @@ use zenoh::sample::{Sample, SampleKind};
 use bpa_learner::model::{MlpQNet, greedy_actions};
 use bpa_learner::process::net_shape;
 use bpa_protocol::keys::Channel;
-use bpa_protocol::messages::{Control, PolicyWeights};
+use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
+use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::rejects::Rejects;
-use bpa_protocol::{Keys, decode, encode};
+use bpa_protocol::{Keys, encode};
 
 use crate::stream::{Greedy, Stream, StreamState};
 
@@ -173,14 +174,9 @@ pub fn run(
     let mut report = ActorReport::default();
     let batch_size = plan.config.actors.batch_transitions;
     loop {
-        if let Ok(Some(sample)) = control.try_recv() {
-            match decode::<Control>(&sample.payload().to_bytes()) {
-                Ok(Control::Stop { reason }) => {
-                    report.stop_reason = reason;
-                    break;
-                }
-                Err(e) => rejects.reject("control", sample.key_expr().as_str(), e.label(), &e),
-            }
+        if let Some(reason) = poll_stop(&control, &mut rejects) {
+            report.stop_reason = reason;
+            break;
         }
         while let Ok(Some(s)) = learner.try_recv() {
             if s.kind() == SampleKind::Delete {
@@ -271,13 +267,7 @@ fn apply_weights(
     rejects: &mut Rejects,
 ) -> Option<u64> {
     let key = sample.key_expr().as_str();
-    let weights = match decode::<PolicyWeights>(&sample.payload().to_bytes()) {
-        Ok(w) => w,
-        Err(e) => {
-            rejects.reject("weights", key, e.label(), &e);
-            return None;
-        }
-    };
+    let weights = decode_sample::<PolicyWeights>(sample, "weights", rejects)?;
     if weights.run != run {
         rejects.reject(
             "weights",

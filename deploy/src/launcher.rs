@@ -18,7 +18,8 @@ use bpa_protocol::messages::{Control, EpisodeStats};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
-use bpa_protocol::{Keys, decode, encode};
+use bpa_protocol::inbox::decode_sample;
+use bpa_protocol::{Keys, encode};
 
 use crate::report::{ProcessReport, Summary, write_all};
 use crate::results::{AVERAGE_WINDOW, EpisodeLog};
@@ -282,23 +283,11 @@ fn supervise(
     while runs.iter().any(|r| !r.done) {
         if let Ok(Some(sample)) = stats.recv_timeout(Duration::from_millis(50)) {
             let key = sample.key_expr().as_str();
-            match decode::<EpisodeStats>(&sample.payload().to_bytes()) {
-                Err(e) => rejects.reject("stats", key, e.label(), &e),
-                Ok(s) => {
-                    let by_key = keys
-                        .run_of(key)
-                        .and_then(|name| plan.runs.iter().position(|r| r.name == name));
-                    match by_key {
-                        Some(i) if i == s.run as usize => {
-                            record(plan, &mut runs[i], &s, multi, progress)?
-                        }
-                        _ => rejects.reject(
-                            "stats",
-                            key,
-                            "run-mismatch",
-                            &format!("message says run {}", s.run),
-                        ),
-                    }
+            if let Some(s) = decode_sample::<EpisodeStats>(&sample, "stats", rejects) {
+                let by_key = keys.run_of(key).and_then(|name| plan.runs.iter().position(|r| r.name == name));
+                match by_key {
+                    Some(i) if i == s.run as usize => record(plan, &mut runs[i], &s, multi, progress)?,
+                    _ => rejects.reject("stats", key, "run-mismatch", &format!("message says run {}", s.run)),
                 }
             }
         }

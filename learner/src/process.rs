@@ -11,10 +11,11 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 use bpa_protocol::keys::Channel;
-use bpa_protocol::messages::{Control, PolicyWeights, TransitionBatch};
+use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::Plan;
+use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::rejects::Rejects;
-use bpa_protocol::{Keys, decode, encode};
+use bpa_protocol::{Keys, encode};
 
 use crate::model::NetShape;
 use crate::trainer::RunTrainer;
@@ -123,14 +124,9 @@ pub fn run(
     let started = Instant::now();
     loop {
         // Control first: a stop ends the loop after what has arrived is handled.
-        if let Ok(Some(sample)) = control.try_recv() {
-            match decode::<Control>(&sample.payload().to_bytes()) {
-                Ok(Control::Stop { reason }) => {
-                    report.stop_reason = reason;
-                    break;
-                }
-                Err(e) => rejects.reject("control", sample.key_expr().as_str(), e.label(), &e),
-            }
+        if let Some(reason) = poll_stop(&control, &mut rejects) {
+            report.stop_reason = reason;
+            break;
         }
         while let Ok(Some(sample)) = launcher.try_recv() {
             match sample.kind() {
@@ -165,12 +161,8 @@ pub fn run(
             continue;
         };
         let key = sample.key_expr().as_str();
-        let batch = match decode::<TransitionBatch>(&sample.payload().to_bytes()) {
-            Ok(b) => b,
-            Err(e) => {
-                rejects.reject("transitions", key, e.label(), &e);
-                continue;
-            }
+        let Some(batch) = decode_sample::<TransitionBatch>(&sample, "transitions", &mut rejects) else {
+            continue;
         };
         let Some(&i) = keys.run_of(key).and_then(|r| index_of.get(r)) else {
             rejects.reject(

@@ -12,9 +12,11 @@
 //! - [`plan`]: the resolved experiment every process reads (runs, hyperparameters, placement).
 //! - [`rng`]: a small seedable generator and the seed derivation for runs and actors.
 //! - [`session`]: opening a zenoh session from the embedded default or from endpoints / a file.
+//! - [`inbox`]: decoding received samples (rejects counted) and the shared `Stop` check.
 //! - [`rejects`]: counting and logging malformed messages without ever ending a receive loop.
 
 pub mod codec;
+pub mod inbox;
 pub mod keys;
 pub mod messages;
 pub mod plan;
