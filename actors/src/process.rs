@@ -174,7 +174,11 @@ pub fn run(
     let mut report = ActorReport::default();
     let batch_size = plan.config.actors.batch_transitions;
     loop {
-        if let Some(reason) = poll_stop(&control, &mut rejects) {
+        if let Some(reason) = poll_stop(&control, &mut rejects, |run| {
+            for s in streams.iter_mut().filter(|s| s.run == run) {
+                s.end();
+            }
+        }) {
             report.stop_reason = reason;
             break;
         }

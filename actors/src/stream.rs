@@ -199,6 +199,12 @@ impl Stream {
         Some(stats)
     }
 
+    /// The run is over (solved early): stop stepping, drop what was not sent.
+    pub fn end(&mut self) {
+        self.state = StreamState::Finished;
+        self.pending = Pending::default();
+    }
+
     pub fn pending_len(&self) -> usize {
         self.pending.actions.len()
     }

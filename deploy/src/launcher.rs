@@ -225,6 +225,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         &plan,
         &keys,
         &stats,
+        &control,
         &mut runs,
         &mut children,
         &mut rejects,
@@ -273,6 +274,7 @@ fn supervise(
     plan: &Plan,
     keys: &Keys,
     stats: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    control: &zenoh::pubsub::Publisher<'_>,
     runs: &mut [RunProgress],
     children: &mut [ChildProc],
     rejects: &mut Rejects,
@@ -286,7 +288,14 @@ fn supervise(
             if let Some(s) = decode_sample::<EpisodeStats>(&sample, "stats", rejects) {
                 let by_key = keys.run_of(key).and_then(|name| plan.runs.iter().position(|r| r.name == name));
                 match by_key {
-                    Some(i) if i == s.run as usize => record(plan, &mut runs[i], &s, multi, progress)?,
+                    Some(i) if i == s.run as usize => {
+                        if record(plan, &mut runs[i], &s, multi, progress)? {
+                            control
+                                .put(encode(&Control::EndRun { run: s.run })?)
+                                .wait()
+                                .map_err(|e| anyhow::anyhow!("publishing control: {e}"))?;
+                        }
+                    }
                     _ => rejects.reject("stats", key, "run-mismatch", &format!("message says run {}", s.run)),
                 }
             }
@@ -299,15 +308,16 @@ fn supervise(
     Ok(())
 }
 
+/// Appends a recorded episode; returns true when it solved the run (which then ends early).
 fn record(
     plan: &Plan,
     run: &mut RunProgress,
     s: &EpisodeStats,
     multi: &MultiProgress,
     progress: bool,
-) -> Result<()> {
+) -> Result<bool> {
     if !s.recorded || run.done {
-        return Ok(());
+        return Ok(false);
     }
     run.log.append(s)?;
     run.rewards.push(s.reward);
@@ -315,20 +325,20 @@ fn record(
     let avg = window.iter().sum::<f64>() / window.len() as f64;
     run.bar.set_position(run.log.rows);
     run.bar.set_message(format!("avg100 {avg:>6.1}"));
-    if run.log.rows >= plan.config.episodes {
+    let solved = plan.config.stop_when_solved
+        && run.rewards.len() >= AVERAGE_WINDOW
+        && avg >= plan.config.solved_at;
+    if run.log.rows >= plan.config.episodes || solved {
         run.done = true;
-        let line = format!(
-            "{} done: {} episodes, average-100 {avg:.1}",
-            run.bar.prefix(),
-            run.log.rows
-        );
+        let how = if solved { "solved after" } else { "done:" };
+        let line = format!("{} {how} {} episodes, average-100 {avg:.1}", run.bar.prefix(), run.log.rows);
         if progress {
             let _ = multi.println(line);
         } else {
             eprintln!("{line}");
         }
     }
-    Ok(())
+    Ok(run.done && run.log.rows < plan.config.episodes)
 }
 
 fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()> {

@@ -61,9 +61,7 @@ pub fn write_all(
         episodes: plan.config.episodes,
         solved_at: plan.config.solved_at,
         wall_seconds,
-        complete: runs
-            .iter()
-            .all(|r| r.episodes as u64 >= plan.config.episodes),
+        complete: runs.iter().all(|r| crate::results::run_complete(plan, r)),
         configurations,
         runs,
         processes,

@@ -96,6 +96,16 @@ pub fn running_average(rewards: &[f64]) -> Vec<f64> {
     out
 }
 
+/// First episode whose full 100-episode average reaches `threshold`.
+pub fn first_solved(average_100: &[f64], threshold: f64) -> Option<usize> {
+    average_100.iter().enumerate().skip(AVERAGE_WINDOW - 1).find(|(_, a)| **a >= threshold).map(|(i, _)| i)
+}
+
+/// Whether a run has all it will get: its episodes, or solved with `stop_when_solved`.
+pub fn run_complete(plan: &Plan, run: &RunSummary) -> bool {
+    run.episodes as u64 >= plan.config.episodes || (plan.config.stop_when_solved && run.first_solved_episode.is_some())
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct RunSummary {
     pub run: String,
@@ -151,7 +161,7 @@ pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary
         episodes: rows.len(),
         mean_reward: mean_std(&rewards).0,
         final_average_100: average_100.last().copied().unwrap_or(f64::NAN),
-        first_solved_episode: average_100.iter().position(|a| *a >= plan.config.solved_at),
+        first_solved_episode: first_solved(&average_100, plan.config.solved_at),
         steps: rows.iter().map(|r| r.steps).sum(),
         interactions: rows.iter().map(|r| r.interactions).sum(),
         reuses: rows.iter().map(|r| r.reuses).sum(),
@@ -188,7 +198,7 @@ pub fn summarise(plan: &Plan, runs: &[RunSummary]) -> Vec<ConfigurationSummary> 
             .expect("just inserted");
         c.seeds.push(spec.seed);
         c.episodes_to_solve.push(run.first_solved_episode);
-        if run.episodes as u64 >= plan.config.episodes {
+        if run_complete(plan, run) {
             c.runs_complete += 1;
         }
     }
@@ -229,5 +239,8 @@ mod tests {
         assert_eq!(avg[99], 0.5);
         assert_eq!(avg[149], 1.0);
         assert!((avg[59] - 10.0 / 60.0).abs() < 1e-12);
+        // A partial window never counts as solved.
+        assert_eq!(first_solved(&running_average(&[200.0; 150]), 195.0), Some(99));
+        assert_eq!(first_solved(&avg, 0.9), Some(140));
     }
 }

@@ -124,7 +124,7 @@ pub fn run(
     let started = Instant::now();
     loop {
         // Control first: a stop ends the loop after what has arrived is handled.
-        if let Some(reason) = poll_stop(&control, &mut rejects) {
+        if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
             report.stop_reason = reason;
             break;
         }

@@ -19,11 +19,18 @@ pub fn decode_sample<M: Message>(sample: &Sample, channel: &str, rejects: &mut R
     }
 }
 
-/// Drains the control subscriber; returns the reason of a `Stop` if one arrived.
-pub fn poll_stop(control: &Subscriber<FifoChannelHandler<Sample>>, rejects: &mut Rejects) -> Option<String> {
+/// Drains the control subscriber, handing `EndRun` run indices to `end_run`; returns the
+/// reason of a `Stop` if one arrived.
+pub fn poll_stop(
+    control: &Subscriber<FifoChannelHandler<Sample>>,
+    rejects: &mut Rejects,
+    mut end_run: impl FnMut(u32),
+) -> Option<String> {
     while let Ok(Some(sample)) = control.try_recv() {
-        if let Some(Control::Stop { reason }) = decode_sample::<Control>(&sample, "control", rejects) {
-            return Some(reason);
+        match decode_sample::<Control>(&sample, "control", rejects) {
+            Some(Control::Stop { reason }) => return Some(reason),
+            Some(Control::EndRun { run }) => end_run(run),
+            None => {}
         }
     }
     None

@@ -143,6 +143,8 @@ impl Message for EpisodeStats {
 pub enum Control {
     /// Every run is finished (or the experiment is aborted): flush, save and exit.
     Stop { reason: String },
+    /// One run is finished (solved early): its actors stop stepping it.
+    EndRun { run: u32 },
 }
 
 impl Message for Control {

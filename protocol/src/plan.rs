@@ -141,6 +141,8 @@ pub struct ExperimentConfig {
     pub seeds: Vec<u64>,
     /// The average-100 reward that counts as solved in the report (195 for v0, 475 for v1).
     pub solved_at: f64,
+    /// End a run as soon as its average over 100 episodes reaches `solved_at`.
+    pub stop_when_solved: bool,
     pub env: EnvConfig,
     pub grid: GridConfig,
     pub dqn: DqnConfig,
