@@ -97,3 +97,19 @@ fn a_bad_experiment_file_names_the_file_and_the_field() {
         "{err}"
     );
 }
+
+#[test]
+fn a_solved_run_ends_early_when_asked() {
+    let dir = scratch("solved");
+    // Any CartPole episode lasts more than 5 steps: each run is "solved" at its 100th episode.
+    let body = "preset = \"paper\"\nepisodes = 400\nwarmup_episodes = 0\nseeds = [0, 1]\nsolved_at = 5.0\nstop_when_solved = true\n";
+    let file = write_experiment(&dir, "solved", body);
+    run_ok(&file, &dir, &["--no-progress"]);
+    for seed in 0..2 {
+        let csv = std::fs::read_to_string(dir.join(format!("solved/runs/cartpole-baseline-none-s{seed}/episodes.csv"))).unwrap();
+        assert_eq!(csv.lines().count(), 101, "100 episodes and a header");
+    }
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("solved/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["complete"], true);
+    assert_eq!(summary["configurations"][0]["episodes_to_solve"], serde_json::json!([99, 99]));
+}

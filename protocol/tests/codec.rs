@@ -67,6 +67,8 @@ fn golden_bytes_of_version_1() {
 
 #[test]
 fn every_message_round_trips() {
+    let c = Control::EndRun { run: 3 };
+    assert_eq!(decode::<Control>(&encode(&c).unwrap()).unwrap(), c);
     let w = PolicyWeights {
         run: 1,
         version: 9,
