@@ -24,6 +24,8 @@ use crate::stream::{Greedy, Stream, StreamState};
 
 /// Steps a stream runs before the loop looks at the network again.
 const STEPS_PER_TURN: usize = 64;
+/// Async: the longest transitions wait in an actor before they are sent.
+const FLUSH_AFTER: Duration = Duration::from_millis(50);
 /// How long an actor waits for the learner to appear.
 const LEARNER_WAIT: Duration = Duration::from_secs(60);
 
@@ -173,6 +175,8 @@ pub fn run(
 
     let mut report = ActorReport::default();
     let batch_size = plan.config.actors.batch_transitions;
+    let sync = plan.config.schedule == bpa_protocol::plan::Schedule::Sync;
+    let mut last_flush = vec![Instant::now(); streams.len()];
     loop {
         if let Some(reason) = poll_stop(&control, &mut rejects, |run| {
             for s in streams.iter_mut().filter(|s| s.run == run) {
@@ -198,7 +202,13 @@ pub fn run(
             stepped = true;
             let k = slot_of(stream.run).unwrap_or(0);
             let ended = stream.run_steps(&mut policies[k], STEPS_PER_TURN);
-            if ended.is_some() || stream.pending_len() >= batch_size {
+            // Sync: the learner trains on an episode as soon as it ends, so flush there. Async:
+            // full batches, or whatever waited longer than FLUSH_AFTER, or the last episode.
+            let flush = stream.pending_len() >= batch_size
+                || (ended.is_some() && (sync || stream.state == StreamState::Finished))
+                || last_flush[i].elapsed() > FLUSH_AFTER;
+            if flush {
+                last_flush[i] = Instant::now();
                 if let Some(batch) = stream.take_batch() {
                     report.transitions += batch.len() as u64;
                     transition_pubs[i]

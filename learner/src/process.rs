@@ -12,13 +12,16 @@ use zenoh::sample::SampleKind;
 
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
-use bpa_protocol::plan::Plan;
+use bpa_protocol::plan::{Plan, Schedule};
 use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
 
 use crate::model::NetShape;
 use crate::trainer::RunTrainer;
+
+/// Async schedule: the most often one run's weights are published.
+const ASYNC_PUBLISH_EVERY: Duration = Duration::from_millis(20);
 
 /// CartPole's observation and action counts (the only environment so far).
 pub fn net_shape(plan: &Plan) -> NetShape {
@@ -121,6 +124,12 @@ pub fn run(
     let mut report = LearnerReport::default();
     let mut launcher_seen = false;
     let mut first_batch: Option<Instant> = None;
+    // Per run: (when, at how many updates) weights were last published, and the cached record.
+    let mut last_publish: Vec<(Instant, u64)> = vec![(Instant::now(), 0); trainers.len()];
+    let mut records: Vec<(u64, Vec<u8>)> = Vec::with_capacity(trainers.len());
+    for t in &trainers {
+        records.push((0, t.dqn().policy_bytes().map_err(anyhow::Error::msg)?));
+    }
     let started = Instant::now();
     loop {
         // Control first: a stop ends the loop after what has arrived is handled.
@@ -196,13 +205,23 @@ pub fn run(
         report.transitions += consumed.transitions as u64;
         let first = *first_batch.get_or_insert_with(Instant::now);
         report.active_seconds = first.elapsed().as_secs_f64();
-        if consumed.episodes_ended > 0 {
+        // Sync: every episode end (the actor waits for this version). Async: when the weights
+        // changed, at most every ASYNC_PUBLISH_EVERY.
+        let publish = match plan.config.schedule {
+            Schedule::Sync => consumed.episodes_ended > 0,
+            Schedule::Async => consumed.updates > 0 || last_publish[i].1 != trainers[i].dqn().updates(),
+        } && (plan.config.schedule == Schedule::Sync || last_publish[i].0.elapsed() >= ASYNC_PUBLISH_EVERY);
+        if publish {
             let t = &trainers[i];
+            if records[i].0 != t.dqn().updates() {
+                records[i] = (t.dqn().updates(), t.dqn().policy_bytes().map_err(anyhow::Error::msg)?);
+            }
+            last_publish[i] = (Instant::now(), t.dqn().updates());
             let weights = PolicyWeights {
                 run: i as u32,
                 version: t.episodes(),
                 updates: t.dqn().updates(),
-                record: t.dqn().policy_bytes().map_err(anyhow::Error::msg)?.into(),
+                record: records[i].1.clone().into(),
             };
             latest[i] = encode(&weights)?;
             publishers[i]
