@@ -38,7 +38,7 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
     let file = write_experiment(
         &dir,
         "bad-input",
-        "preset = \"tuned\"\nepisodes = 200\nseeds = [0]\n",
+        "preset = \"tuned\"\nepisodes = 400\nseeds = [0]\n",
     );
     let (clean, dirty) = (dir.join("clean"), dir.join("dirty"));
     run_ok(&file, &clean, &["--no-progress"]);

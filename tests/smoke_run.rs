@@ -106,10 +106,18 @@ fn a_solved_run_ends_early_when_asked() {
     let file = write_experiment(&dir, "solved", body);
     run_ok(&file, &dir, &["--no-progress"]);
     for seed in 0..2 {
-        let csv = std::fs::read_to_string(dir.join(format!("solved/runs/cartpole-baseline-none-s{seed}/episodes.csv"))).unwrap();
+        let csv = std::fs::read_to_string(dir.join(format!(
+            "solved/runs/cartpole-baseline-none-s{seed}/episodes.csv"
+        )))
+        .unwrap();
         assert_eq!(csv.lines().count(), 101, "100 episodes and a header");
     }
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("solved/summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("solved/summary.json")).unwrap())
+            .unwrap();
     assert_eq!(summary["complete"], true);
-    assert_eq!(summary["configurations"][0]["episodes_to_solve"], serde_json::json!([99, 99]));
+    assert_eq!(
+        summary["configurations"][0]["episodes_to_solve"],
+        serde_json::json!([99, 99])
+    );
 }

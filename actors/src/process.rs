@@ -13,10 +13,10 @@ use zenoh::sample::{Sample, SampleKind};
 
 use bpa_learner::model::{MlpQNet, greedy_actions};
 use bpa_learner::process::net_shape;
+use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
-use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
 

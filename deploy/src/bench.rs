@@ -119,6 +119,7 @@ fn dqn_config(hidden: Vec<usize>) -> DqnConfig {
         updates_per_train: 1,
         target_update_every_updates: 100,
         double_dqn: false,
+        grad_clip_norm: 0.0,
         stored_reward: StoredReward::Env,
     }
 }

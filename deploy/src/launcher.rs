@@ -13,12 +13,12 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
+use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::{Control, EpisodeStats};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
-use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::{Keys, encode};
 
 use crate::report::{ProcessReport, Summary, write_all};
@@ -286,7 +286,9 @@ fn supervise(
         if let Ok(Some(sample)) = stats.recv_timeout(Duration::from_millis(50)) {
             let key = sample.key_expr().as_str();
             if let Some(s) = decode_sample::<EpisodeStats>(&sample, "stats", rejects) {
-                let by_key = keys.run_of(key).and_then(|name| plan.runs.iter().position(|r| r.name == name));
+                let by_key = keys
+                    .run_of(key)
+                    .and_then(|name| plan.runs.iter().position(|r| r.name == name));
                 match by_key {
                     Some(i) if i == s.run as usize => {
                         if record(plan, &mut runs[i], &s, multi, progress)? {
@@ -296,7 +298,12 @@ fn supervise(
                                 .map_err(|e| anyhow::anyhow!("publishing control: {e}"))?;
                         }
                     }
-                    _ => rejects.reject("stats", key, "run-mismatch", &format!("message says run {}", s.run)),
+                    _ => rejects.reject(
+                        "stats",
+                        key,
+                        "run-mismatch",
+                        &format!("message says run {}", s.run),
+                    ),
                 }
             }
         }
@@ -331,7 +338,11 @@ fn record(
     if run.log.rows >= plan.config.episodes || solved {
         run.done = true;
         let how = if solved { "solved after" } else { "done:" };
-        let line = format!("{} {how} {} episodes, average-100 {avg:.1}", run.bar.prefix(), run.log.rows);
+        let line = format!(
+            "{} {how} {} episodes, average-100 {avg:.1}",
+            run.bar.prefix(),
+            run.log.rows
+        );
         if progress {
             let _ = multi.println(line);
         } else {

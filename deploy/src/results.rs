@@ -98,12 +98,18 @@ pub fn running_average(rewards: &[f64]) -> Vec<f64> {
 
 /// First episode whose full 100-episode average reaches `threshold`.
 pub fn first_solved(average_100: &[f64], threshold: f64) -> Option<usize> {
-    average_100.iter().enumerate().skip(AVERAGE_WINDOW - 1).find(|(_, a)| **a >= threshold).map(|(i, _)| i)
+    average_100
+        .iter()
+        .enumerate()
+        .skip(AVERAGE_WINDOW - 1)
+        .find(|(_, a)| **a >= threshold)
+        .map(|(i, _)| i)
 }
 
 /// Whether a run has all it will get: its episodes, or solved with `stop_when_solved`.
 pub fn run_complete(plan: &Plan, run: &RunSummary) -> bool {
-    run.episodes as u64 >= plan.config.episodes || (plan.config.stop_when_solved && run.first_solved_episode.is_some())
+    run.episodes as u64 >= plan.config.episodes
+        || (plan.config.stop_when_solved && run.first_solved_episode.is_some())
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -240,7 +246,10 @@ mod tests {
         assert_eq!(avg[149], 1.0);
         assert!((avg[59] - 10.0 / 60.0).abs() < 1e-12);
         // A partial window never counts as solved.
-        assert_eq!(first_solved(&running_average(&[200.0; 150]), 195.0), Some(99));
-        assert_eq!(first_solved(&avg, 0.9), Some(140));
+        assert_eq!(
+            first_solved(&running_average(&[200.0; 150]), 195.0),
+            Some(99)
+        );
+        assert_eq!(first_solved(&avg, 0.9), Some(139)); // (139 - 49) / 100
     }
 }

@@ -1,6 +1,7 @@
 //! One run's DQN: online and target networks, optimiser, and the update, in the paper's order.
 //! No networking here.
 
+use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
 use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -34,9 +35,13 @@ impl Dqn {
         train_device.seed(seed);
         let online = MlpQNet::new(shape, &train_device);
         let target = online.valid();
-        let optimizer = AdamConfig::new()
-            .with_epsilon(config.adam_epsilon as f32)
-            .init();
+        let mut adam = AdamConfig::new().with_epsilon(config.adam_epsilon as f32);
+        if config.grad_clip_norm > 0.0 {
+            adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(
+                config.grad_clip_norm as f32,
+            )));
+        }
+        let optimizer = adam.init();
         Dqn {
             config: config.clone(),
             train_device,

@@ -10,10 +10,10 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
+use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::{Plan, Schedule};
-use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
 
@@ -170,7 +170,8 @@ pub fn run(
             continue;
         };
         let key = sample.key_expr().as_str();
-        let Some(batch) = decode_sample::<TransitionBatch>(&sample, "transitions", &mut rejects) else {
+        let Some(batch) = decode_sample::<TransitionBatch>(&sample, "transitions", &mut rejects)
+        else {
             continue;
         };
         let Some(&i) = keys.run_of(key).and_then(|r| index_of.get(r)) else {
@@ -209,12 +210,18 @@ pub fn run(
         // changed, at most every ASYNC_PUBLISH_EVERY.
         let publish = match plan.config.schedule {
             Schedule::Sync => consumed.episodes_ended > 0,
-            Schedule::Async => consumed.updates > 0 || last_publish[i].1 != trainers[i].dqn().updates(),
-        } && (plan.config.schedule == Schedule::Sync || last_publish[i].0.elapsed() >= ASYNC_PUBLISH_EVERY);
+            Schedule::Async => {
+                consumed.updates > 0 || last_publish[i].1 != trainers[i].dqn().updates()
+            }
+        } && (plan.config.schedule == Schedule::Sync
+            || last_publish[i].0.elapsed() >= ASYNC_PUBLISH_EVERY);
         if publish {
             let t = &trainers[i];
             if records[i].0 != t.dqn().updates() {
-                records[i] = (t.dqn().updates(), t.dqn().policy_bytes().map_err(anyhow::Error::msg)?);
+                records[i] = (
+                    t.dqn().updates(),
+                    t.dqn().policy_bytes().map_err(anyhow::Error::msg)?,
+                );
             }
             last_publish[i] = (Instant::now(), t.dqn().updates());
             let weights = PolicyWeights {

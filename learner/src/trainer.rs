@@ -141,6 +141,7 @@ mod tests {
             updates_per_train: 2,
             target_update_every_updates: 0,
             double_dqn: false,
+            grad_clip_norm: 0.0,
             stored_reward: StoredReward::Env,
         }
     }

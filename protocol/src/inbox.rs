@@ -9,7 +9,11 @@ use crate::messages::Control;
 use crate::rejects::Rejects;
 
 /// Decodes `sample` as an `M`; a bad one is counted and logged under `channel`, and gives `None`.
-pub fn decode_sample<M: Message>(sample: &Sample, channel: &str, rejects: &mut Rejects) -> Option<M> {
+pub fn decode_sample<M: Message>(
+    sample: &Sample,
+    channel: &str,
+    rejects: &mut Rejects,
+) -> Option<M> {
     match decode::<M>(&sample.payload().to_bytes()) {
         Ok(m) => Some(m),
         Err(e) => {

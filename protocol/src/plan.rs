@@ -94,6 +94,8 @@ pub struct DqnConfig {
     pub target_update_every_updates: u64,
     /// Double DQN targets (online argmax, target value).
     pub double_dqn: bool,
+    /// Clip each gradient to this L2 norm before the Adam step; 0 = no clipping.
+    pub grad_clip_norm: f64,
     pub stored_reward: StoredReward,
 }
 
@@ -276,6 +278,11 @@ impl ExperimentConfig {
             d.updates_per_train > 0,
             "dqn.updates_per_train",
             "must be at least 1",
+        )?;
+        check(
+            d.grad_clip_norm >= 0.0,
+            "dqn.grad_clip_norm",
+            "must be 0 (off) or positive",
         )?;
         match self.epsilon {
             EpsilonConfig::Paper { start, decay, min } => {
