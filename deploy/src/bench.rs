@@ -120,6 +120,7 @@ fn dqn_config(hidden: Vec<usize>) -> DqnConfig {
         target_update_every_updates: 100,
         double_dqn: false,
         grad_clip_norm: 0.0,
+        target_tau: 1.0,
         stored_reward: StoredReward::Env,
     }
 }

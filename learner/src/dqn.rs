@@ -2,7 +2,7 @@
 //! No networking here.
 
 use burn::grad_clipping::GradientClippingConfig;
-use burn::module::Module;
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -142,9 +142,20 @@ impl Dqn {
             .unwrap_or_default()
     }
 
-    /// Copies the online network into the target network.
+    /// Moves the target network towards the online one by `target_tau` (1: a copy).
     pub fn sync_target(&mut self) {
-        self.target = self.online.valid();
+        let tau = self.config.target_tau as f32;
+        if tau >= 1.0 {
+            self.target = self.online.valid();
+            return;
+        }
+        let mut online = CollectParams(Vec::new());
+        self.online.valid().visit(&mut online);
+        let mut blend = BlendParams {
+            online: online.0.into_iter(),
+            tau,
+        };
+        self.target = self.target.clone().map(&mut blend);
     }
 
     /// The policy (online network) weights as bytes.
@@ -158,5 +169,114 @@ impl Dqn {
             .valid()
             .save_file(path)
             .map_err(|e| format!("{}: {e:?}", path.display()))
+    }
+}
+
+/// The float parameters of a module, in visiting order.
+struct CollectParams(Vec<TensorData>);
+
+impl ModuleVisitor for CollectParams {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.val().into_data());
+    }
+}
+
+/// `target ← τ·online + (1-τ)·target`, parameter by parameter in the same order.
+struct BlendParams {
+    online: std::vec::IntoIter<TensorData>,
+    tau: f32,
+}
+
+impl ModuleMapper for BlendParams {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let Some(online) = self.online.next() else {
+            return param;
+        };
+        let tau = self.tau;
+        param.map(|target| {
+            let online = Tensor::<D>::from_data(online, &target.device());
+            target.mul_scalar(1.0 - tau).add(online.mul_scalar(tau))
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bpa_protocol::plan::StoredReward;
+
+    fn config(target_tau: f64) -> DqnConfig {
+        DqnConfig {
+            hidden: vec![8],
+            learning_rate: 1e-2,
+            gamma: 0.9,
+            loss: Loss::Mse,
+            adam_epsilon: 1e-8,
+            replay_capacity: 16,
+            batch_size: 8,
+            learning_starts: 8,
+            train_every_steps: 1,
+            updates_per_train: 1,
+            target_update_every_updates: 1_000_000,
+            double_dqn: false,
+            grad_clip_norm: 0.0,
+            target_tau,
+            stored_reward: StoredReward::Env,
+        }
+    }
+
+    fn target_q(dqn: &Dqn, probe: &[f32]) -> Vec<f32> {
+        let input =
+            Tensor::<2>::from_data(TensorData::new(probe.to_vec(), [1, 4]), &dqn.infer_device);
+        dqn.target
+            .forward(input)
+            .into_data()
+            .try_into_vec()
+            .unwrap()
+    }
+
+    #[test]
+    fn soft_target_updates_approach_the_online_network_and_hard_ones_copy_it() {
+        let shape = NetShape {
+            obs_dim: 4,
+            hidden: vec![8],
+            actions: 2,
+        };
+        let mut replay = Replay::new(4, 16);
+        let mut rng = Rng::new(2);
+        for k in 0..16 {
+            let s = [k as f32 / 16.0, 0.5, -0.5, 0.1];
+            replay.push(&s, (k % 2) as u8, 1.0, &s, false);
+        }
+        let probe = [0.2f32, 0.1, -0.3, 0.4];
+        let distance = |d: &Dqn| -> f32 {
+            d.q_values(&probe, 4)
+                .iter()
+                .zip(target_q(d, &probe))
+                .map(|(a, b)| (a - b).abs())
+                .sum()
+        };
+        let mut soft = Dqn::new(&shape, &config(0.5), 1);
+        for _ in 0..20 {
+            soft.update(&replay, &mut rng);
+        }
+        let before = distance(&soft);
+        assert!(
+            before > 1e-4,
+            "training moved the online network away from the target"
+        );
+        soft.sync_target();
+        let halfway = distance(&soft);
+        assert!(halfway < before && halfway > 0.0, "{before} -> {halfway}");
+        for _ in 0..30 {
+            soft.sync_target();
+        }
+        assert!(distance(&soft) < 1e-4);
+        let mut hard = Dqn::new(&shape, &config(1.0), 1);
+        for _ in 0..20 {
+            hard.update(&replay, &mut rng);
+        }
+        hard.sync_target();
+        assert_eq!(hard.q_values(&probe, 4), target_q(&hard, &probe));
     }
 }

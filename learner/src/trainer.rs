@@ -142,6 +142,7 @@ mod tests {
             target_update_every_updates: 0,
             double_dqn: false,
             grad_clip_norm: 0.0,
+            target_tau: 1.0,
             stored_reward: StoredReward::Env,
         }
     }

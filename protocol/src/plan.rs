@@ -90,8 +90,11 @@ pub struct DqnConfig {
     pub train_every_steps: u64,
     /// Minibatch updates per training event.
     pub updates_per_train: u32,
-    /// Copy the online network into the target after this many updates; 0 = at every episode end.
+    /// Update the target network after this many updates; 0 = at every episode end.
     pub target_update_every_updates: u64,
+    /// Each target update sets `target ← τ·online + (1-τ)·target`: 1 copies (a hard update),
+    /// small values average (Polyak, as in Lillicrap et al. 2016).
+    pub target_tau: f64,
     /// Double DQN targets (online argmax, target value).
     pub double_dqn: bool,
     /// Clip each gradient to this L2 norm before the Adam step; 0 = no clipping.
@@ -278,6 +281,11 @@ impl ExperimentConfig {
             d.updates_per_train > 0,
             "dqn.updates_per_train",
             "must be at least 1",
+        )?;
+        check(
+            d.target_tau > 0.0 && d.target_tau <= 1.0,
+            "dqn.target_tau",
+            "must lie in (0, 1]",
         )?;
         check(
             d.grad_clip_norm >= 0.0,
