@@ -38,7 +38,8 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
     let file = write_experiment(
         &dir,
         "bad-input",
-        "preset = \"tuned\"\nepisodes = 400\nseeds = [0]\n",
+        // The paper's preset, training every step: a few seconds of real learning.
+        "preset = \"paper\"\nepisodes = 300\nseeds = [0]\n[dqn]\ntrain_every_steps = 1\n",
     );
     let (clean, dirty) = (dir.join("clean"), dir.join("dirty"));
     run_ok(&file, &clean, &["--no-progress"]);
