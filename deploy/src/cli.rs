@@ -95,7 +95,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub actor_processes: Option<u32>,
     /// Which roles to start here: learner, actors, or both (comma separated).
-    #[arg(long, default_value = "learner,actors", value_delimiter = ',')]
+    #[arg(long, default_value = "learner,actors", value_delimiter = ',', value_parser = ["learner", "actors"])]
     pub local: Vec<String>,
     /// No progress bars (one line per finished run instead).
     #[arg(long)]

@@ -1,0 +1,165 @@
+//! The generalisation model: k-means on advisor-visited states (linfa-clustering), the elbow
+//! curve and its knee (Kneedle). Nearest-centroid assignment is ours, so the hot path of a
+//! query never touches linfa.
+
+use linfa::prelude::*;
+use linfa_clustering::KMeans;
+use ndarray::Array2;
+use rand_xoshiro::Xoshiro256Plus;
+use rand_xoshiro::rand_core::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+/// Restarts of k-means per k (scikit-learn's `n_init = 10`).
+pub const N_RUNS: usize = 10;
+const TOLERANCE: f64 = 1e-4;
+const MAX_ITERATIONS: u64 = 300;
+
+#[derive(Debug, thiserror::Error)]
+pub enum KMeansError {
+    #[error("{0} values do not make rows of {1}")]
+    Shape(usize, usize),
+    #[error("k = {k} needs at least {k} states, got {n}")]
+    TooFew { k: usize, n: usize },
+    #[error("k-means: {0}")]
+    Fit(String),
+}
+
+/// A fitted model: one centroid per cluster.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Clusters {
+    pub dim: usize,
+    pub centroids: Vec<Vec<f64>>,
+    /// Sum of squared distances of the fitted states to their centroids.
+    pub sse: f64,
+}
+
+impl Clusters {
+    pub fn k(&self) -> usize {
+        self.centroids.len()
+    }
+
+    /// Index of the nearest centroid.
+    pub fn assign(&self, state: &[f64]) -> usize {
+        let mut best = (0, f64::INFINITY);
+        for (i, c) in self.centroids.iter().enumerate() {
+            let d: f64 = c.iter().zip(state).map(|(a, b)| (a - b) * (a - b)).sum();
+            if d < best.1 {
+                best = (i, d);
+            }
+        }
+        best.0
+    }
+}
+
+/// Fits k-means with `k` clusters on `states` (`n × dim`, flat), best of [`N_RUNS`] restarts.
+pub fn fit(states: &[f64], dim: usize, k: usize, seed: u64) -> Result<Clusters, KMeansError> {
+    if dim == 0 || states.len() % dim != 0 {
+        return Err(KMeansError::Shape(states.len(), dim));
+    }
+    let n = states.len() / dim;
+    if n < k || k == 0 {
+        return Err(KMeansError::TooFew { k, n });
+    }
+    let records = Array2::from_shape_vec((n, dim), states.to_vec())
+        .map_err(|e| KMeansError::Fit(e.to_string()))?;
+    let dataset = DatasetBase::from(records);
+    let model = KMeans::params_with_rng(k, Xoshiro256Plus::seed_from_u64(seed))
+        .n_runs(N_RUNS)
+        .tolerance(TOLERANCE)
+        .max_n_iterations(MAX_ITERATIONS)
+        .fit(&dataset)
+        .map_err(|e| KMeansError::Fit(e.to_string()))?;
+    let centroids = model
+        .centroids()
+        .rows()
+        .into_iter()
+        .map(|r| r.to_vec())
+        .collect();
+    // linfa's inertia is the mean squared distance; the elbow method wants the sum.
+    Ok(Clusters {
+        dim,
+        centroids,
+        sse: model.inertia() * n as f64,
+    })
+}
+
+/// The elbow curve for k = 1..=k_max and its knee.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Elbow {
+    pub k: Vec<usize>,
+    pub sse: Vec<f64>,
+    pub knee: usize,
+}
+
+pub fn elbow(
+    states: &[f64],
+    dim: usize,
+    k_max: usize,
+    seed: u64,
+) -> Result<(Elbow, Vec<Clusters>), KMeansError> {
+    let fits = (1..=k_max)
+        .map(|k| fit(states, dim, k, seed))
+        .collect::<Result<Vec<_>, _>>()?;
+    let k: Vec<usize> = (1..=k_max).collect();
+    let sse: Vec<f64> = fits.iter().map(|f| f.sse).collect();
+    let knee = kneedle_convex_decreasing(&k, &sse);
+    Ok((Elbow { k, sse, knee }, fits))
+}
+
+/// The knee of a convex, decreasing curve (Satopää et al. 2011, as `kneed` computes it):
+/// normalise both axes to [0, 1], turn y into `1 - y`, and take the x where `y - x` peaks.
+pub fn kneedle_convex_decreasing(x: &[usize], y: &[f64]) -> usize {
+    if x.len() < 3 {
+        return x.first().copied().unwrap_or(1);
+    }
+    let (x0, x1) = (x[0] as f64, x[x.len() - 1] as f64);
+    let (ymin, ymax) = y
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(*v), hi.max(*v))
+        });
+    let span = (ymax - ymin).max(f64::MIN_POSITIVE);
+    let mut best = (x[0], f64::NEG_INFINITY);
+    for (xi, yi) in x.iter().zip(y) {
+        let xn = (*xi as f64 - x0) / (x1 - x0);
+        let yn = 1.0 - (yi - ymin) / span;
+        if yn - xn > best.1 {
+            best = (*xi, yn - xn);
+        }
+    }
+    best.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kneedle_finds_the_bend() {
+        let k: Vec<usize> = (1..=9).collect();
+        // scikit-learn's SSE on the CartPole fixture: the knee is 3.
+        let sse = [
+            4708.8, 2974.6, 2102.3, 1638.0, 1410.3, 1221.0, 1105.4, 1017.8, 936.0,
+        ];
+        assert_eq!(kneedle_convex_decreasing(&k, &sse), 3);
+        let sharp = [100.0, 10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 3.0];
+        assert_eq!(kneedle_convex_decreasing(&k, &sharp), 2);
+    }
+
+    #[test]
+    fn two_separated_blobs_make_two_clusters() {
+        let mut states = Vec::new();
+        for i in 0..50 {
+            let e = (i as f64) * 0.001;
+            states.extend_from_slice(&[0.0 + e, 0.0 - e]);
+            states.extend_from_slice(&[5.0 - e, 5.0 + e]);
+        }
+        let c = fit(&states, 2, 2, 0).unwrap();
+        assert_ne!(c.assign(&[0.1, 0.0]), c.assign(&[4.9, 5.1]));
+        assert!(c.sse < 0.1, "{}", c.sse);
+        assert!(
+            fit(&states, 3, 2, 0).is_err(),
+            "200 values are not rows of 3"
+        );
+    }
+}
