@@ -43,6 +43,8 @@ pub enum Command {
     },
     /// Measure speed: CartPole steps, transport into the learner's replay, DQN updates.
     Bench(crate::bench::BenchArgs),
+    /// The elbow method on a CSV of states: SSE for k = 1..K, the knee, optional plots.
+    Elbow(crate::elbow::ElbowArgs),
 }
 
 /// Zenoh settings; flags override the experiment file's `[zenoh]` table.
@@ -236,5 +238,6 @@ pub fn main(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench(args) => crate::bench::main(&args),
+        Command::Elbow(args) => crate::elbow::main(&args),
     }
 }

@@ -8,10 +8,12 @@
 //! - [`report`]: `summary.json` and `report.md`.
 //! - [`plot`]: `rewards.png`.
 //! - [`bench`]: `bpa bench`.
+//! - [`elbow`]: `bpa elbow`.
 //! - [`cli`]: the subcommands.
 
 pub mod bench;
 pub mod cli;
+pub mod elbow;
 pub mod experiment;
 pub mod launcher;
 pub mod plot;

@@ -147,3 +147,134 @@ pub fn plot_rewards(
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     Ok(())
 }
+
+/// `elbow.png`: SSE against k, the knee marked.
+pub fn plot_elbow(path: &Path, k: &[usize], sse: &[f64], knee: usize, title: &str) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(path, (640, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let k_max = k.last().copied().unwrap_or(1) as f64;
+    let y_max = sse.iter().cloned().fold(1.0, f64::max) * 1.05;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.5f64..k_max + 0.5, 0f64..y_max)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("k (clusters)")
+        .x_labels(k.len())
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_desc("SSE")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    let points: Vec<(f64, f64)> = k.iter().zip(sse).map(|(k, s)| (*k as f64, *s)).collect();
+    chart
+        .draw_series(LineSeries::new(points.clone(), COLOURS[0].stroke_width(2)))
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .draw_series(
+            points
+                .iter()
+                .map(|p| Circle::new(*p, 4, COLOURS[0].filled())),
+        )
+        .map_err(|e| anyhow!("{e}"))?;
+    if let Some(p) = points.iter().find(|p| p.0 as usize == knee) {
+        chart
+            .draw_series(std::iter::once(Circle::new(
+                *p,
+                9,
+                COLOURS[1].stroke_width(3),
+            )))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(format!("knee: k = {knee}"))
+            .legend(|(x, y)| Circle::new((x + 8, y), 5, COLOURS[1].stroke_width(2)));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.3))
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
+    Ok(())
+}
+
+/// `clusters.png`: states on their first two coordinates, coloured by cluster, centroids marked.
+pub fn plot_clusters(
+    path: &Path,
+    points: &[(f64, f64)],
+    labels: &[usize],
+    centroids: &[(f64, f64)],
+    axes: (&str, &str),
+    title: &str,
+) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(path, (640, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let bounds = points.iter().chain(centroids).fold(
+        (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ),
+        |(x0, x1, y0, y1), (x, y)| (x0.min(*x), x1.max(*x), y0.min(*y), y1.max(*y)),
+    );
+    let pad = |lo: f64, hi: f64| {
+        let m = ((hi - lo) * 0.05).max(1e-6);
+        (lo - m)..(hi + m)
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(pad(bounds.0, bounds.1), pad(bounds.2, bounds.3))
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc(axes.0)
+        .y_desc(axes.1)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    for (c, centre) in centroids.iter().enumerate() {
+        let colour = COLOURS[c % COLOURS.len()];
+        chart
+            .draw_series(
+                points
+                    .iter()
+                    .zip(labels)
+                    .filter(|(_, l)| **l == c)
+                    .map(|(p, _)| Circle::new(*p, 2, colour.mix(0.5).filled())),
+            )
+            .map_err(|e| anyhow!("{e}"))?
+            .label(format!("cluster {c}"))
+            .legend(move |(x, y)| Circle::new((x + 8, y), 4, colour.filled()));
+        chart
+            .draw_series(std::iter::once(Cross::new(
+                *centre,
+                8,
+                BLACK.stroke_width(3),
+            )))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
+    Ok(())
+}
