@@ -109,6 +109,8 @@ fn dqn_config(hidden: Vec<usize>) -> DqnConfig {
     DqnConfig {
         hidden,
         learning_rate: 1e-3,
+        learning_rate_end: 1e-3,
+        learning_rate_decay_updates: 1,
         gamma: 0.99,
         loss: Loss::Mse,
         adam_epsilon: 1e-8,

@@ -58,6 +58,13 @@ impl Dqn {
         self.updates
     }
 
+    /// The learning rate of the next update (linear decay, then constant).
+    pub fn learning_rate(&self) -> f64 {
+        let c = &self.config;
+        let frac = (self.updates as f64 / c.learning_rate_decay_updates as f64).min(1.0);
+        c.learning_rate + (c.learning_rate_end - c.learning_rate) * frac
+    }
+
     /// One gradient step on a minibatch drawn from `replay`; returns the loss.
     pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> f32 {
         let (b, d) = (self.config.batch_size, replay.obs_dim());
@@ -115,9 +122,7 @@ impl Dqn {
         // 4. Adam step.
         let grads = GradientsParams::from_grads(loss.backward(), &self.online);
         let online = self.online.clone();
-        self.online = self
-            .optimizer
-            .step(self.config.learning_rate, online, grads);
+        self.online = self.optimizer.step(self.learning_rate(), online, grads);
         self.updates += 1;
         if self.config.target_update_every_updates > 0
             && self.updates % self.config.target_update_every_updates == 0
@@ -209,6 +214,8 @@ mod tests {
         DqnConfig {
             hidden: vec![8],
             learning_rate: 1e-2,
+            learning_rate_end: 1e-2,
+            learning_rate_decay_updates: 1,
             gamma: 0.9,
             loss: Loss::Mse,
             adam_epsilon: 1e-8,

@@ -131,6 +131,8 @@ mod tests {
         DqnConfig {
             hidden: vec![8],
             learning_rate: 1e-3,
+            learning_rate_end: 1e-3,
+            learning_rate_decay_updates: 1,
             gamma: 0.99,
             loss: Loss::Mse,
             adam_epsilon: 1e-8,

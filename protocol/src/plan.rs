@@ -78,6 +78,10 @@ pub struct DqnConfig {
     /// Hidden layer widths of the MLP Q-network (ReLU between layers).
     pub hidden: Vec<usize>,
     pub learning_rate: f64,
+    /// The learning rate falls linearly from `learning_rate` to this over
+    /// `learning_rate_decay_updates` updates, then stays; equal to `learning_rate`: constant.
+    pub learning_rate_end: f64,
+    pub learning_rate_decay_updates: u64,
     pub gamma: f64,
     pub loss: Loss,
     /// Adam's epsilon.
@@ -280,6 +284,16 @@ impl ExperimentConfig {
         check(
             d.updates_per_train > 0,
             "dqn.updates_per_train",
+            "must be at least 1",
+        )?;
+        check(
+            d.learning_rate_end > 0.0 && d.learning_rate_end <= d.learning_rate,
+            "dqn.learning_rate_end",
+            "must lie in (0, dqn.learning_rate]",
+        )?;
+        check(
+            d.learning_rate_decay_updates > 0,
+            "dqn.learning_rate_decay_updates",
             "must be at least 1",
         )?;
         check(
