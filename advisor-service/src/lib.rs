@@ -1,9 +1,12 @@
 //! The advisor service (issue 3, in progress).
 //!
 //! Owns: the generalisation model ([`kmeans`]: k-means, the elbow curve and its knee) and
-//! the oracles ([`oracle`]: the scripted CartPole expert).
-//! Still to come: advisor profiles, oracles, the per-run PPR tables, the advisor process.
+//! the oracles ([`oracle`]: the scripted CartPole expert), the simulated advisors
+//! ([`profile`]) and the per-run PPR table ([`ppr`]).
+//! Still to come: the trained-checkpoint oracle and the advisor process on zenoh.
 //! Must not depend on the learner or the launcher.
 
 pub mod kmeans;
 pub mod oracle;
+pub mod ppr;
+pub mod profile;
