@@ -37,12 +37,16 @@ const COLOURS: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-/// Mean and standard deviation over the curves at each episode (up to the shortest curve).
+/// Mean and standard deviation over the curves at each episode; a run that stopped early
+/// (solved) holds its last value.
 fn band(curves: &[Vec<f64>]) -> Vec<(f64, f64)> {
-    let len = curves.iter().map(Vec::len).min().unwrap_or(0);
+    let len = curves.iter().map(Vec::len).max().unwrap_or(0);
     (0..len)
         .map(|i| {
-            let vals: Vec<f64> = curves.iter().map(|c| c[i]).collect();
+            let vals: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.get(i).or(c.last()).copied())
+                .collect();
             crate::results::mean_std(&vals)
         })
         .collect()
@@ -93,11 +97,13 @@ pub fn plot_rewards(
             chart
                 .draw_series(LineSeries::new(
                     [(0.0, t), (episodes as f64, t)],
-                    BLACK.mix(0.4).stroke_width(1),
+                    BLACK.mix(0.7).stroke_width(2),
                 ))
                 .map_err(|e| anyhow!("{e}"))?
                 .label(format!("solved ({t})"))
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK.mix(0.4)));
+                .legend(|(x, y)| {
+                    PathElement::new([(x, y), (x + 16, y)], BLACK.mix(0.7).stroke_width(2))
+                });
         }
         for (k, series) in panel.series.iter().enumerate() {
             let colour = COLOURS[k % COLOURS.len()];

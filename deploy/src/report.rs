@@ -127,6 +127,13 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
         }
     );
     let _ = writeln!(md, "![average-100 reward per episode](rewards.png)\n");
+    if c.stop_when_solved {
+        let _ = writeln!(
+            md,
+            "Runs stop once their average-100 reaches {}; in the plot a stopped run holds its last value.\n",
+            c.solved_at
+        );
+    }
     let _ = writeln!(md, "## Per configuration\n");
     let _ = writeln!(
         md,
