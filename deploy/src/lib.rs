@@ -6,7 +6,8 @@
 //! - [`launcher`]: `bpa run`: child processes, supervision, progress, results as episodes end.
 //! - [`results`]: `episodes.csv` and the per-run / per-configuration figures.
 //! - [`report`]: `summary.json` and `report.md`.
-//! - [`plot`]: `rewards.png`.
+//! - [`plot`]: `rewards.png`, `elbow.png`, `clusters.png`.
+//! - [`reference`]: the authors' CartPole logs, summarised like ours.
 //! - [`bench`]: `bpa bench`.
 //! - [`elbow`]: `bpa elbow`.
 //! - [`cli`]: the subcommands.
@@ -17,5 +18,6 @@ pub mod elbow;
 pub mod experiment;
 pub mod launcher;
 pub mod plot;
+pub mod reference;
 pub mod report;
 pub mod results;

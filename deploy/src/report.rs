@@ -40,6 +40,8 @@ pub struct Summary {
     pub configurations: Vec<ConfigurationSummary>,
     pub runs: Vec<RunSummary>,
     pub processes: Vec<ProcessReport>,
+    /// The authors' logs per configuration (CartPole experiments, when the logs are found).
+    pub authors_reference: Vec<crate::reference::ReferenceConfiguration>,
 }
 
 /// Reads the results folder and writes `summary.json`, `report.md` and `rewards.png`.
@@ -65,6 +67,12 @@ pub fn write_all(
         configurations,
         runs,
         processes,
+        authors_reference: match (plan.config.env.kind, crate::reference::default_dir()) {
+            (bpa_protocol::plan::EnvKind::Cartpole, Some(dir)) => {
+                crate::reference::load(&dir).unwrap_or_default()
+            }
+            _ => Vec::new(),
+        },
     };
     let json = serde_json::to_string_pretty(&summary)?;
     std::fs::write(out.join("summary.json"), json).context("writing summary.json")?;
@@ -173,6 +181,9 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
             r.steps
         );
     }
+    if !s.authors_reference.is_empty() {
+        authors_section(&mut md, plan, s);
+    }
     let _ = writeln!(md, "\n## Processes\n");
     let _ = writeln!(
         md,
@@ -199,6 +210,68 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
     let _ = writeln!(md, "{}", DEPARTURES);
     md
 }
+
+/// Our configurations beside the authors' logs, on the authors' terms (average-100 ≥ 195).
+fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
+    use crate::reference::AUTHORS_SOLVED_AT;
+    let _ = writeln!(md, "\n## Beside the authors' logs\n");
+    let _ = writeln!(
+        md,
+        "The authors' published CartPole logs (CartPole-v0, 200 steps), summarised as ours. \
+         \"first ≥ {AUTHORS_SOLVED_AT}\": the first episode whose full 100-episode average reaches it.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| configuration | who | runs | interaction share | mean reward | final avg-100 | first ≥ {AUTHORS_SOLVED_AT} |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    for r in &s.authors_reference {
+        let name = format!("{}-{}-{}", s.env, r.agent, r.advisor);
+        let ours = s.configurations.iter().find(|c| c.configuration == name);
+        if let Some(c) = ours {
+            let runs: Vec<&crate::results::RunSummary> = plan
+                .runs
+                .iter()
+                .zip(&s.runs)
+                .filter(|(spec, _)| spec.configuration(&s.env) == name)
+                .map(|(_, run)| run)
+                .collect();
+            let firsts: Vec<Option<usize>> = runs
+                .iter()
+                .map(|run| crate::results::first_solved(&run.average_100, AUTHORS_SOLVED_AT))
+                .collect();
+            let _ = writeln!(
+                md,
+                "| {name} | ours | {} | {:.2} % | {:.1} | {:.1} | {} |",
+                runs.len(),
+                100.0 * c.interaction_share,
+                c.mean_reward,
+                c.final_average_100_mean,
+                fmt_solved(&firsts)
+            );
+        }
+        let _ = writeln!(
+            md,
+            "| {name} | authors | {} | {:.2} % | {:.1} | {:.1} | {} |",
+            r.runs,
+            100.0 * r.interaction_share,
+            r.mean_reward,
+            r.final_average_100,
+            fmt_solved(&r.first_solved_episode)
+        );
+    }
+    let _ = writeln!(md, "\n{WHY_WE_DIFFER}");
+}
+
+const WHY_WE_DIFFER: &str = "\
+Where we differ: under the `paper` preset our baseline learns more slowly over the first ~200 \
+episodes than the authors' logs (5 seeds: mean reward 95.9, final average-100 182.1). The preset \
+trains one minibatch per episode, as the brief reads the authors' code. Training every step \
+instead (`[dqn] train_every_steps = 1`, 5 seeds) gives a mean reward of 156.8, near their 159.3, \
+but a final average-100 of 161.9 against their 194.1: their Keras `replay()` likely makes more \
+updates per episode than one minibatch, in a way neither schedule matches. Other departures: \
+Adam for Nadam, the loss on the action taken, and our scripted oracle in place of their teacher \
+network once advice arrives.";
 
 const DEPARTURES: &str = "\
 - Optimiser: Adam, where the authors' Keras code uses Nadam (burn has no Nadam).
