@@ -178,13 +178,22 @@ pub struct AdviceReply {
     pub advice: Vec<Advice>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Advice {
     pub env: u32,
     /// `None`: the advisor was not available on this step.
     pub action: Option<u8>,
     /// The k-means cluster of the state (persistent agents store advice under it).
     pub cluster: u32,
+    /// Persistent runs: the run's shared PPR entry for this cluster at this step, if any is left
+    /// (the agent reuses it with its probability when it explores).
+    pub reuse: Option<PprReuse>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PprReuse {
+    pub action: u8,
+    pub probability: f32,
 }
 
 impl Message for AdviceReply {

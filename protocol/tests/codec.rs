@@ -96,11 +96,16 @@ fn every_message_round_trips() {
                 env: 3,
                 action: Some(1),
                 cluster: 2,
+                reuse: None,
             },
             Advice {
                 env: 0,
                 action: None,
                 cluster: 0,
+                reuse: Some(PprReuse {
+                    action: 1,
+                    probability: 0.75,
+                }),
             },
         ],
     };

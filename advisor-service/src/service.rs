@@ -1,0 +1,227 @@
+//! The advisor's per-query work, without networking: for each state of an advice query, the
+//! oracle's action, the simulated advisor's answer, the state's cluster and, for persistent
+//! runs, the run's shared PPR entry. One table per run, shared by every actor of the run.
+
+use std::collections::BTreeMap;
+
+use bpa_protocol::messages::{Advice, AdviceQuery, AdviceReply, PprReuse, f32s_of};
+use bpa_protocol::rng::{Rng, derive_seed};
+
+use crate::kmeans::Clusters;
+use crate::ppr::PprTable;
+use crate::profile::Profile;
+
+/// Which action a persistent run stores when advice is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stored {
+    /// The advice the agent got (the paper's text; our default).
+    Given,
+    /// The oracle's action even when the advice was wrong (the authors' code).
+    Oracle,
+}
+
+/// One advised run.
+pub struct RunAdvisor {
+    profile: Profile,
+    /// `Some` for persistent runs.
+    ppr: Option<PprTable>,
+    stored: Stored,
+    rng: Rng,
+    /// The run's step counter: one per state it asked about.
+    steps: u64,
+}
+
+impl RunAdvisor {
+    pub fn new(profile: Profile, ppr: Option<PprTable>, stored: Stored, run_seed: u64) -> Self {
+        RunAdvisor {
+            profile,
+            ppr,
+            stored,
+            rng: Rng::new(derive_seed(run_seed, "advisor", 0)),
+            steps: 0,
+        }
+    }
+
+    pub fn ppr(&self) -> Option<&PprTable> {
+        self.ppr.as_ref()
+    }
+}
+
+pub struct AdvisorCore {
+    obs_dim: usize,
+    actions: usize,
+    clusters: Clusters,
+    oracle: fn(&[f64]) -> usize,
+    runs: BTreeMap<u32, RunAdvisor>,
+}
+
+impl AdvisorCore {
+    pub fn new(
+        obs_dim: usize,
+        actions: usize,
+        clusters: Clusters,
+        oracle: fn(&[f64]) -> usize,
+    ) -> Self {
+        AdvisorCore {
+            obs_dim,
+            actions,
+            clusters,
+            oracle,
+            runs: BTreeMap::new(),
+        }
+    }
+
+    pub fn serve(&mut self, run: u32, advisor: RunAdvisor) {
+        self.runs.insert(run, advisor);
+    }
+
+    pub fn run(&self, run: u32) -> Option<&RunAdvisor> {
+        self.runs.get(&run)
+    }
+
+    /// Answers one query; an error says why the query is refused (nothing changes then).
+    pub fn answer(&mut self, query: &AdviceQuery) -> Result<AdviceReply, String> {
+        let d = self.obs_dim;
+        if query.obs_dim as usize != d {
+            return Err(format!(
+                "obs_dim {} but the advisor's environment has {d}",
+                query.obs_dim
+            ));
+        }
+        let states = f32s_of(&query.states).ok_or("states blob is not f32s")?;
+        if states.len() != query.envs.len() * d {
+            return Err(format!(
+                "{} values for {} states of {d}",
+                states.len(),
+                query.envs.len()
+            ));
+        }
+        let run = self
+            .runs
+            .get_mut(&query.run)
+            .ok_or_else(|| format!("run {} is not served here", query.run))?;
+        let mut advice = Vec::with_capacity(query.envs.len());
+        for (i, &env) in query.envs.iter().enumerate() {
+            let state: Vec<f64> = states[i * d..(i + 1) * d]
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect();
+            let cluster = self.clusters.assign(&state);
+            let oracle = (self.oracle)(&state);
+            let given = run.profile.advise(&mut run.rng, oracle, self.actions);
+            let step = run.steps;
+            run.steps += 1;
+            let mut reuse = None;
+            if let Some(table) = &mut run.ppr {
+                reuse = table.lookup(cluster, step).map(|(a, p)| PprReuse {
+                    action: a as u8,
+                    probability: p as f32,
+                });
+                if let Some(a) = given {
+                    table.store(
+                        cluster,
+                        if run.stored == Stored::Given {
+                            a
+                        } else {
+                            oracle
+                        },
+                        step,
+                    );
+                }
+            }
+            advice.push(Advice {
+                env,
+                action: given.map(|a| a as u8),
+                cluster: cluster as u32,
+                reuse,
+            });
+        }
+        Ok(AdviceReply {
+            run: query.run,
+            advice,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bpa_protocol::messages::f32_blob;
+
+    fn core() -> AdvisorCore {
+        // Two clusters: pole leaning left, pole leaning right.
+        let clusters = Clusters {
+            dim: 4,
+            centroids: vec![vec![0.0, 0.0, -0.1, 0.0], vec![0.0, 0.0, 0.1, 0.0]],
+            sse: 0.0,
+        };
+        let mut core = AdvisorCore::new(4, 2, clusters, crate::oracle::cartpole_expert);
+        let optimistic = Profile::named("optimistic").unwrap();
+        core.serve(
+            0,
+            RunAdvisor::new(optimistic, Some(PprTable::new(0.8, 0.05)), Stored::Given, 1),
+        );
+        core.serve(
+            1,
+            RunAdvisor::new(optimistic, Some(PprTable::new(0.8, 0.05)), Stored::Given, 2),
+        );
+        core.serve(2, RunAdvisor::new(optimistic, None, Stored::Given, 3));
+        core
+    }
+
+    fn query(run: u32, actor: u32, theta: f32) -> AdviceQuery {
+        AdviceQuery {
+            run,
+            actor,
+            envs: vec![0],
+            obs_dim: 4,
+            states: f32_blob(&[0.0, 0.0, theta, 0.0]),
+            steps: vec![0],
+        }
+    }
+
+    #[test]
+    fn advice_given_to_one_actor_is_reused_by_another_of_the_same_run_only() {
+        let mut core = core();
+        let first = core.answer(&query(0, 0, 0.09)).unwrap().advice[0];
+        assert_eq!(
+            first.action,
+            Some(1),
+            "the expert pushes right when the pole leans right"
+        );
+        assert_eq!(first.reuse, None, "nothing stored yet");
+        // Actor 1 of the same run, a nearby state in the same cluster, one step later.
+        let second = core.answer(&query(0, 1, 0.12)).unwrap().advice[0];
+        assert_eq!(second.cluster, first.cluster);
+        let reuse = second.reuse.expect("run 0's table holds actor 0's advice");
+        assert_eq!(reuse.action, 1);
+        assert!(
+            (reuse.probability - 0.75).abs() < 1e-6,
+            "0.8 minus one step of decay"
+        );
+        // Another run never sees it; a non-persistent run keeps nothing.
+        assert_eq!(
+            core.answer(&query(1, 0, 0.12)).unwrap().advice[0].reuse,
+            None
+        );
+        core.answer(&query(2, 0, 0.12)).unwrap();
+        assert_eq!(
+            core.answer(&query(2, 0, 0.12)).unwrap().advice[0].reuse,
+            None
+        );
+        assert!(core.run(2).unwrap().ppr().is_none());
+    }
+
+    #[test]
+    fn malformed_queries_are_refused_and_change_nothing() {
+        let mut core = core();
+        let mut q = query(0, 0, 0.1);
+        q.obs_dim = 3;
+        assert!(core.answer(&q).is_err());
+        let mut q = query(0, 0, 0.1);
+        q.envs = vec![0, 1];
+        assert!(core.answer(&q).is_err());
+        assert!(core.answer(&query(9, 0, 0.1)).is_err());
+        assert!(core.run(0).unwrap().ppr().unwrap().is_empty());
+    }
+}
