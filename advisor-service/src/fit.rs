@@ -1,0 +1,84 @@
+//! Fitting the generalisation model the way the paper does: states visited by the oracle with
+//! exploration noise, then k-means with k from the elbow method (or fixed).
+
+use bpa_actors::cartpole::CartPole;
+use bpa_actors::env::Environment;
+use bpa_protocol::rng::{Rng, derive_seed};
+
+use crate::kmeans::{Clusters, Elbow, KMeansError, elbow, fit};
+use crate::oracle::cartpole_expert;
+
+/// How many clusters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClusterCount {
+    /// The knee of the SSE curve for k = 1..=k_max.
+    Elbow {
+        k_max: usize,
+    },
+    Fixed(usize),
+}
+
+/// `n` CartPole states (`n × 4`, flat) visited by the scripted expert, which takes a uniformly
+/// random action with probability `noise`; episodes restart when they end.
+pub fn cartpole_oracle_states(
+    n: usize,
+    noise: f64,
+    angle_threshold_deg: f64,
+    max_steps: u32,
+    seed: u64,
+) -> Vec<f64> {
+    let mut env = CartPole::new(angle_threshold_deg, max_steps);
+    let mut rng = Rng::new(derive_seed(seed, "oracle-states", 0));
+    env.reset(&mut rng);
+    let mut states = Vec::with_capacity(n * 4);
+    while states.len() < n * 4 {
+        let s = env.state();
+        states.extend_from_slice(&s);
+        let action = if rng.chance(noise) {
+            rng.below(2) as usize
+        } else {
+            cartpole_expert(&s)
+        };
+        let out = env.step(action);
+        if out.terminated || out.truncated {
+            env.reset(&mut rng);
+        }
+    }
+    states
+}
+
+/// The fitted model, and the elbow curve when k came from it.
+pub fn fit_generalisation(
+    states: &[f64],
+    dim: usize,
+    count: ClusterCount,
+    seed: u64,
+) -> Result<(Clusters, Option<Elbow>), KMeansError> {
+    match count {
+        ClusterCount::Fixed(k) => Ok((fit(states, dim, k, seed)?, None)),
+        ClusterCount::Elbow { k_max } => {
+            let (curve, mut fits) = elbow(states, dim, k_max, seed)?;
+            let model = fits.swap_remove(curve.knee - 1);
+            Ok((model, Some(curve)))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn oracle_states_are_reproducible_and_the_elbow_picks_a_small_k() {
+        let a = cartpole_oracle_states(5_000, 0.3, 12.0, 500, 7);
+        assert_eq!(a, cartpole_oracle_states(5_000, 0.3, 12.0, 500, 7));
+        assert_eq!(a.len(), 20_000);
+        let (model, curve) =
+            fit_generalisation(&a, 4, ClusterCount::Elbow { k_max: 9 }, 0).unwrap();
+        let curve = curve.unwrap();
+        assert_eq!(model.k(), curve.knee);
+        assert!((2..=5).contains(&curve.knee), "knee {}", curve.knee);
+        let (fixed, none) = fit_generalisation(&a, 4, ClusterCount::Fixed(3), 0).unwrap();
+        assert_eq!((fixed.k(), none), (3, None));
+    }
+}
