@@ -126,6 +126,36 @@ pub struct ActorsConfig {
     pub batch_transitions: usize,
 }
 
+/// Which action a persistent run's PPR table stores when advice is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PprStores {
+    /// The advice the agent got (the paper's text).
+    Given,
+    /// The oracle's action, even when the advice was wrong (the authors' code).
+    Oracle,
+}
+
+/// Advice and persistence (DESIGN.md §1); used by non-baseline runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdviceConfig {
+    /// An actor waits this long for an answer; past it the step goes on without advice.
+    pub deadline_ms: u64,
+    /// Reuse probability of freshly stored advice.
+    pub ppr_initial: f64,
+    /// Drop of every entry's reuse probability per step of the run.
+    pub ppr_decay: f64,
+    pub ppr_stores: PprStores,
+    /// k-means clusters; 0 = the knee of the elbow curve for k = 1..=elbow_k_max.
+    pub clusters: u32,
+    pub elbow_k_max: u32,
+    /// States the oracle visits to fit the clusters.
+    pub fit_states: usize,
+    /// Probability of a random action while the oracle visits them.
+    pub fit_noise: f64,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridConfig {
@@ -157,6 +187,7 @@ pub struct ExperimentConfig {
     pub dqn: DqnConfig,
     pub epsilon: EpsilonConfig,
     pub actors: ActorsConfig,
+    pub advice: AdviceConfig,
     #[serde(default)]
     pub zenoh: SessionArgs,
 }
@@ -350,6 +381,37 @@ impl ExperimentConfig {
             a.batch_transitions > 0,
             "actors.batch_transitions",
             "must be at least 1",
+        )?;
+        let v = &self.advice;
+        check(
+            v.deadline_ms > 0,
+            "advice.deadline_ms",
+            "must be at least 1",
+        )?;
+        check(
+            (0.0..=1.0).contains(&v.ppr_initial),
+            "advice.ppr_initial",
+            "must lie in [0, 1]",
+        )?;
+        check(
+            (0.0..=1.0).contains(&v.ppr_decay),
+            "advice.ppr_decay",
+            "must lie in [0, 1]",
+        )?;
+        check(
+            v.clusters > 0 || v.elbow_k_max > 0,
+            "advice.elbow_k_max",
+            "must be at least 1 when advice.clusters = 0",
+        )?;
+        check(
+            v.fit_states >= 10 * v.clusters.max(v.elbow_k_max) as usize,
+            "advice.fit_states",
+            "must be at least 10 states per cluster",
+        )?;
+        check(
+            (0.0..=1.0).contains(&v.fit_noise),
+            "advice.fit_noise",
+            "must lie in [0, 1]",
         )?;
         self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
         Ok(())

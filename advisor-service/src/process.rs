@@ -1,0 +1,170 @@
+//! The advisor process: fits the generalisation model, then answers the advice queries of
+//! every advised run of the plan from a zenoh queryable.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannel;
+use zenoh::sample::SampleKind;
+
+use bpa_protocol::inbox::poll_stop;
+use bpa_protocol::keys::Channel;
+use bpa_protocol::messages::AdviceQuery;
+use bpa_protocol::plan::{AgentKind, Plan, PprStores};
+use bpa_protocol::rejects::Rejects;
+use bpa_protocol::{Keys, decode, encode};
+
+use crate::fit::{ClusterCount, cartpole_oracle_states, fit_generalisation};
+use crate::kmeans::Elbow;
+use crate::oracle::cartpole_expert;
+use crate::ppr::PprTable;
+use crate::profile::Profile;
+use crate::service::{AdvisorCore, RunAdvisor, Stored};
+
+/// Seed of the oracle's state visits and of k-means (one model per experiment).
+const FIT_SEED: u64 = 0;
+
+/// Builds the advisor for every advised run of `plan`: the fitted clusters (and the elbow
+/// curve when k came from it) and one [`RunAdvisor`] per run.
+pub fn build(plan: &Plan) -> Result<(AdvisorCore, Option<Elbow>)> {
+    let c = &plan.config;
+    let a = &c.advice;
+    let states = cartpole_oracle_states(
+        a.fit_states,
+        a.fit_noise,
+        c.env.angle_threshold_deg,
+        c.env.max_steps,
+        FIT_SEED,
+    );
+    let count = if a.clusters > 0 {
+        ClusterCount::Fixed(a.clusters as usize)
+    } else {
+        ClusterCount::Elbow {
+            k_max: a.elbow_k_max as usize,
+        }
+    };
+    let (clusters, curve) = fit_generalisation(&states, 4, count, FIT_SEED)?;
+    let mut core = AdvisorCore::new(4, 2, clusters, cartpole_expert);
+    let stored = match a.ppr_stores {
+        PprStores::Given => Stored::Given,
+        PprStores::Oracle => Stored::Oracle,
+    };
+    for run in plan.runs.iter().filter(|r| r.agent != AgentKind::Baseline) {
+        let profile = Profile::named(&run.advisor)
+            .ok_or_else(|| anyhow!("run {}: unknown advisor `{}`", run.name, run.advisor))?;
+        let ppr =
+            (run.agent == AgentKind::Persistent).then(|| PprTable::new(a.ppr_initial, a.ppr_decay));
+        core.serve(run.index, RunAdvisor::new(profile, ppr, stored, run.seed));
+    }
+    Ok((core, curve))
+}
+
+#[derive(Debug, Default, serde::Serialize)]
+pub struct AdvisorReport {
+    pub queries: u64,
+    pub rejected: BTreeMap<String, u64>,
+    pub stop_reason: String,
+}
+
+/// Answers advice queries until `Stop` (or the launcher goes away, with `follow_launcher`).
+pub fn run(
+    plan: &Plan,
+    session: &zenoh::Session,
+    mut core: AdvisorCore,
+    follow_launcher: bool,
+) -> Result<AdvisorReport> {
+    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let queries = session
+        .declare_queryable(keys.all_runs(Channel::Advice))
+        .with(FifoChannel::new(1024))
+        .wait()
+        .map_err(|e| anyhow!("declaring the advice queryable: {e}"))?;
+    let control = session
+        .declare_subscriber(keys.control())
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(|e| anyhow!("subscribing to control: {e}"))?;
+    let launcher = session
+        .liveliness()
+        .declare_subscriber(keys.alive("launcher"))
+        .history(true)
+        .with(FifoChannel::new(16))
+        .wait()
+        .map_err(|e| anyhow!("watching the launcher: {e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive("advisor"))
+        .wait()
+        .map_err(|e| anyhow!("declaring the advisor token: {e}"))?;
+    tracing::info!("advisor ready");
+    let index_of: BTreeMap<&str, u32> = plan
+        .runs
+        .iter()
+        .map(|r| (r.name.as_str(), r.index))
+        .collect();
+    let mut rejects = Rejects::default();
+    let mut report = AdvisorReport::default();
+    let started = Instant::now();
+    let mut launcher_seen = false;
+    loop {
+        if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
+            report.stop_reason = reason;
+            break;
+        }
+        while let Ok(Some(s)) = launcher.try_recv() {
+            match s.kind() {
+                SampleKind::Put => launcher_seen = true,
+                SampleKind::Delete if follow_launcher => {
+                    report.stop_reason = "the launcher went away".into();
+                    report.rejected = rejects.to_map();
+                    return Ok(report);
+                }
+                SampleKind::Delete => {}
+            }
+        }
+        if follow_launcher && !launcher_seen && started.elapsed() > Duration::from_secs(30) {
+            report.stop_reason = "no launcher appeared within 30 s".into();
+            break;
+        }
+        let Ok(Some(query)) = queries.recv_timeout(Duration::from_millis(5)) else {
+            continue;
+        };
+        let key = query.key_expr().as_str().to_string();
+        let Some(payload) = query.payload() else {
+            rejects.reject("advice", &key, "empty", &"a query without a payload");
+            continue;
+        };
+        let q = match decode::<AdviceQuery>(&payload.to_bytes()) {
+            Ok(q) => q,
+            Err(e) => {
+                rejects.reject("advice", &key, e.label(), &e);
+                continue;
+            }
+        };
+        if keys.run_of(&key).and_then(|r| index_of.get(r)) != Some(&q.run) {
+            rejects.reject(
+                "advice",
+                &key,
+                "run-mismatch",
+                &format!("message says run {}", q.run),
+            );
+            continue;
+        }
+        match core.answer(&q) {
+            Ok(reply) => {
+                report.queries += 1;
+                if let Err(e) = query
+                    .reply(query.key_expr().clone(), encode(&reply)?)
+                    .wait()
+                {
+                    tracing::warn!("replying on {key}: {e}");
+                }
+            }
+            Err(e) => rejects.reject("advice", &key, "refused", &e),
+        }
+    }
+    report.rejected = rejects.to_map();
+    Ok(report)
+}

@@ -1,0 +1,128 @@
+//! The advisor process over real zenoh sessions: advice, reuse across actors of a run, bad
+//! queries counted and answered with nothing, `Stop`.
+
+use std::time::{Duration, Instant};
+
+use zenoh::Wait;
+
+use bpa_protocol::keys::Channel;
+use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control, f32_blob};
+use bpa_protocol::plan::{AgentKind, ExperimentConfig, Plan};
+use bpa_protocol::session::{SessionArgs, free_loopback_port};
+use bpa_protocol::{Keys, decode, encode};
+
+fn plan() -> Plan {
+    let preset = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/experiments/presets/paper.toml"
+    ))
+    .unwrap();
+    let mut config: ExperimentConfig =
+        toml::from_str(&format!("name = \"advisor-test\"\n{preset}")).unwrap();
+    config.seeds = vec![0, 1];
+    config.grid.agents = vec![AgentKind::Persistent];
+    config.grid.advisors = vec!["optimistic".into()];
+    config.advice.clusters = 3;
+    config.advice.fit_states = 3_000;
+    let runs = config.expand_runs();
+    Plan { config, runs }
+}
+
+fn ask(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<AdviceReply> {
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(Duration::from_millis(500))
+        .wait()
+        .unwrap();
+    let mut out = None;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            out = Some(decode::<AdviceReply>(&sample.payload().to_bytes()).unwrap());
+        }
+    }
+    out
+}
+
+#[test]
+fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
+    let plan = plan();
+    let (core, curve) = bpa_advisor::process::build(&plan).unwrap();
+    assert!(curve.is_none(), "k was fixed");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let server = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open()
+    .unwrap();
+    let client = SessionArgs {
+        connect: vec![endpoint],
+        ..Default::default()
+    }
+    .open()
+    .unwrap();
+    let thread_plan = plan.clone();
+    let handle = std::thread::spawn(move || {
+        let report = bpa_advisor::process::run(&thread_plan, &server, core, false);
+        let _ = server.close().wait();
+        report
+    });
+    let keys = Keys::new("advisor-test").unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let tokens = client
+            .liveliness()
+            .get(keys.alive("advisor"))
+            .timeout(Duration::from_millis(200))
+            .wait()
+            .unwrap();
+        if tokens.recv().is_ok() {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the advisor did not come up");
+    }
+    let run0 = keys.run_channel(&plan.runs[0].name, Channel::Advice);
+    let run1 = keys.run_channel(&plan.runs[1].name, Channel::Advice);
+    let query = |run: u32, actor: u32| AdviceQuery {
+        run,
+        actor,
+        envs: vec![0],
+        obs_dim: 4,
+        states: f32_blob(&[0.0, 0.0, 0.05, 0.0]),
+        steps: vec![0],
+    };
+    let first = ask(&client, &run0, encode(&query(0, 0)).unwrap()).expect("an answer");
+    assert_eq!(
+        first.advice[0].action,
+        Some(1),
+        "the optimistic advisor gives the expert's push right"
+    );
+    assert_eq!(first.advice[0].reuse, None);
+    // Garbage and a query whose run disagrees with its key get no answer; nothing breaks.
+    assert!(ask(&client, &run0, b"garbage".to_vec()).is_none());
+    assert!(ask(&client, &run0, encode(&query(1, 0)).unwrap()).is_none());
+    let second = ask(&client, &run0, encode(&query(0, 1)).unwrap()).expect("an answer");
+    assert!(
+        second.advice[0].reuse.is_some(),
+        "actor 1 of run 0 sees actor 0's advice"
+    );
+    let other = ask(&client, &run1, encode(&query(1, 0)).unwrap()).expect("an answer");
+    assert_eq!(other.advice[0].reuse, None, "run 1 has its own table");
+
+    client
+        .put(
+            keys.control(),
+            encode(&Control::Stop {
+                reason: "test over".into(),
+            })
+            .unwrap(),
+        )
+        .wait()
+        .unwrap();
+    let report = handle.join().unwrap().unwrap();
+    assert_eq!(report.queries, 3);
+    assert_eq!(report.rejected.get("advice/bad-magic"), Some(&1));
+    assert_eq!(report.rejected.get("advice/run-mismatch"), Some(&1));
+    client.close().wait().unwrap();
+}
