@@ -36,6 +36,8 @@ pub enum Command {
     Learner(LearnerArgs),
     /// Run one actor process of an experiment (started by `bpa run`, or by hand).
     Actor(ActorArgs),
+    /// Run the advisor service of an experiment: fits the clusters, answers advice queries.
+    Advisor(AdvisorArgs),
     /// Rewrite summary.json, report.md and rewards.png of a results folder from its CSV files.
     Report {
         /// The experiment's results folder (holds plan.json and runs/).
@@ -117,6 +119,23 @@ pub struct LearnerArgs {
     #[arg(long)]
     pub report: Option<PathBuf>,
     /// Keep running when the launcher goes away (for a learner started by hand).
+    #[arg(long)]
+    pub standalone: bool,
+    #[command(flatten)]
+    pub zenoh: ZenohFlags,
+}
+
+#[derive(Args)]
+pub struct AdvisorArgs {
+    /// Experiment file (TOML) or plan.json.
+    pub plan: PathBuf,
+    /// Write the elbow curve of the fitted clusters (elbow.json) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write a JSON report (queries answered, rejected messages) here at exit.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Keep running when the launcher goes away (for an advisor started by hand).
     #[arg(long)]
     pub standalone: bool,
     #[command(flatten)]
@@ -223,6 +242,29 @@ pub fn main(cli: Cli) -> Result<()> {
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
+                    active_seconds: 0.0,
+                },
+            )
+        }
+        Command::Advisor(a) => {
+            let plan = load_plan(&a.plan)?;
+            let (core, curve) = bpa_advisor::process::build(&plan)?;
+            if let (Some(dir), Some(curve)) = (&a.out, &curve) {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::write(dir.join("elbow.json"), serde_json::to_string_pretty(curve)?)?;
+            }
+            let session = a.zenoh.over(&plan.config.zenoh).open()?;
+            let result = bpa_advisor::process::run(&plan, &session, core, !a.standalone);
+            let _ = session.close().wait();
+            let r = result?;
+            write_report(
+                a.report.as_deref(),
+                ProcessReport {
+                    role: "advisor".into(),
+                    rejected: r.rejected,
+                    peak_rss_mb: peak_rss_mb(),
+                    stop_reason: r.stop_reason,
+                    transitions: r.queries,
                     active_seconds: 0.0,
                 },
             )
