@@ -15,17 +15,72 @@ use bpa_learner::model::{MlpQNet, greedy_actions};
 use bpa_learner::process::net_shape;
 use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::keys::Channel;
-use bpa_protocol::messages::PolicyWeights;
+use std::collections::BTreeMap;
+
+use bpa_protocol::messages::{Advice, AdviceQuery, AdviceReply, PolicyWeights, f32_blob};
+use bpa_protocol::plan::AgentKind;
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
 
-use crate::stream::{Greedy, Stream, StreamState};
+use crate::stream::{AdviceSource, Greedy, Stream, StreamState};
+
+/// Advice over zenoh: one query per step of an advised stream, with a deadline.
+struct ZenohAdvisor<'a> {
+    session: &'a zenoh::Session,
+    /// Advice key of each run, by run index.
+    keys: BTreeMap<u32, String>,
+    deadline: Duration,
+    obs_dim: u32,
+    rejects: Rejects,
+}
+
+impl AdviceSource for ZenohAdvisor<'_> {
+    fn ask(&mut self, run: u32, actor: u32, obs: &[f32], step: u64) -> Option<Advice> {
+        let key = self.keys.get(&run)?;
+        let query = AdviceQuery {
+            run,
+            actor,
+            envs: vec![0],
+            obs_dim: self.obs_dim,
+            states: f32_blob(obs),
+            steps: vec![step],
+        };
+        let payload = encode(&query).ok()?;
+        let replies = self
+            .session
+            .get(key.as_str())
+            .payload(payload)
+            .timeout(self.deadline)
+            .wait()
+            .ok()?;
+        let mut answer = None;
+        while let Ok(reply) = replies.recv() {
+            let Ok(sample) = reply.result() else { continue };
+            if answer.is_some() {
+                continue;
+            }
+            match decode_sample::<AdviceReply>(sample, "advice", &mut self.rejects) {
+                Some(r) if r.run == run && r.advice.len() == 1 => answer = Some(r.advice[0]),
+                Some(r) => self.rejects.reject(
+                    "advice",
+                    key,
+                    "run-mismatch",
+                    &format!("reply for run {} with {} answers", r.run, r.advice.len()),
+                ),
+                None => {}
+            }
+        }
+        answer
+    }
+}
 
 /// Steps a stream runs before the loop looks at the network again.
 const STEPS_PER_TURN: usize = 64;
 /// Async: the longest transitions wait in an actor before they are sent.
 const FLUSH_AFTER: Duration = Duration::from_millis(50);
+/// How long an actor with advised runs waits for the advisor before it starts.
+const ADVISOR_WAIT: Duration = Duration::from_secs(120);
 /// How long an actor waits for the learner to appear.
 const LEARNER_WAIT: Duration = Duration::from_secs(60);
 
@@ -173,6 +228,45 @@ pub fn run(
     }
     tracing::info!(streams = streams.len(), runs = run_ids.len(), "actor ready");
 
+    // Advised runs: wait for the advisor (it fits its clusters first), then ask it every step.
+    let advised: BTreeMap<u32, String> = run_ids
+        .iter()
+        .filter(|&&r| plan.runs[r as usize].agent != AgentKind::Baseline)
+        .map(|&r| {
+            (
+                r,
+                keys.run_channel(&plan.runs[r as usize].name, Channel::Advice),
+            )
+        })
+        .collect();
+    if !advised.is_empty() {
+        let until = Instant::now() + ADVISOR_WAIT;
+        let mut up = false;
+        while !up && Instant::now() < until {
+            let tokens = session
+                .liveliness()
+                .get(keys.alive("advisor"))
+                .timeout(Duration::from_millis(500))
+                .wait()
+                .map_err(|e| anyhow::anyhow!("looking for the advisor: {e}"))?;
+            up = tokens.recv().is_ok_and(|r| r.result().is_ok());
+            if !up {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+        if !up {
+            tracing::warn!(
+                "no advisor within {ADVISOR_WAIT:?}: advised runs go on without advice until one answers"
+            );
+        }
+    }
+    let mut advisor = ZenohAdvisor {
+        session,
+        keys: advised,
+        deadline: Duration::from_millis(plan.config.advice.deadline_ms),
+        obs_dim: shape.obs_dim as u32,
+        rejects: Rejects::default(),
+    };
     let mut report = ActorReport::default();
     let batch_size = plan.config.actors.batch_transitions;
     let sync = plan.config.schedule == bpa_protocol::plan::Schedule::Sync;
@@ -201,7 +295,7 @@ pub fn run(
             }
             stepped = true;
             let k = slot_of(stream.run).unwrap_or(0);
-            let ended = stream.run_steps(&mut policies[k], STEPS_PER_TURN);
+            let ended = stream.run_steps(&mut policies[k], &mut advisor, STEPS_PER_TURN);
             // Sync: the learner trains on an episode as soon as it ends, so flush there. Async:
             // full batches, or whatever waited longer than FLUSH_AFTER, or the last episode.
             let flush = stream.pending_len() >= batch_size
@@ -237,6 +331,9 @@ pub fn run(
     }
     drop(subscribers);
     report.rejected = rejects.to_map();
+    for (k, v) in advisor.rejects.to_map() {
+        *report.rejected.entry(k).or_default() += v;
+    }
     tracing::info!(episodes = report.episodes, rejected = rejects.total(), reason = %report.stop_reason, "actor stopping");
     Ok(report)
 }

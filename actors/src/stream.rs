@@ -4,9 +4,9 @@
 use std::time::Instant;
 
 use bpa_protocol::messages::{
-    EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob,
+    Advice, EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob,
 };
-use bpa_protocol::plan::{EpsilonConfig, Plan, StoredReward};
+use bpa_protocol::plan::{AgentKind, EpsilonConfig, Plan, StoredReward};
 use bpa_protocol::rng::{Rng, derive_seed};
 
 use crate::env::{Environment, make_env};
@@ -36,6 +36,9 @@ struct Pending {
 pub struct Stream {
     pub run: u32,
     pub actor: u32,
+    agent: AgentKind,
+    ep_interactions: u32,
+    ep_reuses: u32,
     env: Box<dyn Environment>,
     rng: Rng,
     epsilon: EpsilonConfig,
@@ -61,6 +64,11 @@ pub trait Greedy {
     fn greedy(&mut self, obs: &[f32]) -> usize;
 }
 
+/// Where advised streams ask: `None` when no answer came before the deadline.
+pub trait AdviceSource {
+    fn ask(&mut self, run: u32, actor: u32, obs: &[f32], step: u64) -> Option<Advice>;
+}
+
 impl Stream {
     pub fn new(plan: &Plan, run: u32, actor: u32) -> Self {
         let spec = &plan.runs[run as usize];
@@ -69,6 +77,9 @@ impl Stream {
         let mut stream = Stream {
             run,
             actor,
+            agent: spec.agent,
+            ep_interactions: 0,
+            ep_reuses: 0,
             env,
             rng: Rng::new(derive_seed(spec.seed, "actor", u64::from(actor))),
             epsilon: plan.config.epsilon.clone(),
@@ -108,6 +119,8 @@ impl Stream {
         self.env.observe(&mut self.obs);
         self.ep_steps = 0;
         self.ep_reward = 0.0;
+        self.ep_interactions = 0;
+        self.ep_reuses = 0;
         self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
         self.ep_started = Instant::now();
     }
@@ -122,24 +135,59 @@ impl Stream {
     }
 
     /// Runs up to `max_steps` steps; returns the stats of an episode that ended, if one did.
-    pub fn run_steps(&mut self, policy: &mut dyn Greedy, max_steps: usize) -> Option<EpisodeStats> {
+    pub fn run_steps(
+        &mut self,
+        policy: &mut dyn Greedy,
+        advisor: &mut dyn AdviceSource,
+        max_steps: usize,
+    ) -> Option<EpisodeStats> {
         for _ in 0..max_steps {
             if self.state != StreamState::Running {
                 return None;
             }
-            if let Some(stats) = self.step(policy) {
+            if let Some(stats) = self.step(policy, advisor) {
                 return Some(stats);
             }
         }
         None
     }
 
-    fn step(&mut self, policy: &mut dyn Greedy) -> Option<EpisodeStats> {
+    /// One step in the order of DESIGN.md §1: advice (executed when given); otherwise with
+    /// probability ε exploration (a persistent agent first reuses its run's PPR entry with the
+    /// entry's probability), else the greedy action.
+    fn step(
+        &mut self,
+        policy: &mut dyn Greedy,
+        advisor: &mut dyn AdviceSource,
+    ) -> Option<EpisodeStats> {
         if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
             self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
         }
-        let action = if self.rng.chance(self.ep_epsilon) {
-            self.rng.below(self.env.num_actions() as u64) as usize
+        let advice = match self.agent {
+            AgentKind::Baseline => None,
+            _ => advisor.ask(self.run, self.actor, &self.obs, self.total_steps),
+        };
+        let n = self.env.num_actions();
+        let action = if let Some(a) = advice
+            .and_then(|a| a.action)
+            .filter(|&a| usize::from(a) < n)
+        {
+            self.ep_interactions += 1;
+            usize::from(a)
+        } else if self.rng.chance(self.ep_epsilon) {
+            let reuse = advice
+                .and_then(|a| a.reuse)
+                .filter(|r| usize::from(r.action) < n);
+            match reuse {
+                Some(r)
+                    if self.agent == AgentKind::Persistent
+                        && self.rng.chance(f64::from(r.probability)) =>
+                {
+                    self.ep_reuses += 1;
+                    usize::from(r.action)
+                }
+                _ => self.rng.below(n as u64) as usize,
+            }
         } else {
             policy.greedy(&self.obs)
         };
@@ -178,8 +226,8 @@ impl Stream {
             recorded: self.episodes_done >= self.warmup,
             reward: self.ep_reward,
             steps: self.ep_steps,
-            interactions: 0,
-            reuses: 0,
+            interactions: self.ep_interactions,
+            reuses: self.ep_reuses,
             epsilon: self.ep_epsilon,
             wall_ms: self.ep_started.elapsed().as_millis() as u64,
         };

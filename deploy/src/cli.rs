@@ -250,7 +250,8 @@ pub fn main(cli: Cli) -> Result<()> {
             let plan = load_plan(&a.plan)?;
             let (core, curve) = bpa_advisor::process::build(&plan)?;
             if let (Some(dir), Some(curve)) = (&a.out, &curve) {
-                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
                 std::fs::write(dir.join("elbow.json"), serde_json::to_string_pretty(curve)?)?;
             }
             let session = a.zenoh.over(&plan.config.zenoh).open()?;

@@ -107,6 +107,19 @@ pub fn parse_experiment(file: &Path, text: &str) -> Result<ExperimentConfig, Con
     config
         .validate()
         .map_err(|e| field_error(file, &e.field, e.message))?;
+    for advisor in &config.grid.advisors {
+        if advisor != "none" && bpa_advisor::profile::Profile::named(advisor).is_none() {
+            let known: Vec<&str> = bpa_advisor::profile::NAMED
+                .iter()
+                .map(|(n, _)| *n)
+                .collect();
+            return Err(field_error(
+                file,
+                "grid.advisors",
+                format!("unknown advisor `{advisor}`; known: {known:?}"),
+            ));
+        }
+    }
     Ok(config)
 }
 

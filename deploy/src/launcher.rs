@@ -183,6 +183,14 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
             Vec::new(),
         )?);
     }
+    if plan
+        .runs
+        .iter()
+        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline)
+    {
+        let out_dir = out.display().to_string();
+        children.push(spawn("advisor", &["--out".into(), out_dir], Vec::new())?);
+    }
     let assignments = plan.assignments(plan.config.actors.processes);
     if options.spawn_actors {
         let n = assignments.len();

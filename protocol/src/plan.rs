@@ -277,13 +277,12 @@ impl ExperimentConfig {
         for advisor in &self.grid.advisors {
             check_chunk(advisor).map_err(|m| field_error("grid.advisors", m))?;
         }
-        for agent in &self.grid.agents {
-            check(
-                *agent == AgentKind::Baseline,
-                "grid.agents",
-                "only `baseline` agents exist so far: advised agents need the advisor service",
-            )?;
-        }
+        let advised = self.grid.agents.iter().any(|a| *a != AgentKind::Baseline);
+        check(
+            !advised || self.grid.advisors.iter().any(|a| a != "none"),
+            "grid.advisors",
+            "advised agents need at least one advisor other than `none`",
+        )?;
         let d = &self.dqn;
         check(
             !d.hidden.is_empty() && d.hidden.iter().all(|&h| h > 0),
