@@ -281,6 +281,7 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
         session: Default::default(),
         spawn_learner: true,
         spawn_actors: true,
+        spawn_advisor: true,
         actor_processes: None,
         overwrite: true,
         progress: false,

@@ -98,8 +98,8 @@ pub struct RunArgs {
     /// Number of actor processes (overrides actors.processes).
     #[arg(long)]
     pub actor_processes: Option<u32>,
-    /// Which roles to start here: learner, actors, or both (comma separated).
-    #[arg(long, default_value = "learner,actors", value_delimiter = ',', value_parser = ["learner", "actors"])]
+    /// Which roles to start here (comma separated); the others are started by hand.
+    #[arg(long, default_value = "learner,actors,advisor", value_delimiter = ',', value_parser = ["learner", "actors", "advisor"])]
     pub local: Vec<String>,
     /// No progress bars (one line per finished run instead).
     #[arg(long)]
@@ -176,6 +176,7 @@ pub fn main(cli: Cli) -> Result<()> {
                 session: a.zenoh.over(&plan.config.zenoh),
                 spawn_learner: a.local.iter().any(|r| r == "learner"),
                 spawn_actors: a.local.iter().any(|r| r == "actors"),
+                spawn_advisor: a.local.iter().any(|r| r == "advisor"),
                 actor_processes: a.actor_processes,
                 overwrite: a.overwrite,
                 progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),

@@ -38,6 +38,8 @@ pub struct RunOptions {
     pub spawn_learner: bool,
     /// Start the actor processes here.
     pub spawn_actors: bool,
+    /// Start the advisor here (when the experiment has advised runs).
+    pub spawn_advisor: bool,
     /// Override of `actors.processes`.
     pub actor_processes: Option<u32>,
     /// Replace an existing results folder.
@@ -183,11 +185,11 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
             Vec::new(),
         )?);
     }
-    if plan
+    let advised = plan
         .runs
         .iter()
-        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline)
-    {
+        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
+    if options.spawn_advisor && advised {
         let out_dir = out.display().to_string();
         children.push(spawn("advisor", &["--out".into(), out_dir], Vec::new())?);
     }

@@ -1,0 +1,116 @@
+//! Advisor outage: the advisor is killed in the middle of a run; the actors keep going without
+//! advice (no hang, interactions stop) and advice resumes when a new advisor starts.
+
+mod common;
+
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+use bpa_protocol::session::free_loopback_port;
+use common::*;
+
+const RUN: &str = "cartpole-non-persistent-optimistic-s0";
+
+fn rows(csv: &std::path::Path) -> Vec<(u64, u64)> {
+    let text = std::fs::read_to_string(csv).unwrap_or_default();
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[2].parse().unwrap(), f[3].parse().unwrap()) // (steps, interactions)
+        })
+        .collect()
+}
+
+fn wait_rows(csv: &std::path::Path, n: usize) -> Vec<(u64, u64)> {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let r = rows(csv);
+        if r.len() >= n {
+            return r;
+        }
+        assert!(Instant::now() < deadline, "stuck at {} episodes", r.len());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn advisor(plan: &std::path::Path, endpoint: &str) -> Child {
+    bpa()
+        .arg("advisor")
+        .arg(plan)
+        .args(["--standalone", "--connect", endpoint])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn actors_go_on_without_the_advisor_and_take_advice_again_from_a_new_one() {
+    let dir = scratch("outage");
+    // Optimistic advice on every step while the advisor is up; small fit for a quick start.
+    let body = "preset = \"paper\"\nepisodes = 3000\nwarmup_episodes = 0\nseeds = [0]\n\
+                [grid]\nagents = [\"non-persistent\"]\nadvisors = [\"optimistic\"]\n\
+                [advice]\nclusters = 3\nfit_states = 2000\n";
+    let file = write_experiment(&dir, "outage", body);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let mut run = bpa()
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(&dir)
+        .args([
+            "--no-progress",
+            "--local",
+            "learner,actors",
+            "--listen",
+            &endpoint,
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let plan = dir.join("outage/plan.json");
+    let csv = dir.join("outage/runs").join(RUN).join("episodes.csv");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !plan.exists() {
+        assert!(Instant::now() < deadline, "no plan.json");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut first = advisor(&plan, &endpoint);
+    let before = wait_rows(&csv, 20);
+    assert!(
+        before.iter().all(|(steps, advised)| steps == advised),
+        "optimistic: every step advised"
+    );
+
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let killed_at = rows(&csv).len();
+    let during = wait_rows(&csv, killed_at + 30);
+    let after_kill = &during[killed_at + 5..];
+    assert!(
+        after_kill.iter().all(|(_, advised)| *advised == 0),
+        "no advice without an advisor: {after_kill:?}"
+    );
+
+    let mut second = advisor(&plan, &endpoint);
+    let restarted_at = rows(&csv).len();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let r = rows(&csv);
+        if r[restarted_at..]
+            .iter()
+            .any(|(steps, advised)| *advised > 0 && steps == advised)
+        {
+            break;
+        }
+        assert!(Instant::now() < deadline, "advice did not resume");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    second.kill().unwrap();
+    second.wait().unwrap();
+    let status = run.wait().unwrap();
+    assert!(status.success(), "the experiment failed: {status}");
+    assert_eq!(rows(&csv).len(), 3000);
+}
