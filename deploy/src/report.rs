@@ -76,23 +76,46 @@ pub fn write_all(
     };
     let json = serde_json::to_string_pretty(&summary)?;
     std::fs::write(out.join("summary.json"), json).context("writing summary.json")?;
-    let panels = vec![Panel {
-        title: format!("{}: average-100 reward", plan.config.name),
-        series: summary
-            .configurations
+    let series_of = |c: &ConfigurationSummary| Series {
+        label: format!("{} {}", c.agent, c.advisor),
+        curves: plan
+            .runs
             .iter()
-            .map(|c| Series {
-                label: c.configuration.clone(),
-                curves: plan
-                    .runs
+            .zip(&summary.runs)
+            .filter(|(s, _)| s.configuration(&c.env) == c.configuration)
+            .map(|(_, r)| r.average_100.clone())
+            .collect(),
+    };
+    // One panel per advisor with the baseline in each (the paper's Fig. 5.1); one panel when
+    // there is no advisor.
+    let advisors: Vec<&str> = {
+        let mut v: Vec<&str> = Vec::new();
+        for c in &summary.configurations {
+            if c.advisor != "none" && !v.contains(&c.advisor.as_str()) {
+                v.push(&c.advisor);
+            }
+        }
+        v
+    };
+    let panels: Vec<Panel> = if advisors.is_empty() {
+        vec![Panel {
+            title: format!("{}: average-100 reward", plan.config.name),
+            series: summary.configurations.iter().map(series_of).collect(),
+        }]
+    } else {
+        advisors
+            .iter()
+            .map(|adv| Panel {
+                title: format!("{} advisor", adv),
+                series: summary
+                    .configurations
                     .iter()
-                    .zip(&summary.runs)
-                    .filter(|(s, _)| s.configuration(&c.env) == c.configuration)
-                    .map(|(_, r)| r.average_100.clone())
+                    .filter(|c| c.advisor == *adv || c.advisor == "none")
+                    .map(series_of)
                     .collect(),
             })
-            .collect(),
-    }];
+            .collect()
+    };
     plot_rewards(
         &out.join("rewards.png"),
         &panels,
