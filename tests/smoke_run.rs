@@ -121,3 +121,53 @@ fn a_solved_run_ends_early_when_asked() {
         serde_json::json!([99, 99])
     );
 }
+
+#[test]
+fn an_advised_experiment_records_interactions_reuses_and_the_advisor_fit() {
+    let dir = scratch("advised");
+    let body = "preset = \"paper\"\nepisodes = 60\nwarmup_episodes = 0\nseeds = [0, 1]\n\
+                [grid]\nagents = [\"baseline\", \"non-persistent\", \"persistent\"]\nadvisors = [\"realistic\"]\n\
+                [advice]\nfit_states = 5000\n";
+    let file = write_experiment(&dir, "advised", body);
+    run_ok(&file, &dir, &["--no-progress", "--actor-processes", "2"]);
+    let out = dir.join("advised");
+    for f in [
+        "elbow.json",
+        "elbow.png",
+        "clusters.png",
+        "clusters.json",
+        "rewards.png",
+    ] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let config = |name: &str| {
+        summary["configurations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["configuration"] == name)
+            .unwrap()
+            .clone()
+    };
+    assert_eq!(config("cartpole-baseline-none")["interaction_share"], 0.0);
+    for name in [
+        "cartpole-non-persistent-realistic",
+        "cartpole-persistent-realistic",
+    ] {
+        let share = config(name)["interaction_share"].as_f64().unwrap();
+        assert!((share - 0.47316).abs() < 0.05, "{name}: {share}");
+    }
+    assert_eq!(
+        config("cartpole-non-persistent-realistic")["reuses_mean"],
+        0.0
+    );
+    assert!(
+        config("cartpole-persistent-realistic")["reuses_mean"]
+            .as_f64()
+            .unwrap()
+            > 0.0,
+        "persistent runs reuse advice"
+    );
+}

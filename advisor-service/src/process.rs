@@ -26,9 +26,18 @@ use crate::service::{AdvisorCore, RunAdvisor, Stored};
 /// Seed of the oracle's state visits and of k-means (one model per experiment).
 const FIT_SEED: u64 = 0;
 
-/// Builds the advisor for every advised run of `plan`: the fitted clusters (and the elbow
-/// curve when k came from it) and one [`RunAdvisor`] per run.
-pub fn build(plan: &Plan) -> Result<(AdvisorCore, Option<Elbow>)> {
+/// What the advisor fitted, for the results folder.
+pub struct Fitted {
+    pub clusters: crate::kmeans::Clusters,
+    /// The elbow curve, when k came from it.
+    pub curve: Option<Elbow>,
+    /// The oracle-visited states the model was fitted on (`n × 4`, flat).
+    pub states: Vec<f64>,
+}
+
+/// Builds the advisor for every advised run of `plan`: the fitted clusters and one
+/// [`RunAdvisor`] per run.
+pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
     let c = &plan.config;
     let a = &c.advice;
     let states = cartpole_oracle_states(
@@ -46,7 +55,7 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Option<Elbow>)> {
         }
     };
     let (clusters, curve) = fit_generalisation(&states, 4, count, FIT_SEED)?;
-    let mut core = AdvisorCore::new(4, 2, clusters, cartpole_expert);
+    let mut core = AdvisorCore::new(4, 2, clusters.clone(), cartpole_expert);
     let stored = match a.ppr_stores {
         PprStores::Given => Stored::Given,
         PprStores::Oracle => Stored::Oracle,
@@ -58,7 +67,14 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Option<Elbow>)> {
             (run.agent == AgentKind::Persistent).then(|| PprTable::new(a.ppr_initial, a.ppr_decay));
         core.serve(run.index, RunAdvisor::new(profile, ppr, stored, run.seed));
     }
-    Ok((core, curve))
+    Ok((
+        core,
+        Fitted {
+            clusters,
+            curve,
+            states,
+        },
+    ))
 }
 
 #[derive(Debug, Default, serde::Serialize)]

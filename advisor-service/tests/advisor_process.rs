@@ -47,8 +47,9 @@ fn ask(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<AdviceRe
 #[test]
 fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     let plan = plan();
-    let (core, curve) = bpa_advisor::process::build(&plan).unwrap();
-    assert!(curve.is_none(), "k was fixed");
+    let (core, fitted) = bpa_advisor::process::build(&plan).unwrap();
+    assert!(fitted.curve.is_none(), "k was fixed");
+    assert_eq!(fitted.clusters.k(), 3);
     let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
     let server = SessionArgs {
         listen: vec![endpoint.clone()],

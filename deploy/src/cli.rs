@@ -249,11 +249,9 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Advisor(a) => {
             let plan = load_plan(&a.plan)?;
-            let (core, curve) = bpa_advisor::process::build(&plan)?;
-            if let (Some(dir), Some(curve)) = (&a.out, &curve) {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-                std::fs::write(dir.join("elbow.json"), serde_json::to_string_pretty(curve)?)?;
+            let (core, fitted) = bpa_advisor::process::build(&plan)?;
+            if let Some(dir) = &a.out {
+                crate::report::write_advisor_fit(dir, &fitted)?;
             }
             let session = a.zenoh.over(&plan.config.zenoh).open()?;
             let result = bpa_advisor::process::run(&plan, &session, core, !a.standalone);

@@ -126,6 +126,56 @@ pub fn write_all(
     Ok(summary)
 }
 
+/// Sample of fitted states kept for `clusters.png`.
+const CLUSTER_PLOT_STATES: usize = 5_000;
+
+/// Writes what the advisor fitted: `elbow.json` (when k came from the elbow), `clusters.json`,
+/// `advisor_states.csv` (a sample), and their plots `elbow.png` and `clusters.png`.
+pub fn write_advisor_fit(dir: &Path, fitted: &bpa_advisor::process::Fitted) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let c = &fitted.clusters;
+    std::fs::write(dir.join("clusters.json"), serde_json::to_string_pretty(c)?)?;
+    let rows: Vec<&[f64]> = fitted
+        .states
+        .chunks(c.dim)
+        .take(CLUSTER_PLOT_STATES)
+        .collect();
+    let mut csv = String::from("x,x_dot,theta,theta_dot\n");
+    for r in &rows {
+        let _ = writeln!(
+            csv,
+            "{}",
+            r.iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        );
+    }
+    std::fs::write(dir.join("advisor_states.csv"), csv)?;
+    if let Some(curve) = &fitted.curve {
+        std::fs::write(dir.join("elbow.json"), serde_json::to_string_pretty(curve)?)?;
+        crate::plot::plot_elbow(
+            &dir.join("elbow.png"),
+            &curve.k,
+            &curve.sse,
+            curve.knee,
+            "Elbow method: states the advisor visited",
+        )?;
+    }
+    let labels: Vec<usize> = rows.iter().map(|r| c.assign(r)).collect();
+    let points: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], r[1])).collect();
+    let centres: Vec<(f64, f64)> = c.centroids.iter().map(|v| (v[0], v[1])).collect();
+    crate::plot::plot_clusters(
+        &dir.join("clusters.png"),
+        &points,
+        &labels,
+        &centres,
+        ("x", "x_dot"),
+        &format!("k-means on advisor states, k = {}", c.k()),
+    )?;
+    Ok(())
+}
+
 fn fmt_solved(first: &[Option<usize>]) -> String {
     first
         .iter()
@@ -158,6 +208,16 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
         }
     );
     let _ = writeln!(md, "![average-100 reward per episode](rewards.png)\n");
+    if plan
+        .runs
+        .iter()
+        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline)
+    {
+        let _ = writeln!(
+            md,
+            "Generalisation (the advisor's k-means on the states its oracle visited): ![elbow](elbow.png) ![clusters](clusters.png)\n"
+        );
+    }
     if c.stop_when_solved {
         let _ = writeln!(
             md,
