@@ -27,7 +27,7 @@ use bpa_protocol::{decode, encode};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// cartpole, transport, learner or all.
+    /// cartpole, transport, learner, advice or all.
     #[arg(default_value = "all")]
     pub what: String,
     /// Print one JSON object instead of text.
@@ -47,11 +47,14 @@ pub struct BenchArgs {
 pub fn main(args: &BenchArgs) -> Result<()> {
     let mut report = serde_json::Map::new();
     let all = args.what == "all";
-    if !all && !["cartpole", "transport", "learner"].contains(&args.what.as_str()) {
+    if !all && !["cartpole", "transport", "learner", "advice"].contains(&args.what.as_str()) {
         anyhow::bail!(
-            "unknown benchmark `{}`: cartpole, transport, learner or all",
+            "unknown benchmark `{}`: cartpole, transport, learner, advice or all",
             args.what
         );
+    }
+    if all || args.what == "advice" {
+        report.insert("advice".into(), bench_advice()?);
     }
     if all || args.what == "cartpole" {
         report.insert("cartpole".into(), bench_cartpole(args.steps));
@@ -299,5 +302,127 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
         "transitions_per_second_2_actors_zenoh": rate.round(),
         "transitions_per_second_in_process_decode_insert": in_process.round(),
         "ratio_zenoh_vs_in_process": (rate / in_process * 1000.0).round() / 1000.0,
+    }))
+}
+
+/// Advice round trips over zenoh on loopback (one state, and 32 states per query), beside the
+/// advisor's own work per query in-process.
+fn bench_advice() -> Result<serde_json::Value> {
+    use bpa_protocol::keys::Channel;
+    use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control};
+    use bpa_protocol::session::{SessionArgs, free_loopback_port};
+    use zenoh::Wait;
+
+    let text = "name = \"bench-advice\"\npreset = \"paper\"\nseeds = [0]\n[grid]\nagents = [\"persistent\"]\nadvisors = [\"realistic\"]\n[advice]\nclusters = 3\nfit_states = 5000\n";
+    let config =
+        crate::experiment::parse_experiment(std::path::Path::new("bench-advice.toml"), text)?;
+    let plan = bpa_protocol::plan::Plan::new(config).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut rng = Rng::new(4);
+    let query = |n: usize, rng: &mut Rng| AdviceQuery {
+        run: 0,
+        actor: 0,
+        envs: (0..n as u32).collect(),
+        obs_dim: 4,
+        states: f32_blob(
+            &(0..n * 4)
+                .map(|_| rng.uniform(-0.1, 0.1) as f32)
+                .collect::<Vec<_>>(),
+        ),
+        steps: vec![0; n],
+    };
+    // Baseline: the advisor's work without zenoh.
+    let (mut core, _) = bpa_advisor::process::build(&plan)?;
+    let n_local = 20_000;
+    let queries: Vec<AdviceQuery> = (0..100).map(|_| query(1, &mut rng)).collect();
+    let start = Instant::now();
+    for i in 0..n_local {
+        std::hint::black_box(
+            core.answer(&queries[i % queries.len()])
+                .map_err(anyhow::Error::msg)?,
+        );
+    }
+    let local_rate = n_local as f64 / start.elapsed().as_secs_f64();
+
+    let (core, _) = bpa_advisor::process::build(&plan)?;
+    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port()?);
+    let server = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open()?;
+    let client = SessionArgs {
+        connect: vec![endpoint],
+        ..Default::default()
+    }
+    .open()?;
+    let thread_plan = plan.clone();
+    let handle = std::thread::spawn(move || {
+        let r = bpa_advisor::process::run(&thread_plan, &server, core, false);
+        let _ = server.close().wait();
+        r
+    });
+    let keys = bpa_protocol::Keys::new("bench-advice").map_err(anyhow::Error::msg)?;
+    let deadline = Instant::now() + std::time::Duration::from_secs(20);
+    loop {
+        let tokens = client
+            .liveliness()
+            .get(keys.alive("advisor"))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if tokens.recv().is_ok() {
+            break;
+        }
+        anyhow::ensure!(Instant::now() < deadline, "the advisor did not come up");
+    }
+    let key = keys.run_channel(&plan.runs[0].name, Channel::Advice);
+    let measure = |states: usize, n: usize, rng: &mut Rng| -> Result<(Vec<f64>, f64)> {
+        let mut rtts = Vec::with_capacity(n);
+        let start = Instant::now();
+        for _ in 0..n {
+            let payload = encode(&query(states, rng))?;
+            let t = Instant::now();
+            let replies = client
+                .get(&key)
+                .payload(payload)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut got = false;
+            while let Ok(reply) = replies.recv() {
+                if let Ok(sample) = reply.result() {
+                    got = decode::<AdviceReply>(&sample.payload().to_bytes()).is_ok();
+                }
+            }
+            anyhow::ensure!(got, "no advice came back");
+            rtts.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        let secs = start.elapsed().as_secs_f64();
+        rtts.sort_by(f64::total_cmp);
+        Ok((rtts, n as f64 / secs))
+    };
+    let _ = measure(1, 200, &mut rng)?; // warm-up
+    let (single, single_rate) = measure(1, 5_000, &mut rng)?;
+    let (batched, batched_rate) = measure(32, 2_000, &mut rng)?;
+    client
+        .put(
+            keys.control(),
+            encode(&Control::Stop {
+                reason: "bench over".into(),
+            })?,
+        )
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _ = handle.join();
+    let _ = client.close().wait();
+    let pct = |v: &[f64], p: f64| v[((v.len() as f64 - 1.0) * p) as usize];
+    Ok(json!({
+        "rtt_us_p50_1_state": pct(&single, 0.5).round(),
+        "rtt_us_p99_1_state": pct(&single, 0.99).round(),
+        "queries_per_second_1_state": single_rate.round(),
+        "rtt_us_p50_32_states": pct(&batched, 0.5).round(),
+        "rtt_us_p99_32_states": pct(&batched, 0.99).round(),
+        "advised_states_per_second_32_per_query": (batched_rate * 32.0).round(),
+        "ratio_states_per_second_batched_vs_single": ((batched_rate * 32.0 / single_rate) * 10.0).round() / 10.0,
+        "in_process_answers_per_second_1_state": local_rate.round(),
+        "ratio_zenoh_vs_in_process_1_state": (single_rate / local_rate * 1e5).round() / 1e5,
     }))
 }
