@@ -20,7 +20,7 @@ use crate::report::ProcessReport;
     long_about = "Runs the experiments of 'A Broad-persistent Advising Approach for Deep Interactive \
 Reinforcement Learning in Robotic Environments' (Nguyen, Cruz, Dazeley).\n\n\
 `bpa run FILE.toml` starts everything on this machine. On several machines, run `bpa run FILE.toml \
---listen tcp/0.0.0.0:7447 --local learner` on one and `bpa actor FILE.toml --index I --of N \
+--listen tcp/0.0.0.0:7447 --local learner,advisor` on one and `bpa actor FILE.toml --index I --of N \
 --connect tcp/HOST:7447` on the others."
 )]
 pub struct Cli {
