@@ -1,5 +1,13 @@
 //! Oracles: what the advisor knows. The scripted CartPole expert is a linear state-feedback
-//! controller (bang-bang on the sign of `K · s`), which balances CartPole-v1 for 500 steps.
+//! controller (bang-bang on the sign of `K · s`), which balances CartPole-v1 for 500 steps;
+//! the other choice is a trained policy loaded from a learner checkpoint (the authors'
+//! teacher-agent setup).
+
+use std::path::Path;
+
+use burn::prelude::Device;
+
+use bpa_learner::model::{MlpQNet, NetShape, greedy_actions};
 
 /// Gains on `[x, x_dot, theta, theta_dot]`: keep the pole up first, the cart centred second.
 pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
@@ -8,4 +16,83 @@ pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
 pub fn cartpole_expert(state: &[f64]) -> usize {
     let u: f64 = CARTPOLE_GAINS.iter().zip(state).map(|(k, s)| k * s).sum();
     usize::from(u > 0.0)
+}
+
+/// What the advisor consults for the right action.
+pub enum Oracle {
+    /// [`cartpole_expert`].
+    Expert,
+    /// The greedy action of a trained Q-network.
+    Policy {
+        net: MlpQNet,
+        device: Device,
+        obs_dim: usize,
+    },
+}
+
+impl Oracle {
+    /// Loads a policy checkpoint (`checkpoints/<run>.bpk`) of a network with `shape`.
+    pub fn from_checkpoint(path: &Path, shape: &NetShape) -> Result<Self, String> {
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let device = Device::flex();
+        let net = MlpQNet::new(shape, &device)
+            .load_bytes(&bytes)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(Oracle::Policy {
+            net,
+            device,
+            obs_dim: shape.obs_dim,
+        })
+    }
+
+    pub fn action(&self, state: &[f64]) -> usize {
+        match self {
+            Oracle::Expert => cartpole_expert(state),
+            Oracle::Policy {
+                net,
+                device,
+                obs_dim,
+            } => {
+                let s: Vec<f32> = state.iter().map(|&v| v as f32).collect();
+                greedy_actions(net, &s, *obs_dim, device)[0]
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::Module;
+
+    #[test]
+    fn a_checkpoint_oracle_acts_as_its_network_and_bad_files_are_errors() {
+        let device = Device::flex();
+        let shape = NetShape {
+            obs_dim: 4,
+            hidden: vec![8],
+            actions: 2,
+        };
+        let net = MlpQNet::new(&shape, &device);
+        let dir = std::env::temp_dir().join(format!("bpa-oracle-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("teacher.bpk");
+        net.clone().save_file(&path).unwrap();
+        let oracle = Oracle::from_checkpoint(&path, &shape).unwrap();
+        for k in 0..20 {
+            let s = [k as f64 * 0.01, -0.02, (k as f64 - 10.0) * 0.01, 0.05];
+            let want = greedy_actions(&net, &s.map(|v| v as f32), 4, &device)[0];
+            assert_eq!(oracle.action(&s), want);
+        }
+        let wrong = NetShape {
+            obs_dim: 4,
+            hidden: vec![16],
+            actions: 2,
+        };
+        assert!(Oracle::from_checkpoint(&path, &wrong).is_err());
+        let missing = Oracle::from_checkpoint(&dir.join("none.bpk"), &shape)
+            .err()
+            .unwrap();
+        assert!(missing.contains("none.bpk"), "{missing}");
+    }
 }

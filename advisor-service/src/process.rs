@@ -18,7 +18,7 @@ use bpa_protocol::{Keys, decode, encode};
 
 use crate::fit::{ClusterCount, cartpole_oracle_states, fit_generalisation};
 use crate::kmeans::Elbow;
-use crate::oracle::cartpole_expert;
+use crate::oracle::Oracle;
 use crate::ppr::PprTable;
 use crate::profile::Profile;
 use crate::service::{AdvisorCore, RunAdvisor, Stored};
@@ -55,7 +55,18 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
         }
     };
     let (clusters, curve) = fit_generalisation(&states, 4, count, FIT_SEED)?;
-    let mut core = AdvisorCore::new(4, 2, clusters.clone(), cartpole_expert);
+    let oracle = if a.oracle == "expert" {
+        Oracle::Expert
+    } else {
+        let shape = bpa_learner::model::NetShape {
+            obs_dim: 4,
+            hidden: a.oracle_hidden.clone(),
+            actions: 2,
+        };
+        Oracle::from_checkpoint(std::path::Path::new(&a.oracle), &shape)
+            .map_err(|e| anyhow!("advice.oracle: {e}"))?
+    };
+    let mut core = AdvisorCore::new(4, 2, clusters.clone(), oracle);
     let stored = match a.ppr_stores {
         PprStores::Given => Stored::Given,
         PprStores::Oracle => Stored::Oracle,

@@ -8,6 +8,7 @@ use bpa_protocol::messages::{Advice, AdviceQuery, AdviceReply, PprReuse, f32s_of
 use bpa_protocol::rng::{Rng, derive_seed};
 
 use crate::kmeans::Clusters;
+use crate::oracle::Oracle;
 use crate::ppr::PprTable;
 use crate::profile::Profile;
 
@@ -51,17 +52,12 @@ pub struct AdvisorCore {
     obs_dim: usize,
     actions: usize,
     clusters: Clusters,
-    oracle: fn(&[f64]) -> usize,
+    oracle: Oracle,
     runs: BTreeMap<u32, RunAdvisor>,
 }
 
 impl AdvisorCore {
-    pub fn new(
-        obs_dim: usize,
-        actions: usize,
-        clusters: Clusters,
-        oracle: fn(&[f64]) -> usize,
-    ) -> Self {
+    pub fn new(obs_dim: usize, actions: usize, clusters: Clusters, oracle: Oracle) -> Self {
         AdvisorCore {
             obs_dim,
             actions,
@@ -107,7 +103,7 @@ impl AdvisorCore {
                 .map(|&v| f64::from(v))
                 .collect();
             let cluster = self.clusters.assign(&state);
-            let oracle = (self.oracle)(&state);
+            let oracle = self.oracle.action(&state);
             let given = run.profile.advise(&mut run.rng, oracle, self.actions);
             let step = run.steps;
             run.steps += 1;
@@ -155,7 +151,7 @@ mod tests {
             centroids: vec![vec![0.0, 0.0, -0.1, 0.0], vec![0.0, 0.0, 0.1, 0.0]],
             sse: 0.0,
         };
-        let mut core = AdvisorCore::new(4, 2, clusters, crate::oracle::cartpole_expert);
+        let mut core = AdvisorCore::new(4, 2, clusters, crate::oracle::Oracle::Expert);
         let optimistic = Profile::named("optimistic").unwrap();
         core.serve(
             0,

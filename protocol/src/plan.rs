@@ -140,6 +140,10 @@ pub enum PprStores {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdviceConfig {
+    /// `expert` (the scripted controller) or the path of a policy checkpoint (`.bpk`).
+    pub oracle: String,
+    /// Hidden widths of the checkpoint's network.
+    pub oracle_hidden: Vec<usize>,
     /// An actor waits this long for an answer; past it the step goes on without advice.
     pub deadline_ms: u64,
     /// Reuse probability of freshly stored advice.
