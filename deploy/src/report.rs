@@ -351,8 +351,11 @@ Where we differ: under the `paper` preset our baseline learns more slowly over t
 episodes than the authors' logs (5 seeds: mean reward 95.9, final average-100 182.1). The preset \
 trains one minibatch per episode, as the brief reads the authors' code. Training every step \
 instead (`[dqn] train_every_steps = 1`, 5 seeds) gives a mean reward of 156.8, near their 159.3, \
-but a final average-100 of 161.9 against their 194.1: their Keras `replay()` likely makes more \
-updates per episode than one minibatch, in a way neither schedule matches. Other departures: \
+but a final average-100 of 161.9 against their 194.1. With the realistic advisor, training every \
+step also brings the advised agents near the authors (2 seeds: mean reward 179.7 non-persistent, \
+169.0 persistent, against 173.8 and 177.6), where one minibatch per episode leaves them below the \
+baseline (an advised episode is longer, so it gets fewer updates per step). Their Keras `replay()` \
+likely makes more updates per episode than one minibatch. Other departures: \
 Adam for Nadam, the loss on the action taken, and our scripted oracle in place of their teacher \
 network once advice arrives.";
 
