@@ -13,7 +13,10 @@ const RUN: &str = "cartpole-non-persistent-optimistic-s0";
 
 fn rows(csv: &std::path::Path) -> Vec<(u64, u64)> {
     let text = std::fs::read_to_string(csv).unwrap_or_default();
-    text.lines()
+    // Only whole lines: the launcher may be writing the last one.
+    let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+    whole
+        .lines()
         .skip(1)
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();

@@ -2,14 +2,13 @@
 //! every advised run of the plan from a zenoh queryable.
 
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
-use zenoh::sample::SampleKind;
 
-use bpa_protocol::inbox::poll_stop;
+use bpa_protocol::inbox::{LauncherWatch, poll_stop};
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::AdviceQuery;
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
@@ -113,12 +112,7 @@ pub fn run(
         .with(FifoChannel::new(64))
         .wait()
         .map_err(|e| anyhow!("subscribing to control: {e}"))?;
-    let launcher = session
-        .liveliness()
-        .declare_subscriber(keys.alive("launcher"))
-        .history(true)
-        .with(FifoChannel::new(16))
-        .wait()
+    let mut launcher = LauncherWatch::declare(session, &keys, follow_launcher)
         .map_err(|e| anyhow!("watching the launcher: {e}"))?;
     let _alive = session
         .liveliness()
@@ -133,26 +127,13 @@ pub fn run(
         .collect();
     let mut rejects = Rejects::default();
     let mut report = AdvisorReport::default();
-    let started = Instant::now();
-    let mut launcher_seen = false;
     loop {
         if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
             report.stop_reason = reason;
             break;
         }
-        while let Ok(Some(s)) = launcher.try_recv() {
-            match s.kind() {
-                SampleKind::Put => launcher_seen = true,
-                SampleKind::Delete if follow_launcher => {
-                    report.stop_reason = "the launcher went away".into();
-                    report.rejected = rejects.to_map();
-                    return Ok(report);
-                }
-                SampleKind::Delete => {}
-            }
-        }
-        if follow_launcher && !launcher_seen && started.elapsed() > Duration::from_secs(30) {
-            report.stop_reason = "no launcher appeared within 30 s".into();
+        if let Some(reason) = launcher.gone() {
+            report.stop_reason = reason;
             break;
         }
         let Ok(Some(query)) = queries.recv_timeout(Duration::from_millis(5)) else {

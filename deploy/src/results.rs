@@ -42,11 +42,12 @@ impl EpisodeLog {
 
     /// Appends a recorded episode as row number `self.rows`.
     pub fn append(&mut self, s: &EpisodeStats) -> Result<()> {
-        writeln!(
-            self.file,
-            "{},{},{},{},{},{},{}",
+        // One write per row, so a reader never sees half a line.
+        let line = format!(
+            "{},{},{},{},{},{},{}\n",
             self.rows, s.reward, s.steps, s.interactions, s.reuses, s.epsilon, s.wall_ms
-        )?;
+        );
+        self.file.write_all(line.as_bytes())?;
         self.rows += 1;
         Ok(())
     }

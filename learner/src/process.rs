@@ -8,9 +8,8 @@ use anyhow::{Context, Result};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
-use zenoh::sample::SampleKind;
 
-use bpa_protocol::inbox::{decode_sample, poll_stop};
+use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_stop};
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::{Plan, Schedule};
@@ -63,15 +62,20 @@ pub fn run(
         .iter()
         .map(|r| RunTrainer::new(&shape, &plan.config.dqn, r.seed))
         .collect();
+    // Per run: the policy record (at how many updates it was taken) and the latest encoded
+    // weights message, which the queryable answers.
+    let mut records: Vec<(u64, Vec<u8>)> = Vec::with_capacity(trainers.len());
     let mut latest: Vec<Vec<u8>> = Vec::with_capacity(trainers.len());
     for (run, t) in plan.runs.iter().zip(&trainers) {
+        let record = t.dqn().policy_bytes().map_err(anyhow::Error::msg)?;
         let weights = PolicyWeights {
             run: run.index,
             version: 0,
             updates: 0,
-            record: t.dqn().policy_bytes().map_err(anyhow::Error::msg)?.into(),
+            record: record.clone().into(),
         };
         latest.push(encode(&weights)?);
+        records.push((0, record));
     }
     let index_of: BTreeMap<&str, usize> = plan
         .runs
@@ -106,12 +110,7 @@ pub fn run(
         .with(FifoChannel::new(256))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the weights queryable: {e}"))?;
-    let launcher = session
-        .liveliness()
-        .declare_subscriber(keys.alive("launcher"))
-        .history(true)
-        .with(FifoChannel::new(16))
-        .wait()
+    let mut launcher = LauncherWatch::declare(session, &keys, options.follow_launcher)
         .map_err(|e| anyhow::anyhow!("watching the launcher: {e}"))?;
     let _alive = session
         .liveliness()
@@ -122,34 +121,17 @@ pub fn run(
 
     let mut rejects = Rejects::default();
     let mut report = LearnerReport::default();
-    let mut launcher_seen = false;
     let mut first_batch: Option<Instant> = None;
-    // Per run: (when, at how many updates) weights were last published, and the cached record.
+    // Per run: when, and at how many updates, weights were last published.
     let mut last_publish: Vec<(Instant, u64)> = vec![(Instant::now(), 0); trainers.len()];
-    let mut records: Vec<(u64, Vec<u8>)> = Vec::with_capacity(trainers.len());
-    for t in &trainers {
-        records.push((0, t.dqn().policy_bytes().map_err(anyhow::Error::msg)?));
-    }
-    let started = Instant::now();
     loop {
         // Control first: a stop ends the loop after what has arrived is handled.
         if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
             report.stop_reason = reason;
             break;
         }
-        while let Ok(Some(sample)) = launcher.try_recv() {
-            match sample.kind() {
-                SampleKind::Put => launcher_seen = true,
-                SampleKind::Delete if options.follow_launcher => {
-                    report.stop_reason = "the launcher went away".into();
-                    return finish(plan, &trainers, options, report, rejects);
-                }
-                SampleKind::Delete => {}
-            }
-        }
-        if options.follow_launcher && !launcher_seen && started.elapsed() > Duration::from_secs(30)
-        {
-            report.stop_reason = "no launcher appeared within 30 s".into();
+        if let Some(reason) = launcher.gone() {
+            report.stop_reason = reason;
             break;
         }
         while let Ok(Some(query)) = queries.try_recv() {

@@ -39,3 +39,52 @@ pub fn poll_stop(
     }
     None
 }
+
+/// How long a process that follows the launcher waits for it to appear.
+pub const LAUNCHER_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// Follows the launcher's liveliness token: a process started by `bpa run` ends with it.
+pub struct LauncherWatch {
+    token: Subscriber<FifoChannelHandler<Sample>>,
+    follow: bool,
+    seen: bool,
+    started: std::time::Instant,
+}
+
+impl LauncherWatch {
+    /// With `follow = false` (a process started by hand) the watch never says stop.
+    pub fn declare(
+        session: &zenoh::Session,
+        keys: &crate::Keys,
+        follow: bool,
+    ) -> zenoh::Result<Self> {
+        use zenoh::Wait;
+        let token = session
+            .liveliness()
+            .declare_subscriber(keys.alive("launcher"))
+            .history(true)
+            .with(zenoh::handlers::FifoChannel::new(16))
+            .wait()?;
+        Ok(LauncherWatch {
+            token,
+            follow,
+            seen: false,
+            started: std::time::Instant::now(),
+        })
+    }
+
+    /// Why to stop, if the launcher went away or never appeared within [`LAUNCHER_WAIT`].
+    pub fn gone(&mut self) -> Option<String> {
+        while let Ok(Some(sample)) = self.token.try_recv() {
+            match sample.kind() {
+                zenoh::sample::SampleKind::Put => self.seen = true,
+                zenoh::sample::SampleKind::Delete if self.follow => {
+                    return Some("the launcher went away".into());
+                }
+                zenoh::sample::SampleKind::Delete => {}
+            }
+        }
+        (self.follow && !self.seen && self.started.elapsed() > LAUNCHER_WAIT)
+            .then(|| format!("no launcher appeared within {LAUNCHER_WAIT:?}"))
+    }
+}
