@@ -21,7 +21,7 @@ use bpa_learner::model::{MlpQNet, NetShape, greedy_actions};
 use bpa_learner::replay::Replay;
 use bpa_learner::trainer::RunTrainer;
 use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob};
-use bpa_protocol::plan::{DqnConfig, Loss, StoredReward};
+use bpa_protocol::plan::DqnConfig;
 use bpa_protocol::rng::Rng;
 use bpa_protocol::{decode, encode};
 
@@ -109,25 +109,7 @@ fn bench_cartpole(steps: u64) -> serde_json::Value {
 }
 
 fn dqn_config(hidden: Vec<usize>) -> DqnConfig {
-    DqnConfig {
-        hidden,
-        learning_rate: 1e-3,
-        learning_rate_end: 1e-3,
-        learning_rate_decay_updates: 1,
-        gamma: 0.99,
-        loss: Loss::Mse,
-        adam_epsilon: 1e-8,
-        replay_capacity: 10_000,
-        batch_size: 128,
-        learning_starts: 128,
-        train_every_steps: 1,
-        updates_per_train: 1,
-        target_update_every_updates: 100,
-        double_dqn: false,
-        grad_clip_norm: 0.0,
-        target_tau: 1.0,
-        stored_reward: StoredReward::Env,
-    }
+    bpa_learner::dqn::plain_config(hidden, 128, 10_000)
 }
 
 fn bench_learner() -> Result<serde_json::Value> {

@@ -13,6 +13,30 @@ use bpa_protocol::rng::Rng;
 use crate::model::{MlpQNet, NetShape};
 use crate::replay::{Minibatch, Replay};
 
+/// A plain DQN (Adam 1e-3, MSE, γ 0.99, one update per step, hard target every 100 updates)
+/// for tests and benchmarks; experiments take theirs from a preset.
+pub fn plain_config(hidden: Vec<usize>, batch_size: usize, replay_capacity: usize) -> DqnConfig {
+    DqnConfig {
+        hidden,
+        learning_rate: 1e-3,
+        learning_rate_end: 1e-3,
+        learning_rate_decay_updates: 1,
+        gamma: 0.99,
+        loss: Loss::Mse,
+        adam_epsilon: 1e-8,
+        replay_capacity,
+        batch_size,
+        learning_starts: batch_size,
+        train_every_steps: 1,
+        updates_per_train: 1,
+        target_update_every_updates: 100,
+        double_dqn: false,
+        grad_clip_norm: 0.0,
+        target_tau: 1.0,
+        stored_reward: bpa_protocol::plan::StoredReward::Env,
+    }
+}
+
 pub struct Dqn {
     config: DqnConfig,
     train_device: Device,
@@ -208,27 +232,15 @@ impl ModuleMapper for BlendParams {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bpa_protocol::plan::StoredReward;
 
     fn config(target_tau: f64) -> DqnConfig {
         DqnConfig {
-            hidden: vec![8],
             learning_rate: 1e-2,
             learning_rate_end: 1e-2,
-            learning_rate_decay_updates: 1,
             gamma: 0.9,
-            loss: Loss::Mse,
-            adam_epsilon: 1e-8,
-            replay_capacity: 16,
-            batch_size: 8,
-            learning_starts: 8,
-            train_every_steps: 1,
-            updates_per_train: 1,
             target_update_every_updates: 1_000_000,
-            double_dqn: false,
-            grad_clip_norm: 0.0,
             target_tau,
-            stored_reward: StoredReward::Env,
+            ..plain_config(vec![8], 8, 16)
         }
     }
 

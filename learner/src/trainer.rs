@@ -125,27 +125,13 @@ impl RunTrainer {
 mod tests {
     use super::*;
     use bpa_protocol::messages::f32_blob;
-    use bpa_protocol::plan::{Loss, StoredReward};
 
     fn config(train_every_steps: u64) -> DqnConfig {
         DqnConfig {
-            hidden: vec![8],
-            learning_rate: 1e-3,
-            learning_rate_end: 1e-3,
-            learning_rate_decay_updates: 1,
-            gamma: 0.99,
-            loss: Loss::Mse,
-            adam_epsilon: 1e-8,
-            replay_capacity: 100,
-            batch_size: 4,
-            learning_starts: 4,
             train_every_steps,
             updates_per_train: 2,
             target_update_every_updates: 0,
-            double_dqn: false,
-            grad_clip_norm: 0.0,
-            target_tau: 1.0,
-            stored_reward: StoredReward::Env,
+            ..crate::dqn::plain_config(vec![8], 4, 100)
         }
     }
 
