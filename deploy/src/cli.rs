@@ -108,55 +108,52 @@ pub struct RunArgs {
     pub zenoh: ZenohFlags,
 }
 
+/// What every role started by hand takes: the experiment, a report file, zenoh settings.
 #[derive(Args)]
-pub struct LearnerArgs {
+pub struct RoleArgs {
     /// Experiment file (TOML) or plan.json.
     pub plan: PathBuf,
-    /// Write <run>.bpk policy checkpoints here at exit.
-    #[arg(long)]
-    pub checkpoints: Option<PathBuf>,
     /// Write a JSON report (rejected messages, peak memory) here at exit.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    #[command(flatten)]
+    pub zenoh: ZenohFlags,
+}
+
+#[derive(Args)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    pub role: RoleArgs,
+    /// Write <run>.bpk policy checkpoints here at exit.
+    #[arg(long)]
+    pub checkpoints: Option<PathBuf>,
     /// Keep running when the launcher goes away (for a learner started by hand).
     #[arg(long)]
     pub standalone: bool,
-    #[command(flatten)]
-    pub zenoh: ZenohFlags,
 }
 
 #[derive(Args)]
 pub struct AdvisorArgs {
-    /// Experiment file (TOML) or plan.json.
-    pub plan: PathBuf,
-    /// Write the elbow curve of the fitted clusters (elbow.json) here.
+    #[command(flatten)]
+    pub role: RoleArgs,
+    /// Write the fitted clusters (elbow and clusters, JSON and PNG) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Write a JSON report (queries answered, rejected messages) here at exit.
-    #[arg(long)]
-    pub report: Option<PathBuf>,
     /// Keep running when the launcher goes away (for an advisor started by hand).
     #[arg(long)]
     pub standalone: bool,
-    #[command(flatten)]
-    pub zenoh: ZenohFlags,
 }
 
 #[derive(Args)]
 pub struct ActorArgs {
-    /// Experiment file (TOML) or plan.json.
-    pub plan: PathBuf,
+    #[command(flatten)]
+    pub role: RoleArgs,
     /// This process's index among the actor processes.
     #[arg(long, default_value_t = 0)]
     pub index: usize,
     /// How many actor processes share the experiment's runs.
     #[arg(long, default_value_t = 1)]
     pub of: u32,
-    /// Write a JSON report here at exit.
-    #[arg(long)]
-    pub report: Option<PathBuf>,
-    #[command(flatten)]
-    pub zenoh: ZenohFlags,
 }
 
 fn write_report(path: Option<&Path>, report: ProcessReport) -> Result<()> {
@@ -200,8 +197,8 @@ pub fn main(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Learner(a) => {
-            let plan = load_plan(&a.plan)?;
-            let session = a.zenoh.over(&plan.config.zenoh).open()?;
+            let plan = load_plan(&a.role.plan)?;
+            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
             let options = bpa_learner::process::LearnerOptions {
                 checkpoint_dir: a.checkpoints,
                 follow_launcher: !a.standalone,
@@ -210,7 +207,7 @@ pub fn main(cli: Cli) -> Result<()> {
             let _ = session.close().wait();
             let r = result?;
             write_report(
-                a.report.as_deref(),
+                a.role.report.as_deref(),
                 ProcessReport {
                     role: "learner".into(),
                     rejected: r.rejected,
@@ -222,7 +219,7 @@ pub fn main(cli: Cli) -> Result<()> {
             )
         }
         Command::Actor(a) => {
-            let plan = load_plan(&a.plan)?;
+            let plan = load_plan(&a.role.plan)?;
             let assignments = plan.assignments(a.of);
             let assignment = assignments.get(a.index).with_context(|| {
                 format!(
@@ -231,12 +228,12 @@ pub fn main(cli: Cli) -> Result<()> {
                     assignments.len()
                 )
             })?;
-            let session = a.zenoh.over(&plan.config.zenoh).open()?;
+            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
             let result = bpa_actors::process::run(&plan, assignment, &session);
             let _ = session.close().wait();
             let r = result?;
             write_report(
-                a.report.as_deref(),
+                a.role.report.as_deref(),
                 ProcessReport {
                     role: format!("actor-{}", a.index),
                     rejected: r.rejected,
@@ -248,17 +245,17 @@ pub fn main(cli: Cli) -> Result<()> {
             )
         }
         Command::Advisor(a) => {
-            let plan = load_plan(&a.plan)?;
+            let plan = load_plan(&a.role.plan)?;
             let (core, fitted) = bpa_advisor::process::build(&plan)?;
             if let Some(dir) = &a.out {
                 crate::report::write_advisor_fit(dir, &fitted)?;
             }
-            let session = a.zenoh.over(&plan.config.zenoh).open()?;
+            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
             let result = bpa_advisor::process::run(&plan, &session, core, !a.standalone);
             let _ = session.close().wait();
             let r = result?;
             write_report(
-                a.report.as_deref(),
+                a.role.report.as_deref(),
                 ProcessReport {
                     role: "advisor".into(),
                     rejected: r.rejected,
