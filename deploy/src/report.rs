@@ -308,6 +308,7 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
         "| configuration | who | runs | interaction share | mean reward | final avg-100 | first ≥ {AUTHORS_SOLVED_AT} |"
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    let mut gaps = Vec::new();
     for r in &s.authors_reference {
         let name = format!("{}-{}-{}", s.env, r.agent, r.advisor);
         let ours = s.configurations.iter().find(|c| c.configuration == name);
@@ -323,6 +324,8 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
                 .iter()
                 .map(|run| crate::results::first_solved(&run.average_100, AUTHORS_SOLVED_AT))
                 .collect();
+            let means: Vec<f64> = runs.iter().map(|run| run.mean_reward).collect();
+            gaps.push((name.clone(), c.mean_reward, crate::results::mean_std(&means).1, r.mean_reward));
             let _ = writeln!(
                 md,
                 "| {name} | ours | {} | {:.2} % | {:.1} | {:.1} | {} |",
@@ -343,21 +346,31 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
             fmt_solved(&r.first_solved_episode)
         );
     }
-    let _ = writeln!(md, "\n{WHY_WE_DIFFER}");
+    let _ = writeln!(md);
+    for (name, ours, spread, theirs) in &gaps {
+        let gap = ours - theirs;
+        let verdict = if gap.abs() <= *spread {
+            "within the spread of our seeds"
+        } else if gap < 0.0 {
+            "below, beyond the spread of our seeds"
+        } else {
+            "above, beyond the spread of our seeds"
+        };
+        let _ = writeln!(
+            md,
+            "- {name}: mean reward {ours:.1} against {theirs:.1} ({gap:+.1}; our seeds' std {spread:.1}): {verdict}."
+        );
+    }
+    let _ = writeln!(md, "\n{KNOWN_CAUSES}");
 }
 
-const WHY_WE_DIFFER: &str = "\
-Where we differ: under the `paper` preset our baseline learns more slowly over the first ~200 \
-episodes than the authors' logs (5 seeds: mean reward 95.9, final average-100 182.1). The preset \
-trains one minibatch per episode, as the brief reads the authors' code. Training every step \
-instead (`[dqn] train_every_steps = 1`, 5 seeds) gives a mean reward of 156.8, near their 159.3, \
-but a final average-100 of 161.9 against their 194.1. With the realistic advisor, training every \
-step also brings the advised agents near the authors (2 seeds: mean reward 179.7 non-persistent, \
-169.0 persistent, against 173.8 and 177.6), where one minibatch per episode leaves them below the \
-baseline (an advised episode is longer, so it gets fewer updates per step). Their Keras `replay()` \
-likely makes more updates per episode than one minibatch. Other departures: \
-Adam for Nadam, the loss on the action taken, and our scripted oracle in place of their teacher \
-network once advice arrives.";
+/// Causes of a gap to the authors' logs that we know of; the figures come from the run itself.
+const KNOWN_CAUSES: &str = "\
+Known causes of a gap: Adam for their Nadam; our scripted oracle in place of their teacher network \
+(`advice.oracle` loads a checkpoint instead); their Keras `fit` steps through one sample of 128 in \
+four slices of 32, where we draw four minibatches of 32; and seed-to-seed spread, which at 5 runs \
+is as large as most gaps (see the ± columns). deploy/experiments/README.md records how the \
+training schedule was matched to their code.";
 
 const DEPARTURES: &str = "\
 - Optimiser: Adam, where the authors' Keras code uses Nadam (burn has no Nadam).
