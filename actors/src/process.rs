@@ -15,67 +15,16 @@ use bpa_learner::model::{MlpQNet, greedy_actions};
 use bpa_learner::process::net_shape;
 use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::keys::Channel;
-use std::collections::BTreeMap;
 
-use bpa_protocol::messages::{Advice, AdviceQuery, AdviceReply, PolicyWeights, f32_blob};
-use bpa_protocol::plan::AgentKind;
+use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
 
-use crate::stream::{AdviceSource, Greedy, Stream, StreamState};
+use crate::advice::{AdviceClient, Want};
+use crate::stream::{Greedy, Stream, StreamState};
 
-/// Advice over zenoh: one query per step of an advised stream, with a deadline.
-struct ZenohAdvisor<'a> {
-    session: &'a zenoh::Session,
-    /// Advice key of each run, by run index.
-    keys: BTreeMap<u32, String>,
-    deadline: Duration,
-    obs_dim: u32,
-    rejects: Rejects,
-}
-
-impl AdviceSource for ZenohAdvisor<'_> {
-    fn ask(&mut self, run: u32, actor: u32, obs: &[f32], step: u64) -> Option<Advice> {
-        let key = self.keys.get(&run)?;
-        let query = AdviceQuery {
-            run,
-            actor,
-            envs: vec![0],
-            obs_dim: self.obs_dim,
-            states: f32_blob(obs),
-            steps: vec![step],
-        };
-        let payload = encode(&query).ok()?;
-        let replies = self
-            .session
-            .get(key.as_str())
-            .payload(payload)
-            .timeout(self.deadline)
-            .wait()
-            .ok()?;
-        let mut answer = None;
-        while let Ok(reply) = replies.recv() {
-            let Ok(sample) = reply.result() else { continue };
-            if answer.is_some() {
-                continue;
-            }
-            match decode_sample::<AdviceReply>(sample, "advice", &mut self.rejects) {
-                Some(r) if r.run == run && r.advice.len() == 1 => answer = Some(r.advice[0]),
-                Some(r) => self.rejects.reject(
-                    "advice",
-                    key,
-                    "run-mismatch",
-                    &format!("reply for run {} with {} answers", r.run, r.advice.len()),
-                ),
-                None => {}
-            }
-        }
-        answer
-    }
-}
-
-/// Steps a stream runs before the loop looks at the network again.
+/// Steps each stream runs before the loop looks at the network again.
 const STEPS_PER_TURN: usize = 64;
 /// Async: the longest transitions wait in an actor before they are sent.
 const FLUSH_AFTER: Duration = Duration::from_millis(50);
@@ -229,17 +178,8 @@ pub fn run(
     tracing::info!(streams = streams.len(), runs = run_ids.len(), "actor ready");
 
     // Advised runs: wait for the advisor (it fits its clusters first), then ask it every step.
-    let advised: BTreeMap<u32, String> = run_ids
-        .iter()
-        .filter(|&&r| plan.runs[r as usize].agent != AgentKind::Baseline)
-        .map(|&r| {
-            (
-                r,
-                keys.run_channel(&plan.runs[r as usize].name, Channel::Advice),
-            )
-        })
-        .collect();
-    if !advised.is_empty() {
+    let mut advisor = AdviceClient::declare(session, plan, &run_ids, shape.obs_dim)?;
+    if advisor.advises_any() {
         let until = Instant::now() + ADVISOR_WAIT;
         let mut up = false;
         while !up && Instant::now() < until {
@@ -260,13 +200,6 @@ pub fn run(
             );
         }
     }
-    let mut advisor = ZenohAdvisor {
-        session,
-        keys: advised,
-        deadline: Duration::from_millis(plan.config.advice.deadline_ms),
-        obs_dim: shape.obs_dim as u32,
-        rejects: Rejects::default(),
-    };
     let mut report = ActorReport::default();
     let batch_size = plan.config.actors.batch_transitions;
     let sync = plan.config.schedule == bpa_protocol::plan::Schedule::Sync;
@@ -288,35 +221,70 @@ pub fn run(
         while let Ok(sample) = weights_rx.try_recv() {
             on_weights(sample, &served, &mut policies, &mut rejects, &mut streams);
         }
+        advisor.poll_updates();
         let mut stepped = false;
-        for (i, stream) in streams.iter_mut().enumerate() {
-            if stream.state != StreamState::Running {
-                continue;
+        for _ in 0..STEPS_PER_TURN {
+            let running: Vec<usize> = (0..streams.len())
+                .filter(|&i| streams[i].state == StreamState::Running)
+                .collect();
+            if running.is_empty() {
+                break;
             }
             stepped = true;
-            let k = slot_of(stream.run).unwrap_or(0);
-            let ended = stream.run_steps(&mut policies[k], &mut advisor, STEPS_PER_TURN);
-            // Sync: the learner trains on an episode as soon as it ends, so flush there. Async:
-            // full batches, or whatever waited longer than FLUSH_AFTER, or the last episode.
-            let flush = stream.pending_len() >= batch_size
-                || (ended.is_some() && (sync || stream.state == StreamState::Finished))
-                || last_flush[i].elapsed() > FLUSH_AFTER;
-            if flush {
-                last_flush[i] = Instant::now();
-                if let Some(batch) = stream.take_batch() {
-                    report.transitions += batch.len() as u64;
-                    transition_pubs[i]
-                        .put(encode(&batch)?)
-                        .wait()
-                        .map_err(|e| anyhow::anyhow!("publishing transitions: {e}"))?;
-                }
+            let asking: Vec<usize> = running
+                .iter()
+                .copied()
+                .filter(|&i| streams[i].advice_wanted().is_some())
+                .collect();
+            let wants: Vec<Want> = asking
+                .iter()
+                .map(|&i| Want {
+                    run: streams[i].run,
+                    actor: streams[i].actor,
+                    obs: streams[i].observation(),
+                })
+                .collect();
+            let answers = advisor.ask_round(&wants);
+            let mut advice = vec![None; streams.len()];
+            for (&i, a) in asking.iter().zip(answers) {
+                advice[i] = a;
             }
-            if let Some(stats) = ended {
-                report.episodes += 1;
-                stats_pubs[i]
-                    .put(encode(&stats)?)
-                    .wait()
-                    .map_err(|e| anyhow::anyhow!("publishing stats: {e}"))?;
+            for i in running {
+                let stream = &mut streams[i];
+                let k = slot_of(stream.run).unwrap_or(0);
+                let kept = match advice[i] {
+                    None if stream.is_persistent() => {
+                        advisor.kept(stream.run, stream.observation())
+                    }
+                    _ => None,
+                };
+                if stream.is_persistent() {
+                    advisor.tick(stream.run);
+                }
+                let ended = stream.step(&mut policies[k], advice[i], kept);
+                // Sync: the learner trains on an episode as soon as it ends, so flush there.
+                // Async: full batches, or whatever waited longer than FLUSH_AFTER, or the last
+                // episode.
+                let flush = stream.pending_len() >= batch_size
+                    || (ended.is_some() && (sync || stream.state == StreamState::Finished))
+                    || last_flush[i].elapsed() > FLUSH_AFTER;
+                if flush {
+                    last_flush[i] = Instant::now();
+                    if let Some(batch) = stream.take_batch() {
+                        report.transitions += batch.len() as u64;
+                        transition_pubs[i]
+                            .put(encode(&batch)?)
+                            .wait()
+                            .map_err(|e| anyhow::anyhow!("publishing transitions: {e}"))?;
+                    }
+                }
+                if let Some(stats) = ended {
+                    report.episodes += 1;
+                    stats_pubs[i]
+                        .put(encode(&stats)?)
+                        .wait()
+                        .map_err(|e| anyhow::anyhow!("publishing stats: {e}"))?;
+                }
             }
         }
         if streams.iter().all(|s| s.state == StreamState::Finished) {

@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use bpa_protocol::messages::{
-    Advice, EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob,
+    Advice, EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, PprReuse, TransitionBatch, f32_blob,
 };
 use bpa_protocol::plan::{AgentKind, EpsilonConfig, Plan, StoredReward};
 use bpa_protocol::rng::{Rng, derive_seed};
@@ -62,11 +62,6 @@ pub struct Stream {
 /// A greedy policy to consult: returns the action for an observation.
 pub trait Greedy {
     fn greedy(&mut self, obs: &[f32]) -> usize;
-}
-
-/// Where advised streams ask: `None` when no answer came before the deadline.
-pub trait AdviceSource {
-    fn ask(&mut self, run: u32, actor: u32, obs: &[f32], step: u64) -> Option<Advice>;
 }
 
 impl Stream {
@@ -134,39 +129,41 @@ impl Stream {
         }
     }
 
-    /// Runs up to `max_steps` steps; returns the stats of an episode that ended, if one did.
-    pub fn run_steps(
-        &mut self,
-        policy: &mut dyn Greedy,
-        advisor: &mut dyn AdviceSource,
-        max_steps: usize,
-    ) -> Option<EpisodeStats> {
-        for _ in 0..max_steps {
-            if self.state != StreamState::Running {
-                return None;
-            }
-            if let Some(stats) = self.step(policy, advisor) {
-                return Some(stats);
-            }
-        }
-        None
+    /// The observation an advice query of this step asks about: `Some` for a running advised
+    /// stream.
+    pub fn advice_wanted(&self) -> Option<&[f32]> {
+        (self.state == StreamState::Running && self.agent != AgentKind::Baseline)
+            .then_some(self.obs.as_slice())
+    }
+
+    pub fn is_persistent(&self) -> bool {
+        self.agent == AgentKind::Persistent
+    }
+
+    /// The observation the next step acts on.
+    pub fn observation(&self) -> &[f32] {
+        &self.obs
     }
 
     /// One step in the order of DESIGN.md §1: advice (executed when given); otherwise with
     /// probability ε exploration (a persistent agent first reuses its run's PPR entry with the
     /// entry's probability), else the greedy action.
-    fn step(
+    ///
+    /// `advice` is the advisor's reply for this step (`None`: none came); `kept` is what the
+    /// actor's PPR replica holds for this state, reused only when no reply came.
+    pub fn step(
         &mut self,
         policy: &mut dyn Greedy,
-        advisor: &mut dyn AdviceSource,
+        advice: Option<Advice>,
+        kept: Option<PprReuse>,
     ) -> Option<EpisodeStats> {
+        if self.state != StreamState::Running {
+            return None;
+        }
         if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
             self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
         }
-        let advice = match self.agent {
-            AgentKind::Baseline => None,
-            _ => advisor.ask(self.run, self.actor, &self.obs, self.total_steps),
-        };
+        let advice = advice.filter(|_| self.agent != AgentKind::Baseline);
         let n = self.env.num_actions();
         let action = if let Some(a) = advice
             .and_then(|a| a.action)
@@ -175,9 +172,11 @@ impl Stream {
             self.ep_interactions += 1;
             usize::from(a)
         } else if self.rng.chance(self.ep_epsilon) {
-            let reuse = advice
-                .and_then(|a| a.reuse)
-                .filter(|r| usize::from(r.action) < n);
+            let reuse = match advice {
+                Some(a) => a.reuse,
+                None => kept,
+            }
+            .filter(|r| usize::from(r.action) < n);
             match reuse {
                 Some(r)
                     if self.agent == AgentKind::Persistent

@@ -39,6 +39,10 @@ impl PprTable {
         );
     }
 
+    pub fn entry(&self, cluster: usize) -> Option<&Entry> {
+        self.entries.get(&cluster)
+    }
+
     /// The reuse probability of an entry at `step`.
     pub fn probability(&self, entry: &Entry, step: u64) -> f64 {
         let age = step.saturating_sub(entry.stored_at) as f64;

@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::{Result, anyhow};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
+use zenoh::qos::CongestionControl;
 
 use bpa_protocol::inbox::{LauncherWatch, poll_stop};
 use bpa_protocol::keys::Channel;
@@ -90,6 +91,8 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
 #[derive(Debug, Default, serde::Serialize)]
 pub struct AdvisorReport {
     pub queries: u64,
+    /// PPR updates published (one per answered query that stored advice).
+    pub ppr_updates: u64,
     pub rejected: BTreeMap<String, u64>,
     pub stop_reason: String,
 }
@@ -107,6 +110,12 @@ pub fn run(
         .with(FifoChannel::new(1024))
         .wait()
         .map_err(|e| anyhow!("declaring the advice queryable: {e}"))?;
+    let cluster_queries = session
+        .declare_queryable(keys.clusters())
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(|e| anyhow!("declaring the clusters queryable: {e}"))?;
+    let cluster_model = encode(&core.cluster_model())?;
     let control = session
         .declare_subscriber(keys.control())
         .with(FifoChannel::new(64))
@@ -135,6 +144,11 @@ pub fn run(
         if let Some(reason) = launcher.gone() {
             report.stop_reason = reason;
             break;
+        }
+        while let Ok(Some(q)) = cluster_queries.try_recv() {
+            if let Err(e) = q.reply(q.key_expr().clone(), cluster_model.clone()).wait() {
+                tracing::warn!("replying with the cluster model: {e}");
+            }
         }
         let Ok(Some(query)) = queries.recv_timeout(Duration::from_millis(5)) else {
             continue;
@@ -168,6 +182,15 @@ pub fn run(
                     .wait()
                 {
                     tracing::warn!("replying on {key}: {e}");
+                }
+                if let Some(update) = core.take_ppr_update() {
+                    let ppr_key = keys.run_channel(&plan.runs[q.run as usize].name, Channel::Ppr);
+                    session
+                        .put(ppr_key, encode(&update)?)
+                        .congestion_control(CongestionControl::Block)
+                        .wait()
+                        .map_err(|e| anyhow!("publishing a PPR update: {e}"))?;
+                    report.ppr_updates += 1;
                 }
             }
             Err(e) => rejects.reject("advice", &key, "refused", &e),

@@ -4,7 +4,10 @@
 
 use std::collections::BTreeMap;
 
-use bpa_protocol::messages::{Advice, AdviceQuery, AdviceReply, PprReuse, f32s_of};
+use bpa_protocol::messages::{
+    Advice, AdviceQuery, AdviceReply, ClusterModel, PprEntry, PprReuse, PprUpdate, f32_blob,
+    f32s_of,
+};
 use bpa_protocol::rng::{Rng, derive_seed};
 
 use crate::kmeans::Clusters;
@@ -54,6 +57,8 @@ pub struct AdvisorCore {
     clusters: Clusters,
     oracle: Oracle,
     runs: BTreeMap<u32, RunAdvisor>,
+    /// Table changes of the last answered query, for [`AdvisorCore::take_ppr_update`].
+    changes: Option<PprUpdate>,
 }
 
 impl AdvisorCore {
@@ -64,6 +69,7 @@ impl AdvisorCore {
             clusters,
             oracle,
             runs: BTreeMap::new(),
+            changes: None,
         }
     }
 
@@ -73,6 +79,26 @@ impl AdvisorCore {
 
     pub fn run(&self, run: u32) -> Option<&RunAdvisor> {
         self.runs.get(&run)
+    }
+
+    /// The k-means model as actors receive it.
+    pub fn cluster_model(&self) -> ClusterModel {
+        let flat: Vec<f32> = self
+            .clusters
+            .centroids
+            .iter()
+            .flatten()
+            .map(|&v| v as f32)
+            .collect();
+        ClusterModel {
+            obs_dim: self.clusters.dim as u32,
+            centroids: f32_blob(&flat),
+        }
+    }
+
+    /// The PPR entries the last answered query stored (persistent runs), to publish.
+    pub fn take_ppr_update(&mut self) -> Option<PprUpdate> {
+        self.changes.take()
     }
 
     /// Answers one query; an error says why the query is refused (nothing changes then).
@@ -97,6 +123,7 @@ impl AdvisorCore {
             .get_mut(&query.run)
             .ok_or_else(|| format!("run {} is not served here", query.run))?;
         let mut advice = Vec::with_capacity(query.envs.len());
+        let mut stored = Vec::new();
         for (i, &env) in query.envs.iter().enumerate() {
             let state: Vec<f64> = states[i * d..(i + 1) * d]
                 .iter()
@@ -114,15 +141,15 @@ impl AdvisorCore {
                     probability: p as f32,
                 });
                 if let Some(a) = given {
-                    table.store(
-                        cluster,
-                        if run.stored == Stored::Given {
-                            a
-                        } else {
-                            oracle
-                        },
-                        step,
-                    );
+                    let action = if run.stored == Stored::Given {
+                        a
+                    } else {
+                        oracle
+                    };
+                    table.store(cluster, action, step);
+                    if !stored.contains(&cluster) {
+                        stored.push(cluster);
+                    }
                 }
             }
             advice.push(Advice {
@@ -132,6 +159,27 @@ impl AdvisorCore {
                 reuse,
             });
         }
+        // What the table holds now for the clusters this query stored, at its last step.
+        let last = run.steps.saturating_sub(1);
+        self.changes = run
+            .ppr
+            .as_ref()
+            .filter(|_| !stored.is_empty())
+            .map(|table| PprUpdate {
+                run: query.run,
+                step: last,
+                entries: stored
+                    .iter()
+                    .filter_map(|&c| {
+                        let e = table.entry(c)?;
+                        Some(PprEntry {
+                            cluster: c as u32,
+                            action: e.action as u8,
+                            probability: table.probability(e, last) as f32,
+                        })
+                    })
+                    .collect(),
+            });
         Ok(AdviceReply {
             run: query.run,
             advice,
@@ -206,6 +254,42 @@ mod tests {
             None
         );
         assert!(core.run(2).unwrap().ppr().is_none());
+    }
+
+    #[test]
+    fn each_stored_advice_comes_out_as_a_ppr_update_of_its_run() {
+        let mut core = core();
+        core.answer(&query(0, 0, 0.09)).unwrap();
+        let update = core.take_ppr_update().expect("run 0 is persistent");
+        assert_eq!(update.run, 0);
+        assert_eq!(update.step, 0);
+        assert_eq!(update.entries.len(), 1);
+        assert_eq!(update.entries[0].action, 1);
+        assert!((update.entries[0].probability - 0.8).abs() < 1e-6);
+        assert_eq!(core.take_ppr_update(), None, "taken once");
+        // Two states of one query in the same cluster: one entry, as the table holds it.
+        let mut q = query(0, 0, 0.1);
+        q.envs = vec![0, 1];
+        q.states = f32_blob(&[0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.11, 0.0]);
+        core.answer(&q).unwrap();
+        let update = core.take_ppr_update().unwrap();
+        assert_eq!((update.step, update.entries.len()), (2, 1));
+        assert!(
+            (update.entries[0].probability - 0.8).abs() < 1e-6,
+            "stored on step 2"
+        );
+        core.answer(&query(2, 0, 0.1)).unwrap();
+        assert_eq!(
+            core.take_ppr_update(),
+            None,
+            "a non-persistent run has no table"
+        );
+        let model = core.cluster_model();
+        assert_eq!(model.obs_dim, 4);
+        assert_eq!(
+            bpa_protocol::messages::f32s_of(&model.centroids).unwrap(),
+            vec![0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.1, 0.0]
+        );
     }
 
     #[test]

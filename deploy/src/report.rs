@@ -325,7 +325,12 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
                 .map(|run| crate::results::first_solved(&run.average_100, AUTHORS_SOLVED_AT))
                 .collect();
             let means: Vec<f64> = runs.iter().map(|run| run.mean_reward).collect();
-            gaps.push((name.clone(), c.mean_reward, crate::results::mean_std(&means).1, r.mean_reward));
+            gaps.push((
+                name.clone(),
+                c.mean_reward,
+                crate::results::mean_std(&means).1,
+                r.mean_reward,
+            ));
             let _ = writeln!(
                 md,
                 "| {name} | ours | {} | {:.2} % | {:.1} | {:.1} | {} |",

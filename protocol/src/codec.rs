@@ -31,6 +31,7 @@ pub enum MessageKind {
     AdviceQuery = 5,
     AdviceReply = 6,
     PprUpdate = 7,
+    ClusterModel = 8,
 }
 
 impl MessageKind {
@@ -44,6 +45,7 @@ impl MessageKind {
             AdviceQuery,
             AdviceReply,
             PprUpdate,
+            ClusterModel,
         ]
         .into_iter()
         .find(|k| *k as u8 == byte)

@@ -91,6 +91,11 @@ impl Keys {
         format!("{ROOT}/{}/control", self.experiment)
     }
 
+    /// `bpa/<exp>/clusters`: the advisor's k-means model (a queryable).
+    pub fn clusters(&self) -> String {
+        format!("{ROOT}/{}/clusters", self.experiment)
+    }
+
     /// `bpa/<exp>/alive/<role>`: the liveliness token of one process.
     pub fn alive(&self, role: &str) -> String {
         format!("{ROOT}/{}/alive/{role}", self.experiment)
@@ -123,6 +128,7 @@ mod tests {
         );
         assert_eq!(k.all_runs(Channel::Transitions), "bpa/smoke/*/transitions");
         assert_eq!(k.control(), "bpa/smoke/control");
+        assert_eq!(k.clusters(), "bpa/smoke/clusters");
         assert_eq!(k.alive("learner"), "bpa/smoke/alive/learner");
         assert_eq!(k.run_of("bpa/smoke/r1/stats"), Some("r1"));
         assert_eq!(k.run_of("bpa/other/r1/stats"), None);

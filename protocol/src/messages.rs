@@ -222,3 +222,16 @@ pub struct PprEntry {
 impl Message for PprUpdate {
     const KIND: MessageKind = MessageKind::PprUpdate;
 }
+
+/// The advisor's k-means model, so that an actor can place a state in its cluster itself (and
+/// reuse its PPR replica) when no advice reply comes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClusterModel {
+    pub obs_dim: u32,
+    /// `k × obs_dim` f32, row by row; cluster `i` is row `i`.
+    pub centroids: ByteBuf,
+}
+
+impl Message for ClusterModel {
+    const KIND: MessageKind = MessageKind::ClusterModel;
+}

@@ -1,0 +1,187 @@
+//! An actor's replica of one persistent run's PPR table, fed by the advisor's `PprUpdate`s, and
+//! the advisor's cluster model to place states with. While the advisor answers, its reply's
+//! reuse entry is what counts; the replica is what a persistent agent falls back on when no reply
+//! comes (the advisor is slow, gone, or being replaced), so kept advice outlives the advisor.
+
+use std::collections::BTreeMap;
+
+use bpa_protocol::messages::{ClusterModel, PprReuse, PprUpdate, f32s_of};
+
+/// Probabilities travel as f32: below this an entry is gone (as 0.8 - 16 × 0.05 is in the
+/// advisor's f64 table).
+const F32_ROUNDING: f64 = 1e-6;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Entry {
+    action: u8,
+    /// Reuse probability when it arrived.
+    probability: f64,
+    /// This replica's step count when it arrived.
+    at: u64,
+}
+
+#[derive(Debug, Clone)]
+pub struct PprReplica {
+    decay: f64,
+    /// `k × dim`, row by row; empty until the model arrives.
+    centroids: Vec<f32>,
+    dim: usize,
+    entries: BTreeMap<u32, Entry>,
+    /// Steps of the run's streams in this process, the clock decay runs on.
+    steps: u64,
+}
+
+impl PprReplica {
+    pub fn new(dim: usize, decay: f64) -> Self {
+        PprReplica {
+            decay,
+            centroids: Vec::new(),
+            dim,
+            entries: BTreeMap::new(),
+            steps: 0,
+        }
+    }
+
+    /// Takes the advisor's cluster model; refuses one of another dimension or a ragged one.
+    pub fn set_model(&mut self, model: &ClusterModel) -> Result<(), String> {
+        let values = f32s_of(&model.centroids).ok_or("centroids blob is not f32s")?;
+        if model.obs_dim as usize != self.dim {
+            return Err(format!(
+                "obs_dim {} but this run's states have {}",
+                model.obs_dim, self.dim
+            ));
+        }
+        if values.is_empty() || values.len() % self.dim != 0 {
+            return Err(format!(
+                "{} values are not whole centroids of {}",
+                values.len(),
+                self.dim
+            ));
+        }
+        self.centroids = values;
+        Ok(())
+    }
+
+    pub fn has_model(&self) -> bool {
+        !self.centroids.is_empty()
+    }
+
+    /// Applies the advisor's changes (entries stored since the last update).
+    pub fn apply(&mut self, update: &PprUpdate) {
+        for e in &update.entries {
+            self.entries.insert(
+                e.cluster,
+                Entry {
+                    action: e.action,
+                    probability: f64::from(e.probability),
+                    at: self.steps,
+                },
+            );
+        }
+    }
+
+    /// One step of the run went by.
+    pub fn tick(&mut self) {
+        self.steps += 1;
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    fn cluster_of(&self, obs: &[f32]) -> Option<u32> {
+        if !self.has_model() || obs.len() != self.dim {
+            return None;
+        }
+        let mut best = (0u32, f32::INFINITY);
+        for (i, c) in self.centroids.chunks_exact(self.dim).enumerate() {
+            let d: f32 = c.iter().zip(obs).map(|(a, b)| (a - b) * (a - b)).sum();
+            if d < best.1 {
+                best = (i as u32, d);
+            }
+        }
+        Some(best.0)
+    }
+
+    /// The kept advice for the cluster of `obs` and its probability now, if any is left.
+    pub fn reuse_for(&self, obs: &[f32]) -> Option<PprReuse> {
+        let entry = self.entries.get(&self.cluster_of(obs)?)?;
+        let age = self.steps.saturating_sub(entry.at) as f64;
+        let p = entry.probability - self.decay * age;
+        (p > F32_ROUNDING).then_some(PprReuse {
+            action: entry.action,
+            probability: p as f32,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bpa_protocol::messages::{PprEntry, f32_blob};
+
+    fn replica() -> PprReplica {
+        let mut r = PprReplica::new(2, 0.05);
+        r.set_model(&ClusterModel {
+            obs_dim: 2,
+            centroids: f32_blob(&[-1.0, 0.0, 1.0, 0.0]),
+        })
+        .unwrap();
+        r
+    }
+
+    #[test]
+    fn kept_advice_is_found_by_cluster_and_decays_with_the_runs_steps() {
+        let mut r = replica();
+        assert_eq!(r.reuse_for(&[0.9, 0.1]), None, "nothing kept yet");
+        r.apply(&PprUpdate {
+            run: 0,
+            step: 7,
+            entries: vec![PprEntry {
+                cluster: 1,
+                action: 0,
+                probability: 0.8,
+            }],
+        });
+        let now = r.reuse_for(&[0.9, 0.1]).unwrap();
+        assert_eq!(now.action, 0);
+        assert!((now.probability - 0.8).abs() < 1e-6);
+        assert_eq!(
+            r.reuse_for(&[-0.9, 0.0]),
+            None,
+            "the other cluster holds nothing"
+        );
+        for _ in 0..4 {
+            r.tick();
+        }
+        assert!((r.reuse_for(&[0.9, 0.1]).unwrap().probability - 0.6).abs() < 1e-6);
+        for _ in 0..12 {
+            r.tick();
+        }
+        assert_eq!(
+            r.reuse_for(&[0.9, 0.1]),
+            None,
+            "decayed to 0 after 16 steps"
+        );
+    }
+
+    #[test]
+    fn a_model_of_the_wrong_shape_is_refused_and_the_old_one_kept() {
+        let mut r = replica();
+        let bad = ClusterModel {
+            obs_dim: 3,
+            centroids: f32_blob(&[0.0; 6]),
+        };
+        assert!(r.set_model(&bad).unwrap_err().contains("obs_dim 3"));
+        let ragged = ClusterModel {
+            obs_dim: 2,
+            centroids: f32_blob(&[0.0; 3]),
+        };
+        assert!(r.set_model(&ragged).is_err());
+        assert_eq!(r.cluster_of(&[0.9, 0.0]), Some(1));
+    }
+}
