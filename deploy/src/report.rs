@@ -354,7 +354,8 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
     let _ = writeln!(md);
     for (name, ours, spread, theirs) in &gaps {
         let gap = ours - theirs;
-        let verdict = if gap.abs() <= *spread {
+        // A gap under 1 % of their figure counts as none (identical seeds have no spread).
+        let verdict = if gap.abs() <= spread.max(0.01 * theirs.abs()) {
             "within the spread of our seeds"
         } else if gap < 0.0 {
             "below, beyond the spread of our seeds"
