@@ -1,9 +1,10 @@
 //! What an actor needs of an environment.
 
-use bpa_protocol::plan::{EnvConfig, EnvKind};
+use bpa_protocol::plan::{EnvConfig, EnvKind, NavObservationConfig};
 use bpa_protocol::rng::Rng;
 
 use crate::cartpole::CartPole;
+use crate::navigation::{Layout, NavObservation, Navigation};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {
@@ -21,14 +22,32 @@ pub trait Environment: Send {
     fn reset(&mut self, rng: &mut Rng);
     /// Writes the observation into `out` (`obs_dim` values).
     fn observe(&self, out: &mut [f32]);
+    /// Image observations: every value is a byte over 255 and travels and is stored as one byte.
+    fn image_obs(&self) -> bool {
+        false
+    }
+    /// What an advisor is told of the state (its oracle and its clusters work on this): the
+    /// observation itself unless the environment says otherwise.
+    fn advisor_view(&self, out: &mut Vec<f32>) {
+        out.resize(self.obs_dim(), 0.0);
+        self.observe(out);
+    }
     fn step(&mut self, action: usize) -> StepOutcome;
     /// Whether the episode has used its step limit.
     fn reached_limit(&self) -> bool;
 }
 
-/// Builds the environment an experiment names.
-pub fn make_env(config: &EnvConfig) -> Box<dyn Environment> {
-    match config.kind {
+/// Builds the environment an experiment names; an error names the bad field.
+pub fn make_env(config: &EnvConfig) -> Result<Box<dyn Environment>, String> {
+    Ok(match config.kind {
         EnvKind::Cartpole => Box::new(CartPole::new(config.angle_threshold_deg, config.max_steps)),
-    }
+        EnvKind::Navigation => {
+            let layout = Layout::load(&config.layout).map_err(|e| format!("env.layout: {e}"))?;
+            let observation = match config.observation {
+                NavObservationConfig::Image => NavObservation::Image,
+                NavObservationConfig::Sensors => NavObservation::Sensors,
+            };
+            Box::new(Navigation::new(layout, observation, config.max_steps))
+        }
+    })
 }

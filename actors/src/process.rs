@@ -68,7 +68,8 @@ pub fn run(
         .slots
         .iter()
         .map(|&(run, actor)| Stream::new(plan, run, actor))
-        .collect();
+        .collect::<Result<_, String>>()
+        .map_err(anyhow::Error::msg)?;
     let mut run_ids: Vec<u32> = assignment.slots.iter().map(|s| s.0).collect();
     run_ids.sort_unstable();
     run_ids.dedup();
@@ -241,7 +242,7 @@ pub fn run(
                 .map(|&i| Want {
                     run: streams[i].run,
                     actor: streams[i].actor,
-                    obs: streams[i].observation(),
+                    obs: streams[i].advisor_view(),
                 })
                 .collect();
             let answers = advisor.ask_round(&wants);
@@ -254,7 +255,7 @@ pub fn run(
                 let k = slot_of(stream.run).unwrap_or(0);
                 let kept = match advice[i] {
                     None if stream.is_persistent() => {
-                        advisor.kept(stream.run, stream.observation())
+                        advisor.kept(stream.run, stream.advisor_view())
                     }
                     _ => None,
                 };

@@ -22,13 +22,14 @@ pub enum StreamState {
     Finished,
 }
 
-/// Transitions gathered since the last batch was sent.
+/// Transitions gathered since the last batch was sent; observations already in their wire
+/// encoding (f32 little-endian, or one byte per value for images).
 #[derive(Debug, Default)]
 struct Pending {
-    states: Vec<f32>,
+    states: Vec<u8>,
     actions: Vec<u8>,
     rewards: Vec<f32>,
-    next_states: Vec<f32>,
+    next_states: Vec<u8>,
     flags: Vec<u8>,
     episodes_done_at_start: u64,
 }
@@ -48,6 +49,10 @@ pub struct Stream {
     total_episodes: u64,
     obs: Vec<f32>,
     next_obs: Vec<f32>,
+    /// Images travel as bytes.
+    image_obs: bool,
+    /// What the advisor is told of the current state (advised streams only).
+    view: Vec<f32>,
     pending: Pending,
     pub state: StreamState,
     /// Episodes finished so far (the current episode's index).
@@ -65,10 +70,11 @@ pub trait Greedy {
 }
 
 impl Stream {
-    pub fn new(plan: &Plan, run: u32, actor: u32) -> Self {
+    pub fn new(plan: &Plan, run: u32, actor: u32) -> Result<Self, String> {
         let spec = &plan.runs[run as usize];
-        let env = make_env(&plan.config.env);
+        let env = make_env(&plan.config.env)?;
         let dim = env.obs_dim();
+        let image_obs = env.image_obs();
         let mut stream = Stream {
             run,
             actor,
@@ -84,6 +90,8 @@ impl Stream {
             total_episodes: plan.config.warmup_episodes + plan.recorded_episodes_of(actor),
             obs: vec![0.0; dim],
             next_obs: vec![0.0; dim],
+            image_obs,
+            view: Vec::new(),
             pending: Pending::default(),
             state: StreamState::Running,
             episodes_done: 0,
@@ -102,7 +110,13 @@ impl Stream {
             stream.state = StreamState::Finished;
         }
         stream.begin_episode();
-        stream
+        Ok(stream)
+    }
+
+    fn refresh_view(&mut self) {
+        if self.agent != AgentKind::Baseline {
+            self.env.advisor_view(&mut self.view);
+        }
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -112,6 +126,7 @@ impl Stream {
     fn begin_episode(&mut self) {
         self.env.reset(&mut self.rng);
         self.env.observe(&mut self.obs);
+        self.refresh_view();
         self.ep_steps = 0;
         self.ep_reward = 0.0;
         self.ep_interactions = 0;
@@ -129,20 +144,20 @@ impl Stream {
         }
     }
 
-    /// The observation an advice query of this step asks about: `Some` for a running advised
+    /// What an advice query of this step tells the advisor: `Some` for a running advised
     /// stream.
     pub fn advice_wanted(&self) -> Option<&[f32]> {
         (self.state == StreamState::Running && self.agent != AgentKind::Baseline)
-            .then_some(self.obs.as_slice())
+            .then_some(self.view.as_slice())
+    }
+
+    /// What the advisor is told of the current state (empty for a baseline stream).
+    pub fn advisor_view(&self) -> &[f32] {
+        &self.view
     }
 
     pub fn is_persistent(&self) -> bool {
         self.agent == AgentKind::Persistent
-    }
-
-    /// The observation the next step acts on.
-    pub fn observation(&self) -> &[f32] {
-        &self.obs
     }
 
     /// One step in the order of DESIGN.md §1: advice (executed when given); otherwise with
@@ -207,15 +222,16 @@ impl Stream {
         if p.actions.is_empty() {
             p.episodes_done_at_start = self.episodes_done;
         }
-        p.states.extend_from_slice(&self.obs);
+        push_obs(&mut p.states, &self.obs, self.image_obs);
         p.actions.push(action as u8);
         p.rewards.push(stored as f32);
-        p.next_states.extend_from_slice(&self.next_obs);
+        push_obs(&mut p.next_states, &self.next_obs, self.image_obs);
         p.flags.push(
             if terminal { FLAG_TERMINATED } else { 0 } | if ended { FLAG_EPISODE_END } else { 0 },
         );
         std::mem::swap(&mut self.obs, &mut self.next_obs);
         if !ended {
+            self.refresh_view();
             return None;
         }
         let stats = EpisodeStats {
@@ -266,12 +282,27 @@ impl Stream {
             run: self.run,
             actor: self.actor,
             obs_dim: self.obs.len() as u32,
-            states: f32_blob(&p.states),
+            states: p.states.into(),
             actions: p.actions.into(),
             rewards: f32_blob(&p.rewards),
-            next_states: f32_blob(&p.next_states),
+            next_states: p.next_states.into(),
             flags: p.flags.into(),
             episodes_done: p.episodes_done_at_start,
         })
+    }
+}
+
+/// Appends an observation in its wire encoding: one byte per value for images (values are
+/// bytes over 255, so this is exact), f32 little-endian otherwise.
+fn push_obs(out: &mut Vec<u8>, obs: &[f32], image: bool) {
+    if image {
+        out.extend(
+            obs.iter()
+                .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8),
+        );
+    } else {
+        for v in obs {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
     }
 }

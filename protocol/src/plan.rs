@@ -24,6 +24,23 @@ pub enum Schedule {
 #[serde(rename_all = "kebab-case")]
 pub enum EnvKind {
     Cartpole,
+    /// The domestic-robot navigation flat on rapier2d (paper 4.2).
+    Navigation,
+}
+
+/// What a navigation agent observes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum NavObservationConfig {
+    /// The 64×64 RGB top-down image (paper 4.2; needs `dqn.conv_layers`).
+    #[default]
+    Image,
+    /// The two distance sensors and the touch flag.
+    Sensors,
+}
+
+fn default_layout() -> String {
+    "rooms".into()
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,8 +49,15 @@ pub struct EnvConfig {
     pub kind: EnvKind,
     /// Episode step limit (truncation): 200 for CartPole-v0, 500 for v1.
     pub max_steps: u32,
-    /// Pole angle at which the episode terminates, degrees (gymnasium: 12; paper text: 15).
+    /// CartPole: pole angle at which the episode terminates, degrees (gymnasium: 12; paper
+    /// text: 15).
     pub angle_threshold_deg: f64,
+    /// Navigation: a layout shipped in `actors/layouts/` by name, or a layout file.
+    #[serde(default = "default_layout")]
+    pub layout: String,
+    /// Navigation: `image` or `sensors`.
+    #[serde(default)]
+    pub observation: NavObservationConfig,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -241,6 +265,7 @@ impl EnvKind {
     pub fn name(self) -> &'static str {
         match self {
             EnvKind::Cartpole => "cartpole",
+            EnvKind::Navigation => "navigation",
         }
     }
 }
