@@ -11,7 +11,7 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
-use bpa_learner::model::{MlpQNet, greedy_actions};
+use bpa_learner::model::{QNet, greedy_actions};
 use bpa_learner::process::net_shape;
 use bpa_protocol::inbox::{decode_sample, poll_stop};
 use bpa_protocol::keys::Channel;
@@ -35,7 +35,7 @@ const LEARNER_WAIT: Duration = Duration::from_secs(60);
 
 /// A run's policy as this process knows it.
 struct RunPolicy {
-    net: MlpQNet,
+    net: QNet,
     version: u64,
     device: Device,
     obs_dim: usize,
@@ -77,7 +77,7 @@ pub fn run(
     let mut policies: Vec<RunPolicy> = run_ids
         .iter()
         .map(|_| RunPolicy {
-            net: MlpQNet::new(&shape, &device),
+            net: QNet::new(&shape, &device),
             version: 0,
             device: device.clone(),
             obs_dim: shape.obs_dim,

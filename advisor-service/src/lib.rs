@@ -10,6 +10,7 @@
 pub mod fit;
 pub mod kmeans;
 pub mod oracle;
+pub mod planner;
 pub mod ppr;
 pub mod process;
 pub mod profile;

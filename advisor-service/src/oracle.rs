@@ -7,7 +7,7 @@ use std::path::Path;
 
 use burn::prelude::Device;
 
-use bpa_learner::model::{MlpQNet, NetShape, greedy_actions};
+use bpa_learner::model::{NetShape, QNet, greedy_actions};
 
 /// Gains on `[x, x_dot, theta, theta_dot]`: keep the pole up first, the cart centred second.
 pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
@@ -24,7 +24,7 @@ pub enum Oracle {
     Expert,
     /// The greedy action of a trained Q-network.
     Policy {
-        net: MlpQNet,
+        net: QNet,
         device: Device,
         obs_dim: usize,
     },
@@ -35,7 +35,7 @@ impl Oracle {
     pub fn from_checkpoint(path: &Path, shape: &NetShape) -> Result<Self, String> {
         let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let device = Device::flex();
-        let net = MlpQNet::new(shape, &device)
+        let net = QNet::new(shape, &device)
             .load_bytes(&bytes)
             .map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(Oracle::Policy {
@@ -68,12 +68,8 @@ mod tests {
     #[test]
     fn a_checkpoint_oracle_acts_as_its_network_and_bad_files_are_errors() {
         let device = Device::flex();
-        let shape = NetShape {
-            obs_dim: 4,
-            hidden: vec![8],
-            actions: 2,
-        };
-        let net = MlpQNet::new(&shape, &device);
+        let shape = NetShape::mlp(4, vec![8], 2);
+        let net = QNet::new(&shape, &device);
         let dir = std::env::temp_dir().join(format!("bpa-oracle-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("teacher.bpk");
@@ -84,11 +80,7 @@ mod tests {
             let want = greedy_actions(&net, &s.map(|v| v as f32), 4, &device)[0];
             assert_eq!(oracle.action(&s), want);
         }
-        let wrong = NetShape {
-            obs_dim: 4,
-            hidden: vec![16],
-            actions: 2,
-        };
+        let wrong = NetShape::mlp(4, vec![16], 2);
         assert!(Oracle::from_checkpoint(&path, &wrong).is_err());
         let missing = Oracle::from_checkpoint(&dir.join("none.bpk"), &shape)
             .err()

@@ -58,11 +58,7 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
     let oracle = if a.oracle == "expert" {
         Oracle::Expert
     } else {
-        let shape = bpa_learner::model::NetShape {
-            obs_dim: 4,
-            hidden: a.oracle_hidden.clone(),
-            actions: 2,
-        };
+        let shape = bpa_learner::model::NetShape::mlp(4, a.oracle_hidden.clone(), 2);
         Oracle::from_checkpoint(std::path::Path::new(&a.oracle), &shape)
             .map_err(|e| anyhow!("advice.oracle: {e}"))?
     };

@@ -17,7 +17,7 @@ use serde_json::json;
 use bpa_actors::cartpole::CartPole;
 use bpa_actors::env::Environment;
 use bpa_learner::dqn::Dqn;
-use bpa_learner::model::{MlpQNet, NetShape, greedy_actions};
+use bpa_learner::model::{NetShape, QNet, greedy_actions};
 use bpa_learner::replay::Replay;
 use bpa_learner::trainer::RunTrainer;
 use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob};
@@ -123,11 +123,7 @@ fn bench_learner() -> Result<serde_json::Value> {
     let mut baseline = 0.0;
     for hidden in [vec![24, 24], vec![64, 64], vec![128, 128]] {
         let label = format!("{}-{}", hidden[0], hidden[1]);
-        let shape = NetShape {
-            obs_dim: 4,
-            hidden: hidden.clone(),
-            actions: 2,
-        };
+        let shape = NetShape::mlp(4, hidden.clone(), 2);
         let mut dqn = Dqn::new(&shape, &dqn_config(hidden), 1);
         for _ in 0..50 {
             dqn.update(&replay, &mut rng);
@@ -151,12 +147,8 @@ fn bench_learner() -> Result<serde_json::Value> {
         );
     }
     let device = burn::prelude::Device::flex();
-    let shape = NetShape {
-        obs_dim: 4,
-        hidden: vec![24, 24],
-        actions: 2,
-    };
-    let net = MlpQNet::new(&shape, &device);
+    let shape = NetShape::mlp(4, vec![24, 24], 2);
+    let net = QNet::new(&shape, &device);
     let state = [0.01f32, 0.02, 0.03, 0.04];
     let n = 20_000;
     let start = Instant::now();
@@ -229,12 +221,8 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
     config.learning_starts = usize::MAX;
     config.train_every_steps = 0;
     config.target_update_every_updates = 1;
-    let shape = NetShape {
-        obs_dim: 4,
-        hidden: vec![24, 24],
-        actions: 2,
-    };
-    let mut trainer = RunTrainer::new(&shape, &config, 0);
+    let shape = NetShape::mlp(4, vec![24, 24], 2);
+    let mut trainer = RunTrainer::new(&shape, &config, 0, false);
     let rounds = 8;
     let start = Instant::now();
     for _ in 0..rounds {

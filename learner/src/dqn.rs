@@ -10,13 +10,14 @@ use burn::prelude::*;
 use bpa_protocol::plan::{DqnConfig, Loss};
 use bpa_protocol::rng::Rng;
 
-use crate::model::{MlpQNet, NetShape};
+use crate::model::{NetShape, QNet};
 use crate::replay::{Minibatch, Replay};
 
 /// A plain DQN (Adam 1e-3, MSE, γ 0.99, one update per step, hard target every 100 updates)
 /// for tests and benchmarks; experiments take theirs from a preset.
 pub fn plain_config(hidden: Vec<usize>, batch_size: usize, replay_capacity: usize) -> DqnConfig {
     DqnConfig {
+        conv_layers: Vec::new(),
         hidden,
         learning_rate: 1e-3,
         learning_rate_end: 1e-3,
@@ -42,9 +43,9 @@ pub struct Dqn {
     train_device: Device,
     infer_device: Device,
     /// Trained network, on the autodiff device.
-    online: MlpQNet,
+    online: QNet,
     /// Frozen copy that gives the bootstrap values, on the inference device.
-    target: MlpQNet,
+    target: QNet,
     optimizer: ModuleOptimizer,
     updates: u64,
     minibatch: Minibatch,
@@ -57,7 +58,7 @@ impl Dqn {
         let train_device = infer_device.clone().autodiff();
         // burn's initialisers draw from a global generator: seed it right before building.
         train_device.seed(seed);
-        let online = MlpQNet::new(shape, &train_device);
+        let online = QNet::new(shape, &train_device);
         let target = online.valid();
         let mut adam = AdamConfig::new().with_epsilon(config.adam_epsilon as f32);
         if config.grad_clip_norm > 0.0 {
@@ -256,11 +257,7 @@ mod tests {
 
     #[test]
     fn soft_target_updates_approach_the_online_network_and_hard_ones_copy_it() {
-        let shape = NetShape {
-            obs_dim: 4,
-            hidden: vec![8],
-            actions: 2,
-        };
+        let shape = NetShape::mlp(4, vec![8], 2);
         let mut replay = Replay::new(4, 16);
         let mut rng = Rng::new(2);
         for k in 0..16 {

@@ -1,37 +1,101 @@
 //! The Q-networks. No networking here.
 
 use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{Linear, LinearConfig, Relu};
 use burn::prelude::*;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 
-/// MLP Q-network: `obs_dim → hidden… → actions`, ReLU between layers (the authors' CartPole
-/// network is 4-24-24-2).
+/// Q-network: optional convolutions (each valid, then ReLU and a 2×2 max-pool) over a square
+/// channel-first image, then an MLP `→ hidden… → actions` with ReLU between layers. The authors'
+/// CartPole network is the MLP 4-24-24-2; their navigation network is conv 4@8×8, 8@4×4, 16@2×2
+/// on 3×64×64, then dense 256 and 3 outputs (paper 4.2).
 #[derive(Module, Debug)]
-pub struct MlpQNet {
+pub struct QNet {
+    convs: Vec<Conv2d>,
+    pool: MaxPool2d,
     layers: Vec<Linear>,
     activation: Relu,
 }
+
+/// Input channels of an image network (RGB).
+pub const IMAGE_CHANNELS: usize = 3;
 
 /// The shape of a Q-network, enough to build one that a record loads into.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NetShape {
     pub obs_dim: usize,
+    /// `[output channels, kernel side]` of each convolution; empty: an MLP on the observation.
+    pub conv: Vec<[usize; 2]>,
     pub hidden: Vec<usize>,
     pub actions: usize,
 }
 
-impl MlpQNet {
+impl NetShape {
+    pub fn mlp(obs_dim: usize, hidden: Vec<usize>, actions: usize) -> Self {
+        NetShape {
+            obs_dim,
+            conv: Vec::new(),
+            hidden,
+            actions,
+        }
+    }
+
+    /// Side of the square image an image network takes (`obs_dim = 3 × side²`).
+    pub fn image_side(&self) -> usize {
+        ((self.obs_dim / IMAGE_CHANNELS) as f64).sqrt().round() as usize
+    }
+
+    /// Checks that the convolutions fit the image; returns the flattened width they produce.
+    pub fn conv_output(&self) -> Result<usize, String> {
+        if self.conv.is_empty() {
+            return Ok(self.obs_dim);
+        }
+        let mut side = self.image_side();
+        if IMAGE_CHANNELS * side * side != self.obs_dim {
+            return Err(format!(
+                "convolutions need a square {IMAGE_CHANNELS}-channel image; obs_dim is {}",
+                self.obs_dim
+            ));
+        }
+        let mut channels = IMAGE_CHANNELS;
+        for &[out, kernel] in &self.conv {
+            if kernel == 0 || out == 0 || kernel > side {
+                return Err(format!(
+                    "a {kernel}×{kernel} convolution does not fit a {side}×{side} map"
+                ));
+            }
+            side = (side - kernel + 1) / 2;
+            channels = out;
+            if side == 0 {
+                return Err("the convolutions and pools shrink the image to nothing".into());
+            }
+        }
+        Ok(channels * side * side)
+    }
+}
+
+impl QNet {
+    /// Builds a network of `shape` (which [`NetShape::conv_output`] must accept).
     pub fn new(shape: &NetShape, device: &Device) -> Self {
-        let mut widths = vec![shape.obs_dim];
+        let mut convs = Vec::new();
+        let mut channels = IMAGE_CHANNELS;
+        for &[out, kernel] in &shape.conv {
+            convs.push(Conv2dConfig::new([channels, out], [kernel, kernel]).init(device));
+            channels = out;
+        }
+        let mut widths = vec![shape.conv_output().unwrap_or(shape.obs_dim)];
         widths.extend(&shape.hidden);
         widths.push(shape.actions);
         let layers = widths
             .windows(2)
             .map(|w| LinearConfig::new(w[0], w[1]).init(device))
             .collect();
-        MlpQNet {
+        QNet {
+            convs,
+            pool: MaxPool2dConfig::new([2, 2]).init(),
             layers,
             activation: Relu::new(),
         }
@@ -41,6 +105,17 @@ impl MlpQNet {
     pub fn forward(&self, states: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
         let mut x = states;
+        if !self.convs.is_empty() {
+            let [batch, dim] = x.dims();
+            let side = ((dim / IMAGE_CHANNELS) as f64).sqrt().round() as usize;
+            let mut image: Tensor<4> = x.reshape([batch, IMAGE_CHANNELS, side, side]);
+            for conv in &self.convs {
+                image = self
+                    .pool
+                    .forward(self.activation.forward(conv.forward(image)));
+            }
+            x = image.flatten(1, 3);
+        }
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i < last {
@@ -60,7 +135,7 @@ impl MlpQNet {
         Ok(bytes.to_vec())
     }
 
-    /// Loads weights produced by [`MlpQNet::to_bytes`] into a network of the same shape.
+    /// Loads weights produced by [`QNet::to_bytes`] into a network of the same shape.
     pub fn load_bytes(self, bytes: &[u8]) -> Result<Self, String> {
         let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))
             .map_err(|e| format!("not a weights record: {e:?}"))?;
@@ -70,12 +145,7 @@ impl MlpQNet {
 }
 
 /// Greedy actions for a batch of states on an inference (non-autodiff) network.
-pub fn greedy_actions(
-    net: &MlpQNet,
-    states: &[f32],
-    obs_dim: usize,
-    device: &Device,
-) -> Vec<usize> {
+pub fn greedy_actions(net: &QNet, states: &[f32], obs_dim: usize, device: &Device) -> Vec<usize> {
     let n = states.len() / obs_dim;
     let input = Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, obs_dim]), device);
     let q = net.forward(input); // [n, actions]
@@ -101,18 +171,14 @@ mod tests {
     use super::*;
 
     fn shape() -> NetShape {
-        NetShape {
-            obs_dim: 4,
-            hidden: vec![8],
-            actions: 2,
-        }
+        NetShape::mlp(4, vec![8], 2)
     }
 
     #[test]
     fn weights_round_trip_through_bytes() {
         let device = Device::flex();
-        let a = MlpQNet::new(&shape(), &device);
-        let b = MlpQNet::new(&shape(), &device)
+        let a = QNet::new(&shape(), &device);
+        let b = QNet::new(&shape(), &device)
             .load_bytes(&a.to_bytes().unwrap())
             .unwrap();
         let s = [0.1f32, -0.2, 0.3, 0.05];
@@ -130,20 +196,56 @@ mod tests {
     #[test]
     fn foreign_bytes_are_an_error_not_a_panic() {
         let device = Device::flex();
-        let net = MlpQNet::new(&shape(), &device);
+        let net = QNet::new(&shape(), &device);
         assert!(net.clone().load_bytes(&[7u8; 64]).is_err());
         assert!(net.clone().load_bytes(&[]).is_err());
-        let other = MlpQNet::new(
-            &NetShape {
-                obs_dim: 4,
-                hidden: vec![16],
-                actions: 2,
-            },
-            &device,
-        );
+        let other = QNet::new(&NetShape::mlp(4, vec![16], 2), &device);
         assert!(
             net.load_bytes(&other.to_bytes().unwrap()).is_err(),
             "a record of another shape must not load"
         );
+    }
+
+    /// The paper's navigation network (4.2).
+    fn paper_cnn() -> NetShape {
+        NetShape {
+            obs_dim: 3 * 64 * 64,
+            conv: vec![[4, 8], [8, 4], [16, 2]],
+            hidden: vec![256],
+            actions: 3,
+        }
+    }
+
+    #[test]
+    fn the_papers_cnn_flattens_to_400_and_has_105k_parameters() {
+        let shape = paper_cnn();
+        assert_eq!(shape.conv_output(), Ok(16 * 5 * 5));
+        let device = Device::flex();
+        let net = QNet::new(&shape, &device);
+        // 772 + 520 + 528 (convolutions) + 102 656 (dense 400→256) + 771 (256→3).
+        assert_eq!(net.num_params(), 105_247);
+        let states = Tensor::<2>::from_data(
+            TensorData::new(vec![0.5f32; 2 * 3 * 64 * 64], [2, 3 * 64 * 64]),
+            &device,
+        );
+        assert_eq!(net.forward(states).dims(), [2, 3]);
+        let again = QNet::new(&shape, &device)
+            .load_bytes(&net.to_bytes().unwrap())
+            .unwrap();
+        let obs = vec![0.25f32; 3 * 64 * 64];
+        assert_eq!(
+            greedy_actions(&net, &obs, shape.obs_dim, &device),
+            greedy_actions(&again, &obs, shape.obs_dim, &device)
+        );
+    }
+
+    #[test]
+    fn convolutions_that_do_not_fit_the_image_are_refused() {
+        let mut shape = paper_cnn();
+        shape.obs_dim = 4;
+        assert!(shape.conv_output().unwrap_err().contains("square"));
+        let mut shape = paper_cnn();
+        shape.conv = vec![[4, 70]];
+        assert!(shape.conv_output().unwrap_err().contains("does not fit"));
     }
 }

@@ -24,10 +24,12 @@ const ASYNC_PUBLISH_EVERY: Duration = Duration::from_millis(20);
 
 /// CartPole's observation and action counts (the only environment so far).
 pub fn net_shape(plan: &Plan) -> NetShape {
+    let env = &plan.config.env;
     NetShape {
-        obs_dim: 4,
+        obs_dim: env.obs_dim(),
+        conv: plan.config.dqn.conv_layers.clone(),
         hidden: plan.config.dqn.hidden.clone(),
-        actions: 2,
+        actions: env.num_actions(),
     }
 }
 
@@ -57,10 +59,18 @@ pub fn run(
 ) -> Result<LearnerReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let shape = net_shape(plan);
+    let bytes_per_value = if plan.config.env.image_obs() { 1 } else { 4 };
     let mut trainers: Vec<RunTrainer> = plan
         .runs
         .iter()
-        .map(|r| RunTrainer::new(&shape, &plan.config.dqn, r.seed))
+        .map(|r| {
+            RunTrainer::new(
+                &shape,
+                &plan.config.dqn,
+                r.seed,
+                plan.config.env.image_obs(),
+            )
+        })
         .collect();
     // Per run: the policy record (at how many updates it was taken) and the latest encoded
     // weights message, which the queryable answers.
@@ -174,7 +184,7 @@ pub fn run(
             );
             continue;
         }
-        if let Err(e) = batch.check_shapes() {
+        if let Err(e) = batch.check_shapes(bytes_per_value) {
             rejects.reject("transitions", key, "bad-shape", &e);
             continue;
         }

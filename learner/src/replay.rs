@@ -1,4 +1,6 @@
 //! Uniform experience replay: a ring of flat arrays, sampled with the run's own generator.
+//! Image observations are kept as bytes (a 64×64 RGB frame is 12 KB, not 48 KB), and storage
+//! grows with use instead of being reserved for the whole capacity up front.
 
 use bpa_protocol::rng::Rng;
 
@@ -13,28 +15,93 @@ pub struct Minibatch {
     pub not_done: Vec<f32>,
 }
 
+/// Observations, flat: f32 values, or bytes that stand for `byte / 255`.
+#[derive(Debug)]
+enum Frames {
+    F32(Vec<f32>),
+    Bytes(Vec<u8>),
+}
+
+/// One observation to store.
+#[derive(Debug, Clone, Copy)]
+pub enum Obs<'a> {
+    F32(&'a [f32]),
+    Bytes(&'a [u8]),
+}
+
+impl Frames {
+    /// Writes slot `i` (appending when `i` is the next new slot).
+    fn put(&mut self, i: usize, d: usize, obs: Obs) {
+        match (self, obs) {
+            (Frames::F32(v), Obs::F32(o)) => put_slot(v, i, d, o),
+            (Frames::Bytes(v), Obs::Bytes(o)) => put_slot(v, i, d, o),
+            (Frames::F32(v), Obs::Bytes(o)) => {
+                let f: Vec<f32> = o.iter().map(|&b| f32::from(b) / 255.0).collect();
+                put_slot(v, i, d, &f);
+            }
+            (Frames::Bytes(v), Obs::F32(o)) => {
+                let b: Vec<u8> = o
+                    .iter()
+                    .map(|&x| (x * 255.0).round().clamp(0.0, 255.0) as u8)
+                    .collect();
+                put_slot(v, i, d, &b);
+            }
+        }
+    }
+
+    fn copy_out(&self, i: usize, d: usize, out: &mut Vec<f32>) {
+        match self {
+            Frames::F32(v) => out.extend_from_slice(&v[i * d..(i + 1) * d]),
+            Frames::Bytes(v) => {
+                out.extend(v[i * d..(i + 1) * d].iter().map(|&b| f32::from(b) / 255.0))
+            }
+        }
+    }
+}
+
+fn put_slot<T: Copy>(v: &mut Vec<T>, i: usize, d: usize, o: &[T]) {
+    if v.len() == i * d {
+        v.extend_from_slice(o);
+    } else {
+        v[i * d..(i + 1) * d].copy_from_slice(o);
+    }
+}
+
 #[derive(Debug)]
 pub struct Replay {
     obs_dim: usize,
     capacity: usize,
     len: usize,
     next: usize,
-    states: Vec<f32>,
-    next_states: Vec<f32>,
+    states: Frames,
+    next_states: Frames,
     actions: Vec<u8>,
     rewards: Vec<f32>,
     terminated: Vec<bool>,
 }
 
 impl Replay {
+    /// A replay of f32 observations.
     pub fn new(obs_dim: usize, capacity: usize) -> Self {
+        Replay::with_frames(obs_dim, capacity, false)
+    }
+
+    /// `image`: observations are kept as bytes.
+    pub fn with_frames(obs_dim: usize, capacity: usize, image: bool) -> Self {
+        let frames = || {
+            if image {
+                Frames::Bytes(Vec::new())
+            } else {
+                Frames::F32(Vec::new())
+            }
+        };
         Replay {
             obs_dim,
             capacity,
             len: 0,
             next: 0,
-            states: vec![0.0; capacity * obs_dim],
-            next_states: vec![0.0; capacity * obs_dim],
+            states: frames(),
+            next_states: frames(),
             actions: vec![0; capacity],
             rewards: vec![0.0; capacity],
             terminated: vec![false; capacity],
@@ -62,10 +129,28 @@ impl Replay {
         next_state: &[f32],
         terminated: bool,
     ) {
+        self.push_obs(
+            Obs::F32(state),
+            action,
+            reward,
+            Obs::F32(next_state),
+            terminated,
+        );
+    }
+
+    /// [`Replay::push`] for observations in either encoding.
+    pub fn push_obs(
+        &mut self,
+        state: Obs,
+        action: u8,
+        reward: f32,
+        next_state: Obs,
+        terminated: bool,
+    ) {
         let d = self.obs_dim;
         let i = self.next;
-        self.states[i * d..(i + 1) * d].copy_from_slice(state);
-        self.next_states[i * d..(i + 1) * d].copy_from_slice(next_state);
+        self.states.put(i, d, state);
+        self.next_states.put(i, d, next_state);
         self.actions[i] = action;
         self.rewards[i] = reward;
         self.terminated[i] = terminated;
@@ -83,10 +168,8 @@ impl Replay {
         out.not_done.clear();
         for _ in 0..batch {
             let i = rng.below(self.len as u64) as usize;
-            out.states
-                .extend_from_slice(&self.states[i * d..(i + 1) * d]);
-            out.next_states
-                .extend_from_slice(&self.next_states[i * d..(i + 1) * d]);
+            self.states.copy_out(i, d, &mut out.states);
+            self.next_states.copy_out(i, d, &mut out.next_states);
             out.actions.push(i64::from(self.actions[i]));
             out.rewards.push(self.rewards[i]);
             out.not_done
@@ -118,6 +201,25 @@ mod tests {
         for (i, a) in mb.actions.iter().enumerate() {
             assert_eq!(mb.states[i * 2], *a as f32);
             assert_eq!(mb.not_done[i], if *a == 4 { 0.0 } else { 1.0 });
+        }
+    }
+
+    #[test]
+    fn image_frames_are_kept_as_bytes_and_come_back_over_255() {
+        let mut r = Replay::with_frames(3, 2, true);
+        for k in 0..3u8 {
+            let s = [k, 255, 0];
+            r.push_obs(Obs::Bytes(&s), k, 0.0, Obs::Bytes(&s), false);
+        }
+        let Frames::Bytes(stored) = &r.states else {
+            panic!("image frames stored as f32")
+        };
+        assert_eq!(stored.len(), 6, "storage grows to the capacity, no further");
+        let mut mb = Minibatch::default();
+        r.sample(50, &mut Rng::new(2), &mut mb);
+        for (i, a) in mb.actions.iter().enumerate() {
+            assert!((1..=2).contains(a));
+            assert_eq!(&mb.states[i * 3..i * 3 + 3], &[*a as f32 / 255.0, 1.0, 0.0]);
         }
     }
 }

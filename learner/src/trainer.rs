@@ -7,13 +7,14 @@ use bpa_protocol::rng::{Rng, derive_seed};
 
 use crate::dqn::Dqn;
 use crate::model::NetShape;
-use crate::replay::Replay;
+use crate::replay::{Obs, Replay};
 
 pub struct RunTrainer {
     config: DqnConfig,
     actions: usize,
     dqn: Dqn,
     replay: Replay,
+    image_obs: bool,
     rng: Rng,
     transitions: u64,
     episodes: u64,
@@ -29,13 +30,15 @@ pub struct Consumed {
 }
 
 impl RunTrainer {
-    pub fn new(shape: &NetShape, config: &DqnConfig, run_seed: u64) -> Self {
+    /// `image_obs`: observations arrive (and are kept) as one byte per value.
+    pub fn new(shape: &NetShape, config: &DqnConfig, run_seed: u64, image_obs: bool) -> Self {
         RunTrainer {
             config: config.clone(),
             actions: shape.actions,
             dqn: Dqn::new(shape, config, derive_seed(run_seed, "init", 0)),
-            replay: Replay::new(shape.obs_dim, config.replay_capacity),
+            replay: Replay::with_frames(shape.obs_dim, config.replay_capacity, image_obs),
             rng: Rng::new(derive_seed(run_seed, "replay", 0)),
+            image_obs,
             transitions: 0,
             episodes: 0,
             last_loss: f32::NAN,
@@ -77,9 +80,16 @@ impl RunTrainer {
                 batch.obs_dim
             ));
         }
-        let states = f32s_of(&batch.states).ok_or("states blob")?;
-        let next_states = f32s_of(&batch.next_states).ok_or("next_states blob")?;
         let rewards = f32s_of(&batch.rewards).ok_or("rewards blob")?;
+        let (states, next_states) = if self.image_obs {
+            (Vec::new(), Vec::new())
+        } else {
+            (
+                f32s_of(&batch.states).ok_or("states blob")?,
+                f32s_of(&batch.next_states).ok_or("next_states blob")?,
+            )
+        };
+        batch.check_shapes(if self.image_obs { 1 } else { 4 })?;
         if let Some(a) = batch
             .actions
             .iter()
@@ -93,11 +103,22 @@ impl RunTrainer {
         let mut done = Consumed::default();
         for i in 0..batch.len() {
             let flags = batch.flags[i];
-            self.replay.push(
-                &states[i * d..(i + 1) * d],
+            let (s, s2) = if self.image_obs {
+                (
+                    Obs::Bytes(&batch.states[i * d..(i + 1) * d]),
+                    Obs::Bytes(&batch.next_states[i * d..(i + 1) * d]),
+                )
+            } else {
+                (
+                    Obs::F32(&states[i * d..(i + 1) * d]),
+                    Obs::F32(&next_states[i * d..(i + 1) * d]),
+                )
+            };
+            self.replay.push_obs(
+                s,
                 batch.actions[i],
                 rewards[i],
-                &next_states[i * d..(i + 1) * d],
+                s2,
                 flags & FLAG_TERMINATED != 0,
             );
             self.transitions += 1;
@@ -155,12 +176,8 @@ mod tests {
 
     #[test]
     fn episode_schedule_trains_once_per_episode_end_after_learning_starts() {
-        let shape = NetShape {
-            obs_dim: 4,
-            hidden: vec![8],
-            actions: 2,
-        };
-        let mut t = RunTrainer::new(&shape, &config(0), 1);
+        let shape = NetShape::mlp(4, vec![8], 2);
+        let mut t = RunTrainer::new(&shape, &config(0), 1, false);
         // 3 transitions ending an episode: below learning_starts, no update.
         assert_eq!(
             t.consume(&batch(3, Some(2), 1)).unwrap(),
@@ -184,13 +201,9 @@ mod tests {
 
     #[test]
     fn step_schedule_trains_every_n_transitions_whatever_the_batching() {
-        let shape = NetShape {
-            obs_dim: 4,
-            hidden: vec![8],
-            actions: 2,
-        };
-        let mut one = RunTrainer::new(&shape, &config(3), 1);
-        let mut many = RunTrainer::new(&shape, &config(3), 1);
+        let shape = NetShape::mlp(4, vec![8], 2);
+        let mut one = RunTrainer::new(&shape, &config(3), 1, false);
+        let mut many = RunTrainer::new(&shape, &config(3), 1, false);
         let updates_one = one.consume(&batch(12, None, 1)).unwrap().updates;
         let updates_many: u64 = (0..4)
             .map(|_| many.consume(&batch(3, None, 1)).unwrap().updates)
@@ -200,7 +213,7 @@ mod tests {
         let probe = [0.1f32, 0.2, -0.1, 0.0];
         let q = one.dqn().q_values(&probe, 4);
         assert_eq!(q, many.dqn().q_values(&probe, 4));
-        let fresh = RunTrainer::new(&shape, &config(3), 1);
+        let fresh = RunTrainer::new(&shape, &config(3), 1, false);
         assert_ne!(
             q,
             fresh.dqn().q_values(&probe, 4),
@@ -210,12 +223,8 @@ mod tests {
 
     #[test]
     fn out_of_range_actions_and_wrong_shapes_are_refused() {
-        let shape = NetShape {
-            obs_dim: 4,
-            hidden: vec![8],
-            actions: 2,
-        };
-        let mut t = RunTrainer::new(&shape, &config(1), 1);
+        let shape = NetShape::mlp(4, vec![8], 2);
+        let mut t = RunTrainer::new(&shape, &config(1), 1, false);
         assert!(t.consume(&batch(2, None, 5)).is_err());
         let mut b = batch(2, None, 0);
         b.obs_dim = 3;

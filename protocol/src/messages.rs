@@ -42,9 +42,10 @@ pub struct TransitionBatch {
     pub run: u32,
     /// Actor index within the run (several actors may feed one run).
     pub actor: u32,
-    /// Length of one observation, in `f32`s.
+    /// Values in one observation.
     pub obs_dim: u32,
-    /// `len × obs_dim` f32, little endian.
+    /// `len × obs_dim` values: f32 little endian, or for image observations (which the plan
+    /// says) one byte per value, standing for `byte / 255`.
     pub states: ByteBuf,
     pub actions: ByteBuf,
     /// `len` f32: the reward stored for learning (may differ from the environment's).
@@ -63,13 +64,18 @@ impl TransitionBatch {
     pub fn is_empty(&self) -> bool {
         self.actions.is_empty()
     }
-    /// Checks that every blob has the length the batch claims.
-    pub fn check_shapes(&self) -> Result<(), String> {
+    /// Checks that every blob has the length the batch claims, with observations of
+    /// `bytes_per_value` bytes a value (4: f32; 1: image bytes).
+    pub fn check_shapes(&self, bytes_per_value: usize) -> Result<(), String> {
         let n = self.len();
         let d = self.obs_dim as usize;
         let checks = [
-            ("states", self.states.len(), n * d * 4),
-            ("next_states", self.next_states.len(), n * d * 4),
+            ("states", self.states.len(), n * d * bytes_per_value),
+            (
+                "next_states",
+                self.next_states.len(),
+                n * d * bytes_per_value,
+            ),
             ("rewards", self.rewards.len(), n * 4),
             ("flags", self.flags.len(), n),
         ];

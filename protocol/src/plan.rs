@@ -99,7 +99,11 @@ pub enum StoredReward {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DqnConfig {
-    /// Hidden layer widths of the MLP Q-network (ReLU between layers).
+    /// `[output channels, kernel side]` of each convolution over an image observation (each
+    /// followed by ReLU and a 2×2 max-pool); empty (the default): an MLP on the observation.
+    #[serde(default)]
+    pub conv_layers: Vec<[usize; 2]>,
+    /// Hidden layer widths of the dense part of the Q-network (ReLU between layers).
     pub hidden: Vec<usize>,
     pub learning_rate: f64,
     /// The learning rate falls linearly from `learning_rate` to this over
@@ -258,6 +262,36 @@ fn check(ok: bool, field: &str, message: &str) -> Result<(), FieldError> {
         Ok(())
     } else {
         Err(field_error(field, message))
+    }
+}
+
+/// Side of the navigation image, pixels (paper 4.2: 64×64 RGB).
+pub const NAV_IMAGE_SIDE: usize = 64;
+/// The navigation sensor vector: left distance, right distance, touch.
+pub const NAV_SENSOR_VALUES: usize = 3;
+
+impl EnvConfig {
+    /// Values in one observation.
+    pub fn obs_dim(&self) -> usize {
+        match (self.kind, self.observation) {
+            (EnvKind::Cartpole, _) => 4,
+            (EnvKind::Navigation, NavObservationConfig::Image) => {
+                3 * NAV_IMAGE_SIDE * NAV_IMAGE_SIDE
+            }
+            (EnvKind::Navigation, NavObservationConfig::Sensors) => NAV_SENSOR_VALUES,
+        }
+    }
+
+    pub fn num_actions(&self) -> usize {
+        match self.kind {
+            EnvKind::Cartpole => 2,
+            EnvKind::Navigation => 3,
+        }
+    }
+
+    /// Whether observations are images (bytes on the wire and in the replay).
+    pub fn image_obs(&self) -> bool {
+        self.kind == EnvKind::Navigation && self.observation == NavObservationConfig::Image
     }
 }
 

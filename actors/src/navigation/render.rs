@@ -4,8 +4,7 @@
 use super::{Pose2, ROBOT_RADIUS};
 use crate::navigation::layout::Layout;
 
-/// Image side, pixels (paper 4.2: 64×64 RGB).
-pub const IMAGE_SIDE: usize = 64;
+pub use bpa_protocol::plan::NAV_IMAGE_SIDE as IMAGE_SIDE;
 /// Values in one observation: 3 channels × 64 × 64, channel-first.
 pub const IMAGE_LEN: usize = 3 * IMAGE_SIDE * IMAGE_SIDE;
 
