@@ -47,6 +47,11 @@ pub enum Command {
     Bench(crate::bench::BenchArgs),
     /// The elbow method on a CSV of states: SSE for k = 1..K, the knee, optional plots.
     Elbow(crate::elbow::ElbowArgs),
+    /// Run a policy (the oracle or a checkpoint) without learning: success rate, collisions,
+    /// mean steps and reward.
+    Eval(crate::eval::EvalArgs),
+    /// Draw one episode of a navigation policy as a PNG strip of the frames the agent sees.
+    Render(crate::eval::RenderArgs),
 }
 
 /// Zenoh settings; flags override the experiment file's `[zenoh]` table.
@@ -278,5 +283,7 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Bench(args) => crate::bench::main(&args),
         Command::Elbow(args) => crate::elbow::main(&args),
+        Command::Eval(args) => crate::eval::eval_main(&args),
+        Command::Render(args) => crate::eval::render_main(&args),
     }
 }

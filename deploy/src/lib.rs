@@ -10,14 +10,18 @@
 //! - [`reference`]: the authors' CartPole logs, summarised like ours.
 //! - [`bench`]: `bpa bench`.
 //! - [`elbow`]: `bpa elbow`.
+//! - [`eval`]: `bpa eval` and `bpa render` (policies run without learning); [`strip`]: the
+//!   rendered frames.
 //! - [`cli`]: the subcommands.
 
 pub mod bench;
 pub mod cli;
 pub mod elbow;
+pub mod eval;
 pub mod experiment;
 pub mod launcher;
 pub mod plot;
 pub mod reference;
 pub mod report;
 pub mod results;
+pub mod strip;

@@ -1,0 +1,292 @@
+//! `bpa eval` and `bpa render`: run a policy (the oracle, or a learner checkpoint) without
+//! learning, and report how it does or draw what it does.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow, bail};
+use burn::prelude::Device;
+
+use bpa_actors::cartpole::CartPole;
+use bpa_actors::env::Environment;
+use bpa_actors::navigation::{Layout, NavObservation, Navigation, Pose2};
+use bpa_advisor::oracle::cartpole_expert;
+use bpa_advisor::planner::Planner;
+use bpa_learner::model::{QNet, greedy_actions};
+use bpa_learner::process::net_shape;
+use bpa_protocol::plan::{EnvKind, NavObservationConfig, Plan};
+use bpa_protocol::rng::{Rng, derive_seed};
+
+use crate::experiment::load_plan;
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EnvChoice {
+    Cartpole,
+    Navigation,
+}
+
+/// What to run and where.
+#[derive(clap::Args, Clone)]
+pub struct PolicyArgs {
+    /// The environment (a checkpoint's own plan decides when --policy is a checkpoint).
+    #[arg(long, value_enum, default_value = "cartpole")]
+    pub env: EnvChoice,
+    /// Navigation layout: a name shipped in actors/layouts/ (rooms, open, corridor) or a file.
+    #[arg(long, default_value = "rooms")]
+    pub layout: String,
+    /// `oracle` (the scripted CartPole expert or the navigation planner), or a checkpoint
+    /// `results/<exp>/checkpoints/<run>.bpk` (its network comes from `results/<exp>/plan.json`).
+    #[arg(long, default_value = "oracle")]
+    pub policy: String,
+    /// Step limit of an episode.
+    #[arg(long, default_value_t = 500)]
+    pub max_steps: u32,
+    /// Seed of the episodes' starts.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub run: PolicyArgs,
+    #[arg(long, default_value_t = 20)]
+    pub episodes: u32,
+    /// Print {"success_rate", "collisions", "mean_steps", "mean_reward", …} instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    pub run: PolicyArgs,
+    /// The PNG to write: a strip of frames of one episode, 4× enlarged, 8 to a row.
+    #[arg(long, default_value = "episode.png")]
+    pub out: PathBuf,
+    /// Draw every Nth step (0: so that at most 48 frames are drawn).
+    #[arg(long, default_value_t = 0)]
+    pub every: u32,
+}
+
+enum Policy {
+    Oracle(Option<Planner>),
+    Network {
+        net: QNet,
+        device: Device,
+        obs_dim: usize,
+    },
+}
+
+/// An environment to evaluate in, with what the oracle needs of it.
+enum EvalEnv {
+    Cart(CartPole),
+    Nav(Navigation),
+}
+
+impl EvalEnv {
+    fn env(&mut self) -> &mut dyn Environment {
+        match self {
+            EvalEnv::Cart(c) => c,
+            EvalEnv::Nav(n) => n,
+        }
+    }
+}
+
+fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
+    if args.policy == "oracle" {
+        return Ok(match args.env {
+            EnvChoice::Cartpole => (
+                EvalEnv::Cart(CartPole::new(12.0, args.max_steps)),
+                Policy::Oracle(None),
+            ),
+            EnvChoice::Navigation => {
+                let layout = Layout::load(&args.layout).map_err(|e| anyhow!("--layout: {e}"))?;
+                let planner = Planner::new(&layout);
+                (
+                    EvalEnv::Nav(Navigation::new(
+                        layout,
+                        NavObservation::Image,
+                        args.max_steps,
+                    )),
+                    Policy::Oracle(Some(planner)),
+                )
+            }
+        });
+    }
+    let checkpoint = Path::new(&args.policy);
+    let plan_path = checkpoint
+        .parent()
+        .and_then(Path::parent)
+        .map(|d| d.join("plan.json"))
+        .context("--policy: give `oracle` or a checkpoint inside a results folder")?;
+    let plan: Plan = load_plan(&plan_path)
+        .with_context(|| format!("--policy: the checkpoint's plan {}", plan_path.display()))?;
+    let shape = net_shape(&plan);
+    let bytes = std::fs::read(checkpoint)
+        .with_context(|| format!("--policy: reading {}", checkpoint.display()))?;
+    let device = Device::flex();
+    let net = QNet::new(&shape, &device)
+        .load_bytes(&bytes)
+        .map_err(|e| anyhow!("--policy {}: {e}", checkpoint.display()))?;
+    let env_config = &plan.config.env;
+    let env = match env_config.kind {
+        EnvKind::Cartpole => EvalEnv::Cart(CartPole::new(
+            env_config.angle_threshold_deg,
+            args.max_steps,
+        )),
+        EnvKind::Navigation => {
+            let layout = Layout::load(&args.layout).map_err(|e| anyhow!("--layout: {e}"))?;
+            let observation = match env_config.observation {
+                NavObservationConfig::Image => NavObservation::Image,
+                NavObservationConfig::Sensors => NavObservation::Sensors,
+            };
+            EvalEnv::Nav(Navigation::new(layout, observation, args.max_steps))
+        }
+    };
+    let obs_dim = shape.obs_dim;
+    Ok((
+        env,
+        Policy::Network {
+            net,
+            device,
+            obs_dim,
+        },
+    ))
+}
+
+impl Policy {
+    fn act(&self, env: &mut EvalEnv, obs: &mut Vec<f32>) -> usize {
+        match (self, env) {
+            (Policy::Oracle(_), EvalEnv::Cart(c)) => cartpole_expert(&c.state()),
+            (Policy::Oracle(Some(planner)), EvalEnv::Nav(n)) => planner.action(n.pose()),
+            (Policy::Oracle(None), EvalEnv::Nav(_)) => 0,
+            (
+                Policy::Network {
+                    net,
+                    device,
+                    obs_dim,
+                },
+                e,
+            ) => {
+                obs.resize(*obs_dim, 0.0);
+                e.env().observe(obs);
+                greedy_actions(net, obs, *obs_dim, device)[0]
+            }
+        }
+    }
+}
+
+#[derive(Debug, serde::Serialize)]
+pub struct EvalReport {
+    pub episodes: u32,
+    /// Share of episodes that reached the goal (navigation) or the step limit (CartPole).
+    pub success_rate: f64,
+    /// Collisions over all episodes (navigation; 0 for CartPole).
+    pub collisions: u64,
+    pub mean_steps: f64,
+    pub mean_reward: f64,
+}
+
+/// Runs `episodes` episodes; `frame` sees the environment after every step.
+fn run_episodes(
+    args: &PolicyArgs,
+    episodes: u32,
+    mut frame: impl FnMut(u32, &EvalEnv),
+) -> Result<EvalReport> {
+    let (mut env, policy) = setup(args)?;
+    let mut rng = Rng::new(derive_seed(args.seed, "eval", 0));
+    let mut obs = Vec::new();
+    let (mut successes, mut collisions, mut steps, mut reward) = (0u32, 0u64, 0u64, 0.0);
+    for _ in 0..episodes {
+        env.env().reset(&mut rng);
+        let mut t = 0;
+        frame(t, &env);
+        loop {
+            let action = policy.act(&mut env, &mut obs);
+            let out = env.env().step(action);
+            t += 1;
+            reward += out.reward;
+            frame(t, &env);
+            if out.terminated || out.truncated {
+                let success = match &env {
+                    EvalEnv::Cart(_) => out.truncated,
+                    EvalEnv::Nav(_) => out.terminated,
+                };
+                successes += u32::from(success);
+                break;
+            }
+        }
+        steps += u64::from(t);
+        if let EvalEnv::Nav(n) = &env {
+            collisions += u64::from(n.collisions);
+        }
+    }
+    let n = f64::from(episodes.max(1));
+    Ok(EvalReport {
+        episodes,
+        success_rate: f64::from(successes) / n,
+        collisions,
+        mean_steps: steps as f64 / n,
+        mean_reward: reward / n,
+    })
+}
+
+pub fn eval_main(args: &EvalArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes: must be at least 1");
+    }
+    let report = run_episodes(&args.run, args.episodes, |_, _| {})?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} episodes: success rate {:.1} %, {} collisions, mean steps {:.1}, mean reward {:.2}",
+            report.episodes,
+            100.0 * report.success_rate,
+            report.collisions,
+            report.mean_steps,
+            report.mean_reward
+        );
+    }
+    Ok(())
+}
+
+pub fn render_main(args: &RenderArgs) -> Result<()> {
+    if args.run.env != EnvChoice::Navigation && args.run.policy == "oracle" {
+        bail!("--env: `bpa render` draws the navigation domain (give --env navigation)");
+    }
+    let mut poses: Vec<(u32, Pose2, Layout)> = Vec::new();
+    let report = run_episodes(&args.run, 1, |t, env| {
+        if let EvalEnv::Nav(n) = env {
+            poses.push((t, n.pose(), n.layout().clone()));
+        }
+    })?;
+    if poses.is_empty() {
+        bail!("--policy: the checkpoint's plan is not a navigation experiment");
+    }
+    let every = if args.every > 0 {
+        args.every as usize
+    } else {
+        poses.len().div_ceil(48).max(1)
+    };
+    let mut frames: Vec<&(u32, Pose2, Layout)> = poses.iter().step_by(every).collect();
+    if let Some(last) = poses.last() {
+        if frames.last().map(|f| f.0) != Some(last.0) {
+            frames.push(last);
+        }
+    }
+    crate::strip::plot_frames(&args.out, &frames)?;
+    println!(
+        "{}: {} frames of an episode of {} steps (reward {:.1}, {})",
+        args.out.display(),
+        frames.len(),
+        report.mean_steps,
+        report.mean_reward,
+        if report.success_rate > 0.0 {
+            "goal reached"
+        } else {
+            "goal not reached"
+        }
+    );
+    Ok(())
+}
