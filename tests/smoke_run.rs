@@ -38,6 +38,23 @@ fn smoke_experiment_writes_every_result_file() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["complete"], true);
+    let steps: u64 = summary["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["steps"].as_u64().unwrap())
+        .sum();
+    let learner = summary["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["role"] == "learner")
+        .unwrap();
+    assert_eq!(
+        learner["transitions"].as_u64(),
+        Some(steps),
+        "the learner took in every transition, the last episodes' too"
+    );
     let configs = summary["configurations"].as_array().unwrap();
     assert_eq!(configs.len(), 1);
     assert_eq!(configs[0]["seeds"].as_array().unwrap().len(), 3);

@@ -179,7 +179,8 @@ pub fn run(
     tracing::info!(streams = streams.len(), runs = run_ids.len(), "actor ready");
 
     // Advised runs: wait for the advisor (it fits its clusters first), then ask it every step.
-    let mut advisor = AdviceClient::declare(session, plan, &run_ids, shape.obs_dim)?;
+    let view_dim = plan.config.env.advisor_view_names().len();
+    let mut advisor = AdviceClient::declare(session, plan, &run_ids, view_dim)?;
     if advisor.advises_any() {
         let until = Instant::now() + ADVISOR_WAIT;
         let mut up = false;

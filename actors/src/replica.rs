@@ -23,8 +23,11 @@ struct Entry {
 #[derive(Debug, Clone)]
 pub struct PprReplica {
     decay: f64,
-    /// `k × dim`, row by row; empty until the model arrives.
+    /// `k × features.len()`, row by row; empty until the model arrives.
     centroids: Vec<f32>,
+    /// Values of the advisor's view the clusters use.
+    features: Vec<usize>,
+    /// Values in the advisor's view of a state.
     dim: usize,
     entries: BTreeMap<u32, Entry>,
     /// Steps of the run's streams in this process, the clock decay runs on.
@@ -36,29 +39,38 @@ impl PprReplica {
         PprReplica {
             decay,
             centroids: Vec::new(),
+            features: Vec::new(),
             dim,
             entries: BTreeMap::new(),
             steps: 0,
         }
     }
 
-    /// Takes the advisor's cluster model; refuses one of another dimension or a ragged one.
+    /// Takes the advisor's cluster model; refuses one for another view or a ragged one.
     pub fn set_model(&mut self, model: &ClusterModel) -> Result<(), String> {
         let values = f32s_of(&model.centroids).ok_or("centroids blob is not f32s")?;
         if model.obs_dim as usize != self.dim {
             return Err(format!(
-                "obs_dim {} but this run's states have {}",
+                "obs_dim {} but this run's advisor view has {}",
                 model.obs_dim, self.dim
             ));
         }
-        if values.is_empty() || values.len() % self.dim != 0 {
+        let features: Vec<usize> = model.features.iter().map(|&f| f as usize).collect();
+        if features.is_empty() || features.iter().any(|&f| f >= self.dim) {
             return Err(format!(
-                "{} values are not whole centroids of {}",
-                values.len(),
+                "features {features:?} are not indices into {} values",
                 self.dim
             ));
         }
+        if values.is_empty() || values.len() % features.len() != 0 {
+            return Err(format!(
+                "{} values are not whole centroids of {}",
+                values.len(),
+                features.len()
+            ));
+        }
         self.centroids = values;
+        self.features = features;
         Ok(())
     }
 
@@ -98,8 +110,12 @@ impl PprReplica {
             return None;
         }
         let mut best = (0u32, f32::INFINITY);
-        for (i, c) in self.centroids.chunks_exact(self.dim).enumerate() {
-            let d: f32 = c.iter().zip(obs).map(|(a, b)| (a - b) * (a - b)).sum();
+        for (i, c) in self.centroids.chunks_exact(self.features.len()).enumerate() {
+            let d: f32 = c
+                .iter()
+                .zip(&self.features)
+                .map(|(a, &f)| (a - obs[f]) * (a - obs[f]))
+                .sum();
             if d < best.1 {
                 best = (i as u32, d);
             }
@@ -128,6 +144,7 @@ mod tests {
         let mut r = PprReplica::new(2, 0.05);
         r.set_model(&ClusterModel {
             obs_dim: 2,
+            features: vec![0, 1],
             centroids: f32_blob(&[-1.0, 0.0, 1.0, 0.0]),
         })
         .unwrap();
@@ -174,14 +191,22 @@ mod tests {
         let mut r = replica();
         let bad = ClusterModel {
             obs_dim: 3,
+            features: vec![0, 1],
             centroids: f32_blob(&[0.0; 6]),
         };
         assert!(r.set_model(&bad).unwrap_err().contains("obs_dim 3"));
         let ragged = ClusterModel {
             obs_dim: 2,
+            features: vec![0, 1],
             centroids: f32_blob(&[0.0; 3]),
         };
         assert!(r.set_model(&ragged).is_err());
+        let outside = ClusterModel {
+            obs_dim: 2,
+            features: vec![0, 2],
+            centroids: f32_blob(&[0.0; 4]),
+        };
+        assert!(r.set_model(&outside).unwrap_err().contains("features"));
         assert_eq!(r.cluster_of(&[0.9, 0.0]), Some(1));
     }
 }

@@ -3,10 +3,12 @@
 
 use bpa_actors::cartpole::CartPole;
 use bpa_actors::env::Environment;
+use bpa_actors::navigation::{Layout, NavObservation, Navigation};
 use bpa_protocol::rng::{Rng, derive_seed};
 
 use crate::kmeans::{Clusters, Elbow, KMeansError, elbow, fit};
 use crate::oracle::cartpole_expert;
+use crate::planner::Planner;
 
 /// How many clusters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,6 +47,44 @@ pub fn cartpole_oracle_states(
         }
     }
     states
+}
+
+/// `n` advisor views of navigation states (`n × 5`: x, y, heading, left and right sensor)
+/// visited by the planner, which takes a uniformly random action with probability `noise`;
+/// episodes restart when they end.
+pub fn navigation_oracle_views(
+    layout: &Layout,
+    n: usize,
+    noise: f64,
+    max_steps: u32,
+    seed: u64,
+) -> Vec<f64> {
+    let planner = Planner::new(layout);
+    let mut env = Navigation::new(layout.clone(), NavObservation::Sensors, max_steps);
+    let mut rng = Rng::new(derive_seed(seed, "oracle-states", 0));
+    env.reset(&mut rng);
+    let mut views = Vec::with_capacity(n * 5);
+    while views.len() < n * 5 {
+        views.extend(env.advisor_view().iter().map(|&v| f64::from(v)));
+        let action = if rng.chance(noise) {
+            rng.below(3) as usize
+        } else {
+            planner.action(env.pose())
+        };
+        let out = env.step(action);
+        if out.terminated || out.truncated {
+            env.reset(&mut rng);
+        }
+    }
+    views
+}
+
+/// Keeps the `features` of each `dim`-long row of `states`.
+pub fn project(states: &[f64], dim: usize, features: &[usize]) -> Vec<f64> {
+    states
+        .chunks_exact(dim)
+        .flat_map(|row| features.iter().map(|&i| row[i]))
+        .collect()
 }
 
 /// The fitted model, and the elbow curve when k came from it.

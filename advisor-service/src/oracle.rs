@@ -22,6 +22,8 @@ pub fn cartpole_expert(state: &[f64]) -> usize {
 pub enum Oracle {
     /// [`cartpole_expert`].
     Expert,
+    /// The navigation planner, on the advisor's view `[x, y, heading, …]`.
+    Planner(crate::planner::Planner),
     /// The greedy action of a trained Q-network.
     Policy {
         net: QNet,
@@ -48,6 +50,11 @@ impl Oracle {
     pub fn action(&self, state: &[f64]) -> usize {
         match self {
             Oracle::Expert => cartpole_expert(state),
+            Oracle::Planner(p) => p.action(bpa_actors::navigation::Pose2 {
+                x: state[0] as f32,
+                y: state[1] as f32,
+                heading: state[2] as f32,
+            }),
             Oracle::Policy {
                 net,
                 device,

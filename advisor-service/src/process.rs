@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use anyhow::{Result, anyhow};
+use anyhow::{Result, anyhow, bail};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
@@ -16,9 +16,15 @@ use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, decode, encode};
 
-use crate::fit::{ClusterCount, cartpole_oracle_states, fit_generalisation};
+use bpa_actors::navigation::Layout;
+use bpa_protocol::plan::EnvKind;
+
+use crate::fit::{
+    ClusterCount, cartpole_oracle_states, fit_generalisation, navigation_oracle_views, project,
+};
 use crate::kmeans::Elbow;
 use crate::oracle::Oracle;
+use crate::planner::Planner;
 use crate::ppr::PprTable;
 use crate::profile::Profile;
 use crate::service::{AdvisorCore, RunAdvisor, Stored};
@@ -31,8 +37,10 @@ pub struct Fitted {
     pub clusters: crate::kmeans::Clusters,
     /// The elbow curve, when k came from it.
     pub curve: Option<Elbow>,
-    /// The oracle-visited states the model was fitted on (`n × 4`, flat).
+    /// The oracle-visited states the model was fitted on, on its features (`n × dim`, flat).
     pub states: Vec<f64>,
+    /// Names of those features.
+    pub feature_names: Vec<String>,
 }
 
 /// Builds the advisor for every advised run of `plan`: the fitted clusters and one
@@ -40,13 +48,36 @@ pub struct Fitted {
 pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
     let c = &plan.config;
     let a = &c.advice;
-    let states = cartpole_oracle_states(
-        a.fit_states,
-        a.fit_noise,
-        c.env.angle_threshold_deg,
-        c.env.max_steps,
-        FIT_SEED,
-    );
+    let view_names = c.env.advisor_view_names();
+    let view_dim = view_names.len();
+    let (views, oracle) = match c.env.kind {
+        EnvKind::Cartpole => (
+            cartpole_oracle_states(
+                a.fit_states,
+                a.fit_noise,
+                c.env.angle_threshold_deg,
+                c.env.max_steps,
+                FIT_SEED,
+            ),
+            cartpole_oracle(plan)?,
+        ),
+        EnvKind::Navigation => {
+            let layout = Layout::load(&c.env.layout).map_err(|e| anyhow!("env.layout: {e}"))?;
+            let views = navigation_oracle_views(
+                &layout,
+                a.fit_states,
+                a.fit_noise,
+                c.env.max_steps,
+                FIT_SEED,
+            );
+            if a.oracle != "expert" {
+                bail!("advice.oracle: navigation's oracle is the planner (`expert`)");
+            }
+            (views, Oracle::Planner(Planner::new(&layout)))
+        }
+    };
+    let features = c.cluster_features();
+    let states = project(&views, view_dim, &features);
     let count = if a.clusters > 0 {
         ClusterCount::Fixed(a.clusters as usize)
     } else {
@@ -54,15 +85,9 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
             k_max: a.elbow_k_max as usize,
         }
     };
-    let (clusters, curve) = fit_generalisation(&states, 4, count, FIT_SEED)?;
-    let oracle = if a.oracle == "expert" {
-        Oracle::Expert
-    } else {
-        let shape = bpa_learner::model::NetShape::mlp(4, a.oracle_hidden.clone(), 2);
-        Oracle::from_checkpoint(std::path::Path::new(&a.oracle), &shape)
-            .map_err(|e| anyhow!("advice.oracle: {e}"))?
-    };
-    let mut core = AdvisorCore::new(4, 2, clusters.clone(), oracle);
+    let (clusters, curve) = fit_generalisation(&states, features.len(), count, FIT_SEED)?;
+    let mut core = AdvisorCore::new(view_dim, c.env.num_actions(), clusters.clone(), oracle)
+        .with_features(features.clone());
     let stored = match a.ppr_stores {
         PprStores::Given => Stored::Given,
         PprStores::Oracle => Stored::Oracle,
@@ -80,8 +105,23 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
             clusters,
             curve,
             states,
+            feature_names: features
+                .iter()
+                .map(|&f| view_names[f].to_string())
+                .collect(),
         },
     ))
+}
+
+/// The CartPole oracle the experiment names: the scripted expert or a checkpoint.
+fn cartpole_oracle(plan: &Plan) -> Result<Oracle> {
+    let a = &plan.config.advice;
+    if a.oracle == "expert" {
+        return Ok(Oracle::Expert);
+    }
+    let shape = bpa_learner::model::NetShape::mlp(4, a.oracle_hidden.clone(), 2);
+    Oracle::from_checkpoint(std::path::Path::new(&a.oracle), &shape)
+        .map_err(|e| anyhow!("advice.oracle: {e}"))
 }
 
 #[derive(Debug, Default, serde::Serialize)]

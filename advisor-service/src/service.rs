@@ -54,6 +54,8 @@ impl RunAdvisor {
 pub struct AdvisorCore {
     obs_dim: usize,
     actions: usize,
+    /// The values of a state k-means works on.
+    features: Vec<usize>,
     clusters: Clusters,
     oracle: Oracle,
     runs: BTreeMap<u32, RunAdvisor>,
@@ -66,11 +68,18 @@ impl AdvisorCore {
         AdvisorCore {
             obs_dim,
             actions,
+            features: (0..obs_dim).collect(),
             clusters,
             oracle,
             runs: BTreeMap::new(),
             changes: None,
         }
+    }
+
+    /// Clusters on these values of a state only (indices below `obs_dim`).
+    pub fn with_features(mut self, features: Vec<usize>) -> Self {
+        self.features = features;
+        self
     }
 
     pub fn serve(&mut self, run: u32, advisor: RunAdvisor) {
@@ -91,7 +100,8 @@ impl AdvisorCore {
             .map(|&v| v as f32)
             .collect();
         ClusterModel {
-            obs_dim: self.clusters.dim as u32,
+            obs_dim: self.obs_dim as u32,
+            features: self.features.iter().map(|&i| i as u32).collect(),
             centroids: f32_blob(&flat),
         }
     }
@@ -129,7 +139,8 @@ impl AdvisorCore {
                 .iter()
                 .map(|&v| f64::from(v))
                 .collect();
-            let cluster = self.clusters.assign(&state);
+            let projected: Vec<f64> = self.features.iter().map(|&f| state[f]).collect();
+            let cluster = self.clusters.assign(&projected);
             let oracle = self.oracle.action(&state);
             let given = run.profile.advise(&mut run.rng, oracle, self.actions);
             let step = run.steps;
@@ -286,6 +297,7 @@ mod tests {
         );
         let model = core.cluster_model();
         assert_eq!(model.obs_dim, 4);
+        assert_eq!(model.features, vec![0, 1, 2, 3]);
         assert_eq!(
             bpa_protocol::messages::f32s_of(&model.centroids).unwrap(),
             vec![0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.1, 0.0]

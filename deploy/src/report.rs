@@ -140,7 +140,7 @@ pub fn write_advisor_fit(dir: &Path, fitted: &bpa_advisor::process::Fitted) -> R
         .chunks(c.dim)
         .take(CLUSTER_PLOT_STATES)
         .collect();
-    let mut csv = String::from("x,x_dot,theta,theta_dot\n");
+    let mut csv = format!("{}\n", fitted.feature_names.join(","));
     for r in &rows {
         let _ = writeln!(
             csv,
@@ -163,14 +163,17 @@ pub fn write_advisor_fit(dir: &Path, fitted: &bpa_advisor::process::Fitted) -> R
         )?;
     }
     let labels: Vec<usize> = rows.iter().map(|r| c.assign(r)).collect();
-    let points: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], r[1])).collect();
-    let centres: Vec<(f64, f64)> = c.centroids.iter().map(|v| (v[0], v[1])).collect();
+    // The first two features (one feature: against itself).
+    let second = usize::from(c.dim > 1);
+    let points: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], r[second])).collect();
+    let centres: Vec<(f64, f64)> = c.centroids.iter().map(|v| (v[0], v[second])).collect();
+    let name = |i: usize| fitted.feature_names.get(i).map_or("", String::as_str);
     crate::plot::plot_clusters(
         &dir.join("clusters.png"),
         &points,
         &labels,
         &centres,
-        ("x", "x_dot"),
+        (name(0), name(second)),
         &format!("k-means on advisor states, k = {}", c.k()),
     )?;
     Ok(())
@@ -184,6 +187,25 @@ fn fmt_solved(first: &[Option<usize>]) -> String {
         .join(", ")
 }
 
+fn environment_line(env: &bpa_protocol::plan::EnvConfig) -> String {
+    use bpa_protocol::plan::{EnvKind, NavObservationConfig};
+    match env.kind {
+        EnvKind::Cartpole => format!(
+            "cartpole with {} steps at most and a {}° angle limit",
+            env.max_steps, env.angle_threshold_deg
+        ),
+        EnvKind::Navigation => format!(
+            "navigation on layout `{}` with {} observations and {} steps at most",
+            env.layout,
+            match env.observation {
+                NavObservationConfig::Image => "64×64 image",
+                NavObservationConfig::Sensors => "sensor",
+            },
+            env.max_steps
+        ),
+    }
+}
+
 fn markdown(plan: &Plan, s: &Summary) -> String {
     let c = &plan.config;
     let mut md = String::new();
@@ -191,15 +213,13 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
     let _ = writeln!(
         md,
         "Preset `{}`, schedule `{}`, {} recorded episodes per run (after {} warm-up), seeds {:?}, \
-         {} with {} steps at most and a {}° angle limit. Wall time {:.1} s{}.\n",
+         {}. Wall time {:.1} s{}.\n",
         c.preset,
         s.schedule,
         c.episodes,
         c.warmup_episodes,
         c.seeds,
-        s.env,
-        c.env.max_steps,
-        c.env.angle_threshold_deg,
+        environment_line(&c.env),
         s.wall_seconds,
         if s.complete {
             ""

@@ -33,6 +33,10 @@ pub fn net_shape(plan: &Plan) -> NetShape {
     }
 }
 
+/// After a stop: the longest the learner takes in late transitions, and the quiet that ends it.
+const STOP_DRAIN_MAX: Duration = Duration::from_secs(2);
+const STOP_DRAIN_QUIET: Duration = Duration::from_millis(100);
+
 /// What the learner did, written at exit.
 #[derive(Debug, Default, serde::Serialize)]
 pub struct LearnerReport {
@@ -134,10 +138,17 @@ pub fn run(
     let mut first_batch: Option<Instant> = None;
     // Per run: when, and at how many updates, weights were last published.
     let mut last_publish: Vec<(Instant, u64)> = vec![(Instant::now(), 0); trainers.len()];
+    // After a stop, transitions still in flight (an actor sends its last batch before its last
+    // stats, on another key) are taken in until none comes for a while.
+    let mut stopping: Option<Instant> = None;
     loop {
-        // Control first: a stop ends the loop after what has arrived is handled.
-        if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
-            report.stop_reason = reason;
+        if stopping.is_none() {
+            if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
+                report.stop_reason = reason;
+                stopping = Some(Instant::now());
+            }
+        }
+        if stopping.is_some_and(|t| t.elapsed() > STOP_DRAIN_MAX) {
             break;
         }
         if let Some(reason) = launcher.gone() {
@@ -158,7 +169,15 @@ pub fn run(
                 None => rejects.reject("weights-query", &key, "unknown-run", &"no such run"),
             }
         }
-        let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(5)) else {
+        let wait = if stopping.is_some() {
+            STOP_DRAIN_QUIET
+        } else {
+            Duration::from_millis(5)
+        };
+        let Ok(Some(sample)) = transitions.recv_timeout(wait) else {
+            if stopping.is_some() {
+                break;
+            }
             continue;
         };
         let key = sample.key_expr().as_str();

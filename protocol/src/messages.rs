@@ -233,8 +233,11 @@ impl Message for PprUpdate {
 /// reuse its PPR replica) when no advice reply comes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ClusterModel {
+    /// Values in the advisor's view of a state (what advice queries carry).
     pub obs_dim: u32,
-    /// `k × obs_dim` f32, row by row; cluster `i` is row `i`.
+    /// The values of the view k-means works on, by index.
+    pub features: Vec<u32>,
+    /// `k × features.len()` f32, row by row; cluster `i` is row `i`.
     pub centroids: ByteBuf,
 }
 

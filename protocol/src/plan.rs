@@ -182,6 +182,10 @@ pub struct AdviceConfig {
     /// k-means clusters; 0 = the knee of the elbow curve for k = 1..=elbow_k_max.
     pub clusters: u32,
     pub elbow_k_max: u32,
+    /// Indices into the advisor's view of a state that k-means clusters on (see
+    /// `EnvConfig::advisor_view_names`); empty: the environment's default.
+    #[serde(default)]
+    pub cluster_features: Vec<usize>,
     /// States the oracle visits to fit the clusters.
     pub fit_states: usize,
     /// Probability of a random action while the oracle visits them.
@@ -289,6 +293,23 @@ impl EnvConfig {
         }
     }
 
+    /// What an advisor is told of a state, value by value (the advice query's states).
+    pub fn advisor_view_names(&self) -> &'static [&'static str] {
+        match self.kind {
+            EnvKind::Cartpole => &["x", "x_dot", "theta", "theta_dot"],
+            EnvKind::Navigation => &["x", "y", "heading", "left_sensor", "right_sensor"],
+        }
+    }
+
+    /// The advisor-view values k-means clusters on when `advice.cluster_features` is empty:
+    /// the whole CartPole state; the two distance sensors for navigation (paper Fig. 5.4).
+    pub fn default_cluster_features(&self) -> Vec<usize> {
+        match self.kind {
+            EnvKind::Cartpole => vec![0, 1, 2, 3],
+            EnvKind::Navigation => vec![3, 4],
+        }
+    }
+
     /// Whether observations are images (bytes on the wire and in the replay).
     pub fn image_obs(&self) -> bool {
         self.kind == EnvKind::Navigation && self.observation == NavObservationConfig::Image
@@ -305,8 +326,33 @@ impl EnvKind {
 }
 
 impl ExperimentConfig {
+    /// The advisor-view values the advisor clusters on.
+    pub fn cluster_features(&self) -> Vec<usize> {
+        if self.advice.cluster_features.is_empty() {
+            self.env.default_cluster_features()
+        } else {
+            self.advice.cluster_features.clone()
+        }
+    }
+
     /// Checks every value a deserialiser cannot check by type.
     pub fn validate(&self) -> Result<(), FieldError> {
+        let view = self.env.advisor_view_names();
+        check(
+            self.advice.cluster_features.iter().all(|&i| i < view.len()),
+            "advice.cluster_features",
+            &format!("indices into the advisor's view [{}]", view.join(", ")),
+        )?;
+        check(
+            self.env.kind != EnvKind::Navigation || !self.env.layout.is_empty(),
+            "env.layout",
+            "name a layout (rooms, open, corridor) or a layout file",
+        )?;
+        check(
+            self.dqn.conv_layers.is_empty() || self.env.image_obs(),
+            "dqn.conv_layers",
+            "convolutions need image observations (env.kind = \"navigation\", observation = \"image\")",
+        )?;
         check_chunk(&self.name).map_err(|m| field_error("name", m))?;
         check(self.episodes > 0, "episodes", "must be at least 1")?;
         check(
