@@ -7,6 +7,8 @@
 //!   decoding and inserting the same batches in one process without zenoh.
 //! - `learner`: DQN updates per second (batch 128) for the paper's 24-24 MLP and wider ones,
 //!   beside single-state inference.
+//! - `navigation` (`bench_navigation`): navigation steps with and without rendering, the paper's
+//!   CNN's inference and training step, each against CartPole's figure of the same run.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -27,7 +29,7 @@ use bpa_protocol::{decode, encode};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// cartpole, transport, learner, advice or all.
+    /// cartpole, transport, learner, advice, navigation or all.
     #[arg(default_value = "all")]
     pub what: String,
     /// Print one JSON object instead of text.
@@ -47,9 +49,12 @@ pub struct BenchArgs {
 pub fn main(args: &BenchArgs) -> Result<()> {
     let mut report = serde_json::Map::new();
     let all = args.what == "all";
-    if !all && !["cartpole", "transport", "learner", "advice"].contains(&args.what.as_str()) {
+    if !all
+        && !["cartpole", "transport", "learner", "advice", "navigation"]
+            .contains(&args.what.as_str())
+    {
         anyhow::bail!(
-            "unknown benchmark `{}`: cartpole, transport, learner, advice or all",
+            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation or all",
             args.what
         );
     }
@@ -61,6 +66,12 @@ pub fn main(args: &BenchArgs) -> Result<()> {
     }
     if all || args.what == "learner" {
         report.insert("learner".into(), bench_learner()?);
+    }
+    if all || args.what == "navigation" {
+        report.insert(
+            "navigation".into(),
+            crate::bench_navigation::bench_navigation(args.steps / 100)?,
+        );
     }
     if all || args.what == "transport" {
         report.insert("transport".into(), bench_transport(args)?);

@@ -15,6 +15,7 @@
 //! - [`cli`]: the subcommands.
 
 pub mod bench;
+pub mod bench_navigation;
 pub mod cli;
 pub mod elbow;
 pub mod eval;

@@ -79,12 +79,24 @@ pub fn plot_rewards(
             .cloned()
             .fold(threshold.unwrap_or(1.0), f64::max)
             * 1.05;
+        // Rewards may be negative (navigation's collisions): the axis starts at the lowest.
+        let y_min = panel
+            .series
+            .iter()
+            .flat_map(|s| s.curves.iter().flatten())
+            .cloned()
+            .fold(0.0, f64::min);
+        let y_min = if y_min < 0.0 {
+            y_min - 0.05 * (y_max - y_min)
+        } else {
+            0.0
+        };
         let mut chart = ChartBuilder::on(&area)
             .caption(&panel.title, ("sans-serif", 20))
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d(0f64..episodes as f64, 0f64..y_max)
+            .build_cartesian_2d(0f64..episodes as f64, y_min..y_max)
             .map_err(|e| anyhow!("{e}"))?;
         chart
             .configure_mesh()

@@ -287,6 +287,9 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
     if !s.authors_reference.is_empty() {
         authors_section(&mut md, plan, s);
     }
+    if plan.config.env.kind == bpa_protocol::plan::EnvKind::Navigation {
+        paper_navigation_section(&mut md, s);
+    }
     let _ = writeln!(md, "\n## Processes\n");
     let _ = writeln!(
         md,
@@ -312,6 +315,44 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
     let _ = writeln!(md, "\n## Departures from the paper and the authors' code\n");
     let _ = writeln!(md, "{}", DEPARTURES);
     md
+}
+
+/// The paper's Webots interaction table (section 5.2): mean interactions per run and their share
+/// of steps, realistic advisor.
+const PAPER_NAVIGATION_INTERACTIONS: [(&str, f64, f64); 2] = [
+    ("non-persistent", 9077.0, 0.4764),
+    ("persistent", 8241.0, 0.4718),
+];
+
+/// Our navigation interactions beside the paper's table (the authors published no robot logs).
+fn paper_navigation_section(md: &mut String, s: &Summary) {
+    let _ = writeln!(md, "\n## Beside the paper's robot table\n");
+    let _ = writeln!(
+        md,
+        "The paper's Webots robot against our rapier2d flat: the interaction counts depend on the \
+         episodes' lengths, which differ between the two worlds; the shares should not.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| agent (realistic advisor) | who | interactions per run | share of steps |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|");
+    for (agent, count, share) in PAPER_NAVIGATION_INTERACTIONS {
+        let name = format!("{}-{agent}-realistic", s.env);
+        if let Some(c) = s.configurations.iter().find(|c| c.configuration == name) {
+            let _ = writeln!(
+                md,
+                "| {agent} | ours | {:.0} | {:.2} % |",
+                c.interactions_mean,
+                100.0 * c.interaction_share
+            );
+        }
+        let _ = writeln!(
+            md,
+            "| {agent} | paper | {count:.0} | {:.2} % |",
+            100.0 * share
+        );
+    }
 }
 
 /// Our configurations beside the authors' logs, on the authors' terms (average-100 ≥ 195).

@@ -1,0 +1,123 @@
+//! `bpa bench navigation`: the navigation domain's costs beside CartPole's, measured in the same
+//! run: environment steps per second with and without rendering the 64×64 image, and the paper's
+//! CNN's inference and training step against the paper's CartPole MLP.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use serde_json::json;
+
+use bpa_actors::cartpole::CartPole;
+use bpa_actors::env::Environment;
+use bpa_actors::navigation::{Layout, NavObservation, Navigation};
+use bpa_learner::dqn::{Dqn, plain_config};
+use bpa_learner::model::{NetShape, QNet, greedy_actions};
+use bpa_learner::replay::{Obs, Replay};
+use bpa_protocol::rng::Rng;
+
+/// Steps per second of `env` under random actions (observing after every step), resets included.
+fn steps_per_second(env: &mut dyn Environment, steps: u64) -> f64 {
+    let mut rng = Rng::new(1);
+    env.reset(&mut rng);
+    let mut obs = vec![0f32; env.obs_dim()];
+    let n = env.num_actions() as u64;
+    let start = Instant::now();
+    for _ in 0..steps {
+        let out = env.step(rng.below(n) as usize);
+        env.observe(&mut obs);
+        if out.terminated || out.truncated {
+            env.reset(&mut rng);
+        }
+    }
+    std::hint::black_box(&obs);
+    steps as f64 / start.elapsed().as_secs_f64()
+}
+
+fn paper_cnn() -> NetShape {
+    NetShape {
+        obs_dim: 3 * 64 * 64,
+        conv: vec![[4, 8], [8, 4], [16, 2]],
+        hidden: vec![256],
+        actions: 3,
+    }
+}
+
+/// Seconds per call of `f`, after a warm-up.
+fn seconds_per(n: u32, mut f: impl FnMut()) -> f64 {
+    for _ in 0..(n / 10).max(1) {
+        f();
+    }
+    let start = Instant::now();
+    for _ in 0..n {
+        f();
+    }
+    start.elapsed().as_secs_f64() / f64::from(n)
+}
+
+/// Update time of a DQN of `shape` on a replay of random observations, batch 32.
+fn update_seconds(shape: &NetShape, image: bool, n: u32) -> f64 {
+    let mut rng = Rng::new(3);
+    let d = shape.obs_dim;
+    let mut replay = Replay::with_frames(d, 2_000, image);
+    for _ in 0..2_000 {
+        let s: Vec<f32> = (0..d).map(|_| (rng.below(256) as f32) / 255.0).collect();
+        replay.push_obs(
+            Obs::F32(&s),
+            rng.below(shape.actions as u64) as u8,
+            0.0,
+            Obs::F32(&s),
+            false,
+        );
+    }
+    let mut config = plain_config(shape.hidden.clone(), 32, 2_000);
+    config.conv_layers = shape.conv.clone();
+    let mut dqn = Dqn::new(shape, &config, 1);
+    seconds_per(n, || {
+        dqn.update(&replay, &mut rng);
+    })
+}
+
+pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
+    let layout = Layout::load("rooms").map_err(anyhow::Error::msg)?;
+    let cartpole = steps_per_second(&mut CartPole::new(12.0, 500), steps * 20);
+    let mut sensors = Navigation::new(layout.clone(), NavObservation::Sensors, 200);
+    let nav_sensors = steps_per_second(&mut sensors, steps);
+    let mut image = Navigation::new(layout, NavObservation::Image, 200);
+    let nav_image = steps_per_second(&mut image, steps / 4);
+
+    let device = burn::prelude::Device::flex();
+    let mlp_shape = NetShape::mlp(4, vec![24, 24], 2);
+    let mlp = QNet::new(&mlp_shape, &device);
+    let cnn_shape = paper_cnn();
+    let cnn = QNet::new(&cnn_shape, &device);
+    let state = [0.01f32, 0.02, 0.03, 0.04];
+    let frame = vec![0.5f32; cnn_shape.obs_dim];
+    let mlp_infer = seconds_per(5_000, || {
+        std::hint::black_box(greedy_actions(&mlp, &state, 4, &device));
+    });
+    let cnn_infer = seconds_per(300, || {
+        std::hint::black_box(greedy_actions(&cnn, &frame, cnn_shape.obs_dim, &device));
+    });
+    let mlp_update = update_seconds(&mlp_shape, false, 500);
+    let cnn_update = update_seconds(&cnn_shape, true, 30);
+    // Four significant figures.
+    let ratio = |a: f64, b: f64| {
+        let r = a / b;
+        let scale = 10f64.powi(3 - r.abs().log10().floor() as i32);
+        (r * scale).round() / scale
+    };
+    Ok(json!({
+        "cartpole_steps_per_second": cartpole.round(),
+        "navigation_steps_per_second_sensors": nav_sensors.round(),
+        "navigation_steps_per_second_image": nav_image.round(),
+        "ratio_navigation_sensors_vs_cartpole": ratio(nav_sensors, cartpole),
+        "ratio_navigation_image_vs_cartpole": ratio(nav_image, cartpole),
+        "ratio_navigation_image_vs_sensors": ratio(nav_image, nav_sensors),
+        "inference_ms_mlp_24-24": (mlp_infer * 1e6).round() / 1e3,
+        "inference_ms_cnn_paper": (cnn_infer * 1e6).round() / 1e3,
+        "ratio_cnn_vs_mlp_inference_time": ratio(cnn_infer, mlp_infer),
+        "train_step_ms_mlp_24-24_batch_32": (mlp_update * 1e6).round() / 1e3,
+        "train_step_ms_cnn_paper_batch_32": (cnn_update * 1e6).round() / 1e3,
+        "ratio_cnn_vs_mlp_train_step_time": ratio(cnn_update, mlp_update),
+    }))
+}
