@@ -1,11 +1,11 @@
-//! The advisor service (issue 3, in progress).
+//! The advisor service: what the advisor knows and how it answers.
 //!
 //! Owns: the generalisation model ([`kmeans`]: k-means, the elbow curve and its knee) and
-//! fitting it on oracle-visited states ([`fit`]), the oracles ([`oracle`]: the scripted CartPole expert), the simulated advisors
-//! ([`profile`]), the per-run PPR table ([`ppr`]) and the per-query work ([`service`]).
-//! The advisor process ([`process`]) serves them over zenoh. Still to come: the
-//! trained-checkpoint oracle, and advised agents in the actors.
-//! Uses the actors' environments to visit states; must not depend on the launcher.
+//! fitting it on oracle-visited states ([`fit`]); the oracles ([`oracle`]: the scripted CartPole
+//! expert or a trained checkpoint; [`planner`]: shortest paths on the navigation layout); the
+//! simulated advisors ([`profile`]); the per-run PPR table ([`ppr`]); the per-query work and the
+//! PPR updates it publishes ([`service`]). The advisor process ([`process`]) serves them over
+//! zenoh. Uses the actors' environments to visit states; must not depend on the launcher.
 
 pub mod fit;
 pub mod kmeans;

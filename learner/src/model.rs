@@ -108,13 +108,16 @@ impl QNet {
         if !self.convs.is_empty() {
             let [batch, dim] = x.dims();
             let side = ((dim / IMAGE_CHANNELS) as f64).sqrt().round() as usize;
+            // [batch, 3, 64, 64] for the paper's network
             let mut image: Tensor<4> = x.reshape([batch, IMAGE_CHANNELS, side, side]);
+            // conv 8×8 → [b, 4, 57, 57], pool → 28; conv 4×4 → [b, 8, 25, 25], pool → 12;
+            // conv 2×2 → [b, 16, 11, 11], pool → [b, 16, 5, 5]
             for conv in &self.convs {
                 image = self
                     .pool
                     .forward(self.activation.forward(conv.forward(image)));
             }
-            x = image.flatten(1, 3);
+            x = image.flatten(1, 3); // [batch, 400]
         }
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
