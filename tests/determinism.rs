@@ -37,3 +37,24 @@ fn sync_runs_repeat_exactly_on_one_or_three_actor_processes() {
         episodes_without_wall(&a.join(name), RUNS[1])
     );
 }
+
+#[test]
+fn navigation_runs_with_advice_repeat_exactly_on_one_or_two_actor_processes() {
+    // rapier2d physics, the rendered image, the CNN and the advisor's answers, all from seeds.
+    let file = experiment("navigation-smoke.toml");
+    let (a, b) = (scratch("det-nav-a"), scratch("det-nav-b"));
+    run_ok(&file, &a, &["--no-progress", "--actor-processes", "1"]);
+    run_ok(&file, &b, &["--no-progress", "--actor-processes", "2"]);
+    let name = "navigation-smoke";
+    for run in [
+        "navigation-baseline-none-s0",
+        "navigation-non-persistent-realistic-s1",
+        "navigation-persistent-realistic-s0",
+    ] {
+        assert_eq!(
+            episodes_without_wall(&a.join(name), run),
+            episodes_without_wall(&b.join(name), run),
+            "{run}: 1 vs 2 actor processes differ"
+        );
+    }
+}
