@@ -32,6 +32,8 @@ pub struct Want<'s> {
     /// The stream's actor index within its run (echoed back as the advice's `env`).
     pub actor: u32,
     pub obs: &'s [f32],
+    /// Steps the stream has taken.
+    pub step: u64,
 }
 
 pub struct AdviceClient<'a> {
@@ -125,7 +127,7 @@ impl<'a> AdviceClient<'a> {
                 envs,
                 obs_dim: self.obs_dim as u32,
                 states: f32_blob(&states),
-                steps: vec![0; members.len()],
+                steps: members.iter().map(|&i| wants[i].step).collect(),
             };
             let Ok(payload) = encode(&query) else {
                 continue;

@@ -244,6 +244,7 @@ pub fn run(
                     run: streams[i].run,
                     actor: streams[i].actor,
                     obs: streams[i].advisor_view(),
+                    step: streams[i].total_steps(),
                 })
                 .collect();
             let answers = advisor.ask_round(&wants);

@@ -151,6 +151,11 @@ impl Stream {
             .then_some(self.view.as_slice())
     }
 
+    /// Steps this stream has taken (the advice query's `steps`).
+    pub fn total_steps(&self) -> u64 {
+        self.total_steps
+    }
+
     /// What the advisor is told of the current state (empty for a baseline stream).
     pub fn advisor_view(&self) -> &[f32] {
         &self.view

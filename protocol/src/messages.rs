@@ -169,7 +169,8 @@ pub struct AdviceQuery {
     pub obs_dim: u32,
     /// `envs.len() × obs_dim` f32.
     pub states: ByteBuf,
-    /// The run's step counter of each query (PPR decay is per step of the run).
+    /// Steps each asking stream has taken (informational: the advisor counts the run's steps
+    /// itself, and PPR decays by those).
     pub steps: Vec<u64>,
 }
 
