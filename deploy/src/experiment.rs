@@ -120,6 +120,20 @@ pub fn parse_experiment(file: &Path, text: &str) -> Result<ExperimentConfig, Con
             ));
         }
     }
+    // What needs the other crates: the layout must load, the convolutions must fit the image.
+    if config.env.kind == bpa_protocol::plan::EnvKind::Navigation {
+        bpa_actors::navigation::Layout::load(&config.env.layout)
+            .map_err(|e| field_error(file, "env.layout", e))?;
+    }
+    let shape = bpa_learner::model::NetShape {
+        obs_dim: config.env.obs_dim(),
+        conv: config.dqn.conv_layers.clone(),
+        hidden: config.dqn.hidden.clone(),
+        actions: config.env.num_actions(),
+    };
+    shape
+        .conv_output()
+        .map_err(|e| field_error(file, "dqn.conv_layers", e))?;
     Ok(config)
 }
 
@@ -186,6 +200,30 @@ mod tests {
             e.contains("field `actors.per_run`") && e.contains("async"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn navigation_errors_name_the_field() {
+        let nav = "name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n";
+        let e = parse(&format!("{nav}layout = \"attic\"\n")).unwrap_err();
+        assert!(
+            e.contains("field `env.layout`") && e.contains("rooms"),
+            "{e}"
+        );
+        let e = parse(&format!("{nav}[dqn]\nconv_layers = [[4, 80]]\n")).unwrap_err();
+        assert!(e.contains("field `dqn.conv_layers`"), "{e}");
+        let e =
+            parse("name = \"t\"\npreset = \"paper\"\n[dqn]\nconv_layers = [[4, 8]]\n").unwrap_err();
+        assert!(
+            e.contains("field `dqn.conv_layers`") && e.contains("image"),
+            "{e}"
+        );
+        let e = parse(&format!("{nav}[advice]\ncluster_features = [7]\n")).unwrap_err();
+        assert!(
+            e.contains("field `advice.cluster_features`") && e.contains("left_sensor"),
+            "{e}"
+        );
+        assert!(parse(&format!("{nav}observation = \"sensors\"\n")).is_ok());
     }
 
     #[test]
