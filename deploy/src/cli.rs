@@ -43,7 +43,8 @@ pub enum Command {
         /// The experiment's results folder (holds plan.json and runs/).
         dir: PathBuf,
     },
-    /// Measure speed: CartPole steps, transport into the learner's replay, DQN updates.
+    /// Measure speed: CartPole steps, transport into the learner's replay, DQN updates, advice
+    /// round trips, navigation steps and the CNN.
     Bench(crate::bench::BenchArgs),
     /// The elbow method on a CSV of states: SSE for k = 1..K, the knee, optional plots.
     Elbow(crate::elbow::ElbowArgs),

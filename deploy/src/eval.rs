@@ -49,6 +49,7 @@ pub struct PolicyArgs {
 pub struct EvalArgs {
     #[command(flatten)]
     pub run: PolicyArgs,
+    /// Episodes to run.
     #[arg(long, default_value_t = 20)]
     pub episodes: u32,
     /// Print {"success_rate", "collisions", "mean_steps", "mean_reward", …} instead of text.
