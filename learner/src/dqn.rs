@@ -56,9 +56,7 @@ impl Dqn {
     pub fn new(shape: &NetShape, config: &DqnConfig, seed: u64) -> Self {
         let infer_device = Device::flex();
         let train_device = infer_device.clone().autodiff();
-        // burn's initialisers draw from a global generator: seed it right before building.
-        train_device.seed(seed);
-        let online = QNet::new(shape, &train_device);
+        let online = QNet::seeded(shape, &train_device, seed);
         let target = online.valid();
         let mut adam = AdamConfig::new().with_epsilon(config.adam_epsilon as f32);
         if config.grad_clip_norm > 0.0 {

@@ -77,9 +77,30 @@ impl NetShape {
     }
 }
 
+/// burn's initialisers draw from one global generator: building a network holds this lock, so
+/// that a seeded build (`QNet::seeded`) is not interleaved with another thread's build.
+static BUILD: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 impl QNet {
-    /// Builds a network of `shape` (which [`NetShape::conv_output`] must accept).
+    /// Builds a network of `shape` (which [`NetShape::conv_output`] must accept), with weights
+    /// from burn's global generator.
     pub fn new(shape: &NetShape, device: &Device) -> Self {
+        let _lock = BUILD
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        QNet::build(shape, device)
+    }
+
+    /// Builds a network whose initial weights depend on `seed` only.
+    pub fn seeded(shape: &NetShape, device: &Device, seed: u64) -> Self {
+        let _lock = BUILD
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        device.seed(seed);
+        QNet::build(shape, device)
+    }
+
+    fn build(shape: &NetShape, device: &Device) -> Self {
         let mut convs = Vec::new();
         let mut channels = IMAGE_CHANNELS;
         for &[out, kernel] in &shape.conv {

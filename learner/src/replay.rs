@@ -1,6 +1,9 @@
-//! Uniform experience replay: a ring of flat arrays, sampled with the run's own generator.
-//! Image observations are kept as bytes (a 64×64 RGB frame is 12 KB, not 48 KB), and storage
-//! grows with use instead of being reserved for the whole capacity up front.
+//! Uniform experience replay: a ring of transitions, sampled with the run's own generator.
+//!
+//! Observations are stored once where a stream is contiguous: a transition whose state is the
+//! previous slot's next state keeps only a reference to it, so an episode of n steps holds n + 1
+//! frames, not 2n. Image observations are kept as bytes (a 64×64 RGB frame is 12 KB, not 48 KB),
+//! and storage grows with use instead of being reserved for the whole capacity up front.
 
 use bpa_protocol::rng::Rng;
 
@@ -15,13 +18,6 @@ pub struct Minibatch {
     pub not_done: Vec<f32>,
 }
 
-/// Observations, flat: f32 values, or bytes that stand for `byte / 255`.
-#[derive(Debug)]
-enum Frames {
-    F32(Vec<f32>),
-    Bytes(Vec<u8>),
-}
-
 /// One observation to store.
 #[derive(Debug, Clone, Copy)]
 pub enum Obs<'a> {
@@ -29,8 +25,23 @@ pub enum Obs<'a> {
     Bytes(&'a [u8]),
 }
 
+/// Observations, flat: f32 values, or bytes that stand for `byte / 255`.
+#[derive(Debug)]
+enum Frames {
+    F32(Vec<f32>),
+    Bytes(Vec<u8>),
+}
+
 impl Frames {
-    /// Writes slot `i` (appending when `i` is the next new slot).
+    fn new(image: bool) -> Self {
+        if image {
+            Frames::Bytes(Vec::new())
+        } else {
+            Frames::F32(Vec::new())
+        }
+    }
+
+    /// Writes frame `i` (appending when `i` is the next new frame).
     fn put(&mut self, i: usize, d: usize, obs: Obs) {
         match (self, obs) {
             (Frames::F32(v), Obs::F32(o)) => put_slot(v, i, d, o),
@@ -49,12 +60,32 @@ impl Frames {
         }
     }
 
-    fn copy_out(&self, i: usize, d: usize, out: &mut Vec<f32>) {
+    fn get(&self, i: usize, d: usize) -> Obs<'_> {
         match self {
-            Frames::F32(v) => out.extend_from_slice(&v[i * d..(i + 1) * d]),
-            Frames::Bytes(v) => {
-                out.extend(v[i * d..(i + 1) * d].iter().map(|&b| f32::from(b) / 255.0))
+            Frames::F32(v) => Obs::F32(&v[i * d..(i + 1) * d]),
+            Frames::Bytes(v) => Obs::Bytes(&v[i * d..(i + 1) * d]),
+        }
+    }
+
+    /// Whether frame `i` holds exactly `obs`.
+    fn holds(&self, i: usize, d: usize, obs: Obs) -> bool {
+        match (self.get(i, d), obs) {
+            (Obs::F32(a), Obs::F32(b)) => a == b,
+            (Obs::Bytes(a), Obs::Bytes(b)) => a == b,
+            (Obs::Bytes(a), Obs::F32(b)) => a
+                .iter()
+                .zip(b)
+                .all(|(&x, &y)| x == (y * 255.0).round().clamp(0.0, 255.0) as u8),
+            (Obs::F32(a), Obs::Bytes(b)) => {
+                a.iter().zip(b).all(|(&x, &y)| x == f32::from(y) / 255.0)
             }
+        }
+    }
+
+    fn copy_out(&self, i: usize, d: usize, out: &mut Vec<f32>) {
+        match self.get(i, d) {
+            Obs::F32(v) => out.extend_from_slice(v),
+            Obs::Bytes(v) => out.extend(v.iter().map(|&b| f32::from(b) / 255.0)),
         }
     }
 }
@@ -67,14 +98,27 @@ fn put_slot<T: Copy>(v: &mut Vec<T>, i: usize, d: usize, o: &[T]) {
     }
 }
 
+/// Where a slot's state lies.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum StateRef {
+    /// The next state of the slot before it.
+    Previous,
+    /// Its own frame in `own_states`.
+    Own(usize),
+}
+
 #[derive(Debug)]
 pub struct Replay {
     obs_dim: usize,
     capacity: usize,
     len: usize,
     next: usize,
-    states: Frames,
     next_states: Frames,
+    states: Vec<StateRef>,
+    own_states: Frames,
+    /// Frames of `own_states` no slot uses.
+    free_own: Vec<usize>,
+    own_count: usize,
     actions: Vec<u8>,
     rewards: Vec<f32>,
     terminated: Vec<bool>,
@@ -88,20 +132,16 @@ impl Replay {
 
     /// `image`: observations are kept as bytes.
     pub fn with_frames(obs_dim: usize, capacity: usize, image: bool) -> Self {
-        let frames = || {
-            if image {
-                Frames::Bytes(Vec::new())
-            } else {
-                Frames::F32(Vec::new())
-            }
-        };
         Replay {
             obs_dim,
             capacity,
             len: 0,
             next: 0,
-            states: frames(),
-            next_states: frames(),
+            next_states: Frames::new(image),
+            states: vec![StateRef::Previous; capacity],
+            own_states: Frames::new(image),
+            free_own: Vec::new(),
+            own_count: 0,
             actions: vec![0; capacity],
             rewards: vec![0.0; capacity],
             terminated: vec![false; capacity],
@@ -118,6 +158,11 @@ impl Replay {
 
     pub fn obs_dim(&self) -> usize {
         self.obs_dim
+    }
+
+    /// Frames held for states that are not the previous slot's next state (episode starts).
+    pub fn own_state_frames(&self) -> usize {
+        self.own_count - self.free_own.len()
     }
 
     /// Appends one transition, overwriting the oldest when full.
@@ -138,6 +183,15 @@ impl Replay {
         );
     }
 
+    fn own_frame(&mut self, obs: Obs) -> usize {
+        let k = self.free_own.pop().unwrap_or_else(|| {
+            self.own_count += 1;
+            self.own_count - 1
+        });
+        self.own_states.put(k, self.obs_dim, obs);
+        k
+    }
+
     /// [`Replay::push`] for observations in either encoding.
     pub fn push_obs(
         &mut self,
@@ -147,15 +201,52 @@ impl Replay {
         next_state: Obs,
         terminated: bool,
     ) {
-        let d = self.obs_dim;
-        let i = self.next;
-        self.states.put(i, d, state);
+        let (d, cap, i) = (self.obs_dim, self.capacity, self.next);
+        let full = self.len == cap;
+        if full {
+            // Slot i (the oldest) goes: free its own state, and give the slot after it, which
+            // may point at slot i's next state, a frame of its own.
+            if let StateRef::Own(k) = self.states[i] {
+                self.free_own.push(k);
+            }
+            let after = (i + 1) % cap;
+            if after != i && self.states[after] == StateRef::Previous {
+                let k = match self.next_states.get(i, d) {
+                    Obs::Bytes(b) => {
+                        let b = b.to_vec();
+                        self.own_frame(Obs::Bytes(&b))
+                    }
+                    Obs::F32(f) => {
+                        let f = f.to_vec();
+                        self.own_frame(Obs::F32(&f))
+                    }
+                };
+                self.states[after] = StateRef::Own(k);
+            }
+        }
+        let previous = (i + cap - 1) % cap;
+        let shared = self.len > 0 && previous != i && self.next_states.holds(previous, d, state);
+        self.states[i] = if shared {
+            StateRef::Previous
+        } else {
+            StateRef::Own(self.own_frame(state))
+        };
         self.next_states.put(i, d, next_state);
         self.actions[i] = action;
         self.rewards[i] = reward;
         self.terminated[i] = terminated;
-        self.next = (i + 1) % self.capacity;
-        self.len = (self.len + 1).min(self.capacity);
+        self.next = (i + 1) % cap;
+        self.len = (self.len + 1).min(cap);
+    }
+
+    fn copy_state(&self, i: usize, out: &mut Vec<f32>) {
+        match self.states[i] {
+            StateRef::Previous => {
+                let previous = (i + self.capacity - 1) % self.capacity;
+                self.next_states.copy_out(previous, self.obs_dim, out);
+            }
+            StateRef::Own(k) => self.own_states.copy_out(k, self.obs_dim, out),
+        }
     }
 
     /// `batch` transitions drawn uniformly with replacement.
@@ -168,7 +259,7 @@ impl Replay {
         out.not_done.clear();
         for _ in 0..batch {
             let i = rng.below(self.len as u64) as usize;
-            self.states.copy_out(i, d, &mut out.states);
+            self.copy_state(i, &mut out.states);
             self.next_states.copy_out(i, d, &mut out.next_states);
             out.actions.push(i64::from(self.actions[i]));
             out.rewards.push(self.rewards[i]);
@@ -211,7 +302,7 @@ mod tests {
             let s = [k, 255, 0];
             r.push_obs(Obs::Bytes(&s), k, 0.0, Obs::Bytes(&s), false);
         }
-        let Frames::Bytes(stored) = &r.states else {
+        let Frames::Bytes(stored) = &r.next_states else {
             panic!("image frames stored as f32")
         };
         assert_eq!(stored.len(), 6, "storage grows to the capacity, no further");
@@ -221,5 +312,61 @@ mod tests {
             assert!((1..=2).contains(a));
             assert_eq!(&mb.states[i * 3..i * 3 + 3], &[*a as f32 / 255.0, 1.0, 0.0]);
         }
+    }
+
+    /// Pushes `steps` transitions of two interleaved streams (episodes of random length) and
+    /// checks every sampled transition against what was pushed into its slot.
+    #[test]
+    fn shared_states_always_sample_what_was_pushed() {
+        for (capacity, image) in [(1, false), (2, true), (7, false), (50, true)] {
+            let mut r = Replay::with_frames(2, capacity, image);
+            let mut rng = Rng::new(9);
+            let mut truth: Vec<([f32; 2], [f32; 2])> = vec![([0.0; 2], [0.0; 2]); capacity];
+            // Each stream's current observation; values are bytes over 255 so both encodings are exact.
+            let mut obs = [[1.0 / 255.0, 0.0], [2.0 / 255.0, 1.0]];
+            let mut counter = 3u32;
+            for t in 0..400 {
+                let s = (rng.below(4) == 0) as usize; // mostly stream 0: long contiguous runs
+                let state = obs[s];
+                let next = [(counter % 250) as f32 / 255.0, s as f32];
+                counter += 1;
+                let slot = t % capacity;
+                r.push(&state, (t % 200) as u8, 0.0, &next, false);
+                truth[slot] = (state, next);
+                obs[s] = if rng.below(10) == 0 {
+                    // A new episode: a state that follows nothing.
+                    counter += 1;
+                    [(counter % 250) as f32 / 255.0, 128.0 / 255.0]
+                } else {
+                    next
+                };
+                let mut mb = Minibatch::default();
+                r.sample(8, &mut rng, &mut mb);
+                for (j, a) in mb.actions.iter().enumerate() {
+                    let slot = (0..capacity).find(|&k| r.actions[k] == *a as u8).unwrap();
+                    assert_eq!(
+                        &mb.states[j * 2..j * 2 + 2],
+                        &truth[slot].0,
+                        "t {t} cap {capacity}"
+                    );
+                    assert_eq!(&mb.next_states[j * 2..j * 2 + 2], &truth[slot].1);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_contiguous_episode_holds_one_frame_per_step_and_one_more() {
+        let mut r = Replay::with_frames(1, 1000, true);
+        for episode in 0..3 {
+            let mut s = [0.0f32];
+            for step in 1..=100 {
+                let next = [f32::from((episode * 100 + step) as u8 % 250) / 255.0];
+                r.push(&s, 0, 0.0, &next, step == 100);
+                s = next;
+            }
+        }
+        assert_eq!(r.len(), 300);
+        assert_eq!(r.own_state_frames(), 3, "one own frame per episode start");
     }
 }
