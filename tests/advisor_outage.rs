@@ -146,5 +146,20 @@ fn actors_go_on_without_the_advisor_and_take_advice_again_from_a_new_one() {
     let status = run.wait().unwrap();
     assert!(status.success(), "the experiment failed: {status}");
     assert_eq!(rows(&csv).len(), 3000);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("outage/summary.json")).unwrap())
+            .unwrap();
+    let missed: u64 = summary["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["advice_missed"].as_u64().unwrap_or(0))
+        .sum();
+    assert!(missed > 0, "the steps without an advisor are counted");
+    let report = std::fs::read_to_string(dir.join("outage/report.md")).unwrap();
+    assert!(
+        report.contains("advised steps got no reply"),
+        "the report says so"
+    );
     assert_eq!(rows(&kept_csv).len(), 3000);
 }

@@ -41,8 +41,16 @@ fn sync_runs_repeat_exactly_on_one_or_three_actor_processes() {
 #[test]
 fn navigation_runs_with_advice_repeat_exactly_on_one_or_two_actor_processes() {
     // rapier2d physics, the rendered image, the CNN and the advisor's answers, all from seeds.
-    let file = experiment("navigation-smoke.toml");
+    // A query answered after the deadline is a step without advice, so a busy machine could
+    // change a run: the test gives the advisor all the time it needs.
     let (a, b) = (scratch("det-nav-a"), scratch("det-nav-b"));
+    let text = std::fs::read_to_string(experiment("navigation-smoke.toml")).unwrap();
+    let file = a.join("navigation-smoke.toml");
+    std::fs::write(
+        &file,
+        text.replace("[advice]\n", "[advice]\ndeadline_ms = 20000\n"),
+    )
+    .unwrap();
     run_ok(&file, &a, &["--no-progress", "--actor-processes", "1"]);
     run_ok(&file, &b, &["--no-progress", "--actor-processes", "2"]);
     let name = "navigation-smoke";
@@ -56,5 +64,14 @@ fn navigation_runs_with_advice_repeat_exactly_on_one_or_two_actor_processes() {
             episodes_without_wall(&b.join(name), run),
             "{run}: 1 vs 2 actor processes differ"
         );
+    }
+    for dir in [&a, &b] {
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(name).join("summary.json")).unwrap(),
+        )
+        .unwrap();
+        for p in summary["processes"].as_array().unwrap() {
+            assert_eq!(p["advice_missed"], 0, "every query answered: {p}");
+        }
     }
 }

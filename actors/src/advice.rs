@@ -44,6 +44,8 @@ pub struct AdviceClient<'a> {
     deadline: Duration,
     obs_dim: usize,
     pub rejects: Rejects,
+    /// Advised steps whose query got no valid reply before the deadline.
+    pub missed: u64,
     /// One replica per persistent run of this process.
     replicas: BTreeMap<u32, PprReplica>,
     ppr_rx: mpsc::Receiver<Sample>,
@@ -92,6 +94,7 @@ impl<'a> AdviceClient<'a> {
             deadline: Duration::from_millis(plan.config.advice.deadline_ms),
             obs_dim,
             rejects: Rejects::default(),
+            missed: 0,
             replicas,
             ppr_rx,
             _ppr_subscribers: subscribers,
@@ -175,6 +178,9 @@ impl<'a> AdviceClient<'a> {
                     ),
                     None => {}
                 }
+            }
+            if !answered {
+                self.missed += members.len() as u64;
             }
         }
         answers

@@ -53,6 +53,8 @@ pub struct ActorReport {
     pub transitions: u64,
     pub rejected: std::collections::BTreeMap<String, u64>,
     pub stop_reason: String,
+    /// Advised steps that went without advice because no reply came before the deadline.
+    pub advice_missed: u64,
 }
 
 /// Runs the streams of `assignment` to their last episode (or until a `Stop`).
@@ -302,6 +304,7 @@ pub fn run(
     }
     drop(subscribers);
     report.rejected = rejects.to_map();
+    report.advice_missed = advisor.missed;
     for (k, v) in advisor.rejects.to_map() {
         *report.rejected.entry(k).or_default() += v;
     }

@@ -221,6 +221,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
                     active_seconds: r.active_seconds,
+                    advice_missed: 0,
                 },
             )
         }
@@ -247,6 +248,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
                     active_seconds: 0.0,
+                    advice_missed: r.advice_missed,
                 },
             )
         }
@@ -269,6 +271,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.queries,
                     active_seconds: 0.0,
+                    advice_missed: 0,
                 },
             )
         }

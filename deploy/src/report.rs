@@ -25,6 +25,9 @@ pub struct ProcessReport {
     /// Learner: seconds from the first transition batch to the last.
     #[serde(default)]
     pub active_seconds: f64,
+    /// Actors: advised steps that went without advice because no reply came in time.
+    #[serde(default)]
+    pub advice_missed: u64,
 }
 
 #[derive(Debug, Serialize)]
@@ -310,6 +313,16 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
             md,
             "| {} | {:.0} MB | {} | {} |",
             p.role, p.peak_rss_mb, rejected, p.stop_reason
+        );
+    }
+    let missed: u64 = s.processes.iter().map(|p| p.advice_missed).sum();
+    if missed > 0 {
+        let _ = writeln!(
+            md,
+            "\n**{missed} advised steps got no reply within `advice.deadline_ms` = {} ms** and went \
+             without advice (the machine was busy, or the advisor slow or away). Advised sync runs \
+             repeat exactly only when every query is answered in time.",
+            plan.config.advice.deadline_ms
         );
     }
     let _ = writeln!(md, "\n## Departures from the paper and the authors' code\n");
