@@ -68,15 +68,9 @@ fn the_navigation_smoke_experiment_runs_every_agent_kind_on_images() {
     );
     assert!(reuses > 0.0, "persistent runs reuse kept advice");
 
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = summary(&dir);
     assert_eq!(summary["complete"], true);
-    let steps: u64 = summary["runs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["steps"].as_u64().unwrap())
-        .sum();
+    let steps = total_steps(&summary);
     for p in summary["processes"].as_array().unwrap() {
         assert_eq!(p["rejected"], serde_json::json!({}), "{p}");
         if p["role"] == "learner" {

@@ -35,15 +35,9 @@ fn smoke_experiment_writes_every_result_file() {
             assert!((8..=200).contains(&steps), "{line}");
         }
     }
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = summary(&dir);
     assert_eq!(summary["complete"], true);
-    let steps: u64 = summary["runs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["steps"].as_u64().unwrap())
-        .sum();
+    let steps = total_steps(&summary);
     let learner = summary["processes"]
         .as_array()
         .unwrap()

@@ -33,15 +33,6 @@ fn steps_per_second(env: &mut dyn Environment, steps: u64) -> f64 {
     steps as f64 / start.elapsed().as_secs_f64()
 }
 
-fn paper_cnn() -> NetShape {
-    NetShape {
-        obs_dim: 3 * 64 * 64,
-        conv: vec![[4, 8], [8, 4], [16, 2]],
-        hidden: vec![256],
-        actions: 3,
-    }
-}
-
 /// Seconds per call of `f`, after a warm-up.
 fn seconds_per(n: u32, mut f: impl FnMut()) -> f64 {
     for _ in 0..(n / 10).max(1) {
@@ -88,7 +79,7 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
     let device = burn::prelude::Device::flex();
     let mlp_shape = NetShape::mlp(4, vec![24, 24], 2);
     let mlp = QNet::new(&mlp_shape, &device);
-    let cnn_shape = paper_cnn();
+    let cnn_shape = NetShape::paper_cnn();
     let cnn = QNet::new(&cnn_shape, &device);
     let state = [0.01f32, 0.02, 0.03, 0.04];
     let frame = vec![0.5f32; cnn_shape.obs_dim];

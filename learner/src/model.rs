@@ -43,6 +43,17 @@ impl NetShape {
         }
     }
 
+    /// The paper's navigation network (4.2): conv 4@8×8, 8@4×4, 16@2×2 on a 3×64×64 image,
+    /// dense 256, 3 actions; the same as `navigation-paper.toml`'s `[dqn]`.
+    pub fn paper_cnn() -> Self {
+        NetShape {
+            obs_dim: IMAGE_CHANNELS * 64 * 64,
+            conv: vec![[4, 8], [8, 4], [16, 2]],
+            hidden: vec![256],
+            actions: 3,
+        }
+    }
+
     /// Side of the square image an image network takes (`obs_dim = 3 × side²`).
     pub fn image_side(&self) -> usize {
         ((self.obs_dim / IMAGE_CHANNELS) as f64).sqrt().round() as usize
@@ -230,19 +241,9 @@ mod tests {
         );
     }
 
-    /// The paper's navigation network (4.2).
-    fn paper_cnn() -> NetShape {
-        NetShape {
-            obs_dim: 3 * 64 * 64,
-            conv: vec![[4, 8], [8, 4], [16, 2]],
-            hidden: vec![256],
-            actions: 3,
-        }
-    }
-
     #[test]
     fn the_papers_cnn_flattens_to_400_and_has_105k_parameters() {
-        let shape = paper_cnn();
+        let shape = NetShape::paper_cnn();
         assert_eq!(shape.conv_output(), Ok(16 * 5 * 5));
         let device = Device::flex();
         let net = QNet::new(&shape, &device);
@@ -265,10 +266,10 @@ mod tests {
 
     #[test]
     fn convolutions_that_do_not_fit_the_image_are_refused() {
-        let mut shape = paper_cnn();
+        let mut shape = NetShape::paper_cnn();
         shape.obs_dim = 4;
         assert!(shape.conv_output().unwrap_err().contains("square"));
-        let mut shape = paper_cnn();
+        let mut shape = NetShape::paper_cnn();
         shape.conv = vec![[4, 70]];
         assert!(shape.conv_output().unwrap_err().contains("does not fit"));
     }

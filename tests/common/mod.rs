@@ -58,3 +58,20 @@ pub fn write_experiment(dir: &Path, name: &str, body: &str) -> PathBuf {
     std::fs::write(&path, format!("name = \"{name}\"\n{body}")).expect("writing experiment");
     path
 }
+
+/// The `summary.json` of an experiment's results folder.
+pub fn summary(results: &Path) -> serde_json::Value {
+    let path = results.join("summary.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+/// Environment steps of every run of a summary.
+pub fn total_steps(summary: &serde_json::Value) -> u64 {
+    summary["runs"]
+        .as_array()
+        .expect("runs")
+        .iter()
+        .map(|r| r["steps"].as_u64().expect("steps"))
+        .sum()
+}
