@@ -69,10 +69,13 @@ impl CartPole {
             theta_dot + TAU * thetaacc,
         ];
         let [x, _, theta, _] = self.state;
-        x < -X_THRESHOLD
+        // gymnasium's comparisons as written (a NaN state does not terminate, as there).
+        #[allow(clippy::manual_range_contains)]
+        let out = x < -X_THRESHOLD
             || x > X_THRESHOLD
             || theta < -self.theta_threshold
-            || theta > self.theta_threshold
+            || theta > self.theta_threshold;
+        out
     }
 }
 

@@ -296,10 +296,8 @@ pub fn run(
             report.stop_reason = "every episode done".into();
             break;
         }
-        if !stepped {
-            if let Ok(sample) = weights_rx.recv_timeout(Duration::from_millis(20)) {
-                on_weights(sample, &served, &mut policies, &mut rejects, &mut streams);
-            }
+        if !stepped && let Ok(sample) = weights_rx.recv_timeout(Duration::from_millis(20)) {
+            on_weights(sample, &served, &mut policies, &mut rejects, &mut streams);
         }
     }
     drop(subscribers);

@@ -137,10 +137,10 @@ impl Stream {
 
     /// Weights of `version` arrived for this stream's run: a waiting stream may go on.
     pub fn weights_arrived(&mut self, version: u64) {
-        if let StreamState::Waiting { version: need } = self.state {
-            if version >= need {
-                self.state = StreamState::Running;
-            }
+        if let StreamState::Waiting { version: need } = self.state
+            && version >= need
+        {
+            self.state = StreamState::Running;
         }
     }
 

@@ -54,7 +54,7 @@ fn free_poses(layout: &Layout, n: usize, seed: u64) -> Vec<Pose2> {
         let x = rng.uniform(0.0, f64::from(layout.size[0])) as f32;
         let y = rng.uniform(0.0, f64::from(layout.size[1])) as f32;
         if clearance(&solids, x, y) > ROBOT_RADIUS + 0.05 {
-            let heading = rng.uniform(-3.14, 3.14) as f32;
+            let heading = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI) as f32;
             out.push(Pose2 { x, y, heading });
         }
     }

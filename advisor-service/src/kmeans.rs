@@ -53,7 +53,7 @@ impl Clusters {
 
 /// Fits k-means with `k` clusters on `states` (`n × dim`, flat), best of [`N_RUNS`] restarts.
 pub fn fit(states: &[f64], dim: usize, k: usize, seed: u64) -> Result<Clusters, KMeansError> {
-    if dim == 0 || states.len() % dim != 0 {
+    if dim == 0 || !states.len().is_multiple_of(dim) {
         return Err(KMeansError::Shape(states.len(), dim));
     }
     let n = states.len() / dim;

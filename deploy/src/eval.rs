@@ -78,7 +78,9 @@ enum Policy {
     },
 }
 
-/// An environment to evaluate in, with what the oracle needs of it.
+/// An environment to evaluate in, with what the oracle needs of it (one per command: its size
+/// does not matter).
+#[allow(clippy::large_enum_variant)]
 enum EvalEnv {
     Cart(CartPole),
     Nav(Navigation),
@@ -271,10 +273,10 @@ pub fn render_main(args: &RenderArgs) -> Result<()> {
         poses.len().div_ceil(48).max(1)
     };
     let mut frames: Vec<&(u32, Pose2, Layout)> = poses.iter().step_by(every).collect();
-    if let Some(last) = poses.last() {
-        if frames.last().map(|f| f.0) != Some(last.0) {
-            frames.push(last);
-        }
+    if let Some(last) = poses.last()
+        && frames.last().map(|f| f.0) != Some(last.0)
+    {
+        frames.push(last);
     }
     crate::strip::plot_frames(&args.out, &frames)?;
     println!(

@@ -364,10 +364,10 @@ fn record(
 
 fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()> {
     for c in children.iter_mut() {
-        if c.exited.is_none() {
-            if let Some(status) = c.child.try_wait()? {
-                c.exited = Some((status, Instant::now()));
-            }
+        if c.exited.is_none()
+            && let Some(status) = c.child.try_wait()?
+        {
+            c.exited = Some((status, Instant::now()));
         }
         let Some((status, when)) = c.exited else {
             continue;

@@ -148,7 +148,9 @@ impl Dqn {
         self.online = self.optimizer.step(self.learning_rate(), online, grads);
         self.updates += 1;
         if self.config.target_update_every_updates > 0
-            && self.updates % self.config.target_update_every_updates == 0
+            && self
+                .updates
+                .is_multiple_of(self.config.target_update_every_updates)
         {
             self.sync_target();
         }

@@ -78,7 +78,11 @@ impl NetShape {
                     "a {kernel}×{kernel} convolution does not fit a {side}×{side} map"
                 ));
             }
-            side = (side - kernel + 1) / 2;
+            // A valid convolution leaves side - kernel + 1; the 2×2 pool halves it, rounding down.
+            #[allow(clippy::manual_div_ceil)]
+            {
+                side = (side - kernel + 1) / 2;
+            }
             channels = out;
             if side == 0 {
                 return Err("the convolutions and pools shrink the image to nothing".into());

@@ -142,11 +142,11 @@ pub fn run(
     // stats, on another key) are taken in until none comes for a while.
     let mut stopping: Option<Instant> = None;
     loop {
-        if stopping.is_none() {
-            if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
-                report.stop_reason = reason;
-                stopping = Some(Instant::now());
-            }
+        if stopping.is_none()
+            && let Some(reason) = poll_stop(&control, &mut rejects, |_| {})
+        {
+            report.stop_reason = reason;
+            stopping = Some(Instant::now());
         }
         if stopping.is_some_and(|t| t.elapsed() > STOP_DRAIN_MAX) {
             break;

@@ -124,7 +124,7 @@ impl RunTrainer {
             self.transitions += 1;
             done.transitions += 1;
             let every = self.config.train_every_steps;
-            if every > 0 && self.transitions % every == 0 {
+            if every > 0 && self.transitions.is_multiple_of(every) {
                 done.updates += self.train();
             }
             if flags & FLAG_EPISODE_END != 0 {

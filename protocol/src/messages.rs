@@ -19,7 +19,7 @@ pub fn f32_blob(values: &[f32]) -> ByteBuf {
 
 /// Unpacks a little-endian `f32` blob; `None` when its length is not a multiple of 4.
 pub fn f32s_of(blob: &[u8]) -> Option<Vec<f32>> {
-    if blob.len() % 4 != 0 {
+    if !blob.len().is_multiple_of(4) {
         return None;
     }
     Some(

@@ -37,10 +37,10 @@ pub enum SessionError {
 
 impl SessionArgs {
     pub fn validate(&self) -> Result<(), String> {
-        if let Some(mode) = &self.mode {
-            if !["peer", "client", "router"].contains(&mode.as_str()) {
-                return Err(format!("mode `{mode}` must be peer, client or router"));
-            }
+        if let Some(mode) = &self.mode
+            && !["peer", "client", "router"].contains(&mode.as_str())
+        {
+            return Err(format!("mode `{mode}` must be peer, client or router"));
         }
         for e in self.listen.iter().chain(&self.connect) {
             if !e.contains('/') {

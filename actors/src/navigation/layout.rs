@@ -82,7 +82,7 @@ impl Layout {
         if !inside(self.goal) {
             return Err("goal: must lie inside the flat".into());
         }
-        if !(self.goal_radius > 0.0) {
+        if self.goal_radius.is_nan() || self.goal_radius <= 0.0 {
             return Err("goal_radius: must be positive".into());
         }
         for (i, o) in self.obstacles.iter().enumerate() {
