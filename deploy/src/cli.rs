@@ -221,7 +221,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
                     active_seconds: r.active_seconds,
-                    advice_missed: 0,
+                    ..Default::default()
                 },
             )
         }
@@ -247,8 +247,8 @@ pub fn main(cli: Cli) -> Result<()> {
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
-                    active_seconds: 0.0,
                     advice_missed: r.advice_missed,
+                    ..Default::default()
                 },
             )
         }
@@ -270,8 +270,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
                     transitions: r.queries,
-                    active_seconds: 0.0,
-                    advice_missed: 0,
+                    ..Default::default()
                 },
             )
         }
