@@ -7,7 +7,7 @@ use common::*;
 #[test]
 fn elbow_prints_json_with_the_knee_and_writes_plots() {
     let dir = scratch("elbow");
-    let states = repo_root().join("../shared/fixtures/cartpole_states_5k.csv");
+    let states = repo_root().join("tests/fixtures/cartpole_states_5k.csv");
     let output = bpa()
         .arg("elbow")
         .arg("--states")

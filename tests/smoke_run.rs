@@ -1,4 +1,4 @@
-//! `bpa run` of the smoke experiment writes every file of DESIGN.md §4.
+//! `bpa run` of the smoke experiment writes every file of docs/METHOD.md §6.
 
 mod common;
 

@@ -18,10 +18,10 @@ use bpa_protocol::messages::{
     Advice, AdviceQuery, AdviceReply, ClusterModel, PprReuse, PprUpdate, f32_blob,
 };
 use bpa_protocol::plan::{AgentKind, Plan};
-use bpa_protocol::rejects::Rejects;
+use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
 
-use crate::replica::PprReplica;
+use crate::replica::{PprReplica, apply_to_run};
 
 /// How long one request for the advisor's cluster model may take.
 const MODEL_QUERY_TIMEOUT: Duration = Duration::from_millis(500);
@@ -48,7 +48,8 @@ pub struct AdviceClient<'a> {
     pub missed: u64,
     /// One replica per persistent run of this process.
     replicas: BTreeMap<u32, PprReplica>,
-    ppr_rx: mpsc::Receiver<Sample>,
+    /// PPR updates, each with the run whose key it arrived on.
+    ppr_rx: mpsc::Receiver<(u32, Sample)>,
     _ppr_subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     /// An outstanding request for the cluster model.
     model_request: Option<FifoChannelHandler<Reply>>,
@@ -78,10 +79,11 @@ impl<'a> AdviceClient<'a> {
         {
             replicas.insert(r, PprReplica::new(obs_dim, plan.config.advice.ppr_decay));
             let tx = tx.clone();
+            // Each sample comes tagged with the run whose key it arrived on.
             let sub = session
                 .declare_subscriber(keys.run_channel(&spec(r).name, Channel::Ppr))
                 .callback(move |s| {
-                    let _ = tx.send(s);
+                    let _ = tx.send((r, s));
                 })
                 .wait()
                 .map_err(|e| anyhow!("subscribing to PPR updates: {e}"))?;
@@ -168,7 +170,7 @@ impl<'a> AdviceClient<'a> {
                     Some(r) => self.rejects.reject(
                         "advice",
                         key,
-                        "run-mismatch",
+                        Reason::RunMismatch,
                         &format!(
                             "reply for run {} with {} answers to {} states",
                             r.run,
@@ -205,19 +207,13 @@ impl<'a> AdviceClient<'a> {
 
     /// Applies the PPR updates that arrived, and asks for the cluster model until one comes.
     pub fn poll_updates(&mut self) {
-        while let Ok(sample) = self.ppr_rx.try_recv() {
+        while let Ok((key_run, sample)) = self.ppr_rx.try_recv() {
             let key = sample.key_expr().as_str().to_string();
             let Some(update) = decode_sample::<PprUpdate>(&sample, "ppr", &mut self.rejects) else {
                 continue;
             };
-            match self.replicas.get_mut(&update.run) {
-                Some(replica) if self.keys.run_of(&key).is_some() => replica.apply(&update),
-                _ => self.rejects.reject(
-                    "ppr",
-                    &key,
-                    "run-mismatch",
-                    &format!("message says run {}", update.run),
-                ),
+            if let Err(e) = apply_to_run(&mut self.replicas, key_run, &update) {
+                self.rejects.reject("ppr", &key, Reason::RunMismatch, &e);
             }
         }
         if self.replicas.values().all(PprReplica::has_model) {
@@ -234,7 +230,7 @@ impl<'a> AdviceClient<'a> {
                         {
                             for replica in self.replicas.values_mut() {
                                 if let Err(e) = replica.set_model(&model) {
-                                    self.rejects.reject("clusters", &key, "bad-model", &e);
+                                    self.rejects.reject("clusters", &key, Reason::BadModel, &e);
                                     break;
                                 }
                             }

@@ -1,4 +1,4 @@
-//! Exploration schedules (DESIGN.md §1).
+//! Exploration schedules (docs/METHOD.md §1).
 
 use bpa_protocol::plan::EpsilonConfig;
 

@@ -1,15 +1,13 @@
-//! The actors: environments, exploration and the actor process.
+//! The actors: exploration and the actor process.
 //!
-//! Owns: the environments ([`cartpole`], [`navigation`] on rapier2d, behind [`env::Environment`]), the ε schedules
-//! ([`epsilon`]), one environment stream with its action choice and pending transitions
-//! ([`stream`]), the advice rounds and PPR replicas ([`advice`], [`replica`]), and the process loop that connects streams to zenoh ([`process`]).
-//! Uses the learner's model definition for inference only; never trains.
+//! Owns: the ε schedules ([`epsilon`]), one environment stream with its action choice and
+//! pending transitions ([`stream`]), the advice rounds and PPR replicas ([`advice`],
+//! [`replica`]), and the process loop that connects streams to zenoh ([`process`]). The
+//! environments are `bpa-envs`', the network `bpa-qnet`'s (inference only; an actor never
+//! trains). Depends on the protocol and those two; never on the learner or the advisor.
 
 pub mod advice;
-pub mod cartpole;
-pub mod env;
 pub mod epsilon;
-pub mod navigation;
 pub mod process;
 pub mod replica;
 pub mod stream;

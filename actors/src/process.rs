@@ -11,14 +11,13 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
-use bpa_learner::model::{QNet, greedy_actions};
-use bpa_learner::process::net_shape;
 use bpa_protocol::inbox::{decode_sample, poll_stop};
-use bpa_protocol::keys::Channel;
+use bpa_protocol::keys::{Channel, Role};
+use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
-use bpa_protocol::rejects::Rejects;
+use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
 
 use crate::advice::{AdviceClient, Want};
@@ -42,8 +41,11 @@ struct RunPolicy {
 }
 
 impl Greedy for RunPolicy {
-    fn greedy(&mut self, obs: &[f32]) -> usize {
-        greedy_actions(&self.net, obs, self.obs_dim, &self.device)[0]
+    fn greedy(&mut self, obs: &[f32]) -> Result<usize, String> {
+        greedy_actions(&self.net, obs, self.obs_dim, &self.device)?
+            .first()
+            .copied()
+            .ok_or_else(|| "no action".to_string())
     }
 }
 
@@ -64,7 +66,7 @@ pub fn run(
     session: &zenoh::Session,
 ) -> Result<ActorReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let shape = net_shape(plan);
+    let shape = NetShape::of_plan(plan);
     let device = Device::flex();
     let mut streams: Vec<Stream> = assignment
         .slots
@@ -78,13 +80,16 @@ pub fn run(
     // policies[k] belongs to run_ids[k]
     let mut policies: Vec<RunPolicy> = run_ids
         .iter()
-        .map(|_| RunPolicy {
-            net: QNet::new(&shape, &device),
-            version: 0,
-            device: device.clone(),
-            obs_dim: shape.obs_dim,
+        .map(|_| {
+            Ok(RunPolicy {
+                net: QNet::new(&shape, &device)?,
+                version: 0,
+                device: device.clone(),
+                obs_dim: shape.obs_dim,
+            })
         })
-        .collect();
+        .collect::<Result<_, String>>()
+        .map_err(anyhow::Error::msg)?;
     let slot_of = |run: u32| run_ids.binary_search(&run).ok();
     let served = Served {
         keys: &keys,
@@ -115,7 +120,7 @@ pub fn run(
         .map_err(|e| anyhow::anyhow!("subscribing to control: {e}"))?;
     let learner = session
         .liveliness()
-        .declare_subscriber(keys.alive("learner"))
+        .declare_subscriber(keys.alive(Role::Learner))
         .history(true)
         .with(FifoChannel::new(16))
         .wait()
@@ -164,8 +169,10 @@ pub fn run(
                 .map_err(|e| anyhow::anyhow!("querying {key}: {e}"))?;
             while let Ok(reply) = replies.recv() {
                 if let Ok(sample) = reply.result() {
-                    apply_weights(sample, run, &mut policies[k], &mut rejects);
-                    have_weights[k] = true;
+                    // Only weights that loaded count: a rejected record is counted and waited past.
+                    if apply_weights(sample, run, &mut policies[k], &mut rejects).is_some() {
+                        have_weights[k] = true;
+                    }
                 }
             }
             if !have_weights[k] {
@@ -189,7 +196,7 @@ pub fn run(
         while !up && Instant::now() < until {
             let tokens = session
                 .liveliness()
-                .get(keys.alive("advisor"))
+                .get(keys.alive(Role::Advisor))
                 .timeout(Duration::from_millis(500))
                 .wait()
                 .map_err(|e| anyhow::anyhow!("looking for the advisor: {e}"))?;
@@ -266,7 +273,9 @@ pub fn run(
                 if stream.is_persistent() {
                     advisor.tick(stream.run);
                 }
-                let ended = stream.step(&mut policies[k], advice[i], kept);
+                let ended = stream
+                    .step(&mut policies[k], advice[i], kept)
+                    .map_err(|e| anyhow::anyhow!("run {}: the policy: {e}", stream.run))?;
                 // Sync: the learner trains on an episode as soon as it ends, so flush there.
                 // Async: full batches, or whatever waited longer than FLUSH_AFTER, or the last
                 // episode.
@@ -331,7 +340,12 @@ fn on_weights(
         .run_of(&key)
         .and_then(|name| served.plan.runs.iter().find(|r| r.name == name));
     let Some(k) = run.and_then(|r| served.run_ids.binary_search(&r.index).ok()) else {
-        rejects.reject("weights", &key, "unknown-run", &"not a run of this actor");
+        rejects.reject(
+            "weights",
+            &key,
+            Reason::UnknownRun,
+            &"not a run of this actor",
+        );
         return;
     };
     let run = served.run_ids[k];
@@ -355,7 +369,7 @@ fn apply_weights(
         rejects.reject(
             "weights",
             key,
-            "run-mismatch",
+            Reason::RunMismatch,
             &format!("message says run {}", weights.run),
         );
         return None;
@@ -370,7 +384,7 @@ fn apply_weights(
             Some(weights.version)
         }
         Err(e) => {
-            rejects.reject("weights", key, "bad-record", &e);
+            rejects.reject("weights", key, Reason::BadRecord, &e);
             None
         }
     }

@@ -135,6 +135,26 @@ impl PprReplica {
     }
 }
 
+/// Applies a PPR update that arrived on the key of run `key_run` to that run's replica. An update
+/// that names another run is refused (nothing changes), as is one for a run without a replica.
+pub fn apply_to_run(
+    replicas: &mut std::collections::BTreeMap<u32, PprReplica>,
+    key_run: u32,
+    update: &PprUpdate,
+) -> Result<(), String> {
+    if update.run != key_run {
+        return Err(format!(
+            "message says run {} on run {key_run}'s key",
+            update.run
+        ));
+    }
+    let replica = replicas
+        .get_mut(&key_run)
+        .ok_or_else(|| format!("run {key_run} keeps no PPR replica here"))?;
+    replica.apply(update);
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,5 +228,31 @@ mod tests {
         };
         assert!(r.set_model(&outside).unwrap_err().contains("features"));
         assert_eq!(r.cluster_of(&[0.9, 0.0]), Some(1));
+    }
+
+    #[test]
+    fn an_update_naming_another_run_than_its_key_is_refused_and_changes_nothing() {
+        let mut replicas = std::collections::BTreeMap::from([(0, replica()), (1, replica())]);
+        let update = |run| PprUpdate {
+            run,
+            step: 0,
+            entries: vec![PprEntry {
+                cluster: 1,
+                action: 1,
+                probability: 0.8,
+            }],
+        };
+        let err = apply_to_run(&mut replicas, 0, &update(1)).unwrap_err();
+        assert!(err.contains("run 1 on run 0"), "{err}");
+        assert!(
+            replicas.values().all(PprReplica::is_empty),
+            "neither table changed"
+        );
+        assert!(
+            apply_to_run(&mut replicas, 2, &update(2)).is_err(),
+            "no replica of run 2"
+        );
+        apply_to_run(&mut replicas, 1, &update(1)).unwrap();
+        assert_eq!((replicas[&0].len(), replicas[&1].len()), (0, 1));
     }
 }

@@ -7,10 +7,10 @@ use bpa_protocol::messages::{
     Advice, EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, PprReuse, TransitionBatch, f32_blob,
 };
 use bpa_protocol::plan::{AgentKind, EpsilonConfig, Plan, StoredReward};
-use bpa_protocol::rng::{Rng, derive_seed};
+use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
-use crate::env::{Environment, make_env};
 use crate::epsilon::epsilon;
+use bpa_envs::env::{Environment, make_env};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StreamState {
@@ -64,9 +64,9 @@ pub struct Stream {
     ep_started: Instant,
 }
 
-/// A greedy policy to consult: returns the action for an observation.
+/// A greedy policy to consult: returns the action for an observation, or why it has none.
 pub trait Greedy {
-    fn greedy(&mut self, obs: &[f32]) -> usize;
+    fn greedy(&mut self, obs: &[f32]) -> Result<usize, String>;
 }
 
 impl Stream {
@@ -82,7 +82,7 @@ impl Stream {
             ep_interactions: 0,
             ep_reuses: 0,
             env,
-            rng: Rng::new(derive_seed(spec.seed, "actor", u64::from(actor))),
+            rng: Rng::new(derive_seed(spec.seed, SeedStream::Actor, u64::from(actor))),
             epsilon: plan.config.epsilon.clone(),
             stored_reward: plan.config.dqn.stored_reward,
             sync: plan.config.schedule == bpa_protocol::plan::Schedule::Sync,
@@ -165,7 +165,7 @@ impl Stream {
         self.agent == AgentKind::Persistent
     }
 
-    /// One step in the order of DESIGN.md §1: advice (executed when given); otherwise with
+    /// One step in the order of docs/METHOD.md §1: advice (executed when given); otherwise with
     /// probability ε exploration (a persistent agent first reuses its run's PPR entry with the
     /// entry's probability), else the greedy action.
     ///
@@ -176,9 +176,9 @@ impl Stream {
         policy: &mut dyn Greedy,
         advice: Option<Advice>,
         kept: Option<PprReuse>,
-    ) -> Option<EpisodeStats> {
+    ) -> Result<Option<EpisodeStats>, String> {
         if self.state != StreamState::Running {
-            return None;
+            return Ok(None);
         }
         if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
             self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
@@ -208,7 +208,7 @@ impl Stream {
                 _ => self.rng.below(n as u64) as usize,
             }
         } else {
-            policy.greedy(&self.obs)
+            policy.greedy(&self.obs)?
         };
         let outcome = self.env.step(action);
         self.env.observe(&mut self.next_obs);
@@ -237,7 +237,7 @@ impl Stream {
         std::mem::swap(&mut self.obs, &mut self.next_obs);
         if !ended {
             self.refresh_view();
-            return None;
+            return Ok(None);
         }
         let stats = EpisodeStats {
             run: self.run,
@@ -264,7 +264,7 @@ impl Stream {
         if self.state != StreamState::Finished {
             self.begin_episode();
         }
-        Some(stats)
+        Ok(Some(stats))
     }
 
     /// The run is over (solved early): stop stepping, drop what was not sent.

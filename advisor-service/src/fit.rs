@@ -1,10 +1,10 @@
 //! Fitting the generalisation model the way the paper does: states visited by the oracle with
 //! exploration noise, then k-means with k from the elbow method (or fixed).
 
-use bpa_actors::cartpole::CartPole;
-use bpa_actors::env::Environment;
-use bpa_actors::navigation::{Layout, NavObservation, Navigation};
-use bpa_protocol::rng::{Rng, derive_seed};
+use bpa_envs::cartpole::CartPole;
+use bpa_envs::env::Environment;
+use bpa_envs::navigation::{Layout, NavObservation, Navigation};
+use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
 use crate::kmeans::{Clusters, Elbow, KMeansError, elbow, fit};
 use crate::oracle::cartpole_expert;
@@ -30,7 +30,7 @@ pub fn cartpole_oracle_states(
     seed: u64,
 ) -> Vec<f64> {
     let mut env = CartPole::new(angle_threshold_deg, max_steps);
-    let mut rng = Rng::new(derive_seed(seed, "oracle-states", 0));
+    let mut rng = Rng::new(derive_seed(seed, SeedStream::OracleStates, 0));
     env.reset(&mut rng);
     let mut states = Vec::with_capacity(n * 4);
     while states.len() < n * 4 {
@@ -61,7 +61,7 @@ pub fn navigation_oracle_views(
 ) -> Vec<f64> {
     let planner = Planner::new(layout);
     let mut env = Navigation::new(layout.clone(), NavObservation::Sensors, max_steps);
-    let mut rng = Rng::new(derive_seed(seed, "oracle-states", 0));
+    let mut rng = Rng::new(derive_seed(seed, SeedStream::OracleStates, 0));
     env.reset(&mut rng);
     let mut views = Vec::with_capacity(n * 5);
     while views.len() < n * 5 {

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use burn::prelude::Device;
 
-use bpa_learner::model::{NetShape, QNet, greedy_actions};
+use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 /// Gains on `[x, x_dot, theta, theta_dot]`: keep the pole up first, the cart centred second.
 pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
@@ -38,7 +38,7 @@ impl Oracle {
         let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let device = Device::flex();
         let net = QNet::new(shape, &device)
-            .load_bytes(&bytes)
+            .and_then(|net| net.load_bytes(&bytes))
             .map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(Oracle::Policy {
             net,
@@ -47,21 +47,38 @@ impl Oracle {
         })
     }
 
-    pub fn action(&self, state: &[f64]) -> usize {
+    /// The oracle's action in a state (the advisor's view of it); an error when the state does
+    /// not fit the oracle.
+    pub fn action(&self, state: &[f64]) -> Result<usize, String> {
         match self {
-            Oracle::Expert => cartpole_expert(state),
-            Oracle::Planner(p) => p.action(bpa_actors::navigation::Pose2 {
-                x: state[0] as f32,
-                y: state[1] as f32,
-                heading: state[2] as f32,
-            }),
+            Oracle::Expert => match state {
+                [_, _, _, _] => Ok(cartpole_expert(state)),
+                _ => Err(format!(
+                    "the CartPole expert takes 4 values, not {}",
+                    state.len()
+                )),
+            },
+            Oracle::Planner(p) => match state {
+                [x, y, heading, ..] => Ok(p.action(bpa_envs::navigation::Pose2 {
+                    x: *x as f32,
+                    y: *y as f32,
+                    heading: *heading as f32,
+                })),
+                _ => Err(format!(
+                    "the planner takes a pose, not {} values",
+                    state.len()
+                )),
+            },
             Oracle::Policy {
                 net,
                 device,
                 obs_dim,
             } => {
                 let s: Vec<f32> = state.iter().map(|&v| v as f32).collect();
-                greedy_actions(net, &s, *obs_dim, device)[0]
+                greedy_actions(net, &s, *obs_dim, device)?
+                    .first()
+                    .copied()
+                    .ok_or_else(|| "no action".to_string())
             }
         }
     }
@@ -76,7 +93,7 @@ mod tests {
     fn a_checkpoint_oracle_acts_as_its_network_and_bad_files_are_errors() {
         let device = Device::flex();
         let shape = NetShape::mlp(4, vec![8], 2);
-        let net = QNet::new(&shape, &device);
+        let net = QNet::seeded(&shape, &device, 3).unwrap();
         let dir = std::env::temp_dir().join(format!("bpa-oracle-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("teacher.bpk");
@@ -84,9 +101,14 @@ mod tests {
         let oracle = Oracle::from_checkpoint(&path, &shape).unwrap();
         for k in 0..20 {
             let s = [k as f64 * 0.01, -0.02, (k as f64 - 10.0) * 0.01, 0.05];
-            let want = greedy_actions(&net, &s.map(|v| v as f32), 4, &device)[0];
-            assert_eq!(oracle.action(&s), want);
+            let want = greedy_actions(&net, &s.map(|v| v as f32), 4, &device).unwrap()[0];
+            assert_eq!(oracle.action(&s), Ok(want));
         }
+        assert!(
+            oracle.action(&[0.1, 0.2]).is_err(),
+            "a state of the wrong size"
+        );
+        assert!(Oracle::Expert.action(&[0.0; 5]).is_err());
         let wrong = NetShape::mlp(4, vec![16], 2);
         assert!(Oracle::from_checkpoint(&path, &wrong).is_err());
         let missing = Oracle::from_checkpoint(&dir.join("none.bpk"), &shape)

@@ -6,7 +6,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use bpa_actors::navigation::{
+use bpa_envs::navigation::{
     Layout, Pose2, ROBOT_RADIUS, STRAIGHT, TURN_DEG, TURN_LEFT, TURN_RIGHT, wrap_angle,
 };
 
@@ -190,9 +190,9 @@ impl Planner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bpa_actors::env::Environment;
-    use bpa_actors::navigation::layout::BUILT_IN;
-    use bpa_actors::navigation::{NavObservation, Navigation};
+    use bpa_envs::env::Environment;
+    use bpa_envs::navigation::layout::BUILT_IN;
+    use bpa_envs::navigation::{NavObservation, Navigation};
     use bpa_protocol::rng::Rng;
 
     #[test]

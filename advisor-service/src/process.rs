@@ -10,13 +10,13 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
 use bpa_protocol::inbox::{LauncherWatch, poll_stop};
-use bpa_protocol::keys::Channel;
+use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::AdviceQuery;
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
-use bpa_protocol::rejects::Rejects;
+use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, decode, encode};
 
-use bpa_actors::navigation::Layout;
+use bpa_envs::navigation::Layout;
 use bpa_protocol::plan::EnvKind;
 
 use crate::fit::{
@@ -119,7 +119,8 @@ fn cartpole_oracle(plan: &Plan) -> Result<Oracle> {
     if a.oracle == "expert" {
         return Ok(Oracle::Expert);
     }
-    let shape = bpa_learner::model::NetShape::mlp(4, a.oracle_hidden.clone(), 2);
+    let env = &plan.config.env;
+    let shape = bpa_qnet::NetShape::mlp(env.obs_dim(), a.oracle_hidden.clone(), env.num_actions());
     Oracle::from_checkpoint(std::path::Path::new(&a.oracle), &shape)
         .map_err(|e| anyhow!("advice.oracle: {e}"))
 }
@@ -161,7 +162,7 @@ pub fn run(
         .map_err(|e| anyhow!("watching the launcher: {e}"))?;
     let _alive = session
         .liveliness()
-        .declare_token(keys.alive("advisor"))
+        .declare_token(keys.alive(Role::Advisor))
         .wait()
         .map_err(|e| anyhow!("declaring the advisor token: {e}"))?;
     tracing::info!("advisor ready");
@@ -191,13 +192,13 @@ pub fn run(
         };
         let key = query.key_expr().as_str().to_string();
         let Some(payload) = query.payload() else {
-            rejects.reject("advice", &key, "empty", &"a query without a payload");
+            rejects.reject("advice", &key, Reason::Empty, &"a query without a payload");
             continue;
         };
         let q = match decode::<AdviceQuery>(&payload.to_bytes()) {
             Ok(q) => q,
             Err(e) => {
-                rejects.reject("advice", &key, e.label(), &e);
+                rejects.reject("advice", &key, Reason::Decode(e.label()), &e);
                 continue;
             }
         };
@@ -205,7 +206,7 @@ pub fn run(
             rejects.reject(
                 "advice",
                 &key,
-                "run-mismatch",
+                Reason::RunMismatch,
                 &format!("message says run {}", q.run),
             );
             continue;
@@ -213,23 +214,31 @@ pub fn run(
         match core.answer(&q) {
             Ok(reply) => {
                 report.queries += 1;
-                if let Err(e) = query
-                    .reply(query.key_expr().clone(), encode(&reply)?)
-                    .wait()
-                {
-                    tracing::warn!("replying on {key}: {e}");
+                // A reply or update that cannot be encoded is counted; the loop goes on.
+                match encode(&reply) {
+                    Ok(bytes) => {
+                        if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
+                            tracing::warn!("replying on {key}: {e}");
+                        }
+                    }
+                    Err(e) => rejects.reject("advice", &key, Reason::Encode, &e),
                 }
                 if let Some(update) = core.take_ppr_update() {
                     let ppr_key = keys.run_channel(&plan.runs[q.run as usize].name, Channel::Ppr);
-                    session
-                        .put(ppr_key, encode(&update)?)
-                        .congestion_control(CongestionControl::Block)
-                        .wait()
-                        .map_err(|e| anyhow!("publishing a PPR update: {e}"))?;
-                    report.ppr_updates += 1;
+                    match encode(&update) {
+                        Ok(bytes) => {
+                            session
+                                .put(ppr_key, bytes)
+                                .congestion_control(CongestionControl::Block)
+                                .wait()
+                                .map_err(|e| anyhow!("publishing a PPR update: {e}"))?;
+                            report.ppr_updates += 1;
+                        }
+                        Err(e) => rejects.reject("ppr", &ppr_key, Reason::Encode, &e),
+                    }
                 }
             }
-            Err(e) => rejects.reject("advice", &key, "refused", &e),
+            Err(e) => rejects.reject("advice", &key, Reason::Refused, &e),
         }
     }
     report.rejected = rejects.to_map();

@@ -1,4 +1,4 @@
-//! Simulated advisors (DESIGN.md §1): available with probability `frequency`; when available
+//! Simulated advisors (docs/METHOD.md §1): available with probability `frequency`; when available
 //! they give the oracle's action with probability `accuracy`, otherwise another action
 //! uniformly.
 

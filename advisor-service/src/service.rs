@@ -8,7 +8,7 @@ use bpa_protocol::messages::{
     Advice, AdviceQuery, AdviceReply, ClusterModel, PprEntry, PprReuse, PprUpdate, f32_blob,
     f32s_of,
 };
-use bpa_protocol::rng::{Rng, derive_seed};
+use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
 use crate::kmeans::Clusters;
 use crate::oracle::Oracle;
@@ -41,7 +41,7 @@ impl RunAdvisor {
             profile,
             ppr,
             stored,
-            rng: Rng::new(derive_seed(run_seed, "advisor", 0)),
+            rng: Rng::new(derive_seed(run_seed, SeedStream::Advisor, 0)),
             steps: 0,
         }
     }
@@ -132,16 +132,23 @@ impl AdvisorCore {
             .runs
             .get_mut(&query.run)
             .ok_or_else(|| format!("run {} is not served here", query.run))?;
+        // Everything that can fail comes first, so that a refused query changes nothing.
+        let views: Vec<Vec<f64>> = states
+            .chunks_exact(d.max(1))
+            .map(|s| s.iter().map(|&v| f64::from(v)).collect())
+            .collect();
+        let oracle_actions = views
+            .iter()
+            .map(|state| self.oracle.action(state))
+            .collect::<Result<Vec<usize>, String>>()
+            .map_err(|e| format!("the oracle: {e}"))?;
         let mut advice = Vec::with_capacity(query.envs.len());
         let mut stored = Vec::new();
         for (i, &env) in query.envs.iter().enumerate() {
-            let state: Vec<f64> = states[i * d..(i + 1) * d]
-                .iter()
-                .map(|&v| f64::from(v))
-                .collect();
+            let state = &views[i];
             let projected: Vec<f64> = self.features.iter().map(|&f| state[f]).collect();
             let cluster = self.clusters.assign(&projected);
-            let oracle = self.oracle.action(&state);
+            let oracle = oracle_actions[i];
             let given = run.profile.advise(&mut run.rng, oracle, self.actions);
             let step = run.steps;
             run.steps += 1;

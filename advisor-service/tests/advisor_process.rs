@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 
-use bpa_protocol::keys::Channel;
+use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control, f32_blob};
 use bpa_protocol::plan::{AgentKind, ExperimentConfig, Plan};
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
@@ -74,7 +74,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     loop {
         let tokens = client
             .liveliness()
-            .get(keys.alive("advisor"))
+            .get(keys.alive(Role::Advisor))
             .timeout(Duration::from_millis(200))
             .wait()
             .unwrap();

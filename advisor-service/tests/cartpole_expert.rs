@@ -3,14 +3,14 @@
 
 use std::path::PathBuf;
 
-use bpa_actors::cartpole::CartPole;
 use bpa_advisor::oracle::cartpole_expert;
+use bpa_envs::cartpole::CartPole;
 
 fn fixture() -> PathBuf {
     match std::env::var_os("BPA_CARTPOLE_FIXTURE") {
         Some(p) => PathBuf::from(p),
         None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/fixtures/cartpole_v1_transitions.csv"),
+            .join("../tests/fixtures/cartpole_v1_transitions.csv"),
     }
 }
 
@@ -26,7 +26,14 @@ fn expert_balances_for_500_steps_from_every_fixture_start() {
             [f[2], f[3], f[4], f[5]]
         })
         .collect();
-    assert_eq!(starts.len(), 10, "one start per fixture episode");
+    if std::env::var_os("BPA_CARTPOLE_FIXTURE").is_none() {
+        assert_eq!(
+            starts.len(),
+            10,
+            "one start per episode of the shipped fixture"
+        );
+    }
+    assert!(!starts.is_empty(), "the fixture has no episode starts");
     for (episode, start) in starts.iter().enumerate() {
         let mut env = CartPole::new(12.0, 500);
         env.set_state(*start);

@@ -6,7 +6,7 @@ use bpa_advisor::kmeans::elbow;
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/fixtures")
+        .join("../tests/fixtures")
         .join(name)
 }
 

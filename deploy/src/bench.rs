@@ -16,16 +16,16 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use serde_json::json;
 
-use bpa_actors::cartpole::CartPole;
-use bpa_actors::env::Environment;
+use bpa_envs::cartpole::CartPole;
+use bpa_envs::env::Environment;
 use bpa_learner::dqn::Dqn;
-use bpa_learner::model::{NetShape, QNet, greedy_actions};
 use bpa_learner::replay::Replay;
 use bpa_learner::trainer::RunTrainer;
 use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob};
 use bpa_protocol::plan::DqnConfig;
 use bpa_protocol::rng::Rng;
 use bpa_protocol::{decode, encode};
+use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
@@ -135,14 +135,14 @@ fn bench_learner() -> Result<serde_json::Value> {
     for hidden in [vec![24, 24], vec![64, 64], vec![128, 128]] {
         let label = format!("{}-{}", hidden[0], hidden[1]);
         let shape = NetShape::mlp(4, hidden.clone(), 2);
-        let mut dqn = Dqn::new(&shape, &dqn_config(hidden), 1);
+        let mut dqn = Dqn::new(&shape, &dqn_config(hidden), 1).map_err(anyhow::Error::msg)?;
         for _ in 0..50 {
-            dqn.update(&replay, &mut rng);
+            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
         }
         let n = 1000;
         let start = Instant::now();
         for _ in 0..n {
-            dqn.update(&replay, &mut rng);
+            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
         }
         let rate = n as f64 / start.elapsed().as_secs_f64();
         if baseline == 0.0 {
@@ -159,12 +159,12 @@ fn bench_learner() -> Result<serde_json::Value> {
     }
     let device = burn::prelude::Device::flex();
     let shape = NetShape::mlp(4, vec![24, 24], 2);
-    let net = QNet::new(&shape, &device);
+    let net = QNet::new(&shape, &device).map_err(anyhow::Error::msg)?;
     let state = [0.01f32, 0.02, 0.03, 0.04];
     let n = 20_000;
     let start = Instant::now();
     for _ in 0..n {
-        std::hint::black_box(greedy_actions(&net, &state, 4, &device));
+        let _ = std::hint::black_box(greedy_actions(&net, &state, 4, &device));
     }
     let inference = n as f64 / start.elapsed().as_secs_f64();
     out.insert(
@@ -233,7 +233,7 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
     config.train_every_steps = 0;
     config.target_update_every_updates = 1;
     let shape = NetShape::mlp(4, vec![24, 24], 2);
-    let mut trainer = RunTrainer::new(&shape, &config, 0, false);
+    let mut trainer = RunTrainer::new(&shape, &config, 0, false).map_err(anyhow::Error::msg)?;
     let rounds = 8;
     let start = Instant::now();
     for _ in 0..rounds {
@@ -289,7 +289,7 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
 /// Advice round trips over zenoh on loopback (one state, and 32 states per query), beside the
 /// advisor's own work per query in-process.
 fn bench_advice() -> Result<serde_json::Value> {
-    use bpa_protocol::keys::Channel;
+    use bpa_protocol::keys::{Channel, Role};
     use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control};
     use bpa_protocol::session::{SessionArgs, free_loopback_port};
     use zenoh::Wait;
@@ -347,7 +347,7 @@ fn bench_advice() -> Result<serde_json::Value> {
     loop {
         let tokens = client
             .liveliness()
-            .get(keys.alive("advisor"))
+            .get(keys.alive(Role::Advisor))
             .wait()
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         if tokens.recv().is_ok() {

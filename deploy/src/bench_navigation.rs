@@ -7,13 +7,13 @@ use std::time::Instant;
 use anyhow::Result;
 use serde_json::json;
 
-use bpa_actors::cartpole::CartPole;
-use bpa_actors::env::Environment;
-use bpa_actors::navigation::{Layout, NavObservation, Navigation};
+use bpa_envs::cartpole::CartPole;
+use bpa_envs::env::Environment;
+use bpa_envs::navigation::{Layout, NavObservation, Navigation};
 use bpa_learner::dqn::{Dqn, plain_config};
-use bpa_learner::model::{NetShape, QNet, greedy_actions};
 use bpa_learner::replay::{Obs, Replay};
 use bpa_protocol::rng::Rng;
+use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 /// Steps per second of `env` under random actions (observing after every step), resets included.
 fn steps_per_second(env: &mut dyn Environment, steps: u64) -> f64 {
@@ -46,7 +46,7 @@ fn seconds_per(n: u32, mut f: impl FnMut()) -> f64 {
 }
 
 /// Update time of a DQN of `shape` on a replay of random observations, batch 32.
-fn update_seconds(shape: &NetShape, image: bool, n: u32) -> f64 {
+fn update_seconds(shape: &NetShape, image: bool, n: u32) -> Result<f64> {
     let mut rng = Rng::new(3);
     let d = shape.obs_dim;
     let mut replay = Replay::with_frames(d, 2_000, image);
@@ -62,10 +62,17 @@ fn update_seconds(shape: &NetShape, image: bool, n: u32) -> f64 {
     }
     let mut config = plain_config(shape.hidden.clone(), 32, 2_000);
     config.conv_layers = shape.conv.clone();
-    let mut dqn = Dqn::new(shape, &config, 1);
-    seconds_per(n, || {
-        dqn.update(&replay, &mut rng);
-    })
+    let mut dqn = Dqn::new(shape, &config, 1).map_err(anyhow::Error::msg)?;
+    let mut failed = None;
+    let seconds = seconds_per(n, || {
+        if let Err(e) = dqn.update(&replay, &mut rng) {
+            failed = Some(e);
+        }
+    });
+    match failed {
+        Some(e) => Err(anyhow::anyhow!("a training step: {e}")),
+        None => Ok(seconds),
+    }
 }
 
 pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
@@ -78,19 +85,19 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
 
     let device = burn::prelude::Device::flex();
     let mlp_shape = NetShape::mlp(4, vec![24, 24], 2);
-    let mlp = QNet::new(&mlp_shape, &device);
+    let mlp = QNet::new(&mlp_shape, &device).map_err(anyhow::Error::msg)?;
     let cnn_shape = NetShape::paper_cnn();
-    let cnn = QNet::new(&cnn_shape, &device);
+    let cnn = QNet::new(&cnn_shape, &device).map_err(anyhow::Error::msg)?;
     let state = [0.01f32, 0.02, 0.03, 0.04];
     let frame = vec![0.5f32; cnn_shape.obs_dim];
     let mlp_infer = seconds_per(5_000, || {
-        std::hint::black_box(greedy_actions(&mlp, &state, 4, &device));
+        let _ = std::hint::black_box(greedy_actions(&mlp, &state, 4, &device));
     });
     let cnn_infer = seconds_per(300, || {
-        std::hint::black_box(greedy_actions(&cnn, &frame, cnn_shape.obs_dim, &device));
+        let _ = std::hint::black_box(greedy_actions(&cnn, &frame, cnn_shape.obs_dim, &device));
     });
-    let mlp_update = update_seconds(&mlp_shape, false, 500);
-    let cnn_update = update_seconds(&cnn_shape, true, 30);
+    let mlp_update = update_seconds(&mlp_shape, false, 500)?;
+    let cnn_update = update_seconds(&cnn_shape, true, 30)?;
     // Four significant figures.
     let ratio = |a: f64, b: f64| {
         let r = a / b;

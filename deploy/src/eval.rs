@@ -6,15 +6,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow, bail};
 use burn::prelude::Device;
 
-use bpa_actors::cartpole::CartPole;
-use bpa_actors::env::Environment;
-use bpa_actors::navigation::{Layout, NavObservation, Navigation, Pose2};
 use bpa_advisor::oracle::cartpole_expert;
 use bpa_advisor::planner::Planner;
-use bpa_learner::model::{QNet, greedy_actions};
-use bpa_learner::process::net_shape;
+use bpa_envs::cartpole::CartPole;
+use bpa_envs::env::Environment;
+use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
 use bpa_protocol::plan::{EnvKind, NavObservationConfig, Plan};
-use bpa_protocol::rng::{Rng, derive_seed};
+use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
+use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 use crate::experiment::load_plan;
 
@@ -30,7 +29,7 @@ pub struct PolicyArgs {
     /// The environment (a checkpoint's own plan decides when --policy is a checkpoint).
     #[arg(long, value_enum, default_value = "cartpole")]
     pub env: EnvChoice,
-    /// Navigation layout: a name shipped in actors/layouts/ (rooms, open, corridor) or a file.
+    /// Navigation layout: a name shipped in actors/envs/layouts/ (rooms, open, corridor) or a file.
     #[arg(long, default_value = "rooms")]
     pub layout: String,
     /// `oracle` (the scripted CartPole expert or the navigation planner), or a checkpoint
@@ -124,12 +123,12 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
         .context("--policy: give `oracle` or a checkpoint inside a results folder")?;
     let plan: Plan = load_plan(&plan_path)
         .with_context(|| format!("--policy: the checkpoint's plan {}", plan_path.display()))?;
-    let shape = net_shape(&plan);
+    let shape = NetShape::of_plan(&plan);
     let bytes = std::fs::read(checkpoint)
         .with_context(|| format!("--policy: reading {}", checkpoint.display()))?;
     let device = Device::flex();
     let net = QNet::new(&shape, &device)
-        .load_bytes(&bytes)
+        .and_then(|net| net.load_bytes(&bytes))
         .map_err(|e| anyhow!("--policy {}: {e}", checkpoint.display()))?;
     let env_config = &plan.config.env;
     let env = match env_config.kind {
@@ -158,11 +157,11 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
 }
 
 impl Policy {
-    fn act(&self, env: &mut EvalEnv, obs: &mut Vec<f32>) -> usize {
+    fn act(&self, env: &mut EvalEnv, obs: &mut Vec<f32>) -> Result<usize> {
         match (self, env) {
-            (Policy::Oracle(_), EvalEnv::Cart(c)) => cartpole_expert(&c.state()),
-            (Policy::Oracle(Some(planner)), EvalEnv::Nav(n)) => planner.action(n.pose()),
-            (Policy::Oracle(None), EvalEnv::Nav(_)) => 0,
+            (Policy::Oracle(_), EvalEnv::Cart(c)) => Ok(cartpole_expert(&c.state())),
+            (Policy::Oracle(Some(planner)), EvalEnv::Nav(n)) => Ok(planner.action(n.pose())),
+            (Policy::Oracle(None), EvalEnv::Nav(_)) => Ok(0),
             (
                 Policy::Network {
                     net,
@@ -173,7 +172,8 @@ impl Policy {
             ) => {
                 obs.resize(*obs_dim, 0.0);
                 e.env().observe(obs);
-                greedy_actions(net, obs, *obs_dim, device)[0]
+                Ok(greedy_actions(net, obs, *obs_dim, device)
+                    .map_err(|e| anyhow!("the policy: {e}"))?[0])
             }
         }
     }
@@ -197,7 +197,7 @@ fn run_episodes(
     mut frame: impl FnMut(u32, &EvalEnv),
 ) -> Result<EvalReport> {
     let (mut env, policy) = setup(args)?;
-    let mut rng = Rng::new(derive_seed(args.seed, "eval", 0));
+    let mut rng = Rng::new(derive_seed(args.seed, SeedStream::Eval, 0));
     let mut obs = Vec::new();
     let (mut successes, mut collisions, mut steps, mut reward) = (0u32, 0u64, 0u64, 0.0);
     for _ in 0..episodes {
@@ -205,7 +205,7 @@ fn run_episodes(
         let mut t = 0;
         frame(t, &env);
         loop {
-            let action = policy.act(&mut env, &mut obs);
+            let action = policy.act(&mut env, &mut obs)?;
             let out = env.env().step(action);
             t += 1;
             reward += out.reward;

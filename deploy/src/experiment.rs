@@ -104,11 +104,21 @@ pub fn parse_experiment(file: &Path, text: &str) -> Result<ExperimentConfig, Con
                 field_error(file, &field, message)
             }
         })?;
+    check_config(file, &config)?;
+    Ok(config)
+}
+
+/// Every check of a config, an experiment file's or a `plan.json`'s: its own validation, then
+/// what needs the other crates (the advisors must exist, the layout must load, the convolutions
+/// must fit the image).
+fn check_config(file: &Path, config: &ExperimentConfig) -> Result<(), ConfigError> {
     config
         .validate()
         .map_err(|e| field_error(file, &e.field, e.message))?;
     for advisor in &config.grid.advisors {
-        if advisor != "none" && bpa_advisor::profile::Profile::named(advisor).is_none() {
+        if advisor != bpa_protocol::plan::NO_ADVISOR
+            && bpa_advisor::profile::Profile::named(advisor).is_none()
+        {
             let known: Vec<&str> = bpa_advisor::profile::NAMED
                 .iter()
                 .map(|(n, _)| *n)
@@ -122,19 +132,13 @@ pub fn parse_experiment(file: &Path, text: &str) -> Result<ExperimentConfig, Con
     }
     // What needs the other crates: the layout must load, the convolutions must fit the image.
     if config.env.kind == bpa_protocol::plan::EnvKind::Navigation {
-        bpa_actors::navigation::Layout::load(&config.env.layout)
+        bpa_envs::navigation::Layout::load(&config.env.layout)
             .map_err(|e| field_error(file, "env.layout", e))?;
     }
-    let shape = bpa_learner::model::NetShape {
-        obs_dim: config.env.obs_dim(),
-        conv: config.dqn.conv_layers.clone(),
-        hidden: config.dqn.hidden.clone(),
-        actions: config.env.num_actions(),
-    };
-    shape
+    bpa_qnet::NetShape::of_config(config)
         .conv_output()
         .map_err(|e| field_error(file, "dqn.conv_layers", e))?;
-    Ok(config)
+    Ok(())
 }
 
 fn missing_or_unknown(message: &str) -> Option<String> {
@@ -150,9 +154,14 @@ pub fn load_plan(path: &Path) -> Result<Plan, ConfigError> {
     if path.extension().is_some_and(|e| e == "json") {
         let mut de = serde_json::Deserializer::from_str(&text);
         let plan = Plan::deserialize(&mut de).map_err(|e| file_error(path, e.to_string()))?;
-        plan.config
-            .validate()
-            .map_err(|e| field_error(path, &e.field, e.message))?;
+        check_config(path, &plan.config)?;
+        if plan.runs != plan.config.expand_runs() {
+            return Err(field_error(
+                path,
+                "runs",
+                "the run list is not the one the config expands to (edit the experiment file, not plan.json)",
+            ));
+        }
         return Ok(plan);
     }
     let config = parse_experiment(path, &text)?;
@@ -165,6 +174,67 @@ mod tests {
 
     fn parse(text: &str) -> Result<ExperimentConfig, String> {
         parse_experiment(Path::new("x.toml"), text).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn memory_a_config_cannot_have_is_refused_at_load_naming_the_field() {
+        let err = parse(
+            "name = \"t\"\npreset = \"paper\"\n[dqn]\nreplay_capacity = 100000000000\nbatch_size = 1000000\nlearning_starts = 1000000\n",
+        )
+        .unwrap_err();
+        assert!(err.contains("dqn.replay_capacity"), "{err}");
+        let err = parse(
+            "name = \"t\"\npreset = \"paper\"\n[dqn]\nbatch_size = 1000000\nlearning_starts = 1000000\nreplay_capacity = 2000000\n",
+        )
+        .unwrap_err();
+        assert!(err.contains("dqn.batch_size"), "{err}");
+        let err = parse("name = \"t\"\npreset = \"paper\"\n[dqn]\nlearning_starts = 60000\n")
+            .unwrap_err();
+        assert!(err.contains("dqn.learning_starts"), "{err}");
+        // 15 navigation runs of 10 000 images are 3.7 GB: allowed; 50 seeds × 10⁶ are not.
+        let nav = "name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n[dqn]\nconv_layers = [[4, 8], [8, 4], [16, 2]]\nhidden = [256]\n";
+        assert!(parse(&format!("{nav}replay_capacity = 10000\n")).is_ok());
+        let err = parse(&format!(
+            "seeds = [{}]\n{nav}replay_capacity = 1000000\n",
+            (0..50)
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ))
+        .unwrap_err();
+        assert!(
+            err.contains("dqn.replay_capacity") && err.contains("GiB"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_plan_json_gets_every_check_an_experiment_file_gets() {
+        let dir = std::env::temp_dir().join(format!("bpa-plan-check-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = Plan::new(parse("name = \"t\"\npreset = \"paper\"\n").unwrap()).unwrap();
+        let write = |plan: &Plan| {
+            let path = dir.join("plan.json");
+            std::fs::write(&path, serde_json::to_string(plan).unwrap()).unwrap();
+            load_plan(&path).map_err(|e| e.to_string())
+        };
+        assert!(write(&good).is_ok());
+        let mut bad = good.clone();
+        bad.config.env.kind = bpa_protocol::plan::EnvKind::Navigation;
+        bad.config.env.layout = "no-such-layout".into();
+        assert!(write(&bad).unwrap_err().contains("env.layout"));
+        let mut bad = good.clone();
+        bad.config.grid.agents = vec![bpa_protocol::plan::AgentKind::Persistent];
+        bad.config.grid.advisors = vec!["clairvoyant".into()];
+        bad.runs = bad.config.expand_runs();
+        assert!(write(&bad).unwrap_err().contains("grid.advisors"));
+        let mut bad = good.clone();
+        bad.config.dqn.conv_layers = vec![[4, 8]];
+        assert!(write(&bad).unwrap_err().contains("dqn.conv_layers"));
+        let mut bad = good.clone();
+        bad.runs[0].seed = 99;
+        assert!(write(&bad).unwrap_err().contains("runs"));
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -14,10 +14,10 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
 use bpa_protocol::inbox::decode_sample;
-use bpa_protocol::keys::Channel;
+use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::{Control, EpisodeStats};
 use bpa_protocol::plan::Plan;
-use bpa_protocol::rejects::Rejects;
+use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_protocol::{Keys, encode};
 
@@ -130,7 +130,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         .map_err(|e| anyhow::anyhow!("declaring the control publisher: {e}"))?;
     let _alive = session
         .liveliness()
-        .declare_token(keys.alive("launcher"))
+        .declare_token(keys.alive(Role::Launcher))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the launcher token: {e}"))?;
 
@@ -311,7 +311,7 @@ fn supervise(
                     _ => rejects.reject(
                         "stats",
                         key,
-                        "run-mismatch",
+                        Reason::RunMismatch,
                         &format!("message says run {}", s.run),
                     ),
                 }

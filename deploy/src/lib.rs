@@ -26,3 +26,42 @@ pub mod reference;
 pub mod report;
 pub mod results;
 pub mod strip;
+
+#[cfg(test)]
+mod crate_graph {
+    /// The `bpa-*` crates a member's manifest depends on.
+    fn bpa_dependencies(manifest: &str) -> Vec<String> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(manifest);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let table: toml::Table = text.parse().unwrap();
+        ["dependencies", "dev-dependencies"]
+            .iter()
+            .filter_map(|section| table.get(*section).and_then(|d| d.as_table()))
+            .flat_map(|deps| deps.keys().filter(|k| k.starts_with("bpa-")).cloned())
+            .collect()
+    }
+
+    #[test]
+    fn actors_learner_and_advisor_sit_side_by_side() {
+        let processes = ["bpa-actors", "bpa-learner", "bpa-advisor"];
+        for manifest in [
+            "actors/Cargo.toml",
+            "learner/Cargo.toml",
+            "advisor-service/Cargo.toml",
+        ] {
+            let deps = bpa_dependencies(manifest);
+            assert!(
+                deps.contains(&"bpa-protocol".to_string()),
+                "{manifest}: {deps:?}"
+            );
+            for p in processes {
+                assert!(!deps.contains(&p.to_string()), "{manifest} depends on {p}");
+            }
+        }
+        for library in ["actors/envs/Cargo.toml", "learner/qnet/Cargo.toml"] {
+            assert_eq!(bpa_dependencies(library), vec!["bpa-protocol"], "{library}");
+        }
+    }
+}

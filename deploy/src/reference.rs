@@ -1,19 +1,69 @@
-//! The authors' own CartPole logs (`shared/reference/authors-cartpole-logs`): per
-//! configuration the interaction share, the mean reward over the 500 episodes, the final
-//! average-100 and the first episode whose average-100 reaches 195, for the report to set
+//! The authors' own CartPole logs (`deploy/assets/authors-cartpole-logs`, embedded in the
+//! binary): per configuration the interaction share, the mean reward over the 500 episodes, the
+//! final average-100 and the first episode whose average-100 reaches 195, for the report to set
 //! beside ours.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
 use serde::Serialize;
 
 use bpa_advisor::profile::NAMED;
+use bpa_protocol::plan::NO_ADVISOR;
 
 use crate::results::{first_solved, mean_std, running_average};
 
 /// CartPole-v0's solved threshold, which the authors' table uses.
 pub const AUTHORS_SOLVED_AT: f64 = 195.0;
+
+macro_rules! log {
+    ($name:literal) => {
+        (
+            $name,
+            include_str!(concat!("../assets/authors-cartpole-logs/", $name)),
+        )
+    };
+}
+
+/// `(file name, contents)` of every log, compiled into the binary so that the report has them
+/// wherever `bpa` was built or installed.
+const EMBEDDED: &[(&str, &str)] = &[
+    log!("rewardsIRL0_0.23658_0.47435_False.csv"),
+    log!("rewardsIRL0_0.23658_0.47435_True.csv"),
+    log!("rewardsIRL0_0.47316_0.9487_False.csv"),
+    log!("rewardsIRL0_0.47316_0.9487_True.csv"),
+    log!("rewardsIRL0_1_1_False.csv"),
+    log!("rewardsIRL0_1_1_True.csv"),
+    log!("rewardsIRL1_0.23658_0.47435_False.csv"),
+    log!("rewardsIRL1_0.23658_0.47435_True.csv"),
+    log!("rewardsIRL1_0.47316_0.9487_False.csv"),
+    log!("rewardsIRL1_0.47316_0.9487_True.csv"),
+    log!("rewardsIRL1_1_1_False.csv"),
+    log!("rewardsIRL1_1_1_True.csv"),
+    log!("rewardsIRL2_0.23658_0.47435_False.csv"),
+    log!("rewardsIRL2_0.23658_0.47435_True.csv"),
+    log!("rewardsIRL2_0.47316_0.9487_False.csv"),
+    log!("rewardsIRL2_0.47316_0.9487_True.csv"),
+    log!("rewardsIRL2_1_1_False.csv"),
+    log!("rewardsIRL2_1_1_True.csv"),
+    log!("rewardsIRL3_0.23658_0.47435_False.csv"),
+    log!("rewardsIRL3_0.23658_0.47435_True.csv"),
+    log!("rewardsIRL3_0.47316_0.9487_False.csv"),
+    log!("rewardsIRL3_0.47316_0.9487_True.csv"),
+    log!("rewardsIRL3_1_1_False.csv"),
+    log!("rewardsIRL3_1_1_True.csv"),
+    log!("rewardsIRL4_0.23658_0.47435_False.csv"),
+    log!("rewardsIRL4_0.23658_0.47435_True.csv"),
+    log!("rewardsIRL4_0.47316_0.9487_False.csv"),
+    log!("rewardsIRL4_0.47316_0.9487_True.csv"),
+    log!("rewardsIRL4_1_1_False.csv"),
+    log!("rewardsIRL4_1_1_True.csv"),
+    log!("rewardsRL0.csv"),
+    log!("rewardsRL1.csv"),
+];
+
+/// Environment variable naming a folder of logs in the same format to use instead.
+pub const REFERENCE_DIR_VAR: &str = "BPA_REFERENCE_DIR";
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct ReferenceConfiguration {
@@ -26,22 +76,23 @@ pub struct ReferenceConfiguration {
     pub first_solved_episode: Vec<Option<usize>>,
 }
 
-/// Where the logs are: `BPA_REFERENCE_DIR`, else the `shared/` folder beside this checkout.
-pub fn default_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("BPA_REFERENCE_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../../shared/reference/authors-cartpole-logs")
-        });
-    dir.is_dir().then_some(dir)
+/// The authors' table: from the folder `BPA_REFERENCE_DIR` names, else from the embedded logs.
+pub fn authors_table() -> Result<Vec<ReferenceConfiguration>> {
+    match std::env::var_os(REFERENCE_DIR_VAR) {
+        Some(dir) => load_dir(Path::new(&dir)),
+        None => summarise(
+            EMBEDDED
+                .iter()
+                .map(|(name, text)| (name.to_string(), text.to_string())),
+        ),
+    }
 }
 
 /// `(agent, advisor)` of a log file name, e.g. `rewardsIRL3_0.47316_0.9487_True.csv`.
 fn configuration_of(name: &str) -> Option<(String, String)> {
     let stem = name.strip_suffix(".csv")?;
     if stem.starts_with("rewardsRL") {
-        return Some(("baseline".into(), "none".into()));
+        return Some(("baseline".into(), NO_ADVISOR.into()));
     }
     let rest = stem.strip_prefix("rewardsIRL")?;
     let parts: Vec<&str> = rest.split('_').collect();
@@ -61,17 +112,15 @@ fn configuration_of(name: &str) -> Option<(String, String)> {
     Some((agent.into(), advisor.into()))
 }
 
-/// Reads one log: `(rewards, feedback)` per episode.
-fn read_log(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+/// Parses one log: `(rewards, feedback)` per episode.
+fn parse_log(name: &str, text: &str) -> Result<(Vec<f64>, Vec<f64>)> {
     let (mut rewards, mut feedback) = (Vec::new(), Vec::new());
     for (n, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         let num = |i: usize| -> Result<f64> {
             f.get(i)
                 .and_then(|v| v.parse().ok())
-                .with_context(|| format!("{}:{}", path.display(), n + 1))
+                .with_context(|| format!("{name}:{}: not a number in column {i}", n + 1))
         };
         rewards.push(num(1)?);
         feedback.push(num(2)?);
@@ -79,14 +128,29 @@ fn read_log(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
     Ok((rewards, feedback))
 }
 
-/// Summarises every configuration in `dir`, in the paper's order.
-pub fn load(dir: &Path) -> Result<Vec<ReferenceConfiguration>> {
-    let mut names: Vec<String> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().to_string()))
-        .collect();
-    names.sort();
-    let mut order = vec![("baseline".to_string(), "none".to_string())];
+/// Reads every `.csv` log of a folder.
+fn load_dir(dir: &Path) -> Result<Vec<ReferenceConfiguration>> {
+    let mut logs = Vec::new();
+    for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let path = entry?.path();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        if name.ends_with(".csv") {
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            logs.push((name, text));
+        }
+    }
+    summarise(logs.into_iter())
+}
+
+/// Summarises every configuration among `(file name, contents)` logs, in the paper's order.
+fn summarise(logs: impl Iterator<Item = (String, String)>) -> Result<Vec<ReferenceConfiguration>> {
+    let mut logs: Vec<(String, String)> = logs.collect();
+    logs.sort();
+    let mut order = vec![("baseline".to_string(), NO_ADVISOR.to_string())];
     for (advisor, _) in NAMED {
         for agent in ["non-persistent", "persistent"] {
             order.push((agent.to_string(), advisor.to_string()));
@@ -94,17 +158,17 @@ pub fn load(dir: &Path) -> Result<Vec<ReferenceConfiguration>> {
     }
     let mut out = Vec::new();
     for (agent, advisor) in order {
-        let files: Vec<&String> = names
+        let files: Vec<&(String, String)> = logs
             .iter()
-            .filter(|n| configuration_of(n) == Some((agent.clone(), advisor.clone())))
+            .filter(|(n, _)| configuration_of(n) == Some((agent.clone(), advisor.clone())))
             .collect();
         if files.is_empty() {
             continue;
         }
         let (mut means, mut finals, mut firsts, mut steps, mut advised) =
             (Vec::new(), Vec::new(), Vec::new(), 0.0, 0.0);
-        for f in files {
-            let (rewards, feedback) = read_log(&dir.join(f))?;
+        for (name, text) in files {
+            let (rewards, feedback) = parse_log(name, text)?;
             let avg = running_average(&rewards);
             means.push(mean_std(&rewards).0);
             finals.push(avg.last().copied().unwrap_or(f64::NAN));
@@ -131,10 +195,14 @@ mod tests {
 
     #[test]
     fn the_authors_logs_reproduce_their_readme_table() {
-        let Some(dir) = default_dir() else {
-            panic!("shared/reference/authors-cartpole-logs not found")
-        };
-        let table = load(&dir).unwrap();
+        // The embedded logs, whatever BPA_REFERENCE_DIR says.
+        let table = summarise(
+            EMBEDDED
+                .iter()
+                .map(|(name, text)| (name.to_string(), text.to_string())),
+        )
+        .unwrap();
+        assert_eq!(EMBEDDED.len(), 32);
         assert_eq!(table.len(), 7);
         let find = |agent: &str, advisor: &str| {
             table
@@ -142,7 +210,7 @@ mod tests {
                 .find(|c| c.agent == agent && c.advisor == advisor)
                 .unwrap()
         };
-        let b = find("baseline", "none");
+        let b = find("baseline", NO_ADVISOR);
         assert_eq!((b.runs, b.interaction_share), (2, 0.0));
         assert!(
             (b.mean_reward - 159.3).abs() < 0.05 && (b.final_average_100 - 194.1).abs() < 0.05,
@@ -163,5 +231,15 @@ mod tests {
         );
         let p = find("non-persistent", "pessimistic");
         assert!((100.0 * p.interaction_share - 23.62).abs() < 0.005, "{p:?}");
+    }
+
+    #[test]
+    fn a_log_with_a_bad_number_is_an_error_naming_the_file_and_line() {
+        let logs = vec![(
+            "rewardsRL0.csv".to_string(),
+            ",Reward,Feedback\n0,12,0\n1,x,0\n".to_string(),
+        )];
+        let err = summarise(logs.into_iter()).unwrap_err().to_string();
+        assert!(err.contains("rewardsRL0.csv:3"), "{err}");
     }
 }

@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use bpa_protocol::plan::Plan;
+use bpa_protocol::plan::{NO_ADVISOR, Plan};
 
 use crate::plot::{Panel, Series, plot_rewards};
 use crate::results::{ConfigurationSummary, RunSummary, summarise, summarise_run};
@@ -70,9 +70,9 @@ pub fn write_all(
         configurations,
         runs,
         processes,
-        authors_reference: match (plan.config.env.kind, crate::reference::default_dir()) {
-            (bpa_protocol::plan::EnvKind::Cartpole, Some(dir)) => {
-                crate::reference::load(&dir).unwrap_or_default()
+        authors_reference: match plan.config.env.kind {
+            bpa_protocol::plan::EnvKind::Cartpole => {
+                crate::reference::authors_table().context("the authors' CartPole logs")?
             }
             _ => Vec::new(),
         },
@@ -94,7 +94,7 @@ pub fn write_all(
     let advisors: Vec<&str> = {
         let mut v: Vec<&str> = Vec::new();
         for c in &summary.configurations {
-            if c.advisor != "none" && !v.contains(&c.advisor.as_str()) {
+            if c.advisor != NO_ADVISOR && !v.contains(&c.advisor.as_str()) {
                 v.push(&c.advisor);
             }
         }
@@ -113,7 +113,7 @@ pub fn write_all(
                 series: summary
                     .configurations
                     .iter()
-                    .filter(|c| c.advisor == *adv || c.advisor == "none")
+                    .filter(|c| c.advisor == *adv || c.advisor == NO_ADVISOR)
                     .map(series_of)
                     .collect(),
             })
@@ -446,14 +446,18 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
 
 /// Causes of a gap to the authors' logs that we know of; the figures come from the run itself.
 const KNOWN_CAUSES: &str = "\
-Known causes of a gap: Adam for their Nadam; our scripted oracle in place of their teacher network \
-(`advice.oracle` loads a checkpoint instead); their Keras `fit` steps through one sample of 128 in \
-four slices of 32, where we draw four minibatches of 32; and seed-to-seed spread, which at 5 runs \
-is as large as most gaps (see the ± columns). deploy/experiments/README.md records how the \
+Known causes of a gap: our scripted oracle in place of their teacher network (`advice.oracle` \
+loads a checkpoint instead); their Keras `fit` steps through one sample of 128 in four slices of \
+32, where we draw four minibatches of 32; and seed-to-seed spread, which at 5 runs is as large as \
+most gaps (see the ± columns). The optimiser (Keras 2.15's Nadam) and the initialiser \
+(glorot-uniform kernels, zero biases) are theirs; the initial weights are drawn from our seeded \
+generator, so they follow the same distribution, not the same numbers. deploy/experiments/README.md records how the \
 training schedule was matched to their code.";
 
 const DEPARTURES: &str = "\
-- Optimiser: Adam, where the authors' Keras code uses Nadam (burn has no Nadam).
+- Optimiser and initialiser: the `paper` preset trains with Keras 2.15's Nadam, reproduced step \
+for step (`learner/src/nadam.rs`, tested against Keras), and starts from glorot-uniform kernels and \
+zero biases as Keras's `Dense` does, drawn from our own seeded generator.
 - Loss: the squared (or Huber) error of the action taken. Keras fits the whole Q-vector with the \
 other outputs as their own targets, which averages the same error over both actions: the same \
 gradient direction at half the scale.

@@ -1,4 +1,4 @@
-//! The results folder of DESIGN.md §4: `runs/<run>/episodes.csv` appended as episodes end,
+//! The results folder of docs/METHOD.md §6: `runs/<run>/episodes.csv` appended as episodes end,
 //! and the per-configuration figures that `summary.json`, `report.md` and the plots share.
 //! Everything here is computed from the CSV files, so a crashed experiment still reports.
 

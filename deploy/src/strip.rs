@@ -6,8 +6,8 @@ use std::path::Path;
 use anyhow::{Result, anyhow};
 use plotters::prelude::*;
 
-use bpa_actors::navigation::render::{IMAGE_SIDE, render_rgb};
-use bpa_actors::navigation::{Layout, Pose2};
+use bpa_envs::navigation::render::{IMAGE_SIDE, render_rgb};
+use bpa_envs::navigation::{Layout, Pose2};
 
 const SCALE: usize = 4;
 const PER_ROW: usize = 8;

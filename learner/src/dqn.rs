@@ -7,11 +7,44 @@ use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
-use bpa_protocol::plan::{DqnConfig, Loss};
+use bpa_protocol::plan::{DqnConfig, Loss, OptimizerKind};
 use bpa_protocol::rng::Rng;
 
-use crate::model::{NetShape, QNet};
+use crate::nadam::Nadam;
 use crate::replay::{Minibatch, Replay};
+use bpa_qnet::{NetShape, QNet};
+
+/// The optimiser a run trains with.
+enum Optimizer {
+    Adam(ModuleOptimizer),
+    Nadam(Nadam),
+}
+
+impl Optimizer {
+    fn of(config: &DqnConfig) -> Self {
+        match config.optimizer {
+            OptimizerKind::Adam => {
+                let mut adam = AdamConfig::new().with_epsilon(config.optimizer_epsilon as f32);
+                if config.grad_clip_norm > 0.0 {
+                    adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(
+                        config.grad_clip_norm as f32,
+                    )));
+                }
+                Optimizer::Adam(adam.init())
+            }
+            OptimizerKind::Nadam => {
+                Optimizer::Nadam(Nadam::new(config.optimizer_epsilon, config.grad_clip_norm))
+            }
+        }
+    }
+
+    fn step(&mut self, lr: f64, net: QNet, grads: GradientsParams) -> QNet {
+        match self {
+            Optimizer::Adam(adam) => adam.step(lr, net, grads),
+            Optimizer::Nadam(nadam) => nadam.step(lr, net, grads),
+        }
+    }
+}
 
 /// A plain DQN (Adam 1e-3, MSE, γ 0.99, one update per step, hard target every 100 updates)
 /// for tests and benchmarks; experiments take theirs from a preset.
@@ -24,7 +57,8 @@ pub fn plain_config(hidden: Vec<usize>, batch_size: usize, replay_capacity: usiz
         learning_rate_decay_updates: 1,
         gamma: 0.99,
         loss: Loss::Mse,
-        adam_epsilon: 1e-8,
+        optimizer: OptimizerKind::Adam,
+        optimizer_epsilon: 1e-8,
         replay_capacity,
         batch_size,
         learning_starts: batch_size,
@@ -46,26 +80,21 @@ pub struct Dqn {
     online: QNet,
     /// Frozen copy that gives the bootstrap values, on the inference device.
     target: QNet,
-    optimizer: ModuleOptimizer,
+    optimizer: Optimizer,
     updates: u64,
     minibatch: Minibatch,
 }
 
 impl Dqn {
-    /// A fresh agent whose initial weights depend on `seed` only.
-    pub fn new(shape: &NetShape, config: &DqnConfig, seed: u64) -> Self {
+    /// A fresh agent whose initial weights depend on `seed` only; an error when the network's
+    /// convolutions do not fit its observation.
+    pub fn new(shape: &NetShape, config: &DqnConfig, seed: u64) -> Result<Self, String> {
         let infer_device = Device::flex();
         let train_device = infer_device.clone().autodiff();
-        let online = QNet::seeded(shape, &train_device, seed);
+        let online = QNet::seeded(shape, &train_device, seed)?;
         let target = online.valid();
-        let mut adam = AdamConfig::new().with_epsilon(config.adam_epsilon as f32);
-        if config.grad_clip_norm > 0.0 {
-            adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(
-                config.grad_clip_norm as f32,
-            )));
-        }
-        let optimizer = adam.init();
-        Dqn {
+        let optimizer = Optimizer::of(config);
+        Ok(Dqn {
             config: config.clone(),
             train_device,
             infer_device,
@@ -74,7 +103,7 @@ impl Dqn {
             optimizer,
             updates: 0,
             minibatch: Minibatch::default(),
-        }
+        })
     }
 
     pub fn updates(&self) -> u64 {
@@ -88,8 +117,9 @@ impl Dqn {
         c.learning_rate + (c.learning_rate_end - c.learning_rate) * frac
     }
 
-    /// One gradient step on a minibatch drawn from `replay`; returns the loss.
-    pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> f32 {
+    /// One gradient step on a minibatch drawn from `replay`; returns the loss. An error when a
+    /// tensor cannot be read back (the network is then left as it was).
+    pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> Result<f32, String> {
         let (b, d) = (self.config.batch_size, replay.obs_dim());
         replay.sample(b, rng, &mut self.minibatch);
         let mb = &self.minibatch;
@@ -110,7 +140,13 @@ impl Dqn {
         let next_value: Vec<f32> = next_value
             .into_data()
             .try_into_vec()
-            .unwrap_or_else(|_| vec![0.0; b]);
+            .map_err(|e| format!("reading the bootstrap values: {e:?}"))?;
+        if next_value.len() != b {
+            return Err(format!(
+                "{} bootstrap values for a batch of {b}",
+                next_value.len()
+            ));
+        }
 
         // 2. Targets y = r + γ · (1 - terminated) · next value.
         let gamma = self.config.gamma as f32;
@@ -139,13 +175,16 @@ impl Dqn {
             .clone()
             .into_data()
             .try_into_vec::<f32>()
-            .ok()
-            .and_then(|v| v.first().copied());
+            .map_err(|e| format!("reading the loss: {e:?}"))?
+            .first()
+            .copied()
+            .ok_or("an empty loss")?;
 
-        // 4. Adam step.
+        // 4. Optimiser step (Adam or Nadam).
         let grads = GradientsParams::from_grads(loss.backward(), &self.online);
         let online = self.online.clone();
-        self.online = self.optimizer.step(self.learning_rate(), online, grads);
+        let lr = self.learning_rate();
+        self.online = self.optimizer.step(lr, online, grads);
         self.updates += 1;
         if self.config.target_update_every_updates > 0
             && self
@@ -154,11 +193,17 @@ impl Dqn {
         {
             self.sync_target();
         }
-        loss_value.unwrap_or(f32::NAN)
+        Ok(loss_value)
     }
 
     /// Q-values of the online network for a batch of states (`[n × obs_dim]`, flat).
-    pub fn q_values(&self, states: &[f32], obs_dim: usize) -> Vec<f32> {
+    pub fn q_values(&self, states: &[f32], obs_dim: usize) -> Result<Vec<f32>, String> {
+        if obs_dim == 0 || !states.len().is_multiple_of(obs_dim) {
+            return Err(format!(
+                "{} values are not whole {obs_dim}-value states",
+                states.len()
+            ));
+        }
         let n = states.len() / obs_dim;
         let input = Tensor::<2>::from_data(
             TensorData::new(states.to_vec(), [n, obs_dim]),
@@ -169,7 +214,7 @@ impl Dqn {
             .forward(input)
             .into_data()
             .try_into_vec()
-            .unwrap_or_default()
+            .map_err(|e| format!("reading Q-values: {e:?}"))
     }
 
     /// Moves the target network towards the online one by `target_tau` (1: a copy).
@@ -267,14 +312,15 @@ mod tests {
         let probe = [0.2f32, 0.1, -0.3, 0.4];
         let distance = |d: &Dqn| -> f32 {
             d.q_values(&probe, 4)
+                .unwrap()
                 .iter()
                 .zip(target_q(d, &probe))
                 .map(|(a, b)| (a - b).abs())
                 .sum()
         };
-        let mut soft = Dqn::new(&shape, &config(0.5), 1);
+        let mut soft = Dqn::new(&shape, &config(0.5), 1).unwrap();
         for _ in 0..20 {
-            soft.update(&replay, &mut rng);
+            soft.update(&replay, &mut rng).unwrap();
         }
         let before = distance(&soft);
         assert!(
@@ -288,11 +334,11 @@ mod tests {
             soft.sync_target();
         }
         assert!(distance(&soft) < 1e-4);
-        let mut hard = Dqn::new(&shape, &config(1.0), 1);
+        let mut hard = Dqn::new(&shape, &config(1.0), 1).unwrap();
         for _ in 0..20 {
-            hard.update(&replay, &mut rng);
+            hard.update(&replay, &mut rng).unwrap();
         }
         hard.sync_target();
-        assert_eq!(hard.q_values(&probe, 4), target_q(&hard, &probe));
+        assert_eq!(hard.q_values(&probe, 4).unwrap(), target_q(&hard, &probe));
     }
 }

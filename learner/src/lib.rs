@@ -1,12 +1,14 @@
-//! The learner: burn Q-networks, replay buffers and DQN updates, one set per run, and the
-//! learner process that feeds them from zenoh.
+//! The learner: replay buffers and DQN updates, one set per run, and the learner process that
+//! feeds them from zenoh.
 //!
-//! Owns: model code ([`model`]: the MLP and the paper's CNN), the update ([`dqn`]), replay ([`replay`]), the per-run
-//! training schedule ([`trainer`]) and the process loop ([`process`]). Model code has no
-//! networking; only `process` talks to zenoh. Must not depend on environments or the launcher.
+//! Owns: the update ([`dqn`]) with its optimisers (burn's Adam, Keras's Nadam in [`nadam`]),
+//! replay ([`replay`]), the per-run training schedule ([`trainer`]) and the process loop
+//! ([`process`]). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
+//! the protocol and `bpa-qnet`; never on the environments, the actors, the advisor or the
+//! launcher.
 
 pub mod dqn;
-pub mod model;
+pub mod nadam;
 pub mod process;
 pub mod replay;
 pub mod trainer;

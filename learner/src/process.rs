@@ -10,28 +10,18 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
 use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_stop};
-use bpa_protocol::keys::Channel;
+use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::{Plan, Schedule};
-use bpa_protocol::rejects::Rejects;
+use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
 
-use crate::model::NetShape;
+use bpa_qnet::NetShape;
+
 use crate::trainer::RunTrainer;
 
 /// Async schedule: the most often one run's weights are published.
 const ASYNC_PUBLISH_EVERY: Duration = Duration::from_millis(20);
-
-/// CartPole's observation and action counts (the only environment so far).
-pub fn net_shape(plan: &Plan) -> NetShape {
-    let env = &plan.config.env;
-    NetShape {
-        obs_dim: env.obs_dim(),
-        conv: plan.config.dqn.conv_layers.clone(),
-        hidden: plan.config.dqn.hidden.clone(),
-        actions: env.num_actions(),
-    }
-}
 
 /// After a stop: the longest the learner takes in late transitions, and the quiet that ends it.
 const STOP_DRAIN_MAX: Duration = Duration::from_secs(2);
@@ -62,7 +52,7 @@ pub fn run(
     options: &LearnerOptions,
 ) -> Result<LearnerReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let shape = net_shape(plan);
+    let shape = NetShape::of_plan(plan);
     let bytes_per_value = if plan.config.env.image_obs() { 1 } else { 4 };
     let mut trainers: Vec<RunTrainer> = plan
         .runs
@@ -75,7 +65,8 @@ pub fn run(
                 plan.config.env.image_obs(),
             )
         })
-        .collect();
+        .collect::<Result<_, String>>()
+        .map_err(|e| anyhow::anyhow!("building the networks: {e}"))?;
     // Per run: the policy record (at how many updates it was taken) and the latest encoded
     // weights message, which the queryable answers.
     let mut records: Vec<(u64, Vec<u8>)> = Vec::with_capacity(trainers.len());
@@ -128,7 +119,7 @@ pub fn run(
         .map_err(|e| anyhow::anyhow!("watching the launcher: {e}"))?;
     let _alive = session
         .liveliness()
-        .declare_token(keys.alive("learner"))
+        .declare_token(keys.alive(Role::Learner))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the learner token: {e}"))?;
     tracing::info!(runs = plan.runs.len(), "learner ready");
@@ -166,7 +157,7 @@ pub fn run(
                         tracing::warn!("replying to a weights query on {key}: {e}");
                     }
                 }
-                None => rejects.reject("weights-query", &key, "unknown-run", &"no such run"),
+                None => rejects.reject("weights-query", &key, Reason::UnknownRun, &"no such run"),
             }
         }
         let wait = if stopping.is_some() {
@@ -189,7 +180,7 @@ pub fn run(
             rejects.reject(
                 "transitions",
                 key,
-                "unknown-run",
+                Reason::UnknownRun,
                 &"no such run in this experiment",
             );
             continue;
@@ -198,19 +189,19 @@ pub fn run(
             rejects.reject(
                 "transitions",
                 key,
-                "run-mismatch",
+                Reason::RunMismatch,
                 &format!("message says run {}", batch.run),
             );
             continue;
         }
         if let Err(e) = batch.check_shapes(bytes_per_value) {
-            rejects.reject("transitions", key, "bad-shape", &e);
+            rejects.reject("transitions", key, Reason::BadShape, &e);
             continue;
         }
         let consumed = match trainers[i].consume(&batch) {
             Ok(c) => c,
             Err(e) => {
-                rejects.reject("transitions", key, "bad-shape", &e);
+                rejects.reject("transitions", key, Reason::BadShape, &e);
                 continue;
             }
         };

@@ -1,13 +1,13 @@
-//! When one run trains: the schedule of DESIGN.md §1 applied transition by transition, so that
+//! When one run trains: the schedule of docs/METHOD.md §1 applied transition by transition, so that
 //! the replay holds exactly the transitions before each update whatever the batching on the wire.
 
 use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32s_of};
 use bpa_protocol::plan::DqnConfig;
-use bpa_protocol::rng::{Rng, derive_seed};
+use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
 use crate::dqn::Dqn;
-use crate::model::NetShape;
 use crate::replay::{Obs, Replay};
+use bpa_qnet::NetShape;
 
 pub struct RunTrainer {
     config: DqnConfig,
@@ -31,18 +31,23 @@ pub struct Consumed {
 
 impl RunTrainer {
     /// `image_obs`: observations arrive (and are kept) as one byte per value.
-    pub fn new(shape: &NetShape, config: &DqnConfig, run_seed: u64, image_obs: bool) -> Self {
-        RunTrainer {
+    pub fn new(
+        shape: &NetShape,
+        config: &DqnConfig,
+        run_seed: u64,
+        image_obs: bool,
+    ) -> Result<Self, String> {
+        Ok(RunTrainer {
             config: config.clone(),
             actions: shape.actions,
-            dqn: Dqn::new(shape, config, derive_seed(run_seed, "init", 0)),
+            dqn: Dqn::new(shape, config, derive_seed(run_seed, SeedStream::Init, 0))?,
             replay: Replay::with_frames(shape.obs_dim, config.replay_capacity, image_obs),
-            rng: Rng::new(derive_seed(run_seed, "replay", 0)),
+            rng: Rng::new(derive_seed(run_seed, SeedStream::Replay, 0)),
             image_obs,
             transitions: 0,
             episodes: 0,
             last_loss: f32::NAN,
-        }
+        })
     }
 
     pub fn dqn(&self) -> &Dqn {
@@ -61,14 +66,14 @@ impl RunTrainer {
         self.last_loss
     }
 
-    fn train(&mut self) -> u64 {
+    fn train(&mut self) -> Result<u64, String> {
         if self.replay.len() < self.config.learning_starts {
-            return 0;
+            return Ok(0);
         }
         for _ in 0..self.config.updates_per_train {
-            self.last_loss = self.dqn.update(&self.replay, &mut self.rng);
+            self.last_loss = self.dqn.update(&self.replay, &mut self.rng)?;
         }
-        u64::from(self.config.updates_per_train)
+        Ok(u64::from(self.config.updates_per_train))
     }
 
     /// Adds a batch (whose shapes the caller checked) to the replay, training on the way.
@@ -125,13 +130,13 @@ impl RunTrainer {
             done.transitions += 1;
             let every = self.config.train_every_steps;
             if every > 0 && self.transitions.is_multiple_of(every) {
-                done.updates += self.train();
+                done.updates += self.train()?;
             }
             if flags & FLAG_EPISODE_END != 0 {
                 self.episodes += 1;
                 done.episodes_ended += 1;
                 if every == 0 {
-                    done.updates += self.train();
+                    done.updates += self.train()?;
                 }
                 if self.config.target_update_every_updates == 0 {
                     self.dqn.sync_target();
@@ -177,7 +182,7 @@ mod tests {
     #[test]
     fn episode_schedule_trains_once_per_episode_end_after_learning_starts() {
         let shape = NetShape::mlp(4, vec![8], 2);
-        let mut t = RunTrainer::new(&shape, &config(0), 1, false);
+        let mut t = RunTrainer::new(&shape, &config(0), 1, false).unwrap();
         // 3 transitions ending an episode: below learning_starts, no update.
         assert_eq!(
             t.consume(&batch(3, Some(2), 1)).unwrap(),
@@ -202,8 +207,8 @@ mod tests {
     #[test]
     fn step_schedule_trains_every_n_transitions_whatever_the_batching() {
         let shape = NetShape::mlp(4, vec![8], 2);
-        let mut one = RunTrainer::new(&shape, &config(3), 1, false);
-        let mut many = RunTrainer::new(&shape, &config(3), 1, false);
+        let mut one = RunTrainer::new(&shape, &config(3), 1, false).unwrap();
+        let mut many = RunTrainer::new(&shape, &config(3), 1, false).unwrap();
         let updates_one = one.consume(&batch(12, None, 1)).unwrap().updates;
         let updates_many: u64 = (0..4)
             .map(|_| many.consume(&batch(3, None, 1)).unwrap().updates)
@@ -211,12 +216,12 @@ mod tests {
         // Transitions 6, 9, 12 train (replay holds >= 4 from the 4th on): 3 events × 2 updates.
         assert_eq!((updates_one, updates_many), (6, 6));
         let probe = [0.1f32, 0.2, -0.1, 0.0];
-        let q = one.dqn().q_values(&probe, 4);
-        assert_eq!(q, many.dqn().q_values(&probe, 4));
-        let fresh = RunTrainer::new(&shape, &config(3), 1, false);
+        let q = one.dqn().q_values(&probe, 4).unwrap();
+        assert_eq!(q, many.dqn().q_values(&probe, 4).unwrap());
+        let fresh = RunTrainer::new(&shape, &config(3), 1, false).unwrap();
         assert_ne!(
             q,
-            fresh.dqn().q_values(&probe, 4),
+            fresh.dqn().q_values(&probe, 4).unwrap(),
             "the updates changed the network"
         );
     }
@@ -224,7 +229,7 @@ mod tests {
     #[test]
     fn out_of_range_actions_and_wrong_shapes_are_refused() {
         let shape = NetShape::mlp(4, vec![8], 2);
-        let mut t = RunTrainer::new(&shape, &config(1), 1, false);
+        let mut t = RunTrainer::new(&shape, &config(1), 1, false).unwrap();
         assert!(t.consume(&batch(2, None, 5)).is_err());
         let mut b = batch(2, None, 0);
         b.obs_dim = 3;

@@ -5,8 +5,9 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
 use crate::codec::{Message, decode};
+use crate::keys::Role;
 use crate::messages::Control;
-use crate::rejects::Rejects;
+use crate::rejects::{Reason, Rejects};
 
 /// Decodes `sample` as an `M`; a bad one is counted and logged under `channel`, and gives `None`.
 pub fn decode_sample<M: Message>(
@@ -17,7 +18,12 @@ pub fn decode_sample<M: Message>(
     match decode::<M>(&sample.payload().to_bytes()) {
         Ok(m) => Some(m),
         Err(e) => {
-            rejects.reject(channel, sample.key_expr().as_str(), e.label(), &e);
+            rejects.reject(
+                channel,
+                sample.key_expr().as_str(),
+                Reason::Decode(e.label()),
+                &e,
+            );
             None
         }
     }
@@ -61,7 +67,7 @@ impl LauncherWatch {
         use zenoh::Wait;
         let token = session
             .liveliness()
-            .declare_subscriber(keys.alive("launcher"))
+            .declare_subscriber(keys.alive(Role::Launcher))
             .history(true)
             .with(zenoh::handlers::FifoChannel::new(16))
             .wait()?;

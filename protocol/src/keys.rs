@@ -58,6 +58,24 @@ pub fn check_chunk(chunk: &str) -> Result<(), String> {
     }
 }
 
+/// The processes that announce themselves with a liveliness token (`alive/<role>`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Launcher,
+    Learner,
+    Advisor,
+}
+
+impl Role {
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Launcher => "launcher",
+            Role::Learner => "learner",
+            Role::Advisor => "advisor",
+        }
+    }
+}
+
 /// Key builder for one experiment.
 #[derive(Debug, Clone)]
 pub struct Keys {
@@ -97,8 +115,8 @@ impl Keys {
     }
 
     /// `bpa/<exp>/alive/<role>`: the liveliness token of one process.
-    pub fn alive(&self, role: &str) -> String {
-        format!("{ROOT}/{}/alive/{role}", self.experiment)
+    pub fn alive(&self, role: Role) -> String {
+        format!("{ROOT}/{}/alive/{}", self.experiment, role.name())
     }
 
     /// The run chunk of a per-run key of this experiment, if `key` is one.
@@ -129,7 +147,7 @@ mod tests {
         assert_eq!(k.all_runs(Channel::Transitions), "bpa/smoke/*/transitions");
         assert_eq!(k.control(), "bpa/smoke/control");
         assert_eq!(k.clusters(), "bpa/smoke/clusters");
-        assert_eq!(k.alive("learner"), "bpa/smoke/alive/learner");
+        assert_eq!(k.alive(Role::Learner), "bpa/smoke/alive/learner");
         assert_eq!(k.run_of("bpa/smoke/r1/stats"), Some("r1"));
         assert_eq!(k.run_of("bpa/other/r1/stats"), None);
         assert_eq!(k.run_of("bpa/smoke/r1/nonsense"), None);

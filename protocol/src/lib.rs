@@ -9,13 +9,15 @@
 //! - [`codec`]: `encode` / `decode` with typed errors (version, kind, truncated, trailing, size).
 //! - [`messages`]: the message types, by channel.
 //! - [`keys`]: the key space `bpa/<experiment>/<run>/<channel>`.
+//! - [`env_facts`]: observation sizes, action counts and advisor views of each environment.
 //! - [`plan`]: the resolved experiment every process reads (runs, hyperparameters, placement).
-//! - [`rng`]: a small seedable generator and the seed derivation for runs and actors.
+//! - [`rng`]: the seedable generator (xoshiro256++ from `rand_xoshiro`) and the seed derivation for runs and actors.
 //! - [`session`]: opening a zenoh session from the embedded default or from endpoints / a file.
 //! - [`inbox`]: decoding received samples (rejects counted) and the shared `Stop` check.
 //! - [`rejects`]: counting and logging malformed messages without ever ending a receive loop.
 
 pub mod codec;
+pub mod env_facts;
 pub mod inbox;
 pub mod keys;
 pub mod messages;

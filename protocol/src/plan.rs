@@ -52,7 +52,7 @@ pub struct EnvConfig {
     /// CartPole: pole angle at which the episode terminates, degrees (gymnasium: 12; paper
     /// text: 15).
     pub angle_threshold_deg: f64,
-    /// Navigation: a layout shipped in `actors/layouts/` by name, or a layout file.
+    /// Navigation: a layout shipped in `actors/envs/layouts/` by name, or a layout file.
     #[serde(default = "default_layout")]
     pub layout: String,
     /// Navigation: `image` or `sensors`.
@@ -85,6 +85,16 @@ pub enum Loss {
     Huber,
 }
 
+/// The optimiser of the Q-network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OptimizerKind {
+    /// burn's Adam (β₁ 0.9, β₂ 0.999).
+    Adam,
+    /// Keras 2.15's Nadam (β₁ 0.9, β₂ 0.999, Dozat's momentum schedule): the authors' optimiser.
+    Nadam,
+}
+
 /// The reward the learner stores (the episode's recorded reward is always the environment's).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -112,8 +122,10 @@ pub struct DqnConfig {
     pub learning_rate_decay_updates: u64,
     pub gamma: f64,
     pub loss: Loss,
-    /// Adam's epsilon.
-    pub adam_epsilon: f64,
+    pub optimizer: OptimizerKind,
+    /// The optimiser's ε (Adam: added to √v̂ after bias correction as burn does; Nadam: as
+    /// Keras does).
+    pub optimizer_epsilon: f64,
     pub replay_capacity: usize,
     pub batch_size: usize,
     /// Transitions the replay must hold before the first update.
@@ -164,7 +176,7 @@ pub enum PprStores {
     Oracle,
 }
 
-/// Advice and persistence (DESIGN.md §1); used by non-baseline runs.
+/// Advice and persistence (docs/METHOD.md §1); used by non-baseline runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdviceConfig {
@@ -228,6 +240,9 @@ pub struct ExperimentConfig {
     pub zenoh: SessionArgs,
 }
 
+/// The advisor name of runs that take no advice (baseline agents).
+pub const NO_ADVISOR: &str = "none";
+
 /// One (environment, agent, advisor, seed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSpec {
@@ -269,16 +284,13 @@ fn check(ok: bool, field: &str, message: &str) -> Result<(), FieldError> {
     }
 }
 
-/// Side of the navigation image, pixels (paper 4.2: 64×64 RGB).
-pub const NAV_IMAGE_SIDE: usize = 64;
-/// The navigation sensor vector: left distance, right distance, touch.
-pub const NAV_SENSOR_VALUES: usize = 3;
+pub use crate::env_facts::{NAV_IMAGE_SIDE, NAV_SENSOR_VALUES};
 
 impl EnvConfig {
     /// Values in one observation.
     pub fn obs_dim(&self) -> usize {
         match (self.kind, self.observation) {
-            (EnvKind::Cartpole, _) => 4,
+            (EnvKind::Cartpole, _) => crate::env_facts::CARTPOLE_OBS_DIM,
             (EnvKind::Navigation, NavObservationConfig::Image) => {
                 3 * NAV_IMAGE_SIDE * NAV_IMAGE_SIDE
             }
@@ -287,27 +299,17 @@ impl EnvConfig {
     }
 
     pub fn num_actions(&self) -> usize {
-        match self.kind {
-            EnvKind::Cartpole => 2,
-            EnvKind::Navigation => 3,
-        }
+        self.kind.num_actions()
     }
 
     /// What an advisor is told of a state, value by value (the advice query's states).
     pub fn advisor_view_names(&self) -> &'static [&'static str] {
-        match self.kind {
-            EnvKind::Cartpole => &["x", "x_dot", "theta", "theta_dot"],
-            EnvKind::Navigation => &["x", "y", "heading", "left_sensor", "right_sensor"],
-        }
+        self.kind.advisor_view_names()
     }
 
-    /// The advisor-view values k-means clusters on when `advice.cluster_features` is empty:
-    /// the whole CartPole state; the two distance sensors for navigation (paper Fig. 5.4).
+    /// The advisor-view values k-means clusters on when `advice.cluster_features` is empty.
     pub fn default_cluster_features(&self) -> Vec<usize> {
-        match self.kind {
-            EnvKind::Cartpole => vec![0, 1, 2, 3],
-            EnvKind::Navigation => vec![3, 4],
-        }
+        self.kind.default_cluster_features()
     }
 
     /// Whether observations are images (bytes on the wire and in the replay).
@@ -325,7 +327,36 @@ impl EnvKind {
     }
 }
 
+/// Bounds on what a config may ask of the learner's memory, checked at load so that a typo
+/// fails with the field's name instead of an allocation failure minutes into a run.
+pub const MAX_REPLAY_CAPACITY: usize = 100_000_000;
+pub const MAX_BATCH_SIZE: usize = 65_536;
+const GIB: u64 = 1 << 30;
+pub const MAX_REPLAY_BYTES: u64 = 64 * GIB;
+/// A replay slot's bookkeeping (action, reward, flags, state reference), bytes.
+const REPLAY_SLOT_BYTES: u64 = 32;
+
 impl ExperimentConfig {
+    /// Transitions one run's streams produce at most: every episode, warm-up included, at the
+    /// step limit.
+    pub fn max_transitions_per_run(&self) -> u64 {
+        let episodes = self.episodes + self.warmup_episodes * u64::from(self.actors.per_run);
+        episodes.saturating_mul(u64::from(self.env.max_steps))
+    }
+
+    /// An upper bound of the memory the learner's replays take at their fullest: per run, the
+    /// bookkeeping of every slot plus two observations of each transition it can hold.
+    pub fn replay_bytes(&self) -> u64 {
+        let value_bytes = if self.env.image_obs() { 1 } else { 4 };
+        let obs_bytes = (self.env.obs_dim() * value_bytes) as u64;
+        let capacity = self.dqn.replay_capacity as u64;
+        let held = capacity.min(self.max_transitions_per_run());
+        let per_run = capacity
+            .saturating_mul(REPLAY_SLOT_BYTES)
+            .saturating_add(held.saturating_mul(2 * obs_bytes));
+        per_run.saturating_mul(self.expand_runs().len() as u64)
+    }
+
     /// The advisor-view values the advisor clusters on.
     pub fn cluster_features(&self) -> Vec<usize> {
         if self.advice.cluster_features.is_empty() {
@@ -388,9 +419,9 @@ impl ExperimentConfig {
         }
         let advised = self.grid.agents.iter().any(|a| *a != AgentKind::Baseline);
         check(
-            !advised || self.grid.advisors.iter().any(|a| a != "none"),
+            !advised || self.grid.advisors.iter().any(|a| a != NO_ADVISOR),
             "grid.advisors",
-            "advised agents need at least one advisor other than `none`",
+            "advised agents need at least one advisor other than `none` (baseline agents take none)",
         )?;
         let d = &self.dqn;
         check(
@@ -408,7 +439,11 @@ impl ExperimentConfig {
             "dqn.gamma",
             "must lie in [0, 1]",
         )?;
-        check(d.adam_epsilon > 0.0, "dqn.adam_epsilon", "must be positive")?;
+        check(
+            d.optimizer_epsilon > 0.0,
+            "dqn.optimizer_epsilon",
+            "must be positive",
+        )?;
         check(d.batch_size > 0, "dqn.batch_size", "must be at least 1")?;
         check(
             d.replay_capacity >= d.batch_size,
@@ -419,6 +454,32 @@ impl ExperimentConfig {
             d.learning_starts >= d.batch_size,
             "dqn.learning_starts",
             "must be at least dqn.batch_size",
+        )?;
+        check(
+            d.learning_starts <= d.replay_capacity,
+            "dqn.learning_starts",
+            "must be at most dqn.replay_capacity (a replay never holds more)",
+        )?;
+        check(
+            d.replay_capacity <= MAX_REPLAY_CAPACITY,
+            "dqn.replay_capacity",
+            &format!("must be at most {MAX_REPLAY_CAPACITY} transitions"),
+        )?;
+        check(
+            d.batch_size <= MAX_BATCH_SIZE,
+            "dqn.batch_size",
+            &format!("must be at most {MAX_BATCH_SIZE}"),
+        )?;
+        let replay_bytes = self.replay_bytes();
+        check(
+            replay_bytes <= MAX_REPLAY_BYTES,
+            "dqn.replay_capacity",
+            &format!(
+                "the replays of the {} runs would take up to {:.1} GiB, over the {} GiB limit",
+                self.expand_runs().len(),
+                replay_bytes as f64 / GIB as f64,
+                MAX_REPLAY_BYTES / GIB
+            ),
         )?;
         check(
             d.updates_per_train > 0,
@@ -530,12 +591,12 @@ impl ExperimentConfig {
         let mut runs = Vec::new();
         for &agent in &self.grid.agents {
             let advisors: Vec<String> = if agent == AgentKind::Baseline {
-                vec!["none".to_string()]
+                vec![NO_ADVISOR.to_string()]
             } else {
                 self.grid
                     .advisors
                     .iter()
-                    .filter(|a| a.as_str() != "none")
+                    .filter(|a| a.as_str() != NO_ADVISOR)
                     .cloned()
                     .collect()
             };

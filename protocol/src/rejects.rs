@@ -2,6 +2,45 @@
 
 use std::collections::BTreeMap;
 
+/// Why a message was rejected; its label names the count in reports (`channel/label`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reason {
+    /// It did not decode; the codec's label (`bad-magic`, `wrong-version`, `truncated`, …).
+    Decode(&'static str),
+    /// Its run disagrees with the key it came on, or its answer with the question.
+    RunMismatch,
+    /// Its key names no run this process serves.
+    UnknownRun,
+    /// Weights that do not load into the run's network.
+    BadRecord,
+    /// A cluster model of the wrong shape.
+    BadModel,
+    /// Transitions whose shapes or values do not fit the run.
+    BadShape,
+    /// A query without a payload.
+    Empty,
+    /// A reply or update that could not be encoded.
+    Encode,
+    /// A query the advisor cannot answer.
+    Refused,
+}
+
+impl Reason {
+    pub fn label(self) -> &'static str {
+        match self {
+            Reason::Decode(label) => label,
+            Reason::RunMismatch => "run-mismatch",
+            Reason::UnknownRun => "unknown-run",
+            Reason::BadRecord => "bad-record",
+            Reason::BadModel => "bad-model",
+            Reason::BadShape => "bad-shape",
+            Reason::Empty => "empty",
+            Reason::Encode => "encode",
+            Reason::Refused => "refused",
+        }
+    }
+}
+
 /// Counts of rejected messages by (channel, reason).
 #[derive(Debug, Default, Clone)]
 pub struct Rejects {
@@ -14,9 +53,10 @@ impl Rejects {
         &mut self,
         channel: &str,
         key: &str,
-        reason: &str,
+        reason: Reason,
         detail: &dyn std::fmt::Display,
     ) {
+        let reason = reason.label();
         *self
             .counts
             .entry((channel.to_string(), reason.to_string()))

@@ -1,6 +1,10 @@
-//! A small, fast, seedable generator (xoshiro256++, seeded through SplitMix64) and the seed
+//! The seedable generator every stream uses (xoshiro256++ from `rand_xoshiro`) and the seed
 //! derivation every process uses, so that a run's randomness depends on its seed only, never on
 //! which process or machine hosts it.
+
+use rand_xoshiro::Xoshiro256PlusPlus;
+use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+use serde::{Deserialize, Serialize};
 
 /// SplitMix64 step: the standard seeding function for the xoshiro family.
 fn splitmix64(state: &mut u64) -> u64 {
@@ -11,47 +15,59 @@ fn splitmix64(state: &mut u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Seed of a named stream of a run: `derive_seed(run_seed, "actor", 2)` is actor 2's stream.
-pub fn derive_seed(seed: u64, stream: &str, index: u64) -> u64 {
+/// The random streams of a run, each drawn from its own seed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeedStream {
+    /// An actor stream's environment resets and action choice (index: the actor).
+    Actor,
+    /// The learner's minibatch sampling.
+    Replay,
+    /// A network's initial weights.
+    Init,
+    /// The simulated advisor's availability and accuracy draws.
+    Advisor,
+    /// The states the oracle visits for the k-means fit.
+    OracleStates,
+    /// `bpa eval`'s episodes.
+    Eval,
+}
+
+impl SeedStream {
+    /// The name the seed is derived from (fixed: changing one changes every result).
+    pub fn name(self) -> &'static str {
+        match self {
+            SeedStream::Actor => "actor",
+            SeedStream::Replay => "replay",
+            SeedStream::Init => "init",
+            SeedStream::Advisor => "advisor",
+            SeedStream::OracleStates => "oracle-states",
+            SeedStream::Eval => "eval",
+        }
+    }
+}
+
+/// Seed of a stream of a run: `derive_seed(run_seed, SeedStream::Actor, 2)` is actor 2's stream.
+pub fn derive_seed(seed: u64, stream: SeedStream, index: u64) -> u64 {
     let mut state = seed ^ 0x5EED_0000_0000_0000;
-    for byte in stream.bytes() {
+    for byte in stream.name().bytes() {
         state = splitmix64(&mut state) ^ u64::from(byte);
     }
     state ^= index.wrapping_mul(0xD6E8_FEB8_6659_FD93);
     splitmix64(&mut state)
 }
 
-/// xoshiro256++ (Blackman & Vigna).
-#[derive(Debug, Clone)]
-pub struct Rng {
-    s: [u64; 4],
-}
+/// xoshiro256++ (Blackman & Vigna), from `rand_xoshiro`, seeded through SplitMix64. Its state
+/// serialises (serde), so a checkpoint can carry a stream where it stands.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Rng(Xoshiro256PlusPlus);
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        let mut sm = seed;
-        Rng {
-            s: [
-                splitmix64(&mut sm),
-                splitmix64(&mut sm),
-                splitmix64(&mut sm),
-                splitmix64(&mut sm),
-            ],
-        }
+        Rng(Xoshiro256PlusPlus::seed_from_u64(seed))
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        let result = (self.s[0].wrapping_add(self.s[3]))
-            .rotate_left(23)
-            .wrapping_add(self.s[0]);
-        let t = self.s[1] << 17;
-        self.s[2] ^= self.s[0];
-        self.s[3] ^= self.s[1];
-        self.s[1] ^= self.s[2];
-        self.s[0] ^= self.s[3];
-        self.s[2] ^= t;
-        self.s[3] = self.s[3].rotate_left(45);
-        result
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1), 53 bits.
@@ -82,20 +98,46 @@ mod tests {
     #[test]
     fn streams_are_reproducible_and_distinct() {
         let a: Vec<u64> = {
-            let mut r = Rng::new(derive_seed(3, "actor", 0));
+            let mut r = Rng::new(derive_seed(3, SeedStream::Actor, 0));
             (0..4).map(|_| r.next_u64()).collect()
         };
         let b: Vec<u64> = {
-            let mut r = Rng::new(derive_seed(3, "actor", 0));
+            let mut r = Rng::new(derive_seed(3, SeedStream::Actor, 0));
             (0..4).map(|_| r.next_u64()).collect()
         };
         let c: Vec<u64> = {
-            let mut r = Rng::new(derive_seed(3, "actor", 1));
+            let mut r = Rng::new(derive_seed(3, SeedStream::Actor, 1));
             (0..4).map(|_| r.next_u64()).collect()
         };
         assert_eq!(a, b);
         assert_ne!(a, c);
-        assert_ne!(derive_seed(3, "actor", 0), derive_seed(3, "replay", 0));
+        assert_ne!(
+            derive_seed(3, SeedStream::Actor, 0),
+            derive_seed(3, SeedStream::Replay, 0)
+        );
+    }
+
+    #[test]
+    fn the_stream_of_a_seed_is_pinned() {
+        // xoshiro256++ with its state filled by SplitMix64 from the seed: the values the
+        // hand-written generator of earlier versions produced, so results stay comparable.
+        let mut r = Rng::new(7);
+        let first: Vec<u64> = (0..3).map(|_| r.next_u64()).collect();
+        assert_eq!(
+            first,
+            vec![
+                0x0e2c_1a00_2aae_913d,
+                0x2c0f_c8dd_fa4e_9e14,
+                0xb7b3_11b3_b0d4_5872
+            ]
+        );
+        let json = serde_json::to_string(&r).unwrap();
+        let mut back: Rng = serde_json::from_str(&json).unwrap();
+        assert_eq!(
+            back.next_u64(),
+            r.next_u64(),
+            "a restored stream goes on where it stood"
+        );
     }
 
     #[test]

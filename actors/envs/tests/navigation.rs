@@ -1,9 +1,9 @@
 //! The navigation domain's physics and rules, checked against the layout's own geometry.
 
-use bpa_actors::env::Environment;
-use bpa_actors::navigation::layout::{BUILT_IN, Obstacle};
-use bpa_actors::navigation::render::{self, IMAGE_SIDE, NOSE, ROBOT};
-use bpa_actors::navigation::*;
+use bpa_envs::env::Environment;
+use bpa_envs::navigation::layout::{BUILT_IN, Obstacle};
+use bpa_envs::navigation::render::{self, IMAGE_SIDE, NOSE, ROBOT};
+use bpa_envs::navigation::*;
 use bpa_protocol::rng::Rng;
 
 fn env(layout: &str) -> Navigation {

@@ -4,9 +4,8 @@
 use super::{Pose2, ROBOT_RADIUS};
 use crate::navigation::layout::Layout;
 
-pub use bpa_protocol::plan::NAV_IMAGE_SIDE as IMAGE_SIDE;
-/// Values in one observation: 3 channels × 64 × 64, channel-first.
-pub const IMAGE_LEN: usize = 3 * IMAGE_SIDE * IMAGE_SIDE;
+pub use bpa_protocol::env_facts::NAV_IMAGE_LEN as IMAGE_LEN;
+pub use bpa_protocol::env_facts::NAV_IMAGE_SIDE as IMAGE_SIDE;
 
 pub const FLOOR: [u8; 3] = [24, 24, 24];
 pub const WALL: [u8; 3] = [140, 140, 140];

@@ -2,19 +2,23 @@
 
 use std::path::PathBuf;
 
-use bpa_actors::cartpole::CartPole;
+use bpa_envs::cartpole::CartPole;
 
-fn fixture() -> PathBuf {
+/// The fixture to replay, and whether it is the shipped one (whose length is known).
+fn fixture() -> (PathBuf, bool) {
     match std::env::var_os("BPA_CARTPOLE_FIXTURE") {
-        Some(p) => PathBuf::from(p),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/fixtures/cartpole_v1_transitions.csv"),
+        Some(p) => (PathBuf::from(p), false),
+        None => (
+            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("../../tests/fixtures/cartpole_v1_transitions.csv"),
+            true,
+        ),
     }
 }
 
 #[test]
 fn cartpole_matches_gymnasium() {
-    let path = fixture();
+    let (path, shipped) = fixture();
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
         panic!(
             "{}: {e} (set BPA_CARTPOLE_FIXTURE to the fixture's path)",
@@ -59,7 +63,10 @@ fn cartpole_matches_gymnasium() {
         terminations += usize::from(expected);
         rows += 1;
     }
-    assert_eq!(rows, 3100, "the fixture holds 3 100 transitions");
+    if shipped {
+        assert_eq!(rows, 3100, "the shipped fixture holds 3 100 transitions");
+    }
+    assert!(rows > 0, "{}: no transitions", path.display());
     assert!(terminations > 0, "the fixture must exercise terminations");
     eprintln!("{rows} transitions, {terminations} terminations, largest difference {worst:e}");
 }

@@ -3,6 +3,7 @@
 //! The order of floating-point operations follows gymnasium's `cartpole.py` so that states agree
 //! to the last bit (see the test `cartpole_matches_gymnasium`).
 
+use bpa_protocol::env_facts::{CARTPOLE_ACTIONS, CARTPOLE_OBS_DIM};
 use bpa_protocol::rng::Rng;
 
 use crate::env::{Environment, StepOutcome};
@@ -81,11 +82,11 @@ impl CartPole {
 
 impl Environment for CartPole {
     fn obs_dim(&self) -> usize {
-        4
+        CARTPOLE_OBS_DIM
     }
 
     fn num_actions(&self) -> usize {
-        2
+        CARTPOLE_ACTIONS
     }
 
     fn reset(&mut self, rng: &mut Rng) {

@@ -1,5 +1,5 @@
 //! Arena layouts: the flat's size, the boxes standing in it, the start pose and the goal. The
-//! layouts shipped live in `actors/layouts/*.toml` and are built in; any other path loads too.
+//! layouts shipped live in `actors/envs/layouts/*.toml` and are built in; any other path loads too.
 
 use serde::Deserialize;
 

@@ -10,6 +10,7 @@ pub mod render;
 
 use rapier2d::prelude::*;
 
+use bpa_protocol::env_facts::{NAV_ACTIONS, NAV_SENSOR_VALUES};
 use bpa_protocol::rng::Rng;
 
 use crate::env::{Environment, StepOutcome};
@@ -216,12 +217,12 @@ impl Environment for Navigation {
     fn obs_dim(&self) -> usize {
         match self.observation {
             NavObservation::Image => render::IMAGE_LEN,
-            NavObservation::Sensors => 3,
+            NavObservation::Sensors => NAV_SENSOR_VALUES,
         }
     }
 
     fn num_actions(&self) -> usize {
-        3
+        NAV_ACTIONS
     }
 
     fn image_obs(&self) -> bool {

@@ -1,0 +1,10 @@
+//! The environments an actor steps and an advisor plans in.
+//!
+//! Owns: the [`env::Environment`] trait and [`env::make_env`], CartPole ([`cartpole`], gymnasium's
+//! dynamics) and the robot navigation domain ([`navigation`], rapier2d physics, ray-cast sensors,
+//! the 64×64 top-down image, layouts in `layouts/`). Depends on the protocol only, for the
+//! environment facts (`bpa_protocol::env_facts`) and the generator: no networking, no model.
+
+pub mod cartpole;
+pub mod env;
+pub mod navigation;

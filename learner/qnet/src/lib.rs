@@ -1,0 +1,14 @@
+//! The Q-network every process shares: the learner trains it, actors act with it, the advisor
+//! consults a trained one as its oracle.
+//!
+//! Owns: [`shape`] (the network an experiment asks for, [`NetShape::of_plan`]), [`net`] (the burn
+//! module, its forward pass, weights to and from bytes, greedy actions) and [`init`] (glorot-uniform
+//! kernels and zero biases from our seeded generator). Depends on burn and the protocol only: no
+//! networking, no training.
+
+pub mod init;
+pub mod net;
+pub mod shape;
+
+pub use net::{QNet, greedy_action, greedy_actions};
+pub use shape::{IMAGE_CHANNELS, NetShape};

@@ -1,0 +1,44 @@
+//! Facts of each environment that every process needs (observation sizes, action counts, what
+//! an advisor sees), in one place: the environments (`bpa-envs`), the learner's network shape
+//! and the advisor read them from here.
+
+use crate::plan::EnvKind;
+
+/// CartPole's observation: x, ẋ, θ, θ̇ (gymnasium's CartPole).
+pub const CARTPOLE_OBS_DIM: usize = 4;
+/// CartPole's actions: push left, push right.
+pub const CARTPOLE_ACTIONS: usize = 2;
+/// Side of the navigation image, pixels (paper 4.2: 64×64 RGB).
+pub const NAV_IMAGE_SIDE: usize = 64;
+/// Values in one navigation image: 3 channels × 64 × 64, channel-first.
+pub const NAV_IMAGE_LEN: usize = 3 * NAV_IMAGE_SIDE * NAV_IMAGE_SIDE;
+/// The navigation sensor vector: left distance, right distance, touch.
+pub const NAV_SENSOR_VALUES: usize = 3;
+/// Navigation actions: straight, turn left, turn right (paper 4.2).
+pub const NAV_ACTIONS: usize = 3;
+
+impl EnvKind {
+    pub fn num_actions(self) -> usize {
+        match self {
+            EnvKind::Cartpole => CARTPOLE_ACTIONS,
+            EnvKind::Navigation => NAV_ACTIONS,
+        }
+    }
+
+    /// What an advisor is told of a state, value by value (the advice query's states).
+    pub fn advisor_view_names(self) -> &'static [&'static str] {
+        match self {
+            EnvKind::Cartpole => &["x", "x_dot", "theta", "theta_dot"],
+            EnvKind::Navigation => &["x", "y", "heading", "left_sensor", "right_sensor"],
+        }
+    }
+
+    /// The advisor-view values k-means clusters on by default: the whole CartPole state; the two
+    /// distance sensors for navigation (paper Fig. 5.4).
+    pub fn default_cluster_features(self) -> Vec<usize> {
+        match self {
+            EnvKind::Cartpole => vec![0, 1, 2, 3],
+            EnvKind::Navigation => vec![3, 4],
+        }
+    }
+}
