@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use burn::prelude::Device;
 use zenoh::Wait;
-use zenoh::handlers::FifoChannel;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
@@ -59,106 +59,195 @@ pub struct ActorReport {
     pub advice_missed: u64,
 }
 
-/// Runs the streams of `assignment` to their last episode (or until a `Stop`).
+/// Runs the streams of `assignment` to their last episode (or until a `Stop`), in four phases:
+/// declare the channels, wait for the learner and take each run's first weights, wait for the
+/// advisor (advised runs), then play.
 pub fn run(
     plan: &Plan,
     assignment: &ActorAssignment,
     session: &zenoh::Session,
 ) -> Result<ActorReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let shape = NetShape::of_plan(plan);
-    let device = Device::flex();
-    let mut streams: Vec<Stream> = assignment
-        .slots
-        .iter()
-        .map(|&(run, actor)| Stream::new(plan, run, actor))
-        .collect::<Result<_, String>>()
-        .map_err(anyhow::Error::msg)?;
-    let mut run_ids: Vec<u32> = assignment.slots.iter().map(|s| s.0).collect();
-    run_ids.sort_unstable();
-    run_ids.dedup();
-    // policies[k] belongs to run_ids[k]
-    let mut policies: Vec<RunPolicy> = run_ids
-        .iter()
-        .map(|_| {
-            Ok(RunPolicy {
-                net: QNet::new(&shape, &device)?,
-                version: 0,
-                device: device.clone(),
-                obs_dim: shape.obs_dim,
-            })
-        })
-        .collect::<Result<_, String>>()
-        .map_err(anyhow::Error::msg)?;
-    let slot_of = |run: u32| run_ids.binary_search(&run).ok();
-    let served = Served {
-        keys: &keys,
-        plan,
-        run_ids: &run_ids,
-    };
-    let mut have_weights = vec![false; run_ids.len()];
-
-    // Weights of every served run arrive on one channel.
-    let (tx, weights_rx) = mpsc::channel::<Sample>();
-    let mut subscribers = Vec::new();
-    for &run in &run_ids {
-        let tx = tx.clone();
-        let key = keys.run_channel(&plan.runs[run as usize].name, Channel::Weights);
-        let sub = session
-            .declare_subscriber(key)
-            .callback(move |s| {
-                let _ = tx.send(s);
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?;
-        subscribers.push(sub);
-    }
-    let control = session
-        .declare_subscriber(keys.control())
-        .with(FifoChannel::new(64))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to control: {e}"))?;
-    let learner = session
-        .liveliness()
-        .declare_subscriber(keys.alive(Role::Learner))
-        .history(true)
-        .with(FifoChannel::new(16))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("watching the learner: {e}"))?;
-    let publish = |channel: Channel, run: u32| {
-        session
-            .declare_publisher(keys.run_channel(&plan.runs[run as usize].name, channel))
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring a publisher: {e}"))
-    };
-    let transition_pubs = streams
-        .iter()
-        .map(|s| publish(Channel::Transitions, s.run))
-        .collect::<Result<Vec<_>>>()?;
-    let stats_pubs = streams
-        .iter()
-        .map(|s| publish(Channel::Stats, s.run))
-        .collect::<Result<Vec<_>>>()?;
-
-    // Wait for the learner, then fetch each run's current weights from its queryable.
+    let mut host = Host::new(plan, assignment)?;
+    let channels = Channels::declare(session, &keys, plan, &host)?;
+    let mut rejects = Rejects::default();
     let deadline = Instant::now() + LEARNER_WAIT;
-    let mut learner_up = false;
-    while !learner_up {
+    wait_for_learner(&channels, plan, deadline)?;
+    fetch_first_weights(session, &keys, plan, &mut host, &mut rejects, deadline)?;
+    tracing::info!(
+        streams = host.streams.len(),
+        runs = host.run_ids.len(),
+        "actor ready"
+    );
+    let view_dim = plan.config.env.advisor_view_names().len();
+    let mut advisor = AdviceClient::declare(session, plan, &host.run_ids, view_dim)?;
+    if advisor.advises_any() {
+        wait_for_advisor(session, &keys)?;
+    }
+    let mut report = play(
+        plan,
+        &keys,
+        &mut host,
+        &channels,
+        &mut advisor,
+        &mut rejects,
+    )?;
+    drop(channels);
+    report.rejected = rejects.to_map();
+    report.advice_missed = advisor.missed;
+    for (k, v) in advisor.rejects.to_map() {
+        *report.rejected.entry(k).or_default() += v;
+    }
+    tracing::info!(episodes = report.episodes, rejected = rejects.total(), reason = %report.stop_reason, "actor stopping");
+    Ok(report)
+}
+
+/// The streams this process hosts and the policy of each run they belong to.
+struct Host {
+    streams: Vec<Stream>,
+    /// The runs served, sorted; `policies[k]` belongs to `run_ids[k]`.
+    run_ids: Vec<u32>,
+    policies: Vec<RunPolicy>,
+}
+
+impl Host {
+    fn new(plan: &Plan, assignment: &ActorAssignment) -> Result<Self> {
+        let shape = NetShape::of_plan(plan);
+        let device = Device::flex();
+        let streams = assignment
+            .slots
+            .iter()
+            .map(|&(run, actor)| Stream::new(plan, run, actor))
+            .collect::<Result<Vec<_>, String>>()
+            .map_err(anyhow::Error::msg)?;
+        let mut run_ids: Vec<u32> = assignment.slots.iter().map(|s| s.0).collect();
+        run_ids.sort_unstable();
+        run_ids.dedup();
+        let policies = run_ids
+            .iter()
+            .map(|_| {
+                Ok(RunPolicy {
+                    net: QNet::new(&shape, &device)?,
+                    version: 0,
+                    device: device.clone(),
+                    obs_dim: shape.obs_dim,
+                })
+            })
+            .collect::<Result<Vec<_>, String>>()
+            .map_err(anyhow::Error::msg)?;
+        Ok(Host {
+            streams,
+            run_ids,
+            policies,
+        })
+    }
+
+    /// The index of `run` in `run_ids` and `policies`.
+    fn slot_of(&self, run: u32) -> Option<usize> {
+        self.run_ids.binary_search(&run).ok()
+    }
+}
+
+/// Everything the actor subscribes to and publishes on.
+struct Channels<'s> {
+    /// Weights of every served run, on one channel.
+    weights_rx: mpsc::Receiver<Sample>,
+    _weight_subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    control: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    learner: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    /// Per stream: its run's transitions and stats.
+    transitions: Vec<zenoh::pubsub::Publisher<'s>>,
+    stats: Vec<zenoh::pubsub::Publisher<'s>>,
+}
+
+impl<'s> Channels<'s> {
+    fn declare(session: &'s zenoh::Session, keys: &Keys, plan: &Plan, host: &Host) -> Result<Self> {
+        let (tx, weights_rx) = mpsc::channel::<Sample>();
+        let mut subscribers = Vec::new();
+        for &run in &host.run_ids {
+            let tx = tx.clone();
+            let key = keys.run_channel(&plan.runs[run as usize].name, Channel::Weights);
+            let sub = session
+                .declare_subscriber(key)
+                .callback(move |s| {
+                    let _ = tx.send(s);
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?;
+            subscribers.push(sub);
+        }
+        let control = session
+            .declare_subscriber(keys.control())
+            .with(FifoChannel::new(64))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to control: {e}"))?;
+        let learner = session
+            .liveliness()
+            .declare_subscriber(keys.alive(Role::Learner))
+            .history(true)
+            .with(FifoChannel::new(16))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("watching the learner: {e}"))?;
+        let publish = |channel: Channel, run: u32| {
+            session
+                .declare_publisher(keys.run_channel(&plan.runs[run as usize].name, channel))
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring a publisher: {e}"))
+        };
+        let transitions = host
+            .streams
+            .iter()
+            .map(|s| publish(Channel::Transitions, s.run))
+            .collect::<Result<Vec<_>>>()?;
+        let stats = host
+            .streams
+            .iter()
+            .map(|s| publish(Channel::Stats, s.run))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Channels {
+            weights_rx,
+            _weight_subscribers: subscribers,
+            control,
+            learner,
+            transitions,
+            stats,
+        })
+    }
+}
+
+/// Waits until the learner's liveliness token appears.
+fn wait_for_learner(channels: &Channels, plan: &Plan, deadline: Instant) -> Result<()> {
+    loop {
         if Instant::now() > deadline {
             bail!(
                 "no learner for experiment `{}` appeared within {LEARNER_WAIT:?}",
                 plan.config.name
             );
         }
-        if let Ok(Some(s)) = learner.recv_timeout(Duration::from_millis(100)) {
-            learner_up = s.kind() == SampleKind::Put;
+        if let Ok(Some(s)) = channels.learner.recv_timeout(Duration::from_millis(100))
+            && s.kind() == SampleKind::Put
+        {
+            return Ok(());
         }
     }
-    let mut rejects = Rejects::default();
-    for (k, &run) in run_ids.iter().enumerate() {
+}
+
+/// Fetches each run's current weights from the learner's queryable, asking again until a record
+/// loads (a rejected one is counted), then starts the streams.
+fn fetch_first_weights(
+    session: &zenoh::Session,
+    keys: &Keys,
+    plan: &Plan,
+    host: &mut Host,
+    rejects: &mut Rejects,
+    deadline: Instant,
+) -> Result<()> {
+    for k in 0..host.run_ids.len() {
+        let run = host.run_ids[k];
         let key = keys.run_channel(&plan.runs[run as usize].name, Channel::Weights);
-        while !have_weights[k] {
+        let mut loaded = false;
+        while !loaded {
             if Instant::now() > deadline {
                 bail!("the learner did not answer the weights query on {key}");
             }
@@ -170,176 +259,180 @@ pub fn run(
             while let Ok(reply) = replies.recv() {
                 if let Ok(sample) = reply.result() {
                     // Only weights that loaded count: a rejected record is counted and waited past.
-                    if apply_weights(sample, run, &mut policies[k], &mut rejects).is_some() {
-                        have_weights[k] = true;
-                    }
+                    loaded |= apply_weights(sample, run, &mut host.policies[k], rejects).is_some();
                 }
             }
-            if !have_weights[k] {
+            if !loaded {
                 std::thread::sleep(Duration::from_millis(50));
             }
         }
     }
-    for s in &mut streams {
-        if let Some(k) = slot_of(s.run) {
-            s.weights_arrived(policies[k].version);
+    for i in 0..host.streams.len() {
+        if let Some(k) = host.slot_of(host.streams[i].run) {
+            let version = host.policies[k].version;
+            host.streams[i].weights_arrived(version);
         }
     }
-    tracing::info!(streams = streams.len(), runs = run_ids.len(), "actor ready");
+    Ok(())
+}
 
-    // Advised runs: wait for the advisor (it fits its clusters first), then ask it every step.
-    let view_dim = plan.config.env.advisor_view_names().len();
-    let mut advisor = AdviceClient::declare(session, plan, &run_ids, view_dim)?;
-    if advisor.advises_any() {
-        let until = Instant::now() + ADVISOR_WAIT;
-        let mut up = false;
-        while !up && Instant::now() < until {
-            let tokens = session
-                .liveliness()
-                .get(keys.alive(Role::Advisor))
-                .timeout(Duration::from_millis(500))
-                .wait()
-                .map_err(|e| anyhow::anyhow!("looking for the advisor: {e}"))?;
-            up = tokens.recv().is_ok_and(|r| r.result().is_ok());
-            if !up {
-                std::thread::sleep(Duration::from_millis(100));
-            }
+/// Waits for the advisor's token (it fits its clusters first); without one, advised runs go on
+/// without advice until one answers.
+fn wait_for_advisor(session: &zenoh::Session, keys: &Keys) -> Result<()> {
+    let until = Instant::now() + ADVISOR_WAIT;
+    while Instant::now() < until {
+        let tokens = session
+            .liveliness()
+            .get(keys.alive(Role::Advisor))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("looking for the advisor: {e}"))?;
+        if tokens.recv().is_ok_and(|r| r.result().is_ok()) {
+            return Ok(());
         }
-        if !up {
-            tracing::warn!(
-                "no advisor within {ADVISOR_WAIT:?}: advised runs go on without advice until one answers"
-            );
-        }
+        std::thread::sleep(Duration::from_millis(100));
     }
+    tracing::warn!(
+        "no advisor within {ADVISOR_WAIT:?}: advised runs go on without advice until one answers"
+    );
+    Ok(())
+}
+
+/// Plays every stream to its last episode or a `Stop`, following the weights and the PPR
+/// updates between turns of `STEPS_PER_TURN` rounds.
+fn play(
+    plan: &Plan,
+    keys: &Keys,
+    host: &mut Host,
+    channels: &Channels,
+    advisor: &mut AdviceClient,
+    rejects: &mut Rejects,
+) -> Result<ActorReport> {
     let mut report = ActorReport::default();
-    let batch_size = plan.config.actors.batch_transitions;
-    let sync = plan.config.schedule == bpa_protocol::plan::Schedule::Sync;
-    let mut last_flush = vec![Instant::now(); streams.len()];
+    let mut last_flush = vec![Instant::now(); host.streams.len()];
     loop {
-        if let Some(reason) = poll_stop(&control, &mut rejects, |run| {
-            for s in streams.iter_mut().filter(|s| s.run == run) {
+        if let Some(reason) = poll_stop(&channels.control, rejects, |run| {
+            for s in host.streams.iter_mut().filter(|s| s.run == run) {
                 s.end();
             }
         }) {
             report.stop_reason = reason;
-            break;
+            return Ok(report);
         }
-        while let Ok(Some(s)) = learner.try_recv() {
+        while let Ok(Some(s)) = channels.learner.try_recv() {
             if s.kind() == SampleKind::Delete {
                 bail!("the learner went away");
             }
         }
-        while let Ok(sample) = weights_rx.try_recv() {
-            on_weights(sample, &served, &mut policies, &mut rejects, &mut streams);
+        while let Ok(sample) = channels.weights_rx.try_recv() {
+            on_weights(sample, keys, plan, host, rejects);
         }
         advisor.poll_updates();
         let mut stepped = false;
         for _ in 0..STEPS_PER_TURN {
-            let running: Vec<usize> = (0..streams.len())
-                .filter(|&i| streams[i].state == StreamState::Running)
-                .collect();
-            if running.is_empty() {
+            if !round(plan, host, channels, advisor, &mut last_flush, &mut report)? {
                 break;
             }
             stepped = true;
-            let asking: Vec<usize> = running
-                .iter()
-                .copied()
-                .filter(|&i| streams[i].advice_wanted().is_some())
-                .collect();
-            let wants: Vec<Want> = asking
-                .iter()
-                .map(|&i| Want {
-                    run: streams[i].run,
-                    actor: streams[i].actor,
-                    obs: streams[i].advisor_view(),
-                    step: streams[i].total_steps(),
-                })
-                .collect();
-            let answers = advisor.ask_round(&wants);
-            let mut advice = vec![None; streams.len()];
-            for (&i, a) in asking.iter().zip(answers) {
-                advice[i] = a;
-            }
-            for i in running {
-                let stream = &mut streams[i];
-                let k = slot_of(stream.run).unwrap_or(0);
-                let kept = match advice[i] {
-                    None if stream.is_persistent() => {
-                        advisor.kept(stream.run, stream.advisor_view())
-                    }
-                    _ => None,
-                };
-                if stream.is_persistent() {
-                    advisor.tick(stream.run);
-                }
-                let ended = stream
-                    .step(&mut policies[k], advice[i], kept)
-                    .map_err(|e| anyhow::anyhow!("run {}: the policy: {e}", stream.run))?;
-                // Sync: the learner trains on an episode as soon as it ends, so flush there.
-                // Async: full batches, or whatever waited longer than FLUSH_AFTER, or the last
-                // episode.
-                let flush = stream.pending_len() >= batch_size
-                    || (ended.is_some() && (sync || stream.state == StreamState::Finished))
-                    || last_flush[i].elapsed() > FLUSH_AFTER;
-                if flush {
-                    last_flush[i] = Instant::now();
-                    if let Some(batch) = stream.take_batch() {
-                        report.transitions += batch.len() as u64;
-                        transition_pubs[i]
-                            .put(encode(&batch)?)
-                            .wait()
-                            .map_err(|e| anyhow::anyhow!("publishing transitions: {e}"))?;
-                    }
-                }
-                if let Some(stats) = ended {
-                    report.episodes += 1;
-                    stats_pubs[i]
-                        .put(encode(&stats)?)
-                        .wait()
-                        .map_err(|e| anyhow::anyhow!("publishing stats: {e}"))?;
-                }
-            }
         }
-        if streams.iter().all(|s| s.state == StreamState::Finished) {
+        if host
+            .streams
+            .iter()
+            .all(|s| s.state == StreamState::Finished)
+        {
             report.stop_reason = "every episode done".into();
-            break;
+            return Ok(report);
         }
-        if !stepped && let Ok(sample) = weights_rx.recv_timeout(Duration::from_millis(20)) {
-            on_weights(sample, &served, &mut policies, &mut rejects, &mut streams);
+        if !stepped && let Ok(sample) = channels.weights_rx.recv_timeout(Duration::from_millis(20))
+        {
+            on_weights(sample, keys, plan, host, rejects);
         }
     }
-    drop(subscribers);
-    report.rejected = rejects.to_map();
-    report.advice_missed = advisor.missed;
-    for (k, v) in advisor.rejects.to_map() {
-        *report.rejected.entry(k).or_default() += v;
-    }
-    tracing::info!(episodes = report.episodes, rejected = rejects.total(), reason = %report.stop_reason, "actor stopping");
-    Ok(report)
 }
 
-/// Which runs this process serves, to route incoming weights.
-struct Served<'a> {
-    keys: &'a Keys,
-    plan: &'a Plan,
-    run_ids: &'a [u32],
+/// One step of every running stream: one advice round for all of them, the steps, then the
+/// transitions and stats that are due. Returns whether any stream was running.
+fn round(
+    plan: &Plan,
+    host: &mut Host,
+    channels: &Channels,
+    advisor: &mut AdviceClient,
+    last_flush: &mut [Instant],
+    report: &mut ActorReport,
+) -> Result<bool> {
+    let batch_size = plan.config.actors.batch_transitions;
+    let sync = plan.config.schedule == bpa_protocol::plan::Schedule::Sync;
+    let running: Vec<usize> = (0..host.streams.len())
+        .filter(|&i| host.streams[i].state == StreamState::Running)
+        .collect();
+    if running.is_empty() {
+        return Ok(false);
+    }
+    let asking: Vec<usize> = running
+        .iter()
+        .copied()
+        .filter(|&i| host.streams[i].advice_wanted().is_some())
+        .collect();
+    let wants: Vec<Want> = asking
+        .iter()
+        .map(|&i| Want {
+            run: host.streams[i].run,
+            actor: host.streams[i].actor,
+            obs: host.streams[i].advisor_view(),
+            step: host.streams[i].total_steps(),
+        })
+        .collect();
+    let answers = advisor.ask_round(&wants);
+    let mut advice = vec![None; host.streams.len()];
+    for (&i, a) in asking.iter().zip(answers) {
+        advice[i] = a;
+    }
+    for i in running {
+        let k = host.slot_of(host.streams[i].run).unwrap_or(0);
+        let stream = &mut host.streams[i];
+        let kept = match advice[i] {
+            None if stream.is_persistent() => advisor.kept(stream.run, stream.advisor_view()),
+            _ => None,
+        };
+        if stream.is_persistent() {
+            advisor.tick(stream.run);
+        }
+        let ended = stream
+            .step(&mut host.policies[k], advice[i], kept)
+            .map_err(|e| anyhow::anyhow!("run {}: the policy: {e}", stream.run))?;
+        // Sync: the learner trains on an episode as soon as it ends, so flush there. Async:
+        // full batches, or whatever waited longer than FLUSH_AFTER, or the last episode.
+        let flush = stream.pending_len() >= batch_size
+            || (ended.is_some() && (sync || stream.state == StreamState::Finished))
+            || last_flush[i].elapsed() > FLUSH_AFTER;
+        if flush {
+            last_flush[i] = Instant::now();
+            if let Some(batch) = stream.take_batch() {
+                report.transitions += batch.len() as u64;
+                channels.transitions[i]
+                    .put(encode(&batch)?)
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("publishing transitions: {e}"))?;
+            }
+        }
+        if let Some(stats) = ended {
+            report.episodes += 1;
+            channels.stats[i]
+                .put(encode(&stats)?)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("publishing stats: {e}"))?;
+        }
+    }
+    Ok(true)
 }
 
 /// Routes one weights sample to its run's policy and wakes that run's waiting streams.
-fn on_weights(
-    sample: Sample,
-    served: &Served,
-    policies: &mut [RunPolicy],
-    rejects: &mut Rejects,
-    streams: &mut [Stream],
-) {
+fn on_weights(sample: Sample, keys: &Keys, plan: &Plan, host: &mut Host, rejects: &mut Rejects) {
     let key = sample.key_expr().as_str().to_string();
-    let run = served
-        .keys
+    let run = keys
         .run_of(&key)
-        .and_then(|name| served.plan.runs.iter().find(|r| r.name == name));
-    let Some(k) = run.and_then(|r| served.run_ids.binary_search(&r.index).ok()) else {
+        .and_then(|name| plan.runs.iter().find(|r| r.name == name));
+    let Some(k) = run.and_then(|r| host.slot_of(r.index)) else {
         rejects.reject(
             "weights",
             &key,
@@ -348,9 +441,9 @@ fn on_weights(
         );
         return;
     };
-    let run = served.run_ids[k];
-    if let Some(version) = apply_weights(&sample, run, &mut policies[k], rejects) {
-        for s in streams.iter_mut().filter(|s| s.run == run) {
+    let run = host.run_ids[k];
+    if let Some(version) = apply_weights(&sample, run, &mut host.policies[k], rejects) {
+        for s in host.streams.iter_mut().filter(|s| s.run == run) {
             s.weights_arrived(version);
         }
     }

@@ -90,26 +90,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         }
         plan.config.actors.processes = n;
     }
-    let out = options.out.join(&plan.config.name);
-    if out.join("runs").exists() {
-        if !options.overwrite {
-            bail!(
-                "{} already holds results; pass --overwrite to replace them, or --out elsewhere",
-                out.display()
-            );
-        }
-        std::fs::remove_dir_all(&out).with_context(|| format!("removing {}", out.display()))?;
-    }
-    let logs = out.join("logs");
-    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
-    let plan_path = out.join("plan.json");
-    std::fs::write(&plan_path, serde_json::to_string_pretty(&plan)?)
-        .context("writing plan.json")?;
-    std::fs::write(
-        out.join("config.json"),
-        serde_json::to_string_pretty(&plan.config)?,
-    )
-    .context("writing config.json")?;
+    let out = prepare_results(&plan, options)?;
 
     // Our session: on loopback by default, on a free port the children connect to.
     let mut session_args = options.session.clone();
@@ -134,101 +115,15 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the launcher token: {e}"))?;
 
-    let child_connect: Vec<String> = session_args
-        .listen
-        .iter()
-        .map(|l| l.replace("0.0.0.0", "127.0.0.1"))
-        .collect();
-    let exe = std::env::current_exe().context("locating the bpa binary")?;
-    let spawn = |role: &str, extra: &[String], runs: Vec<u32>| -> Result<ChildProc> {
-        let log = logs.join(format!("{role}.log"));
-        let report = logs.join(format!("{role}.json"));
-        let mut cmd = Command::new(&exe);
-        cmd.arg(role.split('-').next().unwrap_or(role))
-            .arg(&plan_path)
-            .args(extra)
-            .arg("--report")
-            .arg(&report);
-        for c in &child_connect {
-            cmd.arg("--connect").arg(c);
-        }
-        if let Some(f) = &session_args.config_file {
-            cmd.arg("--zenoh-config").arg(f);
-        }
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(File::create(&log).with_context(|| format!("creating {}", log.display()))?)
-            .env(
-                "RUST_LOG",
-                std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
-            )
-            .spawn()
-            .with_context(|| format!("starting the {role} process"))?;
-        Ok(ChildProc {
-            role: role.to_string(),
-            child,
-            log,
-            report,
-            runs,
-            exited: None,
-        })
-    };
-
     let started = Instant::now();
-    let mut children = Vec::new();
-    if options.spawn_learner {
-        let ckpt = out.join("checkpoints").display().to_string();
-        children.push(spawn(
-            "learner",
-            &["--checkpoints".into(), ckpt],
-            Vec::new(),
-        )?);
-    }
-    let advised = plan
-        .runs
-        .iter()
-        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
-    if options.spawn_advisor && advised {
-        let out_dir = out.display().to_string();
-        children.push(spawn("advisor", &["--out".into(), out_dir], Vec::new())?);
-    }
-    let assignments = plan.assignments(plan.config.actors.processes);
-    if options.spawn_actors {
-        let n = assignments.len();
-        for (i, a) in assignments.iter().enumerate() {
-            let args = [
-                "--index".to_string(),
-                i.to_string(),
-                "--of".to_string(),
-                n.to_string(),
-            ];
-            let runs = a.slots.iter().map(|s| s.0).collect();
-            children.push(spawn(&format!("actor-{i}"), &args, runs)?);
-        }
-    }
-
+    let spawner = Spawner::new(&out, &session_args)?;
+    let mut children = start_children(&plan, &out, options, &spawner)?;
     let multi = MultiProgress::with_draw_target(if options.progress {
         ProgressDrawTarget::stderr()
     } else {
         ProgressDrawTarget::hidden()
     });
-    let style = ProgressStyle::with_template(
-        "{prefix:<36} {bar:28.cyan/blue} {pos:>4}/{len} {msg} {elapsed}",
-    )
-    .unwrap_or_else(|_| ProgressStyle::default_bar());
-    let mut runs: Vec<RunProgress> = Vec::new();
-    for spec in &plan.runs {
-        let bar = multi.add(ProgressBar::new(plan.config.episodes));
-        bar.set_style(style.clone());
-        bar.set_prefix(spec.name.clone());
-        runs.push(RunProgress {
-            log: EpisodeLog::create(&out, &spec.name)?,
-            rewards: Vec::new(),
-            bar,
-            done: false,
-        });
-    }
+    let mut runs = run_progress(&plan, &out, &multi)?;
 
     let mut rejects = Rejects::default();
     let result = supervise(
@@ -258,6 +153,158 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
     drop(stats);
     let _ = session.close().wait();
 
+    let processes = process_reports(&children, rejects, reason);
+    let summary = write_all(&plan, &out, started.elapsed().as_secs_f64(), processes)?;
+    result.map(|()| (out, summary))
+}
+
+/// Makes the results folder (refusing one with results unless `--overwrite`) and writes the
+/// plan and config into it before the first episode.
+fn prepare_results(plan: &Plan, options: &RunOptions) -> Result<PathBuf> {
+    let out = options.out.join(&plan.config.name);
+    if out.join("runs").exists() {
+        if !options.overwrite {
+            bail!(
+                "{} already holds results; pass --overwrite to replace them, or --out elsewhere",
+                out.display()
+            );
+        }
+        std::fs::remove_dir_all(&out).with_context(|| format!("removing {}", out.display()))?;
+    }
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    std::fs::write(out.join("plan.json"), serde_json::to_string_pretty(plan)?)
+        .context("writing plan.json")?;
+    std::fs::write(
+        out.join("config.json"),
+        serde_json::to_string_pretty(&plan.config)?,
+    )
+    .context("writing config.json")?;
+    Ok(out)
+}
+
+/// Starts roles as child processes of this binary, connected to the launcher's session.
+struct Spawner {
+    exe: PathBuf,
+    plan_path: PathBuf,
+    logs: PathBuf,
+    connect: Vec<String>,
+    config_file: Option<PathBuf>,
+}
+
+impl Spawner {
+    fn new(out: &Path, session: &SessionArgs) -> Result<Self> {
+        Ok(Spawner {
+            exe: std::env::current_exe().context("locating the bpa binary")?,
+            plan_path: out.join("plan.json"),
+            logs: out.join("logs"),
+            connect: session
+                .listen
+                .iter()
+                .map(|l| l.replace("0.0.0.0", "127.0.0.1"))
+                .collect(),
+            config_file: session.config_file.clone(),
+        })
+    }
+
+    /// `role` is the process's name (`learner`, `advisor`, `actor-3`); its first word is the
+    /// subcommand. Logs and the exit report go to `logs/<role>.log` / `.json`.
+    fn spawn(&self, role: &str, extra: &[String], runs: Vec<u32>) -> Result<ChildProc> {
+        let log = self.logs.join(format!("{role}.log"));
+        let report = self.logs.join(format!("{role}.json"));
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg(role.split('-').next().unwrap_or(role))
+            .arg(&self.plan_path)
+            .args(extra)
+            .arg("--report")
+            .arg(&report);
+        for c in &self.connect {
+            cmd.arg("--connect").arg(c);
+        }
+        if let Some(f) = &self.config_file {
+            cmd.arg("--zenoh-config").arg(f);
+        }
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(File::create(&log).with_context(|| format!("creating {}", log.display()))?)
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+            )
+            .spawn()
+            .with_context(|| format!("starting the {role} process"))?;
+        Ok(ChildProc {
+            role: role.to_string(),
+            child,
+            log,
+            report,
+            runs,
+            exited: None,
+        })
+    }
+}
+
+/// The learner, the advisor (when a run takes advice) and the actor processes, as asked.
+fn start_children(
+    plan: &Plan,
+    out: &Path,
+    options: &RunOptions,
+    spawner: &Spawner,
+) -> Result<Vec<ChildProc>> {
+    let mut children = Vec::new();
+    if options.spawn_learner {
+        let ckpt = out.join("checkpoints").display().to_string();
+        children.push(spawner.spawn("learner", &["--checkpoints".into(), ckpt], Vec::new())?);
+    }
+    let advised = plan
+        .runs
+        .iter()
+        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
+    if options.spawn_advisor && advised {
+        let out_dir = out.display().to_string();
+        children.push(spawner.spawn("advisor", &["--out".into(), out_dir], Vec::new())?);
+    }
+    let assignments = plan.assignments(plan.config.actors.processes);
+    if options.spawn_actors {
+        let n = assignments.len();
+        for (i, a) in assignments.iter().enumerate() {
+            let args = [
+                "--index".to_string(),
+                i.to_string(),
+                "--of".to_string(),
+                n.to_string(),
+            ];
+            let runs = a.slots.iter().map(|s| s.0).collect();
+            children.push(spawner.spawn(&format!("actor-{i}"), &args, runs)?);
+        }
+    }
+    Ok(children)
+}
+
+/// A progress bar and an episode log per run.
+fn run_progress(plan: &Plan, out: &Path, multi: &MultiProgress) -> Result<Vec<RunProgress>> {
+    let style = ProgressStyle::with_template(
+        "{prefix:<36} {bar:28.cyan/blue} {pos:>4}/{len} {msg} {elapsed}",
+    )
+    .unwrap_or_else(|_| ProgressStyle::default_bar());
+    let mut runs = Vec::new();
+    for spec in &plan.runs {
+        let bar = multi.add(ProgressBar::new(plan.config.episodes));
+        bar.set_style(style.clone());
+        bar.set_prefix(spec.name.clone());
+        runs.push(RunProgress {
+            log: EpisodeLog::create(out, &spec.name)?,
+            rewards: Vec::new(),
+            bar,
+            done: false,
+        });
+    }
+    Ok(runs)
+}
+
+/// The launcher's own report and each child's, as it wrote it at exit.
+fn process_reports(children: &[ChildProc], rejects: Rejects, reason: String) -> Vec<ProcessReport> {
     let mut processes = vec![ProcessReport {
         role: "launcher".into(),
         rejected: rejects.to_map(),
@@ -265,7 +312,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         stop_reason: reason,
         ..Default::default()
     }];
-    for c in &children {
+    for c in children {
         let report = std::fs::read_to_string(&c.report)
             .ok()
             .and_then(|t| serde_json::from_str::<ProcessReport>(&t).ok());
@@ -275,8 +322,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
             ..Default::default()
         }));
     }
-    let summary = write_all(&plan, &out, started.elapsed().as_secs_f64(), processes)?;
-    result.map(|()| (out, summary))
+    processes
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -18,7 +18,7 @@ use bpa_protocol::{Keys, encode};
 
 use bpa_qnet::NetShape;
 
-use crate::trainer::RunTrainer;
+use crate::trainer::{Consumed, RunTrainer};
 
 /// Async schedule: the most often one run's weights are published.
 const ASYNC_PUBLISH_EVERY: Duration = Duration::from_millis(20);
@@ -45,50 +45,16 @@ pub struct LearnerOptions {
     pub follow_launcher: bool,
 }
 
-/// Serves every run of `plan` on `session` until a `Stop` control (or the launcher vanishes).
+/// Serves every run of `plan` on `session` until a `Stop` control (or the launcher vanishes):
+/// build each run's trainer, declare the channels, then take in transitions, train, and publish
+/// weights; at the end, write the checkpoints.
 pub fn run(
     plan: &Plan,
     session: &zenoh::Session,
     options: &LearnerOptions,
 ) -> Result<LearnerReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let shape = NetShape::of_plan(plan);
-    let bytes_per_value = if plan.config.env.image_obs() { 1 } else { 4 };
-    let mut trainers: Vec<RunTrainer> = plan
-        .runs
-        .iter()
-        .map(|r| {
-            RunTrainer::new(
-                &shape,
-                &plan.config.dqn,
-                r.seed,
-                plan.config.env.image_obs(),
-            )
-        })
-        .collect::<Result<_, String>>()
-        .map_err(|e| anyhow::anyhow!("building the networks: {e}"))?;
-    // Per run: the policy record (at how many updates it was taken) and the latest encoded
-    // weights message, which the queryable answers.
-    let mut records: Vec<(u64, Vec<u8>)> = Vec::with_capacity(trainers.len());
-    let mut latest: Vec<Vec<u8>> = Vec::with_capacity(trainers.len());
-    for (run, t) in plan.runs.iter().zip(&trainers) {
-        let record = t.dqn().policy_bytes().map_err(anyhow::Error::msg)?;
-        let weights = PolicyWeights {
-            run: run.index,
-            version: 0,
-            updates: 0,
-            record: record.clone().into(),
-        };
-        latest.push(encode(&weights)?);
-        records.push((0, record));
-    }
-    let index_of: BTreeMap<&str, usize> = plan
-        .runs
-        .iter()
-        .enumerate()
-        .map(|(i, r)| (r.name.as_str(), i))
-        .collect();
-
+    let mut runs = Runs::new(plan)?;
     let publishers = plan
         .runs
         .iter()
@@ -127,8 +93,6 @@ pub fn run(
     let mut rejects = Rejects::default();
     let mut report = LearnerReport::default();
     let mut first_batch: Option<Instant> = None;
-    // Per run: when, and at how many updates, weights were last published.
-    let mut last_publish: Vec<(Instant, u64)> = vec![(Instant::now(), 0); trainers.len()];
     // After a stop, transitions still in flight (an actor sends its last batch before its last
     // stats, on another key) are taken in until none comes for a while.
     let mut stopping: Option<Instant> = None;
@@ -147,18 +111,7 @@ pub fn run(
             break;
         }
         while let Ok(Some(query)) = queries.try_recv() {
-            let key = query.key_expr().as_str().to_string();
-            match keys.run_of(&key).and_then(|r| index_of.get(r)) {
-                Some(&i) => {
-                    if let Err(e) = query
-                        .reply(query.key_expr().clone(), latest[i].clone())
-                        .wait()
-                    {
-                        tracing::warn!("replying to a weights query on {key}: {e}");
-                    }
-                }
-                None => rejects.reject("weights-query", &key, Reason::UnknownRun, &"no such run"),
-            }
+            runs.answer(&query, &keys, &mut rejects);
         }
         let wait = if stopping.is_some() {
             STOP_DRAIN_QUIET
@@ -171,19 +124,108 @@ pub fn run(
             }
             continue;
         };
-        let key = sample.key_expr().as_str();
-        let Some(batch) = decode_sample::<TransitionBatch>(&sample, "transitions", &mut rejects)
-        else {
+        let Some((i, consumed)) = runs.take_in(&sample, &keys, &mut rejects) else {
             continue;
         };
-        let Some(&i) = keys.run_of(key).and_then(|r| index_of.get(r)) else {
+        report.transitions += consumed.transitions as u64;
+        let first = *first_batch.get_or_insert_with(Instant::now);
+        report.active_seconds = first.elapsed().as_secs_f64();
+        if runs.publish_due(i, &consumed, plan.config.schedule) {
+            let bytes = runs.weights_message(i)?;
+            publishers[i]
+                .put(bytes)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name))?;
+        }
+    }
+    finish(plan, &runs.trainers, options, report, rejects)
+}
+
+/// Every run's trainer with what the learner tells actors about it.
+struct Runs<'p> {
+    plan: &'p Plan,
+    trainers: Vec<RunTrainer>,
+    /// The policy record and the number of updates it was taken at.
+    records: Vec<(u64, Vec<u8>)>,
+    /// The latest encoded weights message, which the queryable answers.
+    latest: Vec<Vec<u8>>,
+    /// When, and at how many updates, weights were last published.
+    last_publish: Vec<(Instant, u64)>,
+    index_of: BTreeMap<&'p str, usize>,
+    bytes_per_value: usize,
+}
+
+impl<'p> Runs<'p> {
+    fn new(plan: &'p Plan) -> Result<Self> {
+        let shape = NetShape::of_plan(plan);
+        let image = plan.config.env.image_obs();
+        let trainers = plan
+            .runs
+            .iter()
+            .map(|r| RunTrainer::new(&shape, &plan.config.dqn, r.seed, image))
+            .collect::<Result<Vec<_>, String>>()
+            .map_err(|e| anyhow::anyhow!("building the networks: {e}"))?;
+        let mut records = Vec::with_capacity(trainers.len());
+        let mut latest = Vec::with_capacity(trainers.len());
+        for (run, t) in plan.runs.iter().zip(&trainers) {
+            let record = t.dqn().policy_bytes().map_err(anyhow::Error::msg)?;
+            latest.push(encode(&PolicyWeights {
+                run: run.index,
+                version: 0,
+                updates: 0,
+                record: record.clone().into(),
+            })?);
+            records.push((0, record));
+        }
+        Ok(Runs {
+            plan,
+            last_publish: vec![(Instant::now(), 0); trainers.len()],
+            trainers,
+            records,
+            latest,
+            index_of: plan
+                .runs
+                .iter()
+                .enumerate()
+                .map(|(i, r)| (r.name.as_str(), i))
+                .collect(),
+            bytes_per_value: if image { 1 } else { 4 },
+        })
+    }
+
+    /// Answers a weights query with the run's latest weights.
+    fn answer(&self, query: &zenoh::query::Query, keys: &Keys, rejects: &mut Rejects) {
+        let key = query.key_expr().as_str().to_string();
+        match keys.run_of(&key).and_then(|r| self.index_of.get(r)) {
+            Some(&i) => {
+                if let Err(e) = query
+                    .reply(query.key_expr().clone(), self.latest[i].clone())
+                    .wait()
+                {
+                    tracing::warn!("replying to a weights query on {key}: {e}");
+                }
+            }
+            None => rejects.reject("weights-query", &key, Reason::UnknownRun, &"no such run"),
+        }
+    }
+
+    /// Decodes, checks and trains on one transitions sample; a bad one is counted.
+    fn take_in(
+        &mut self,
+        sample: &zenoh::sample::Sample,
+        keys: &Keys,
+        rejects: &mut Rejects,
+    ) -> Option<(usize, Consumed)> {
+        let key = sample.key_expr().as_str();
+        let batch = decode_sample::<TransitionBatch>(sample, "transitions", rejects)?;
+        let Some(&i) = keys.run_of(key).and_then(|r| self.index_of.get(r)) else {
             rejects.reject(
                 "transitions",
                 key,
                 Reason::UnknownRun,
                 &"no such run in this experiment",
             );
-            continue;
+            return None;
         };
         if batch.run as usize != i {
             rejects.reject(
@@ -192,54 +234,50 @@ pub fn run(
                 Reason::RunMismatch,
                 &format!("message says run {}", batch.run),
             );
-            continue;
+            return None;
         }
-        if let Err(e) = batch.check_shapes(bytes_per_value) {
+        if let Err(e) = batch.check_shapes(self.bytes_per_value) {
             rejects.reject("transitions", key, Reason::BadShape, &e);
-            continue;
+            return None;
         }
-        let consumed = match trainers[i].consume(&batch) {
-            Ok(c) => c,
+        match self.trainers[i].consume(&batch) {
+            Ok(c) => Some((i, c)),
             Err(e) => {
                 rejects.reject("transitions", key, Reason::BadShape, &e);
-                continue;
+                None
             }
-        };
-        report.transitions += consumed.transitions as u64;
-        let first = *first_batch.get_or_insert_with(Instant::now);
-        report.active_seconds = first.elapsed().as_secs_f64();
-        // Sync: every episode end (the actor waits for this version). Async: when the weights
-        // changed, at most every ASYNC_PUBLISH_EVERY.
-        let publish = match plan.config.schedule {
-            Schedule::Sync => consumed.episodes_ended > 0,
-            Schedule::Async => {
-                consumed.updates > 0 || last_publish[i].1 != trainers[i].dqn().updates()
-            }
-        } && (plan.config.schedule == Schedule::Sync
-            || last_publish[i].0.elapsed() >= ASYNC_PUBLISH_EVERY);
-        if publish {
-            let t = &trainers[i];
-            if records[i].0 != t.dqn().updates() {
-                records[i] = (
-                    t.dqn().updates(),
-                    t.dqn().policy_bytes().map_err(anyhow::Error::msg)?,
-                );
-            }
-            last_publish[i] = (Instant::now(), t.dqn().updates());
-            let weights = PolicyWeights {
-                run: i as u32,
-                version: t.episodes(),
-                updates: t.dqn().updates(),
-                record: records[i].1.clone().into(),
-            };
-            latest[i] = encode(&weights)?;
-            publishers[i]
-                .put(latest[i].clone())
-                .wait()
-                .map_err(|e| anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name))?;
         }
     }
-    finish(plan, &trainers, options, report, rejects)
+
+    /// Sync: weights go out at every episode end (the actor waits for that version). Async: when
+    /// they changed, at most every ASYNC_PUBLISH_EVERY.
+    fn publish_due(&self, i: usize, consumed: &Consumed, schedule: Schedule) -> bool {
+        let updates = self.trainers[i].dqn().updates();
+        match schedule {
+            Schedule::Sync => consumed.episodes_ended > 0,
+            Schedule::Async => {
+                (consumed.updates > 0 || self.last_publish[i].1 != updates)
+                    && self.last_publish[i].0.elapsed() >= ASYNC_PUBLISH_EVERY
+            }
+        }
+    }
+
+    /// The run's current weights as a message (the record re-taken only when it trained since).
+    fn weights_message(&mut self, i: usize) -> Result<Vec<u8>> {
+        let t = &self.trainers[i];
+        let updates = t.dqn().updates();
+        if self.records[i].0 != updates {
+            self.records[i] = (updates, t.dqn().policy_bytes().map_err(anyhow::Error::msg)?);
+        }
+        self.last_publish[i] = (Instant::now(), updates);
+        self.latest[i] = encode(&PolicyWeights {
+            run: self.plan.runs[i].index,
+            version: t.episodes(),
+            updates,
+            record: self.records[i].1.clone().into(),
+        })?;
+        Ok(self.latest[i].clone())
+    }
 }
 
 fn finish(
