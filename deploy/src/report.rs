@@ -449,7 +449,8 @@ const KNOWN_CAUSES: &str = "\
 Known causes of a gap: our scripted oracle in place of their teacher network (`advice.oracle` \
 loads a checkpoint instead); their Keras `fit` steps through one sample of 128 in four slices of \
 32, where we draw four minibatches of 32; and seed-to-seed spread, which at 5 runs is as large as \
-most gaps (see the ± columns). The optimiser (Keras 2.15's Nadam) and the initialiser \
+most gaps (see the ± columns). deploy/experiments/README.md records a run with a trained teacher \
+(`cartpole-teacher.toml`), which moved the realistic means within that spread. The optimiser (Keras 2.15's Nadam) and the initialiser \
 (glorot-uniform kernels, zero biases) are theirs; the initial weights are drawn from our seeded \
 generator, so they follow the same distribution, not the same numbers. deploy/experiments/README.md records how the \
 training schedule was matched to their code.";

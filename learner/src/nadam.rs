@@ -179,10 +179,13 @@ mod tests {
 
     const LEARNING_RATE: f64 = 0.01;
     const EPSILON: f64 = 1e-7;
-    /// Each weight within this fraction of the largest weight of its tensor. Per element a
-    /// relative error means nothing for weights near zero at float32 precision (a weight of
-    /// 1e-6 carries an error of one float32 ulp of its neighbours), so the scale is the tensor's.
-    const TOLERANCE: f32 = 1e-5;
+    /// Each weight within a relative 1e-5 of Keras's, or within 1e-4 of one step's size
+    /// (`learning_rate · 1e-4` = 1e-6) for weights near zero: float32 rounds differently in
+    /// TensorFlow and in burn, and Adam-like steps divide by √v̂, which magnifies the rounding of
+    /// small gradients (an exact f64 computation of Keras's formulas lands as far from Keras's
+    /// own numbers as we do). A wrong schedule or moment is off by 1e-3 and more.
+    const RELATIVE: f32 = 1e-5;
+    const ABSOLUTE: f32 = 1e-6;
 
     fn fixture_path() -> std::path::PathBuf {
         match std::env::var_os("BPA_NADAM_FIXTURE") {
@@ -284,20 +287,13 @@ mod tests {
                 .collect();
             assert_eq!(ours.0.len(), keras.len(), "one tensor per Keras variable");
             for (i, (a, b)) in ours.0.iter().zip(&keras).enumerate() {
-                let scale = b
-                    .iter()
-                    .fold(0f32, |m, v| m.max(v.abs()))
-                    .max(f32::MIN_POSITIVE);
-                let worst = a
-                    .iter()
-                    .zip(b)
-                    .map(|(p, q)| (p - q).abs())
-                    .fold(0f32, f32::max);
-                assert!(
-                    worst <= TOLERANCE * scale,
-                    "step {k}, variable {i}: off by {worst:e} of {scale:e} ({:e} relative)",
-                    worst / scale
-                );
+                assert_eq!(a.len(), b.len(), "step {k}, variable {i}: size");
+                for (j, (p, q)) in a.iter().zip(b).enumerate() {
+                    assert!(
+                        (p - q).abs() <= RELATIVE * q.abs() + ABSOLUTE,
+                        "step {k}, variable {i}, weight {j}: {p} against Keras's {q}"
+                    );
+                }
             }
         }
     }
