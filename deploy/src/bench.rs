@@ -22,7 +22,7 @@ use bpa_learner::dqn::Dqn;
 use bpa_learner::replay::Replay;
 use bpa_learner::trainer::RunTrainer;
 use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob};
-use bpa_protocol::plan::DqnConfig;
+use bpa_protocol::plan::{DqnConfig, OptimizerKind};
 use bpa_protocol::rng::Rng;
 use bpa_protocol::{decode, encode};
 use bpa_qnet::{NetShape, QNet, greedy_actions};
@@ -157,8 +157,38 @@ fn bench_learner() -> Result<serde_json::Value> {
             json!((rate / baseline * 1000.0).round() / 1000.0),
         );
     }
-    let device = burn::prelude::Device::flex();
+    // The paper preset's update (batch 32, Nadam) against the same with Adam, both measured here.
     let shape = NetShape::mlp(4, vec![24, 24], 2);
+    let mut per_optimizer = Vec::new();
+    for optimizer in [OptimizerKind::Adam, OptimizerKind::Nadam] {
+        let config = DqnConfig {
+            optimizer,
+            ..bpa_learner::dqn::plain_config(vec![24, 24], 32, 10_000)
+        };
+        let mut dqn = Dqn::new(&shape, &config, 1).map_err(anyhow::Error::msg)?;
+        for _ in 0..50 {
+            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
+        }
+        let n = 2000;
+        let start = Instant::now();
+        for _ in 0..n {
+            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
+        }
+        per_optimizer.push(n as f64 / start.elapsed().as_secs_f64());
+    }
+    out.insert(
+        "updates_per_second_mlp_24-24_batch_32_adam".into(),
+        json!(per_optimizer[0].round()),
+    );
+    out.insert(
+        "updates_per_second_mlp_24-24_batch_32_nadam".into(),
+        json!(per_optimizer[1].round()),
+    );
+    out.insert(
+        "ratio_nadam_vs_adam".into(),
+        json!((per_optimizer[1] / per_optimizer[0] * 1000.0).round() / 1000.0),
+    );
+    let device = burn::prelude::Device::flex();
     let net = QNet::new(&shape, &device).map_err(anyhow::Error::msg)?;
     let state = [0.01f32, 0.02, 0.03, 0.04];
     let n = 20_000;
