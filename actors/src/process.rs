@@ -5,23 +5,20 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use burn::prelude::Device;
 use zenoh::Wait;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
-use bpa_protocol::inbox::{decode_sample, poll_stop};
+use bpa_protocol::inbox::poll_stop;
 use bpa_protocol::keys::{Channel, Role};
-use bpa_qnet::{NetShape, QNet, greedy_actions};
-
-use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
-use bpa_protocol::rejects::{Reason, Rejects};
+use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
 
 use crate::advice::{AdviceClient, Want};
-use crate::stream::{Greedy, Stream, StreamState};
+use crate::host::{Host, apply_weights, on_weights};
+use crate::stream::StreamState;
 
 /// Steps each stream runs before the loop looks at the network again.
 const STEPS_PER_TURN: usize = 64;
@@ -31,23 +28,6 @@ const FLUSH_AFTER: Duration = Duration::from_millis(50);
 const ADVISOR_WAIT: Duration = Duration::from_secs(120);
 /// How long an actor waits for the learner to appear.
 const LEARNER_WAIT: Duration = Duration::from_secs(60);
-
-/// A run's policy as this process knows it.
-struct RunPolicy {
-    net: QNet,
-    version: u64,
-    device: Device,
-    obs_dim: usize,
-}
-
-impl Greedy for RunPolicy {
-    fn greedy(&mut self, obs: &[f32]) -> Result<usize, String> {
-        greedy_actions(&self.net, obs, self.obs_dim, &self.device)?
-            .first()
-            .copied()
-            .ok_or_else(|| "no action".to_string())
-    }
-}
 
 #[derive(Debug, Default, serde::Serialize)]
 pub struct ActorReport {
@@ -100,52 +80,6 @@ pub fn run(
     }
     tracing::info!(episodes = report.episodes, rejected = rejects.total(), reason = %report.stop_reason, "actor stopping");
     Ok(report)
-}
-
-/// The streams this process hosts and the policy of each run they belong to.
-struct Host {
-    streams: Vec<Stream>,
-    /// The runs served, sorted; `policies[k]` belongs to `run_ids[k]`.
-    run_ids: Vec<u32>,
-    policies: Vec<RunPolicy>,
-}
-
-impl Host {
-    fn new(plan: &Plan, assignment: &ActorAssignment) -> Result<Self> {
-        let shape = NetShape::of_plan(plan);
-        let device = Device::flex();
-        let streams = assignment
-            .slots
-            .iter()
-            .map(|&(run, actor)| Stream::new(plan, run, actor))
-            .collect::<Result<Vec<_>, String>>()
-            .map_err(anyhow::Error::msg)?;
-        let mut run_ids: Vec<u32> = assignment.slots.iter().map(|s| s.0).collect();
-        run_ids.sort_unstable();
-        run_ids.dedup();
-        let policies = run_ids
-            .iter()
-            .map(|_| {
-                Ok(RunPolicy {
-                    net: QNet::new(&shape, &device)?,
-                    version: 0,
-                    device: device.clone(),
-                    obs_dim: shape.obs_dim,
-                })
-            })
-            .collect::<Result<Vec<_>, String>>()
-            .map_err(anyhow::Error::msg)?;
-        Ok(Host {
-            streams,
-            run_ids,
-            policies,
-        })
-    }
-
-    /// The index of `run` in `run_ids` and `policies`.
-    fn slot_of(&self, run: u32) -> Option<usize> {
-        self.run_ids.binary_search(&run).ok()
-    }
 }
 
 /// Everything the actor subscribes to and publishes on.
@@ -424,61 +358,4 @@ fn round(
         }
     }
     Ok(true)
-}
-
-/// Routes one weights sample to its run's policy and wakes that run's waiting streams.
-fn on_weights(sample: Sample, keys: &Keys, plan: &Plan, host: &mut Host, rejects: &mut Rejects) {
-    let key = sample.key_expr().as_str().to_string();
-    let run = keys
-        .run_of(&key)
-        .and_then(|name| plan.runs.iter().find(|r| r.name == name));
-    let Some(k) = run.and_then(|r| host.slot_of(r.index)) else {
-        rejects.reject(
-            "weights",
-            &key,
-            Reason::UnknownRun,
-            &"not a run of this actor",
-        );
-        return;
-    };
-    let run = host.run_ids[k];
-    if let Some(version) = apply_weights(&sample, run, &mut host.policies[k], rejects) {
-        for s in host.streams.iter_mut().filter(|s| s.run == run) {
-            s.weights_arrived(version);
-        }
-    }
-}
-
-/// Loads weights from `sample` into `policy` if they are newer; returns their version.
-fn apply_weights(
-    sample: &Sample,
-    run: u32,
-    policy: &mut RunPolicy,
-    rejects: &mut Rejects,
-) -> Option<u64> {
-    let key = sample.key_expr().as_str();
-    let weights = decode_sample::<PolicyWeights>(sample, "weights", rejects)?;
-    if weights.run != run {
-        rejects.reject(
-            "weights",
-            key,
-            Reason::RunMismatch,
-            &format!("message says run {}", weights.run),
-        );
-        return None;
-    }
-    if weights.version < policy.version {
-        return Some(policy.version);
-    }
-    match policy.net.clone().load_bytes(&weights.record) {
-        Ok(net) => {
-            policy.net = net;
-            policy.version = weights.version;
-            Some(weights.version)
-        }
-        Err(e) => {
-            rejects.reject("weights", key, Reason::BadRecord, &e);
-            None
-        }
-    }
 }

@@ -1,0 +1,140 @@
+//! What an actor process hosts: its environment streams and, per run, a copy of the policy,
+//! kept current from the learner's weights (records that do not load are counted, never used).
+
+use anyhow::Result;
+use burn::prelude::Device;
+use zenoh::sample::Sample;
+
+use bpa_protocol::Keys;
+use bpa_protocol::inbox::decode_sample;
+use bpa_protocol::messages::PolicyWeights;
+use bpa_protocol::plan::{ActorAssignment, Plan};
+use bpa_protocol::rejects::{Reason, Rejects};
+use bpa_qnet::{NetShape, QNet, greedy_actions};
+
+use crate::stream::{Greedy, Stream};
+
+/// A run's policy as this process knows it.
+pub struct RunPolicy {
+    net: QNet,
+    pub version: u64,
+    device: Device,
+    obs_dim: usize,
+}
+
+impl Greedy for RunPolicy {
+    fn greedy(&mut self, obs: &[f32]) -> Result<usize, String> {
+        greedy_actions(&self.net, obs, self.obs_dim, &self.device)?
+            .first()
+            .copied()
+            .ok_or_else(|| "no action".to_string())
+    }
+}
+/// The streams this process hosts and the policy of each run they belong to.
+pub struct Host {
+    pub streams: Vec<Stream>,
+    /// The runs served, sorted; `policies[k]` belongs to `run_ids[k]`.
+    pub run_ids: Vec<u32>,
+    pub policies: Vec<RunPolicy>,
+}
+
+impl Host {
+    pub fn new(plan: &Plan, assignment: &ActorAssignment) -> Result<Self> {
+        let shape = NetShape::of_plan(plan);
+        let device = Device::flex();
+        let streams = assignment
+            .slots
+            .iter()
+            .map(|&(run, actor)| Stream::new(plan, run, actor))
+            .collect::<Result<Vec<_>, String>>()
+            .map_err(anyhow::Error::msg)?;
+        let mut run_ids: Vec<u32> = assignment.slots.iter().map(|s| s.0).collect();
+        run_ids.sort_unstable();
+        run_ids.dedup();
+        let policies = run_ids
+            .iter()
+            .map(|_| {
+                Ok(RunPolicy {
+                    net: QNet::new(&shape, &device)?,
+                    version: 0,
+                    device: device.clone(),
+                    obs_dim: shape.obs_dim,
+                })
+            })
+            .collect::<Result<Vec<_>, String>>()
+            .map_err(anyhow::Error::msg)?;
+        Ok(Host {
+            streams,
+            run_ids,
+            policies,
+        })
+    }
+
+    /// The index of `run` in `run_ids` and `policies`.
+    pub fn slot_of(&self, run: u32) -> Option<usize> {
+        self.run_ids.binary_search(&run).ok()
+    }
+}
+
+/// Routes one weights sample to its run's policy and wakes that run's waiting streams.
+pub fn on_weights(
+    sample: Sample,
+    keys: &Keys,
+    plan: &Plan,
+    host: &mut Host,
+    rejects: &mut Rejects,
+) {
+    let key = sample.key_expr().as_str().to_string();
+    let run = keys
+        .run_of(&key)
+        .and_then(|name| plan.runs.iter().find(|r| r.name == name));
+    let Some(k) = run.and_then(|r| host.slot_of(r.index)) else {
+        rejects.reject(
+            "weights",
+            &key,
+            Reason::UnknownRun,
+            &"not a run of this actor",
+        );
+        return;
+    };
+    let run = host.run_ids[k];
+    if let Some(version) = apply_weights(&sample, run, &mut host.policies[k], rejects) {
+        for s in host.streams.iter_mut().filter(|s| s.run == run) {
+            s.weights_arrived(version);
+        }
+    }
+}
+
+/// Loads weights from `sample` into `policy` if they are newer; returns their version.
+pub fn apply_weights(
+    sample: &Sample,
+    run: u32,
+    policy: &mut RunPolicy,
+    rejects: &mut Rejects,
+) -> Option<u64> {
+    let key = sample.key_expr().as_str();
+    let weights = decode_sample::<PolicyWeights>(sample, "weights", rejects)?;
+    if weights.run != run {
+        rejects.reject(
+            "weights",
+            key,
+            Reason::RunMismatch,
+            &format!("message says run {}", weights.run),
+        );
+        return None;
+    }
+    if weights.version < policy.version {
+        return Some(policy.version);
+    }
+    match policy.net.clone().load_bytes(&weights.record) {
+        Ok(net) => {
+            policy.net = net;
+            policy.version = weights.version;
+            Some(weights.version)
+        }
+        Err(e) => {
+            rejects.reject("weights", key, Reason::BadRecord, &e);
+            None
+        }
+    }
+}
