@@ -10,7 +10,7 @@ use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::{Reason, Rejects};
-use bpa_qnet::{NetShape, QNet, greedy_actions};
+use bpa_qnet::{NetShape, QNet, greedy_action};
 
 use crate::stream::{Greedy, Stream};
 
@@ -24,10 +24,7 @@ pub struct RunPolicy {
 
 impl Greedy for RunPolicy {
     fn greedy(&mut self, obs: &[f32]) -> Result<usize, String> {
-        greedy_actions(&self.net, obs, self.obs_dim, &self.device)?
-            .first()
-            .copied()
-            .ok_or_else(|| "no action".to_string())
+        greedy_action(&self.net, obs, self.obs_dim, &self.device)
     }
 }
 /// The streams this process hosts and the policy of each run they belong to.

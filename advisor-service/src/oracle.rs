@@ -7,7 +7,7 @@ use std::path::Path;
 
 use burn::prelude::Device;
 
-use bpa_qnet::{NetShape, QNet, greedy_actions};
+use bpa_qnet::{NetShape, QNet, greedy_action};
 
 /// Gains on `[x, x_dot, theta, theta_dot]`: keep the pole up first, the cart centred second.
 pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
@@ -75,10 +75,7 @@ impl Oracle {
                 obs_dim,
             } => {
                 let s: Vec<f32> = state.iter().map(|&v| v as f32).collect();
-                greedy_actions(net, &s, *obs_dim, device)?
-                    .first()
-                    .copied()
-                    .ok_or_else(|| "no action".to_string())
+                greedy_action(net, &s, *obs_dim, device)
             }
         }
     }
@@ -101,7 +98,7 @@ mod tests {
         let oracle = Oracle::from_checkpoint(&path, &shape).unwrap();
         for k in 0..20 {
             let s = [k as f64 * 0.01, -0.02, (k as f64 - 10.0) * 0.01, 0.05];
-            let want = greedy_actions(&net, &s.map(|v| v as f32), 4, &device).unwrap()[0];
+            let want = greedy_action(&net, &s.map(|v| v as f32), 4, &device).unwrap();
             assert_eq!(oracle.action(&s), Ok(want));
         }
         assert!(

@@ -123,6 +123,25 @@ fn dqn_config(hidden: Vec<usize>) -> DqnConfig {
     bpa_learner::dqn::plain_config(hidden, 128, 10_000)
 }
 
+/// DQN updates per second of a fresh agent on `replay`, after 50 updates of warm-up.
+fn updates_per_second(
+    shape: &NetShape,
+    config: &DqnConfig,
+    replay: &Replay,
+    rng: &mut Rng,
+    n: u32,
+) -> Result<f64> {
+    let mut dqn = Dqn::new(shape, config, 1).map_err(anyhow::Error::msg)?;
+    for _ in 0..50 {
+        dqn.update(replay, rng).map_err(anyhow::Error::msg)?;
+    }
+    let start = Instant::now();
+    for _ in 0..n {
+        dqn.update(replay, rng).map_err(anyhow::Error::msg)?;
+    }
+    Ok(f64::from(n) / start.elapsed().as_secs_f64())
+}
+
 fn bench_learner() -> Result<serde_json::Value> {
     let mut rng = Rng::new(3);
     let mut replay = Replay::new(4, 10_000);
@@ -135,16 +154,7 @@ fn bench_learner() -> Result<serde_json::Value> {
     for hidden in [vec![24, 24], vec![64, 64], vec![128, 128]] {
         let label = format!("{}-{}", hidden[0], hidden[1]);
         let shape = NetShape::mlp(4, hidden.clone(), 2);
-        let mut dqn = Dqn::new(&shape, &dqn_config(hidden), 1).map_err(anyhow::Error::msg)?;
-        for _ in 0..50 {
-            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
-        }
-        let n = 1000;
-        let start = Instant::now();
-        for _ in 0..n {
-            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
-        }
-        let rate = n as f64 / start.elapsed().as_secs_f64();
+        let rate = updates_per_second(&shape, &dqn_config(hidden), &replay, &mut rng, 1000)?;
         if baseline == 0.0 {
             baseline = rate;
         }
@@ -165,16 +175,9 @@ fn bench_learner() -> Result<serde_json::Value> {
             optimizer,
             ..bpa_learner::dqn::plain_config(vec![24, 24], 32, 10_000)
         };
-        let mut dqn = Dqn::new(&shape, &config, 1).map_err(anyhow::Error::msg)?;
-        for _ in 0..50 {
-            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
-        }
-        let n = 2000;
-        let start = Instant::now();
-        for _ in 0..n {
-            dqn.update(&replay, &mut rng).map_err(anyhow::Error::msg)?;
-        }
-        per_optimizer.push(n as f64 / start.elapsed().as_secs_f64());
+        per_optimizer.push(updates_per_second(
+            &shape, &config, &replay, &mut rng, 2000,
+        )?);
     }
     out.insert(
         "updates_per_second_mlp_24-24_batch_32_adam".into(),

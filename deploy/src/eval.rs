@@ -13,7 +13,7 @@ use bpa_envs::env::Environment;
 use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
 use bpa_protocol::plan::{EnvKind, NavObservationConfig, Plan};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
-use bpa_qnet::{NetShape, QNet, greedy_actions};
+use bpa_qnet::{NetShape, QNet, greedy_action};
 
 use crate::experiment::load_plan;
 
@@ -172,8 +172,7 @@ impl Policy {
             ) => {
                 obs.resize(*obs_dim, 0.0);
                 e.env().observe(obs);
-                Ok(greedy_actions(net, obs, *obs_dim, device)
-                    .map_err(|e| anyhow!("the policy: {e}"))?[0])
+                greedy_action(net, obs, *obs_dim, device).map_err(|e| anyhow!("the policy: {e}"))
             }
         }
     }

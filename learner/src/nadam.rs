@@ -19,6 +19,7 @@
 
 use std::collections::HashMap;
 
+use burn::grad_clipping::{GradientClipping, GradientClippingConfig};
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
@@ -39,8 +40,8 @@ struct Moments {
 #[derive(Clone)]
 pub struct Nadam {
     epsilon: f64,
-    /// Clip each gradient to this L2 norm first; 0: no clipping.
-    clip_norm: f64,
+    /// burn's per-tensor L2-norm clipping, applied to each gradient first (as with Adam).
+    clipping: Option<GradientClipping>,
     /// Steps taken.
     t: u64,
     /// The running product of the momentum schedule (Π above).
@@ -49,19 +50,16 @@ pub struct Nadam {
 }
 
 impl Nadam {
+    /// `clip_norm`: clip each gradient to this L2 norm first; 0: no clipping.
     pub fn new(epsilon: f64, clip_norm: f64) -> Self {
         Nadam {
             epsilon,
-            clip_norm,
+            clipping: (clip_norm > 0.0)
+                .then(|| GradientClippingConfig::Norm(clip_norm as f32).init()),
             t: 0,
             u_product: 1.0,
             moments: HashMap::new(),
         }
-    }
-
-    /// Steps taken so far.
-    pub fn steps(&self) -> u64 {
-        self.t
     }
 
     /// One step of every parameter of `module` that has a gradient in `grads`.
@@ -102,17 +100,12 @@ impl ModuleMapper for NadamMapper<'_> {
         let shape = tensor.shape();
         let n = shape.num_elements();
         let theta: Tensor<1> = tensor.inner().reshape([n]);
-        let mut g: Tensor<1> = grad.reshape([n]);
         let nadam = &mut *self.nadam;
-        if nadam.clip_norm > 0.0 {
-            let norm = g.clone().square().sum().sqrt(); // [1]
-            let coef = norm
-                .add_scalar(f32::MIN_POSITIVE)
-                .recip()
-                .mul_scalar(nadam.clip_norm)
-                .clamp_max(1.0);
-            g = g.mul(coef);
-        }
+        let grad = match &nadam.clipping {
+            Some(clipping) => clipping.clip_gradient(grad),
+            None => grad,
+        };
+        let g: Tensor<1> = grad.reshape([n]);
         // Keras multiplies its one Π by u_t for every variable (see the module's comment).
         nadam.u_product *= self.u_t;
         let (u_t, u_next, pi) = (self.u_t, self.u_next, nadam.u_product);

@@ -159,13 +159,17 @@ pub fn greedy_actions(
         .collect())
 }
 
-/// The greedy action of one state.
-pub fn greedy_action(net: &QNet, obs: &[f32], device: &Device) -> Result<usize, String> {
-    let actions = greedy_actions(net, obs, obs.len(), device)?;
-    actions
-        .first()
-        .copied()
-        .ok_or_else(|| "no action for the state".to_string())
+/// The greedy action of one state of `obs_dim` values.
+pub fn greedy_action(
+    net: &QNet,
+    obs: &[f32],
+    obs_dim: usize,
+    device: &Device,
+) -> Result<usize, String> {
+    if obs.len() != obs_dim {
+        return Err(format!("a state of {} values, not {obs_dim}", obs.len()));
+    }
+    Ok(greedy_actions(net, obs, obs_dim, device)?[0])
 }
 
 #[cfg(test)]
