@@ -2,7 +2,7 @@
 //! stream of that run in this process, all in flight at once, under one deadline), and the PPR
 //! replicas of its persistent runs, fed by the advisor's updates.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -14,8 +14,9 @@ use zenoh::sample::Sample;
 
 use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::keys::Channel;
+use bpa_protocol::human_config::HUMAN_HOLD_MS;
 use bpa_protocol::messages::{
-    Advice, AdviceQuery, AdviceReply, ClusterModel, PprReuse, PprUpdate, f32_blob,
+    Advice, AdviceQuery, AdviceReply, ClusterModel, PprReuse, PprUpdate, StepView, f32_blob,
 };
 use bpa_protocol::plan::{AgentKind, Plan};
 use bpa_protocol::rejects::{Reason, Rejects};
@@ -25,6 +26,19 @@ use crate::replica::{PprReplica, apply_to_run};
 
 /// How long one request for the advisor's cluster model may take.
 const MODEL_QUERY_TIMEOUT: Duration = Duration::from_millis(500);
+/// How long a human run's query may take: the human node's longest hold, the advisor's relay
+/// and a margin.
+const HUMAN_QUERY_TIMEOUT: Duration = Duration::from_millis(HUMAN_HOLD_MS + 1000);
+
+/// What came back for one wish.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Answer {
+    Given(Advice),
+    /// A human run whose person is away, paused or not due yet: do not step, ask again.
+    Held,
+    /// No valid reply before the deadline.
+    Missing,
+}
 
 /// One stream's wish for advice on this step.
 pub struct Want<'s> {
@@ -34,6 +48,8 @@ pub struct Want<'s> {
     pub obs: &'s [f32],
     /// Steps the stream has taken.
     pub step: u64,
+    /// Human runs: what the person is shown.
+    pub shown: Option<StepView>,
 }
 
 pub struct AdviceClient<'a> {
@@ -41,6 +57,8 @@ pub struct AdviceClient<'a> {
     keys: Keys,
     /// Advice key of each advised run of this process.
     advice_keys: BTreeMap<u32, String>,
+    /// The human-advised runs among them.
+    human_runs: BTreeSet<u32>,
     deadline: Duration,
     obs_dim: usize,
     pub rejects: Rejects,
@@ -70,6 +88,11 @@ impl<'a> AdviceClient<'a> {
             .filter(|&&r| spec(r).agent != AgentKind::Baseline)
             .map(|&r| (r, keys.run_channel(&spec(r).name, Channel::Advice)))
             .collect();
+        let human_runs = run_ids
+            .iter()
+            .copied()
+            .filter(|&r| spec(r).agent != AgentKind::Baseline && spec(r).is_human())
+            .collect();
         let (tx, ppr_rx) = mpsc::channel();
         let mut replicas = BTreeMap::new();
         let mut subscribers = Vec::new();
@@ -93,6 +116,7 @@ impl<'a> AdviceClient<'a> {
             session,
             keys,
             advice_keys,
+            human_runs,
             deadline: Duration::from_millis(plan.config.advice.deadline_ms),
             obs_dim,
             rejects: Rejects::default(),
@@ -108,10 +132,21 @@ impl<'a> AdviceClient<'a> {
         !self.advice_keys.is_empty()
     }
 
+    /// Whether any run of this process is advised by a person.
+    pub fn has_human(&self) -> bool {
+        !self.human_runs.is_empty()
+    }
+
+    /// Whether `run` is advised by a person.
+    pub fn is_human(&self, run: u32) -> bool {
+        self.human_runs.contains(&run)
+    }
+
     /// Asks about every wish at once: one query per run, all in flight together, each waited
-    /// for until the deadline. Returns the advice of each wish in order (`None`: no answer).
-    pub fn ask_round(&mut self, wants: &[Want]) -> Vec<Option<Advice>> {
-        let mut answers = vec![None; wants.len()];
+    /// for until the deadline (a human run's: the human node's hold and a margin). Returns
+    /// what came back for each wish, in order.
+    pub fn ask_round(&mut self, wants: &[Want]) -> Vec<Answer> {
+        let mut answers = vec![Answer::Missing; wants.len()];
         let mut by_run: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
         for (i, w) in wants.iter().enumerate() {
             if self.advice_keys.contains_key(&w.run) {
@@ -133,6 +168,12 @@ impl<'a> AdviceClient<'a> {
                 obs_dim: self.obs_dim as u32,
                 states: f32_blob(&states),
                 steps: members.iter().map(|&i| wants[i].step).collect(),
+                shown: wants[members[0]].shown.clone(),
+            };
+            let deadline = if self.human_runs.contains(&run) {
+                HUMAN_QUERY_TIMEOUT
+            } else {
+                self.deadline
             };
             let Ok(payload) = encode(&query) else {
                 continue;
@@ -141,7 +182,7 @@ impl<'a> AdviceClient<'a> {
                 .session
                 .get(key.as_str())
                 .payload(payload)
-                .timeout(self.deadline)
+                .timeout(deadline)
                 .wait();
             match sent {
                 Ok(replies) => in_flight.push((run, members, query.envs, replies)),
@@ -157,13 +198,19 @@ impl<'a> AdviceClient<'a> {
                 }
                 let key = &self.advice_keys[&run];
                 match decode_sample::<AdviceReply>(sample, "advice", &mut self.rejects) {
+                    Some(r) if r.run == run && r.held => {
+                        for &i in &members {
+                            answers[i] = Answer::Held;
+                        }
+                        answered = true;
+                    }
                     Some(r)
                         if r.run == run
                             && r.advice.len() == envs.len()
                             && r.advice.iter().zip(&envs).all(|(a, e)| a.env == *e) =>
                     {
                         for (&i, a) in members.iter().zip(r.advice) {
-                            answers[i] = Some(a);
+                            answers[i] = Answer::Given(a);
                         }
                         answered = true;
                     }

@@ -16,7 +16,7 @@ use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
 
-use crate::advice::{AdviceClient, Want};
+use crate::advice::{AdviceClient, Answer, Want};
 use crate::host::{Host, apply_weights, on_weights};
 use crate::stream::StreamState;
 
@@ -28,6 +28,8 @@ const FLUSH_AFTER: Duration = Duration::from_millis(50);
 const ADVISOR_WAIT: Duration = Duration::from_secs(120);
 /// How long an actor waits for the learner to appear.
 const LEARNER_WAIT: Duration = Duration::from_secs(60);
+/// How long a round in which every stream was held waits before asking again.
+const HELD_PAUSE: Duration = Duration::from_millis(20);
 
 #[derive(Debug, Default, serde::Serialize)]
 pub struct ActorReport {
@@ -263,7 +265,13 @@ fn play(
         }
         advisor.poll_updates();
         let mut stepped = false;
-        for _ in 0..STEPS_PER_TURN {
+        // A human run's round can wait for its person: look at the network after every one.
+        let turn = if advisor.has_human() {
+            1
+        } else {
+            STEPS_PER_TURN
+        };
+        for _ in 0..turn {
             if !round(plan, host, channels, advisor, &mut last_flush, &mut report)? {
                 break;
             }
@@ -307,21 +315,47 @@ fn round(
         .copied()
         .filter(|&i| host.streams[i].advice_wanted().is_some())
         .collect();
-    let wants: Vec<Want> = asking
-        .iter()
-        .map(|&i| Want {
-            run: host.streams[i].run,
-            actor: host.streams[i].actor,
-            obs: host.streams[i].advisor_view(),
-            step: host.streams[i].total_steps(),
-        })
-        .collect();
+    let mut wants = Vec::with_capacity(asking.len());
+    for &i in &asking {
+        let run = host.streams[i].run;
+        let shown = if advisor.is_human(run) {
+            let k = host.slot_of(run).unwrap_or(0);
+            Some(
+                host.streams[i]
+                    .step_view(&mut host.policies[k])
+                    .map_err(|e| anyhow::anyhow!("run {run}: the policy: {e}"))?,
+            )
+        } else {
+            None
+        };
+        let s = &host.streams[i];
+        wants.push(Want {
+            run,
+            actor: s.actor,
+            obs: s.advisor_view(),
+            step: s.total_steps(),
+            shown,
+        });
+    }
     let answers = advisor.ask_round(&wants);
+    drop(wants);
     let mut advice = vec![None; host.streams.len()];
+    let mut held = vec![false; host.streams.len()];
     for (&i, a) in asking.iter().zip(answers) {
-        advice[i] = a;
+        match a {
+            Answer::Given(a) => advice[i] = Some(a),
+            // A human run steps only on its person's answer (or its node's "no advice").
+            Answer::Held | Answer::Missing => held[i] = advisor.is_human(host.streams[i].run),
+        }
+    }
+    if running.iter().all(|&i| held[i]) {
+        std::thread::sleep(HELD_PAUSE);
+        return Ok(true);
     }
     for i in running {
+        if held[i] {
+            continue;
+        }
         let k = host.slot_of(host.streams[i].run).unwrap_or(0);
         let stream = &mut host.streams[i];
         let kept = match advice[i] {

@@ -4,7 +4,8 @@
 use std::time::Instant;
 
 use bpa_protocol::messages::{
-    Advice, EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, PprReuse, TransitionBatch, f32_blob,
+    Advice, EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, PprReuse, StepView, TransitionBatch,
+    f32_blob,
 };
 use bpa_protocol::plan::{AgentKind, EpsilonConfig, Plan, StoredReward};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
@@ -159,6 +160,20 @@ impl Stream {
     /// What the advisor is told of the current state (empty for a baseline stream).
     pub fn advisor_view(&self) -> &[f32] {
         &self.view
+    }
+
+    /// What the person advising this stream is shown of the current step (human runs).
+    pub fn step_view(&self, policy: &mut dyn Greedy) -> Result<StepView, String> {
+        let (touching, frame) = self.env.shown();
+        Ok(StepView {
+            episode: self.episodes_done,
+            step: self.ep_steps,
+            reward: self.ep_reward,
+            epsilon: self.ep_epsilon as f32,
+            greedy: policy.greedy(&self.obs)? as u8,
+            touching,
+            frame: frame.into(),
+        })
     }
 
     pub fn is_persistent(&self) -> bool {

@@ -11,7 +11,7 @@ use zenoh::qos::CongestionControl;
 
 use bpa_protocol::inbox::{LauncherWatch, poll_stop};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::AdviceQuery;
+use bpa_protocol::messages::{AdviceQuery, AdviceReply};
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, decode, encode};
@@ -27,6 +27,7 @@ use crate::oracle::Oracle;
 use crate::planner::Planner;
 use crate::ppr::PprTable;
 use crate::profile::Profile;
+use crate::human_relay::{HumanRelay, Outcome, publish_record};
 use crate::service::{AdvisorCore, RunAdvisor, Stored};
 
 /// Seed of the oracle's state visits and of k-means (one model per experiment).
@@ -93,8 +94,13 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
         PprStores::Oracle => Stored::Oracle,
     };
     for run in plan.runs.iter().filter(|r| r.agent != AgentKind::Baseline) {
-        let profile = Profile::named(&run.advisor)
-            .ok_or_else(|| anyhow!("run {}: unknown advisor `{}`", run.name, run.advisor))?;
+        let profile = if run.is_human() {
+            None
+        } else {
+            Some(Profile::named(&run.advisor).ok_or_else(|| {
+                anyhow!("run {}: unknown advisor `{}`", run.name, run.advisor)
+            })?)
+        };
         let ppr =
             (run.agent == AgentKind::Persistent).then(|| PprTable::new(a.ppr_initial, a.ppr_decay));
         core.serve(run.index, RunAdvisor::new(profile, ppr, stored, run.seed));
@@ -128,6 +134,8 @@ fn cartpole_oracle(plan: &Plan) -> Result<Oracle> {
 #[derive(Debug, Default, serde::Serialize)]
 pub struct AdvisorReport {
     pub queries: u64,
+    /// Human runs' steps a person answered (with advice or without).
+    pub human_answers: u64,
     /// PPR updates published (one per answered query that stored advice).
     pub ppr_updates: u64,
     pub rejected: BTreeMap<String, u64>,
@@ -173,6 +181,7 @@ pub fn run(
         .collect();
     let mut rejects = Rejects::default();
     let mut report = AdvisorReport::default();
+    let mut relay = HumanRelay::default();
     loop {
         if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
             report.stop_reason = reason;
@@ -187,7 +196,31 @@ pub fn run(
                 tracing::warn!("replying with the cluster model: {e}");
             }
         }
-        let Ok(Some(query)) = queries.recv_timeout(Duration::from_millis(5)) else {
+        for outcome in relay.poll(&mut core, &mut rejects) {
+            match outcome {
+                Outcome::Settled {
+                    query,
+                    reply,
+                    record,
+                } => {
+                    report.human_answers += 1;
+                    send_reply(&query, &reply, &mut rejects);
+                    publish_ppr(session, &keys, plan, &mut core, &mut report, &mut rejects)?;
+                    publish_record(session, &keys, plan, &record)?;
+                }
+                Outcome::Held { query, run } => {
+                    let held = AdviceReply {
+                        run,
+                        advice: Vec::new(),
+                        held: true,
+                    };
+                    send_reply(&query, &held, &mut rejects);
+                }
+            }
+        }
+        // Waiting on a person: look at their answers every millisecond.
+        let wait = Duration::from_millis(if relay.is_waiting() { 1 } else { 5 });
+        let Ok(Some(query)) = queries.recv_timeout(wait) else {
             continue;
         };
         let key = query.key_expr().as_str().to_string();
@@ -211,36 +244,65 @@ pub fn run(
             );
             continue;
         }
+        if core.is_human(q.run) {
+            let asked = core
+                .judge(&q)
+                .and_then(|judged| relay.ask(session, &keys, plan, query, &q, judged));
+            match asked {
+                Ok(()) => report.queries += 1,
+                Err(e) => rejects.reject("advice", &key, Reason::Refused, &e),
+            }
+            continue;
+        }
         match core.answer(&q) {
             Ok(reply) => {
                 report.queries += 1;
-                // A reply or update that cannot be encoded is counted; the loop goes on.
-                match encode(&reply) {
-                    Ok(bytes) => {
-                        if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
-                            tracing::warn!("replying on {key}: {e}");
-                        }
-                    }
-                    Err(e) => rejects.reject("advice", &key, Reason::Encode, &e),
-                }
-                if let Some(update) = core.take_ppr_update() {
-                    let ppr_key = keys.run_channel(&plan.runs[q.run as usize].name, Channel::Ppr);
-                    match encode(&update) {
-                        Ok(bytes) => {
-                            session
-                                .put(ppr_key, bytes)
-                                .congestion_control(CongestionControl::Block)
-                                .wait()
-                                .map_err(|e| anyhow!("publishing a PPR update: {e}"))?;
-                            report.ppr_updates += 1;
-                        }
-                        Err(e) => rejects.reject("ppr", &ppr_key, Reason::Encode, &e),
-                    }
-                }
+                send_reply(&query, &reply, &mut rejects);
+                publish_ppr(session, &keys, plan, &mut core, &mut report, &mut rejects)?;
             }
             Err(e) => rejects.reject("advice", &key, Reason::Refused, &e),
         }
     }
     report.rejected = rejects.to_map();
     Ok(report)
+}
+
+/// Replies to an actor's query; a reply that cannot be encoded is counted.
+fn send_reply(query: &zenoh::query::Query, reply: &AdviceReply, rejects: &mut Rejects) {
+    let key = query.key_expr().as_str();
+    match encode(reply) {
+        Ok(bytes) => {
+            if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
+                tracing::warn!("replying on {key}: {e}");
+            }
+        }
+        Err(e) => rejects.reject("advice", key, Reason::Encode, &e),
+    }
+}
+
+/// Publishes the PPR entries the last settled query stored, if any.
+fn publish_ppr(
+    session: &zenoh::Session,
+    keys: &Keys,
+    plan: &Plan,
+    core: &mut AdvisorCore,
+    report: &mut AdvisorReport,
+    rejects: &mut Rejects,
+) -> Result<()> {
+    let Some(update) = core.take_ppr_update() else {
+        return Ok(());
+    };
+    let ppr_key = keys.run_channel(&plan.runs[update.run as usize].name, Channel::Ppr);
+    match encode(&update) {
+        Ok(bytes) => {
+            session
+                .put(ppr_key, bytes)
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| anyhow!("publishing a PPR update: {e}"))?;
+            report.ppr_updates += 1;
+        }
+        Err(e) => rejects.reject("ppr", &ppr_key, Reason::Encode, &e),
+    }
+    Ok(())
 }

@@ -1,6 +1,12 @@
 //! The advisor's per-query work, without networking: for each state of an advice query, the
-//! oracle's action, the simulated advisor's answer, the state's cluster and, for persistent
-//! runs, the run's shared PPR entry. One table per run, shared by every actor of the run.
+//! oracle's action, the advisor's answer (the simulated profile's, or a person's through the
+//! human node), the state's cluster and, for persistent runs, the run's shared PPR entry. One
+//! table per run, shared by every actor of the run.
+//!
+//! A query is answered in two halves: [`AdvisorCore::judge`] (clusters and oracle actions;
+//! changes nothing) and [`AdvisorCore::settle`] (with what was advised: the run's steps, its
+//! PPR lookups and stores). A simulated run does both at once ([`AdvisorCore::answer`]); a
+//! human run settles when its person answers, and not at all while they are away.
 
 use std::collections::BTreeMap;
 
@@ -24,9 +30,18 @@ pub enum Stored {
     Oracle,
 }
 
+/// What the advisor knows of one state of a query before anyone advises on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Judged {
+    pub env: u32,
+    pub cluster: usize,
+    pub oracle: usize,
+}
+
 /// One advised run.
 pub struct RunAdvisor {
-    profile: Profile,
+    /// The simulated advisor; `None`: a person advises the run.
+    profile: Option<Profile>,
     /// `Some` for persistent runs.
     ppr: Option<PprTable>,
     stored: Stored,
@@ -36,7 +51,13 @@ pub struct RunAdvisor {
 }
 
 impl RunAdvisor {
-    pub fn new(profile: Profile, ppr: Option<PprTable>, stored: Stored, run_seed: u64) -> Self {
+    /// `profile`: `None` for a human-advised run.
+    pub fn new(
+        profile: Option<Profile>,
+        ppr: Option<PprTable>,
+        stored: Stored,
+        run_seed: u64,
+    ) -> Self {
         RunAdvisor {
             profile,
             ppr,
@@ -111,8 +132,19 @@ impl AdvisorCore {
         self.changes.take()
     }
 
-    /// Answers one query; an error says why the query is refused (nothing changes then).
-    pub fn answer(&mut self, query: &AdviceQuery) -> Result<AdviceReply, String> {
+    /// Actions of the environment.
+    pub fn actions(&self) -> usize {
+        self.actions
+    }
+
+    /// Whether a person advises `run`.
+    pub fn is_human(&self, run: u32) -> bool {
+        self.runs.get(&run).is_some_and(|r| r.profile.is_none())
+    }
+
+    /// Each state's cluster and oracle action; an error says why the query is refused. Changes
+    /// nothing.
+    pub fn judge(&self, query: &AdviceQuery) -> Result<Vec<Judged>, String> {
         let d = self.obs_dim;
         if query.obs_dim as usize != d {
             return Err(format!(
@@ -128,33 +160,66 @@ impl AdvisorCore {
                 query.envs.len()
             ));
         }
+        if !self.runs.contains_key(&query.run) {
+            return Err(format!("run {} is not served here", query.run));
+        }
+        states
+            .chunks_exact(d.max(1))
+            .zip(&query.envs)
+            .map(|(s, &env)| {
+                let state: Vec<f64> = s.iter().map(|&v| f64::from(v)).collect();
+                let oracle = self
+                    .oracle
+                    .action(&state)
+                    .map_err(|e| format!("the oracle: {e}"))?;
+                let projected: Vec<f64> = self.features.iter().map(|&f| state[f]).collect();
+                Ok(Judged {
+                    env,
+                    cluster: self.clusters.assign(&projected),
+                    oracle,
+                })
+            })
+            .collect()
+    }
+
+    /// Answers one query of a simulated run; an error says why the query is refused (nothing
+    /// changes then).
+    pub fn answer(&mut self, query: &AdviceQuery) -> Result<AdviceReply, String> {
+        let judged = self.judge(query)?;
+        let actions = self.actions;
         let run = self
             .runs
             .get_mut(&query.run)
             .ok_or_else(|| format!("run {} is not served here", query.run))?;
-        // Everything that can fail comes first, so that a refused query changes nothing.
-        let views: Vec<Vec<f64>> = states
-            .chunks_exact(d.max(1))
-            .map(|s| s.iter().map(|&v| f64::from(v)).collect())
-            .collect();
-        let oracle_actions = views
+        let profile = run
+            .profile
+            .ok_or_else(|| format!("run {} is advised by a person", query.run))?;
+        let given: Vec<Option<usize>> = judged
             .iter()
-            .map(|state| self.oracle.action(state))
-            .collect::<Result<Vec<usize>, String>>()
-            .map_err(|e| format!("the oracle: {e}"))?;
-        let mut advice = Vec::with_capacity(query.envs.len());
+            .map(|j| profile.advise(&mut run.rng, j.oracle, actions))
+            .collect();
+        Ok(self.settle(query.run, &judged, &given))
+    }
+
+    /// Books what was advised on judged states (`given[i]` for `judged[i]`): counts the run's
+    /// steps, looks up and stores its PPR entries, and returns the reply. An unknown run gets
+    /// an empty reply.
+    pub fn settle(&mut self, run_index: u32, judged: &[Judged], given: &[Option<usize>]) -> AdviceReply {
+        let mut advice = Vec::with_capacity(judged.len());
         let mut stored = Vec::new();
-        for (i, &env) in query.envs.iter().enumerate() {
-            let state = &views[i];
-            let projected: Vec<f64> = self.features.iter().map(|&f| state[f]).collect();
-            let cluster = self.clusters.assign(&projected);
-            let oracle = oracle_actions[i];
-            let given = run.profile.advise(&mut run.rng, oracle, self.actions);
+        let Some(run) = self.runs.get_mut(&run_index) else {
+            return AdviceReply {
+                run: run_index,
+                advice,
+                held: false,
+            };
+        };
+        for (j, &given) in judged.iter().zip(given) {
             let step = run.steps;
             run.steps += 1;
             let mut reuse = None;
             if let Some(table) = &mut run.ppr {
-                reuse = table.lookup(cluster, step).map(|(a, p)| PprReuse {
+                reuse = table.lookup(j.cluster, step).map(|(a, p)| PprReuse {
                     action: a as u8,
                     probability: p as f32,
                 });
@@ -162,18 +227,18 @@ impl AdvisorCore {
                     let action = if run.stored == Stored::Given {
                         a
                     } else {
-                        oracle
+                        j.oracle
                     };
-                    table.store(cluster, action, step);
-                    if !stored.contains(&cluster) {
-                        stored.push(cluster);
+                    table.store(j.cluster, action, step);
+                    if !stored.contains(&j.cluster) {
+                        stored.push(j.cluster);
                     }
                 }
             }
             advice.push(Advice {
-                env,
+                env: j.env,
                 action: given.map(|a| a as u8),
-                cluster: cluster as u32,
+                cluster: j.cluster as u32,
                 reuse,
             });
         }
@@ -184,7 +249,7 @@ impl AdvisorCore {
             .as_ref()
             .filter(|_| !stored.is_empty())
             .map(|table| PprUpdate {
-                run: query.run,
+                run: run_index,
                 step: last,
                 entries: stored
                     .iter()
@@ -198,10 +263,11 @@ impl AdvisorCore {
                     })
                     .collect(),
             });
-        Ok(AdviceReply {
-            run: query.run,
+        AdviceReply {
+            run: run_index,
             advice,
-        })
+            held: false,
+        }
     }
 }
 
@@ -221,13 +287,13 @@ mod tests {
         let optimistic = Profile::named("optimistic").unwrap();
         core.serve(
             0,
-            RunAdvisor::new(optimistic, Some(PprTable::new(0.8, 0.05)), Stored::Given, 1),
+            RunAdvisor::new(Some(optimistic), Some(PprTable::new(0.8, 0.05)), Stored::Given, 1),
         );
         core.serve(
             1,
-            RunAdvisor::new(optimistic, Some(PprTable::new(0.8, 0.05)), Stored::Given, 2),
+            RunAdvisor::new(Some(optimistic), Some(PprTable::new(0.8, 0.05)), Stored::Given, 2),
         );
-        core.serve(2, RunAdvisor::new(optimistic, None, Stored::Given, 3));
+        core.serve(2, RunAdvisor::new(Some(optimistic), None, Stored::Given, 3));
         core
     }
 
@@ -239,6 +305,7 @@ mod tests {
             obs_dim: 4,
             states: f32_blob(&[0.0, 0.0, theta, 0.0]),
             steps: vec![0],
+            shown: None,
         }
     }
 

@@ -92,6 +92,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
         obs_dim: 4,
         states: f32_blob(&[0.0, 0.0, 0.05, 0.0]),
         steps: vec![0],
+        shown: None,
     };
     let first = ask(&client, &run0, encode(&query(0, 0)).unwrap()).expect("an answer");
     assert_eq!(

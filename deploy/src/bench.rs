@@ -343,6 +343,7 @@ fn bench_advice() -> Result<serde_json::Value> {
                 .collect::<Vec<_>>(),
         ),
         steps: vec![0; n],
+        shown: None,
     };
     // Baseline: the advisor's work without zenoh.
     let (mut core, _) = bpa_advisor::process::build(&plan)?;

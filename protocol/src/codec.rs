@@ -11,8 +11,8 @@
 
 use serde::{Serialize, de::DeserializeOwned};
 
-/// Bumped whenever the bytes of any message change. Golden-byte tests pin version 1.
-pub const PROTOCOL_VERSION: u16 = 1;
+/// Bumped whenever the bytes of any message change. Golden-byte tests pin the current version (2: human advice).
+pub const PROTOCOL_VERSION: u16 = 2;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"BP";
 /// Envelope length before the postcard body.
@@ -32,6 +32,9 @@ pub enum MessageKind {
     AdviceReply = 6,
     PprUpdate = 7,
     ClusterModel = 8,
+    HumanQuery = 9,
+    HumanAnswer = 10,
+    AdviceRecord = 11,
 }
 
 impl MessageKind {
@@ -46,6 +49,9 @@ impl MessageKind {
             AdviceReply,
             PprUpdate,
             ClusterModel,
+            HumanQuery,
+            HumanAnswer,
+            AdviceRecord,
         ]
         .into_iter()
         .find(|k| *k as u8 == byte)

@@ -7,6 +7,8 @@
 //! | `bpa/<exp>/<run>/stats` | actor | [`EpisodeStats`](crate::messages::EpisodeStats) |
 //! | `bpa/<exp>/<run>/advice` | advisor service (queryable) | [`AdviceQuery`](crate::messages::AdviceQuery) → [`AdviceReply`](crate::messages::AdviceReply) |
 //! | `bpa/<exp>/<run>/ppr` | advisor service | [`PprUpdate`](crate::messages::PprUpdate) |
+//! | `bpa/<exp>/<run>/human` | human node (queryable) | [`HumanQuery`](crate::messages::HumanQuery) → [`HumanAnswer`](crate::messages::HumanAnswer) |
+//! | `bpa/<exp>/<run>/advice-log` | advisor service (human runs) | [`AdviceRecord`](crate::messages::AdviceRecord) |
 //! | `bpa/<exp>/control` | launcher | [`Control`](crate::messages::Control) |
 //! | `bpa/<exp>/alive/<role>` | every process (liveliness token) | presence |
 
@@ -18,15 +20,21 @@ pub enum Channel {
     Stats,
     Advice,
     Ppr,
+    /// The advisor asks the human node about a step of a human run.
+    Human,
+    /// The advisor records what the person advised, for `advice.csv`.
+    AdviceLog,
 }
 
 impl Channel {
-    pub const ALL: [Channel; 5] = [
+    pub const ALL: [Channel; 7] = [
         Channel::Transitions,
         Channel::Weights,
         Channel::Stats,
         Channel::Advice,
         Channel::Ppr,
+        Channel::Human,
+        Channel::AdviceLog,
     ];
 
     pub fn name(self) -> &'static str {
@@ -36,6 +44,8 @@ impl Channel {
             Channel::Stats => "stats",
             Channel::Advice => "advice",
             Channel::Ppr => "ppr",
+            Channel::Human => "human",
+            Channel::AdviceLog => "advice-log",
         }
     }
 }
@@ -64,6 +74,8 @@ pub enum Role {
     Launcher,
     Learner,
     Advisor,
+    /// The human advisor node (`bpa human`).
+    Human,
 }
 
 impl Role {
@@ -72,6 +84,7 @@ impl Role {
             Role::Launcher => "launcher",
             Role::Learner => "learner",
             Role::Advisor => "advisor",
+            Role::Human => "human",
         }
     }
 }

@@ -10,6 +10,7 @@
 //! - [`messages`]: the message types, by channel.
 //! - [`keys`]: the key space `bpa/<experiment>/<run>/<channel>`.
 //! - [`env_facts`]: observation sizes, action counts and advisor views of each environment.
+//! - [`human_config`]: the `[human]` table (pace, mode, what happens when the page closes).
 //! - [`plan`]: the resolved experiment every process reads (runs, hyperparameters, placement).
 //! - [`rng`]: the seedable generator (xoshiro256++ from `rand_xoshiro`) and the seed derivation for runs and actors.
 //! - [`session`]: opening a zenoh session from the embedded default or from endpoints / a file.
@@ -18,6 +19,7 @@
 
 pub mod codec;
 pub mod env_facts;
+pub mod human_config;
 pub mod inbox;
 pub mod keys;
 pub mod messages;

@@ -172,6 +172,26 @@ pub struct AdviceQuery {
     /// Steps each asking stream has taken (informational: the advisor counts the run's steps
     /// itself, and PPR decays by those).
     pub steps: Vec<u64>,
+    /// Human runs: what the person is shown of the step (one stream per human run).
+    pub shown: Option<StepView>,
+}
+
+/// What a person sees of one step of a human run besides the advisor's view of the state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepView {
+    /// Episode index of the stream, warm-up episodes included.
+    pub episode: u64,
+    /// Steps taken in this episode.
+    pub step: u32,
+    /// Reward so far in this episode.
+    pub reward: f64,
+    pub epsilon: f32,
+    /// The agent's own greedy action in this state.
+    pub greedy: u8,
+    /// Navigation: the robot touches a wall or a box.
+    pub touching: bool,
+    /// Navigation: the frame the agent sees, `64 × 64` RGB bytes row by row; empty otherwise.
+    pub frame: ByteBuf,
 }
 
 impl Message for AdviceQuery {
@@ -183,6 +203,9 @@ impl Message for AdviceQuery {
 pub struct AdviceReply {
     pub run: u32,
     pub advice: Vec<Advice>,
+    /// Human runs: the person is away, paused, or the step is not due yet; the actor does not
+    /// step and asks again (`advice` is then empty).
+    pub held: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -205,6 +228,63 @@ pub struct PprReuse {
 
 impl Message for AdviceReply {
     const KIND: MessageKind = MessageKind::AdviceReply;
+}
+
+// ---- human: advisor service <-> human node (query / reply) ------------------------------------
+
+/// One step of a human run put to the person.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HumanQuery {
+    pub run: u32,
+    /// The advisor's view of the state (f32 blob), as in the advice query.
+    pub state: ByteBuf,
+    pub shown: StepView,
+    /// The scripted oracle's action, which the page never shows (it measures the person).
+    pub oracle: u8,
+    pub cluster: u32,
+}
+
+impl Message for HumanQuery {
+    const KIND: MessageKind = MessageKind::HumanQuery;
+}
+
+/// The person's answer to a [`HumanQuery`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HumanAnswer {
+    pub run: u32,
+    pub episode: u64,
+    pub step: u32,
+    /// No answer yet (away, paused, or not due): the actor asks again.
+    pub held: bool,
+    /// The key's action; `None`: no key held, no advice.
+    pub action: Option<u8>,
+    /// From the frame shown to the key that answered, ms; `None` without a key, or when the
+    /// key was already down before the frame was shown.
+    pub latency_ms: Option<u32>,
+}
+
+impl Message for HumanAnswer {
+    const KIND: MessageKind = MessageKind::HumanAnswer;
+}
+
+// ---- advice-log: advisor service -> launcher --------------------------------------------------
+
+/// One step a person was asked about: a row of `runs/<run>/advice.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdviceRecord {
+    pub run: u32,
+    pub episode: u64,
+    pub step: u32,
+    /// When the answer came, ms since the Unix epoch.
+    pub wall_ms: u64,
+    pub action: Option<u8>,
+    pub oracle_action: u8,
+    pub cluster: u32,
+    pub latency_ms: Option<u32>,
+}
+
+impl Message for AdviceRecord {
+    const KIND: MessageKind = MessageKind::AdviceRecord;
 }
 
 // ---- ppr: advisor service -> actors -----------------------------------------------------------

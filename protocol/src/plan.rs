@@ -6,6 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::human_config::{HUMAN_ADVISOR, HumanConfig};
 use crate::keys::check_chunk;
 use crate::session::SessionArgs;
 
@@ -236,6 +237,9 @@ pub struct ExperimentConfig {
     pub epsilon: EpsilonConfig,
     pub actors: ActorsConfig,
     pub advice: AdviceConfig,
+    /// How a person advises the `human` runs (read only when the grid has some).
+    #[serde(default)]
+    pub human: HumanConfig,
     #[serde(default)]
     pub zenoh: SessionArgs,
 }
@@ -256,6 +260,11 @@ pub struct RunSpec {
 
 /// Configuration of one run group (what `summary.json` aggregates over seeds).
 impl RunSpec {
+    /// Advised by a person through the human node.
+    pub fn is_human(&self) -> bool {
+        self.advisor == HUMAN_ADVISOR
+    }
+
     pub fn configuration(&self, env: &str) -> String {
         format!("{env}-{}-{}", self.agent.name(), self.advisor)
     }
@@ -582,6 +591,16 @@ impl ExperimentConfig {
             "advice.fit_noise",
             "must lie in [0, 1]",
         )?;
+        let human = self.grid.advisors.iter().any(|a| a == HUMAN_ADVISOR)
+            && self.grid.agents.iter().any(|a| *a != AgentKind::Baseline);
+        if human {
+            self.human.check().map_err(|(f, m)| field_error(f, &m))?;
+            check(
+                a.per_run == 1,
+                "actors.per_run",
+                "human runs take one stream each (a person advises one environment): set 1",
+            )?;
+        }
         self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
         Ok(())
     }
@@ -642,19 +661,33 @@ impl Plan {
         Ok(Plan { config, runs })
     }
 
-    /// Deals the actor slots of every run to `processes` actor processes, round robin.
+    /// Deals the actor slots of the simulated runs to `processes` actor processes, round robin;
+    /// each human run then gets a process of its own, after those, so that its pace never slows
+    /// another run.
     pub fn assignments(&self, processes: u32) -> Vec<ActorAssignment> {
         let n = processes.max(1) as usize;
         let mut out = vec![ActorAssignment { slots: Vec::new() }; n];
         let mut next = 0usize;
-        for run in &self.runs {
+        for run in self.runs.iter().filter(|r| !r.is_human()) {
             for actor in 0..self.config.actors.per_run {
                 out[next % n].slots.push((run.index, actor));
                 next += 1;
             }
         }
         out.retain(|a| !a.slots.is_empty());
+        for run in self.runs.iter().filter(|r| r.is_human()) {
+            out.push(ActorAssignment {
+                slots: (0..self.config.actors.per_run)
+                    .map(|actor| (run.index, actor))
+                    .collect(),
+            });
+        }
         out
+    }
+
+    /// The runs a person advises.
+    pub fn human_runs(&self) -> impl Iterator<Item = &RunSpec> {
+        self.runs.iter().filter(|r| r.is_human())
     }
 
     /// Recorded episodes actor `actor` of a run contributes: the run's `episodes` split evenly

@@ -1,4 +1,4 @@
-//! The wire format, pinned: golden bytes of version 1 and the typed decode errors.
+//! The wire format, pinned: golden bytes of version 2 and the typed decode errors.
 
 use bpa_protocol::messages::*;
 use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
@@ -19,13 +19,13 @@ fn stats() -> EpisodeStats {
 }
 
 #[test]
-fn golden_bytes_of_version_1() {
-    assert_eq!(PROTOCOL_VERSION, 1);
-    // magic "BP", version 1 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
+fn golden_bytes_of_version_2() {
+    assert_eq!(PROTOCOL_VERSION, 2);
+    // magic "BP", version 2 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
     assert_eq!(
         encode(&stats()).unwrap(),
         [
-            b'B', b'P', 1, 0, 3, // envelope
+            b'B', b'P', 2, 0, 3, // envelope
             2, 1, 0xAC, 0x02, 1, // run, actor, episode 300 (varint), recorded
             0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
             0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
@@ -38,7 +38,7 @@ fn golden_bytes_of_version_1() {
             reason: "ok".into()
         })
         .unwrap(),
-        [b'B', b'P', 1, 0, 4, 0, 2, b'o', b'k']
+        [b'B', b'P', 2, 0, 4, 0, 2, b'o', b'k']
     );
     let batch = TransitionBatch {
         run: 0,
@@ -54,7 +54,7 @@ fn golden_bytes_of_version_1() {
     assert_eq!(
         encode(&batch).unwrap(),
         [
-            b'B', b'P', 1, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
+            b'B', b'P', 2, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
             4, 0, 0, 0x80, 0x3F, // states: [1.0] as a 4-byte blob
             1, 1, // actions
             4, 0, 0, 0x80, 0xBF, // rewards: [-1.0]
@@ -87,8 +87,52 @@ fn every_message_round_trips() {
         obs_dim: 1,
         states: f32_blob(&[0.5, 0.25]),
         steps: vec![10, 11],
+        shown: None,
     };
     assert_eq!(decode::<AdviceQuery>(&encode(&q).unwrap()).unwrap(), q);
+    let shown = StepView {
+        episode: 2,
+        step: 17,
+        reward: 17.0,
+        epsilon: 0.5,
+        greedy: 1,
+        touching: true,
+        frame: vec![9u8; 12].into(),
+    };
+    let q = AdviceQuery {
+        shown: Some(shown.clone()),
+        ..q
+    };
+    assert_eq!(decode::<AdviceQuery>(&encode(&q).unwrap()).unwrap(), q);
+    let h = HumanQuery {
+        run: 1,
+        state: f32_blob(&[0.5]),
+        shown,
+        oracle: 0,
+        cluster: 3,
+    };
+    assert_eq!(decode::<HumanQuery>(&encode(&h).unwrap()).unwrap(), h);
+    let a = HumanAnswer {
+        run: 1,
+        episode: 2,
+        step: 17,
+        held: false,
+        action: Some(1),
+        latency_ms: Some(240),
+    };
+    assert_eq!(decode::<HumanAnswer>(&encode(&a).unwrap()).unwrap(), a);
+    let rec = AdviceRecord {
+        run: 1,
+        episode: 2,
+        step: 17,
+        wall_ms: 1_700_000_000_000,
+        action: None,
+        oracle_action: 1,
+        cluster: 3,
+        latency_ms: None,
+    };
+    assert_eq!(decode::<AdviceRecord>(&encode(&rec).unwrap()).unwrap(), rec);
+    assert!(decode::<HumanAnswer>(&encode(&rec).unwrap()).is_err(), "kinds differ");
     let r = AdviceReply {
         run: 0,
         advice: vec![
@@ -108,6 +152,7 @@ fn every_message_round_trips() {
                 }),
             },
         ],
+        held: false,
     };
     assert_eq!(decode::<AdviceReply>(&encode(&r).unwrap()).unwrap(), r);
     let p = PprUpdate {
@@ -189,7 +234,7 @@ fn random_bytes_never_panic() {
         let len = rng.below(64) as usize;
         let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         if len >= 5 && rng.chance(0.5) {
-            bytes[..5].copy_from_slice(&[b'B', b'P', 1, 0, 1 + rng.below(7) as u8]);
+            bytes[..5].copy_from_slice(&[b'B', b'P', 2, 0, 1 + rng.below(7) as u8]);
         }
         let _ = decode::<TransitionBatch>(&bytes);
         let _ = decode::<PolicyWeights>(&bytes);

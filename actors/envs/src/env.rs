@@ -32,6 +32,12 @@ pub trait Environment: Send {
         out.resize(self.obs_dim(), 0.0);
         self.observe(out);
     }
+    /// What a person advising this environment is shown besides the advisor's view: the touch
+    /// flag, and the frame the agent sees as RGB bytes row by row (empty where the page draws
+    /// the state itself, as for CartPole).
+    fn shown(&self) -> (bool, Vec<u8>) {
+        (false, Vec::new())
+    }
     fn step(&mut self, action: usize) -> StepOutcome;
     /// Whether the episode has used its step limit.
     fn reached_limit(&self) -> bool;

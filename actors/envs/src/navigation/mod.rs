@@ -270,6 +270,10 @@ impl Environment for Navigation {
         out.extend_from_slice(&Navigation::advisor_view(self));
     }
 
+    fn shown(&self) -> (bool, Vec<u8>) {
+        (self.touching, render::render_rgb(&self.layout, self.pose()))
+    }
+
     fn step(&mut self, action: usize) -> StepOutcome {
         self.steps += 1;
         let turn = TURN_DEG.to_radians();
