@@ -204,9 +204,10 @@ pub fn run(
                     record,
                 } => {
                     report.human_answers += 1;
+                    // The record first: it is on its way before the step it describes is taken.
+                    publish_record(session, &keys, plan, &record)?;
                     send_reply(&query, &reply, &mut rejects);
                     publish_ppr(session, &keys, plan, &mut core, &mut report, &mut rejects)?;
-                    publish_record(session, &keys, plan, &record)?;
                 }
                 Outcome::Held { query, run } => {
                     let held = AdviceReply {

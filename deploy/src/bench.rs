@@ -294,14 +294,8 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
         ),
     )?;
     let options = crate::launcher::RunOptions {
-        out: args.out.clone(),
-        session: Default::default(),
-        spawn_learner: true,
-        spawn_actors: true,
-        spawn_advisor: true,
-        actor_processes: None,
         overwrite: true,
-        progress: false,
+        ..crate::launcher::RunOptions::everything_here(&args.out)?
     };
     let (_, summary) = crate::launcher::run_experiment(&file, &options)?;
     let learner = summary

@@ -38,6 +38,9 @@ pub enum Command {
     Actor(ActorArgs),
     /// Run the advisor service of an experiment: fits the clusters, answers advice queries.
     Advisor(AdvisorArgs),
+    /// Serve the page where a person advises the human runs (`advisors = ["human"]`) in the
+    /// simulated advisor's place (started by `bpa run`, or by hand).
+    Human(HumanArgs),
     /// Rewrite summary.json, report.md and rewards.png of a results folder from its CSV files.
     Report {
         /// The experiment's results folder (holds plan.json and runs/).
@@ -104,9 +107,23 @@ pub struct RunArgs {
     /// Number of actor processes (overrides actors.processes).
     #[arg(long)]
     pub actor_processes: Option<u32>,
-    /// Which roles to start here (comma separated); the others are started by hand.
-    #[arg(long, default_value = "learner,actors,advisor", value_delimiter = ',', value_parser = ["learner", "actors", "advisor"])]
+    /// Which roles to start here (comma separated); the others are started by hand. `human`
+    /// starts only when the grid has human runs.
+    #[arg(long, default_value = "learner,actors,advisor,human", value_delimiter = ',', value_parser = ["learner", "actors", "advisor", "human"])]
     pub local: Vec<String>,
+    /// Where the human node serves its page (runs with advisor `human`).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub human_http: std::net::SocketAddr,
+    /// Serve a live dashboard of every run, process and rejected message here.
+    #[arg(long)]
+    pub dashboard: Option<std::net::SocketAddr>,
+    /// The token of the human page and the dashboard (default: a fresh random one, printed
+    /// in their URLs).
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Let the human page and the dashboard listen on addresses other than loopback.
+    #[arg(long)]
+    pub allow_remote: bool,
     /// No progress bars (one line per finished run instead).
     #[arg(long)]
     pub no_progress: bool,
@@ -151,6 +168,29 @@ pub struct AdvisorArgs {
 }
 
 #[derive(Args)]
+pub struct HumanArgs {
+    #[command(flatten)]
+    pub role: RoleArgs,
+    /// Address of the page (loopback unless --allow-remote).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: std::net::SocketAddr,
+    /// The page's token (default: $BPA_HUMAN_TOKEN, else a fresh random one), printed in its
+    /// URL.
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Serve the page on an address other than loopback (prints a warning).
+    #[arg(long)]
+    pub allow_remote: bool,
+    /// Keep running when the launcher goes away (for a node started by hand).
+    #[arg(long)]
+    pub standalone: bool,
+}
+
+/// The environment variable a launcher hands its human node the token in (not on the
+/// command line, where other users of the machine could read it).
+pub const TOKEN_ENV: &str = "BPA_HUMAN_TOKEN";
+
+#[derive(Args)]
 pub struct ActorArgs {
     #[command(flatten)]
     pub role: RoleArgs,
@@ -180,6 +220,14 @@ pub fn main(cli: Cli) -> Result<()> {
                 spawn_learner: a.local.iter().any(|r| r == "learner"),
                 spawn_actors: a.local.iter().any(|r| r == "actors"),
                 spawn_advisor: a.local.iter().any(|r| r == "advisor"),
+                spawn_human: a.local.iter().any(|r| r == "human"),
+                human_http: a.human_http,
+                dashboard: a.dashboard,
+                token: match a.token {
+                    Some(t) => t,
+                    None => bpa_human::web::new_token()?,
+                },
+                allow_remote: a.allow_remote,
                 actor_processes: a.actor_processes,
                 overwrite: a.overwrite,
                 progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
@@ -270,6 +318,34 @@ pub fn main(cli: Cli) -> Result<()> {
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
                     transitions: r.queries,
+                    ..Default::default()
+                },
+            )
+        }
+        Command::Human(a) => {
+            let plan = load_plan(&a.role.plan)?;
+            let token = match a.token.or_else(|| std::env::var(TOKEN_ENV).ok()) {
+                Some(t) => t,
+                None => bpa_human::web::new_token()?,
+            };
+            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
+            let options = bpa_human::node::NodeOptions {
+                http: a.http,
+                token,
+                allow_remote: a.allow_remote,
+                follow_launcher: !a.standalone,
+            };
+            let result = bpa_human::node::run(&plan, &session, &options);
+            let _ = session.close().wait();
+            let r = result?;
+            write_report(
+                a.role.report.as_deref(),
+                ProcessReport {
+                    role: "human".into(),
+                    rejected: r.rejected,
+                    peak_rss_mb: peak_rss_mb(),
+                    stop_reason: r.stop_reason,
+                    transitions: r.answered.values().map(|v| v.0).sum(),
                     ..Default::default()
                 },
             )

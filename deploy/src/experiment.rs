@@ -117,11 +117,13 @@ fn check_config(file: &Path, config: &ExperimentConfig) -> Result<(), ConfigErro
         .map_err(|e| field_error(file, &e.field, e.message))?;
     for advisor in &config.grid.advisors {
         if advisor != bpa_protocol::plan::NO_ADVISOR
+            && advisor != bpa_protocol::human_config::HUMAN_ADVISOR
             && bpa_advisor::profile::Profile::named(advisor).is_none()
         {
             let known: Vec<&str> = bpa_advisor::profile::NAMED
                 .iter()
                 .map(|(n, _)| *n)
+                .chain([bpa_protocol::human_config::HUMAN_ADVISOR])
                 .collect();
             return Err(field_error(
                 file,

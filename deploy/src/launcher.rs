@@ -15,17 +15,20 @@ use zenoh::qos::CongestionControl;
 
 use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{Control, EpisodeStats};
+use bpa_protocol::messages::{AdviceRecord, Control, EpisodeStats};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_protocol::{Keys, encode};
 
 use crate::report::{ProcessReport, Summary, write_all};
+use crate::advice_log::AdviceLog;
 use crate::results::{AVERAGE_WINDOW, EpisodeLog};
 
 /// How long a finished actor's last stats may take to arrive.
 const STATS_GRACE: Duration = Duration::from_secs(10);
+/// How long the advice log may trail the last episode's stats.
+const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
 /// How long children get to exit after `Stop`.
 const EXIT_GRACE: Duration = Duration::from_secs(30);
 
@@ -40,12 +43,44 @@ pub struct RunOptions {
     pub spawn_actors: bool,
     /// Start the advisor here (when the experiment has advised runs).
     pub spawn_advisor: bool,
+    /// Start the human node here (when the experiment has human runs).
+    pub spawn_human: bool,
+    /// Where the human node serves its page.
+    pub human_http: std::net::SocketAddr,
+    /// Serve the live dashboard here.
+    pub dashboard: Option<std::net::SocketAddr>,
+    /// Token of the human page and the dashboard.
+    pub token: String,
+    /// Let them listen on addresses other than loopback.
+    pub allow_remote: bool,
     /// Override of `actors.processes`.
     pub actor_processes: Option<u32>,
     /// Replace an existing results folder.
     pub overwrite: bool,
     /// Draw progress bars (else one line per finished run).
     pub progress: bool,
+}
+
+impl RunOptions {
+    /// Every role on this machine, the embedded zenoh default, the pages on loopback with a
+    /// fresh token, no progress bars.
+    pub fn everything_here(out: &Path) -> Result<Self> {
+        Ok(RunOptions {
+            out: out.to_path_buf(),
+            session: SessionArgs::default(),
+            spawn_learner: true,
+            spawn_actors: true,
+            spawn_advisor: true,
+            spawn_human: true,
+            human_http: ([127, 0, 0, 1], 8080).into(),
+            dashboard: None,
+            token: bpa_human::web::new_token()?,
+            allow_remote: false,
+            actor_processes: None,
+            overwrite: false,
+            progress: false,
+        })
+    }
 }
 
 struct ChildProc {
@@ -76,6 +111,8 @@ pub fn peak_rss_mb() -> f64 {
 
 struct RunProgress {
     log: EpisodeLog,
+    /// Human runs: `advice.csv`.
+    advice: Option<AdviceLog>,
     rewards: Vec<f64>,
     bar: ProgressBar,
     done: bool,
@@ -104,6 +141,11 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         .with(FifoChannel::new(4096))
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to stats: {e}"))?;
+    let advice_log = session
+        .declare_subscriber(keys.all_runs(Channel::AdviceLog))
+        .with(FifoChannel::new(4096))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to the advice log: {e}"))?;
     let control = session
         .declare_publisher(keys.control())
         .congestion_control(CongestionControl::Block)
@@ -129,7 +171,10 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
     let result = supervise(
         &plan,
         &keys,
-        &stats,
+        Inbound {
+            stats: &stats,
+            advice_log: &advice_log,
+        },
         &control,
         &mut runs,
         &mut children,
@@ -210,6 +255,17 @@ impl Spawner {
     /// `role` is the process's name (`learner`, `advisor`, `actor-3`); its first word is the
     /// subcommand. Logs and the exit report go to `logs/<role>.log` / `.json`.
     fn spawn(&self, role: &str, extra: &[String], runs: Vec<u32>) -> Result<ChildProc> {
+        self.spawn_with(role, extra, runs, &[])
+    }
+
+    /// [`Spawner::spawn`] with environment variables for the child.
+    fn spawn_with(
+        &self,
+        role: &str,
+        extra: &[String],
+        runs: Vec<u32>,
+        envs: &[(&str, &str)],
+    ) -> Result<ChildProc> {
         let log = self.logs.join(format!("{role}.log"));
         let report = self.logs.join(format!("{role}.json"));
         let mut cmd = Command::new(&self.exe);
@@ -232,6 +288,7 @@ impl Spawner {
                 "RUST_LOG",
                 std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
             )
+            .envs(envs.iter().copied())
             .spawn()
             .with_context(|| format!("starting the {role} process"))?;
         Ok(ChildProc {
@@ -265,6 +322,18 @@ fn start_children(
         let out_dir = out.display().to_string();
         children.push(spawner.spawn("advisor", &["--out".into(), out_dir], Vec::new())?);
     }
+    if options.spawn_human && plan.human_runs().next().is_some() {
+        let mut args = vec!["--http".to_string(), options.human_http.to_string()];
+        if options.allow_remote {
+            args.push("--allow-remote".into());
+        }
+        let token = [(crate::cli::TOKEN_ENV, options.token.as_str())];
+        children.push(spawner.spawn_with("human", &args, Vec::new(), &token)?);
+        eprintln!(
+            "advise the human runs at {}",
+            bpa_human::web::url(options.human_http, &options.token)
+        );
+    }
     let assignments = plan.assignments(plan.config.actors.processes);
     if options.spawn_actors {
         let n = assignments.len();
@@ -295,6 +364,11 @@ fn run_progress(plan: &Plan, out: &Path, multi: &MultiProgress) -> Result<Vec<Ru
         bar.set_prefix(spec.name.clone());
         runs.push(RunProgress {
             log: EpisodeLog::create(out, &spec.name)?,
+            advice: if spec.is_human() {
+                Some(AdviceLog::create(out, &spec.name)?)
+            } else {
+                None
+            },
             rewards: Vec::new(),
             bar,
             done: false,
@@ -325,11 +399,20 @@ fn process_reports(children: &[ChildProc], rejects: Rejects, reason: String) -> 
     processes
 }
 
+type SampleSubscriber =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// What the launcher receives: episode stats, and the advice log of human runs.
+struct Inbound<'a> {
+    stats: &'a SampleSubscriber,
+    advice_log: &'a SampleSubscriber,
+}
+
 #[allow(clippy::too_many_arguments)]
 fn supervise(
     plan: &Plan,
     keys: &Keys,
-    stats: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    inbound: Inbound,
     control: &zenoh::pubsub::Publisher<'_>,
     runs: &mut [RunProgress],
     children: &mut [ChildProc],
@@ -339,7 +422,10 @@ fn supervise(
 ) -> Result<()> {
     let mut last_check = Instant::now();
     while runs.iter().any(|r| !r.done) {
-        if let Ok(Some(sample)) = stats.recv_timeout(Duration::from_millis(50)) {
+        while let Ok(Some(sample)) = inbound.advice_log.try_recv() {
+            log_advice(plan, keys, &sample, runs, rejects)?;
+        }
+        if let Ok(Some(sample)) = inbound.stats.recv_timeout(Duration::from_millis(50)) {
             let key = sample.key_expr().as_str();
             if let Some(s) = decode_sample::<EpisodeStats>(&sample, "stats", rejects) {
                 let by_key = keys
@@ -367,6 +453,46 @@ fn supervise(
             last_check = Instant::now();
             check_children(children, runs)?;
         }
+    }
+    // A person's last answers travel from the advisor, the last stats from an actor: give the
+    // advice log a moment to catch up.
+    let until = Instant::now() + ADVICE_LOG_GRACE;
+    while Instant::now() < until {
+        match inbound.advice_log.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(sample)) => log_advice(plan, keys, &sample, runs, rejects)?,
+            _ => break,
+        }
+    }
+    Ok(())
+}
+
+/// Appends a person's answer to its run's `advice.csv`.
+fn log_advice(
+    plan: &Plan,
+    keys: &Keys,
+    sample: &zenoh::sample::Sample,
+    runs: &mut [RunProgress],
+    rejects: &mut Rejects,
+) -> Result<()> {
+    let key = sample.key_expr().as_str();
+    let Some(r) = decode_sample::<AdviceRecord>(sample, "advice-log", rejects) else {
+        return Ok(());
+    };
+    let by_key = keys
+        .run_of(key)
+        .and_then(|name| plan.runs.iter().position(|s| s.name == name));
+    match (by_key, runs.get_mut(r.run as usize)) {
+        (Some(i), Some(run)) if i == r.run as usize && run.advice.is_some() => {
+            if let Some(log) = &mut run.advice {
+                log.append(&r)?;
+            }
+        }
+        _ => rejects.reject(
+            "advice-log",
+            key,
+            Reason::RunMismatch,
+            &format!("message says run {}, not a human run of this key", r.run),
+        ),
     }
     Ok(())
 }

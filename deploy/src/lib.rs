@@ -5,6 +5,7 @@
 //! - [`experiment`]: experiment files merged over presets, strict parsing, field-naming errors.
 //! - [`launcher`]: `bpa run`: child processes, supervision, progress, results as episodes end.
 //! - [`results`]: `episodes.csv` and the per-run / per-configuration figures.
+//! - [`advice_log`]: a human run's `advice.csv` and the person measured as an advisor.
 //! - [`report`]: `summary.json` and `report.md`.
 //! - [`plot`]: `rewards.png`, `elbow.png`, `clusters.png`.
 //! - [`reference`]: the authors' CartPole logs, summarised like ours.
@@ -14,6 +15,7 @@
 //!   rendered frames.
 //! - [`cli`]: the subcommands.
 
+pub mod advice_log;
 pub mod bench;
 pub mod bench_navigation;
 pub mod cli;
@@ -45,11 +47,12 @@ mod crate_graph {
 
     #[test]
     fn actors_learner_and_advisor_sit_side_by_side() {
-        let processes = ["bpa-actors", "bpa-learner", "bpa-advisor"];
+        let processes = ["bpa-actors", "bpa-learner", "bpa-advisor", "bpa-human"];
         for manifest in [
             "actors/Cargo.toml",
             "learner/Cargo.toml",
             "advisor-service/Cargo.toml",
+            "advisor-service/human/Cargo.toml",
         ] {
             let deps = bpa_dependencies(manifest);
             assert!(

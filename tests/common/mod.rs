@@ -1,6 +1,9 @@
 //! Helpers for the black-box tests: the `bpa` binary, scratch folders, results.
 #![allow(dead_code)]
 
+pub mod browser;
+pub mod human;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

@@ -1,0 +1,74 @@
+//! What the human node's page and the launcher's dashboard share: the access token, binding
+//! the listener (loopback unless asked otherwise), and the page's URL.
+
+use std::net::SocketAddr;
+
+use anyhow::{Context, Result, bail};
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+
+/// A fresh token: 16 bytes from the operating system's generator, in hex.
+pub fn new_token() -> Result<String> {
+    let mut bytes = [0u8; 16];
+    use std::io::Read;
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .context("reading /dev/urandom for the page's token")?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Whether `given` is the token, compared in time that does not depend on where they differ.
+pub fn token_ok(expected: &str, given: Option<&str>) -> bool {
+    let Some(given) = given else { return false };
+    let (a, b) = (expected.as_bytes(), given.as_bytes());
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The answer to a request without the right token.
+pub fn forbidden() -> Response {
+    (
+        StatusCode::FORBIDDEN,
+        "this page needs the token of the URL that was printed when it started (?token=…)\n",
+    )
+        .into_response()
+}
+
+/// Binds `addr`. Anything but a loopback address needs `allow_remote` (the page is then
+/// reachable from other machines, guarded by its token alone), and a warning is printed.
+pub async fn bind(addr: SocketAddr, allow_remote: bool, what: &str) -> Result<tokio::net::TcpListener> {
+    if !addr.ip().is_loopback() {
+        if !allow_remote {
+            bail!(
+                "{what}: {addr} is not a loopback address; pass --allow-remote to serve the page to other machines"
+            );
+        }
+        eprintln!(
+            "warning: {what} listens on {addr}: any machine that can reach it and knows the token can use it"
+        );
+    }
+    tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("{what}: listening on {addr}"))
+}
+
+/// `http://ADDR/?token=T`.
+pub fn url(addr: SocketAddr, token: &str) -> String {
+    format!("http://{addr}/?token={token}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_are_fresh_hex_and_compared_exactly() {
+        let (a, b) = (new_token().unwrap(), new_token().unwrap());
+        assert_eq!(a.len(), 32);
+        assert!(a.chars().all(|c| c.is_ascii_hexdigit()));
+        assert_ne!(a, b);
+        assert!(token_ok(&a, Some(&a)));
+        assert!(!token_ok(&a, Some(&b)));
+        assert!(!token_ok(&a, Some(&a[..31])));
+        assert!(!token_ok(&a, None));
+    }
+}

@@ -1,0 +1,87 @@
+//! A person advises a persistent CartPole run from real headless Chromium: the test holds the
+//! page's arrow keys through WebDriver key actions, as a person would, and reads back what the
+//! run recorded.
+
+mod common;
+
+use std::time::Duration;
+
+use common::browser::{Browser, epoch_ms};
+use common::human::{Launched, csv_rows};
+use common::*;
+use fantoccini::key::Key;
+
+const RUN: &str = "cartpole-persistent-human-s0";
+
+fn experiment_file(dir: &std::path::Path) -> std::path::PathBuf {
+    write_experiment(
+        dir,
+        "human-cartpole",
+        "preset = \"paper\"\nepisodes = 12\nwarmup_episodes = 0\nseeds = [0]\n\
+         [grid]\nagents = [\"persistent\"]\nadvisors = [\"human\"]\n\
+         [human]\nsteps_per_second = 20\n",
+    )
+}
+
+/// Holds `key` for `ms`; returns when it went down and came up.
+async fn hold(b: &Browser, key: Key, ms: u64) -> (u64, u64) {
+    let down = epoch_ms();
+    b.key(key, true).await;
+    tokio::time::sleep(Duration::from_millis(ms)).await;
+    let up = epoch_ms();
+    b.key(key, false).await;
+    (down, up)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_person_in_the_browser_advises_a_persistent_cartpole_run() {
+    let out = scratch("human-cartpole");
+    let run = Launched::start(&experiment_file(&out), &out, &[]);
+    let browser = Browser::start().await;
+    browser.client.goto(&run.page_url(RUN)).await.expect("opening the page");
+    browser
+        .wait_until(
+            "return window.bpa.status !== null && window.bpa.status.status === 'running' && window.bpa.frame !== null",
+            Duration::from_secs(60),
+        )
+        .await;
+    let right = hold(&browser, Key::Right, 2500).await;
+    let quiet_from = epoch_ms();
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    let quiet_to = epoch_ms();
+    let left = hold(&browser, Key::Left, 2500).await;
+    // No key from here to the end of the run.
+    let results = run.finish(Duration::from_secs(180));
+    browser.close().await;
+
+    let episodes = csv_rows(&results.join(format!("runs/{RUN}/episodes.csv")));
+    assert_eq!(episodes.len(), 12);
+    let col = |row: &Vec<String>, i: usize| row[i].parse::<u64>().unwrap();
+    let steps: u64 = episodes.iter().map(|r| col(r, 2)).sum();
+    let interactions: u64 = episodes.iter().map(|r| col(r, 3)).sum();
+    let reuses: u64 = episodes.iter().map(|r| col(r, 4)).sum();
+    assert!(interactions > 0, "the person's advice was taken");
+    assert!(reuses > 0, "and reused from the PPR table when no key was held");
+
+    let advice = csv_rows(&results.join(format!("runs/{RUN}/advice.csv")));
+    assert_eq!(advice.len() as u64, steps, "one row per step the person was asked about");
+    let advised: Vec<&Vec<String>> = advice.iter().filter(|r| !r[3].is_empty()).collect();
+    assert_eq!(advised.len() as u64, interactions, "a row with an action per interaction");
+    // A margin for the key to travel and for the step that was due when it changed.
+    let margin = 150;
+    let within = |r: &Vec<String>, (from, to): (u64, u64)| {
+        let t = col(r, 2);
+        t > from + margin && t + margin < to
+    };
+    let rows_in = |span| advice.iter().filter(move |r| within(r, span)).collect::<Vec<_>>();
+    let pushed_right = rows_in(right);
+    let quiet = rows_in((quiet_from, quiet_to));
+    let pushed_left = rows_in(left);
+    assert!(pushed_right.len() > 10 && quiet.len() > 10 && pushed_left.len() > 10);
+    assert!(pushed_right.iter().all(|r| r[3] == "1"), "→ pushes right");
+    assert!(pushed_left.iter().all(|r| r[3] == "0"), "← pushes left");
+    assert!(quiet.iter().all(|r| r[3].is_empty()), "no key held, no advice");
+    // The pace: 20 steps a second while a key was held (the advisor's relay within it).
+    let rate = pushed_right.len() as f64 / ((right.1 - right.0 - 2 * margin) as f64 / 1000.0);
+    assert!((15.0..=22.0).contains(&rate), "{rate} steps/s");
+}

@@ -1,0 +1,94 @@
+//! Arriving and leaving: human runs do not step until a page opens; a closed tab holds the run
+//! (`on_leave = "pause"`) or lets it go on without advice (`"continue"`).
+
+mod common;
+
+use std::time::Duration;
+
+use common::browser::{Browser, epoch_ms};
+use common::human::{Launched, csv_rows};
+use common::*;
+use fantoccini::key::Key;
+
+const RUN: &str = "cartpole-persistent-human-s0";
+
+fn experiment_file(dir: &std::path::Path, name: &str, on_leave: &str) -> std::path::PathBuf {
+    write_experiment(
+        dir,
+        name,
+        &format!(
+            "preset = \"paper\"\nepisodes = 3\nwarmup_episodes = 0\nseeds = [0]\n\
+             [grid]\nagents = [\"persistent\"]\nadvisors = [\"human\"]\n\
+             [human]\nsteps_per_second = 50\non_leave = \"{on_leave}\"\n"
+        ),
+    )
+}
+
+async fn open_page(browser: &Browser, run: &Launched) {
+    browser.client.goto(&run.page_url(RUN)).await.expect("opening the page");
+    browser
+        .wait_until(
+            "return window.bpa.status !== null && window.bpa.status.status === 'running'",
+            Duration::from_secs(30),
+        )
+        .await;
+}
+
+async fn wait_for_answers(run: &Launched, at_least: u64) {
+    let until = std::time::Instant::now() + Duration::from_secs(30);
+    while run.answered(RUN) < at_least {
+        assert!(std::time::Instant::now() < until, "fewer than {at_least} answers");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
+    let out = scratch("human-pause");
+    let run = Launched::start(&experiment_file(&out, "human-pause", "pause"), &out, &[]);
+    // Long enough for the learner, the advisor's fit and the actor to be up and asking.
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    let status = run.run_status(RUN);
+    assert_eq!(status["status"], "waiting");
+    assert_eq!(status["answered"], 0, "no page, no steps");
+    assert_eq!(status["step"], 0, "the first step is on show, unanswered");
+    let advice = run.results.join(format!("runs/{RUN}/advice.csv"));
+    assert!(csv_rows(&advice).is_empty());
+
+    let browser = Browser::start().await;
+    open_page(&browser, &run).await;
+    wait_for_answers(&run, 20).await;
+    browser.client.goto("about:blank").await.expect("leaving the page");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let left = run.answered(RUN);
+    assert_eq!(run.run_status(RUN)["status"], "left");
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(run.answered(RUN), left, "a closed tab holds the run");
+    // Coming back lets it finish.
+    open_page(&browser, &run).await;
+    let results = run.finish(Duration::from_secs(120));
+    browser.close().await;
+    assert_eq!(csv_rows(&results.join(format!("runs/{RUN}/episodes.csv"))).len(), 3);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_closed_tab_with_on_leave_continue_goes_on_without_advice() {
+    let out = scratch("human-continue");
+    let run = Launched::start(&experiment_file(&out, "human-continue", "continue"), &out, &[]);
+    let browser = Browser::start().await;
+    open_page(&browser, &run).await;
+    browser.key(Key::Right, true).await;
+    wait_for_answers(&run, 10).await;
+    // Leave with the key still down: the advice stops with the page.
+    browser.client.goto("about:blank").await.expect("leaving the page");
+    let left_at = epoch_ms();
+    let results = run.finish(Duration::from_secs(120));
+    browser.close().await;
+    let advice = csv_rows(&results.join(format!("runs/{RUN}/advice.csv")));
+    let (before, after): (Vec<_>, Vec<_>) = advice
+        .iter()
+        .partition(|r| r[2].parse::<u64>().unwrap() < left_at + 100);
+    assert!(before.iter().any(|r| r[3] == "1"), "advice while the page was open");
+    assert!(after.len() > 10, "the run went on: {} rows after leaving", after.len());
+    assert!(after.iter().all(|r| r[3].is_empty()), "and without advice");
+}
