@@ -46,8 +46,13 @@ async fn wait_for_answers(run: &Launched, at_least: u64) {
 async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     let out = scratch("human-pause");
     let run = Launched::start(&experiment_file(&out, "human-pause", "pause"), &out, &[]);
-    // Long enough for the learner, the advisor's fit and the actor to be up and asking.
-    tokio::time::sleep(Duration::from_secs(4)).await;
+    // Until the learner, the advisor's fit and the actor are up and asking about step 0.
+    let until = std::time::Instant::now() + Duration::from_secs(60);
+    while run.run_status(RUN)["step"].is_null() {
+        assert!(std::time::Instant::now() < until, "no query about the first step");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    tokio::time::sleep(Duration::from_secs(2)).await;
     let status = run.run_status(RUN);
     assert_eq!(status["status"], "waiting");
     assert_eq!(status["answered"], 0, "no page, no steps");
