@@ -81,6 +81,19 @@ async fn a_person_in_the_browser_advises_a_persistent_cartpole_run() {
     assert!(pushed_right.iter().all(|r| r[3] == "1"), "→ pushes right");
     assert!(pushed_left.iter().all(|r| r[3] == "0"), "← pushes left");
     assert!(quiet.iter().all(|r| r[3].is_empty()), "no key held, no advice");
+    // The report measures the person from advice.csv, beside the paper's profiles.
+    let report = std::fs::read_to_string(results.join("report.md")).unwrap();
+    let agree = advised.iter().filter(|r| r[3] == r[4]).count();
+    let line = format!(
+        "| {RUN} (person) | {steps} | {} | {:.1} % | {:.1} % |",
+        advised.len(),
+        100.0 * advised.len() as f64 / steps as f64,
+        100.0 * agree as f64 / advised.len() as f64
+    );
+    assert!(report.contains(&line), "{line} in:\n{report}");
+    assert!(report.contains("| realistic (paper) | | | 47.3 % | 94.9 % | |"));
+    let summary = summary(&results);
+    assert_eq!(summary["human_advisors"][0]["advised"], advised.len() as u64);
     // The pace: 20 steps a second while a key was held (the advisor's relay within it).
     let rate = pushed_right.len() as f64 / ((right.1 - right.0 - 2 * margin) as f64 / 1000.0);
     assert!((15.0..=22.0).contains(&rate), "{rate} steps/s");

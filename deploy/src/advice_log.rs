@@ -131,6 +131,54 @@ pub fn measure(run: &str, rows: &[AdviceRow]) -> HumanMeasure {
     }
 }
 
+/// `report.md`'s section: each person beside the paper's three simulated advisors.
+pub fn markdown_section(md: &mut String, people: &[HumanMeasure]) {
+    use std::fmt::Write as _;
+    let pct = |v: f64| {
+        if v.is_nan() {
+            "–".to_string()
+        } else {
+            format!("{:.1} %", 100.0 * v)
+        }
+    };
+    let _ = writeln!(md, "\n## The human advisors\n");
+    let _ = writeln!(
+        md,
+        "Measured from each human run's `advice.csv`: frequency is the share of the steps the \
+         person was asked about that they advised; accuracy, the share of their advice that \
+         agrees with the scripted oracle. The paper's simulated advisors below them.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| advisor | steps asked | advised | frequency | accuracy | median latency |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    for p in people {
+        let latency = if p.median_latency_ms.is_nan() {
+            "–".to_string()
+        } else {
+            format!("{:.0} ms", p.median_latency_ms)
+        };
+        let _ = writeln!(
+            md,
+            "| {} (person) | {} | {} | {} | {} | {latency} |",
+            p.run,
+            p.steps,
+            p.advised,
+            pct(p.frequency),
+            pct(p.accuracy)
+        );
+    }
+    for (name, profile) in bpa_advisor::profile::NAMED {
+        let _ = writeln!(
+            md,
+            "| {name} (paper) | | | {} | {} | |",
+            pct(profile.frequency),
+            pct(profile.accuracy)
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -171,6 +219,10 @@ mod tests {
         std::fs::write(dir.join("bad.csv"), format!("{ADVICE_HEADER}\n1,2,3\n")).unwrap();
         let e = read_advice(&dir.join("bad.csv")).unwrap_err().to_string();
         assert!(e.contains("bad.csv:2"), "{e}");
+        let mut md = String::new();
+        markdown_section(&mut md, &[m]);
+        assert!(md.contains("| r (person) | 4 | 3 | 75.0 % | 66.7 % | 120 ms |"), "{md}");
+        assert!(md.contains("| realistic (paper) | | | 47.3 % | 94.9 % | |"), "{md}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
+use bpa_protocol::human_config::HUMAN_ADVISOR;
 use bpa_protocol::plan::{NO_ADVISOR, Plan};
 
 use crate::plot::{Panel, Series, plot_rewards};
@@ -45,6 +46,8 @@ pub struct Summary {
     pub processes: Vec<ProcessReport>,
     /// The authors' logs per configuration (CartPole experiments, when the logs are found).
     pub authors_reference: Vec<crate::reference::ReferenceConfiguration>,
+    /// Each human run's person, measured as an advisor from its `advice.csv`.
+    pub human_advisors: Vec<crate::advice_log::HumanMeasure>,
 }
 
 /// Reads the results folder and writes `summary.json`, `report.md` and `rewards.png`.
@@ -58,7 +61,20 @@ pub fn write_all(
         .map(|i| summarise_run(plan, out, i))
         .collect::<Result<Vec<_>>>()?;
     let configurations = summarise(plan, &runs);
+    let human_advisors = plan
+        .human_runs()
+        .map(|r| {
+            let path = crate::results::run_dir(out, &r.name).join("advice.csv");
+            let rows = if path.exists() {
+                crate::advice_log::read_advice(&path)?
+            } else {
+                Vec::new()
+            };
+            Ok(crate::advice_log::measure(&r.name, &rows))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let summary = Summary {
+        human_advisors,
         experiment: plan.config.name.clone(),
         preset: plan.config.preset.clone(),
         schedule: format!("{:?}", plan.config.schedule).to_lowercase(),
@@ -113,7 +129,10 @@ pub fn write_all(
                 series: summary
                     .configurations
                     .iter()
-                    .filter(|c| c.advisor == *adv || c.advisor == NO_ADVISOR)
+                    // A person's runs beside every simulated run of the experiment.
+                    .filter(|c| {
+                        c.advisor == *adv || c.advisor == NO_ADVISOR || *adv == HUMAN_ADVISOR
+                    })
                     .map(series_of)
                     .collect(),
             })
@@ -286,6 +305,9 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
             fmt_solved(&[r.first_solved_episode]),
             r.steps
         );
+    }
+    if !s.human_advisors.is_empty() {
+        crate::advice_log::markdown_section(&mut md, &s.human_advisors);
     }
     if !s.authors_reference.is_empty() {
         authors_section(&mut md, plan, s);
