@@ -45,7 +45,15 @@ async fn a_person_in_the_browser_advises_a_persistent_cartpole_run() {
             Duration::from_secs(60),
         )
         .await;
-    let right = hold(&browser, Key::Right, 2500).await;
+    let right_down = epoch_ms();
+    browser.key(Key::Right, true).await;
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    // The page as the person sees it, a key held (the README's screenshot).
+    let shot = browser.client.screenshot().await.expect("a screenshot");
+    std::fs::write(out.join("human-page.png"), shot).unwrap();
+    tokio::time::sleep(Duration::from_millis(1300)).await;
+    let right = (right_down, epoch_ms());
+    browser.key(Key::Right, false).await;
     let quiet_from = epoch_ms();
     tokio::time::sleep(Duration::from_millis(2500)).await;
     let quiet_to = epoch_ms();

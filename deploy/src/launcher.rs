@@ -113,6 +113,8 @@ struct RunProgress {
     log: EpisodeLog,
     /// Human runs: `advice.csv`.
     advice: Option<AdviceLog>,
+    /// The running average after the episode just recorded (for the dashboard).
+    average: Option<f64>,
     rewards: Vec<f64>,
     bar: ProgressBar,
     done: bool,
@@ -158,8 +160,16 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         .map_err(|e| anyhow::anyhow!("declaring the launcher token: {e}"))?;
 
     let started = Instant::now();
+    let board = crate::dashboard::Shared::new(&plan);
+    if let Some(addr) = options.dashboard {
+        let url = crate::dashboard::serve(board.clone(), addr, &options.token, options.allow_remote)?;
+        eprintln!("dashboard: {url}");
+    }
     let spawner = Spawner::new(&out, &session_args)?;
     let mut children = start_children(&plan, &out, options, &spawner)?;
+    for c in &children {
+        board.process(&c.role, "running".into());
+    }
     let multi = MultiProgress::with_draw_target(if options.progress {
         ProgressDrawTarget::stderr()
     } else {
@@ -181,6 +191,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         &mut rejects,
         &multi,
         options.progress,
+        &board,
     );
     let reason = match &result {
         Ok(()) => "every run finished".to_string(),
@@ -370,6 +381,7 @@ fn run_progress(plan: &Plan, out: &Path, multi: &MultiProgress) -> Result<Vec<Ru
                 None
             },
             rewards: Vec::new(),
+            average: None,
             bar,
             done: false,
         });
@@ -419,6 +431,7 @@ fn supervise(
     rejects: &mut Rejects,
     multi: &MultiProgress,
     progress: bool,
+    board: &crate::dashboard::Shared,
 ) -> Result<()> {
     let mut last_check = Instant::now();
     while runs.iter().any(|r| !r.done) {
@@ -433,7 +446,12 @@ fn supervise(
                     .and_then(|name| plan.runs.iter().position(|r| r.name == name));
                 match by_key {
                     Some(i) if i == s.run as usize => {
-                        if record(plan, &mut runs[i], &s, multi, progress)? {
+                        let ended = record(plan, &mut runs[i], &s, multi, progress)?;
+                        if let Some(avg) = runs[i].average {
+                            board.episode(i, avg, runs[i].done);
+                        }
+                        runs[i].average = None;
+                        if ended {
                             control
                                 .put(encode(&Control::EndRun { run: s.run })?)
                                 .wait()
@@ -451,7 +469,19 @@ fn supervise(
         }
         if last_check.elapsed() > Duration::from_millis(200) {
             last_check = Instant::now();
-            check_children(children, runs)?;
+            board.rejected(rejects.to_map());
+            let checked = check_children(children, runs);
+            for c in children.iter() {
+                if let Some((status, _)) = c.exited {
+                    let state = if status.success() {
+                        "exited".to_string()
+                    } else {
+                        format!("failed: {status}")
+                    };
+                    board.process(&c.role, state);
+                }
+            }
+            checked?;
         }
     }
     // A person's last answers travel from the advisor, the last stats from an actor: give the
@@ -512,6 +542,7 @@ fn record(
     run.rewards.push(s.reward);
     let window = &run.rewards[run.rewards.len().saturating_sub(AVERAGE_WINDOW)..];
     let avg = window.iter().sum::<f64>() / window.len() as f64;
+    run.average = Some(avg);
     run.bar.set_position(run.log.rows);
     run.bar.set_message(format!("avg100 {avg:>6.1}"));
     let solved = plan.config.stop_when_solved

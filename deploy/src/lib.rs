@@ -3,7 +3,8 @@
 //!
 //! Modules:
 //! - [`experiment`]: experiment files merged over presets, strict parsing, field-naming errors.
-//! - [`launcher`]: `bpa run`: child processes, supervision, progress, results as episodes end.
+//! - [`launcher`]: `bpa run`: child processes, supervision, progress, results as episodes end;
+//!   [`dashboard`]: its live page (`--dashboard`).
 //! - [`results`]: `episodes.csv` and the per-run / per-configuration figures.
 //! - [`advice_log`]: a human run's `advice.csv` and the person measured as an advisor.
 //! - [`report`]: `summary.json` and `report.md`.
@@ -19,6 +20,7 @@ pub mod advice_log;
 pub mod bench;
 pub mod bench_navigation;
 pub mod cli;
+pub mod dashboard;
 pub mod elbow;
 pub mod eval;
 pub mod experiment;

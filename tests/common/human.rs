@@ -11,7 +11,10 @@ pub const TOKEN: &str = "test-token-0123456789";
 
 pub struct Launched {
     child: Child,
+    /// The human page's port.
     pub port: u16,
+    /// The dashboard's port.
+    pub dashboard: u16,
     pub results: PathBuf,
     stderr: PathBuf,
 }
@@ -19,6 +22,22 @@ pub struct Launched {
 impl Launched {
     /// Starts `bpa run FILE`; returns once the human page listens.
     pub fn start(file: &Path, out: &Path, extra: &[&str]) -> Launched {
+        let l = Self::spawn(file, out, extra);
+        wait_for_port(l.port, Duration::from_secs(120));
+        l
+    }
+
+    /// Starts `bpa run FILE --dashboard`; returns once the dashboard listens.
+    pub fn with_dashboard(file: &Path, out: &Path) -> Launched {
+        let port = free_port();
+        let addr = format!("127.0.0.1:{port}");
+        let mut l = Self::spawn(file, out, &["--dashboard", &addr]);
+        l.dashboard = port;
+        wait_for_port(port, Duration::from_secs(60));
+        l
+    }
+
+    fn spawn(file: &Path, out: &Path, extra: &[&str]) -> Launched {
         let port = free_port();
         let stderr = out.join("bpa-run.stderr");
         let child = super::bpa()
@@ -34,7 +53,6 @@ impl Launched {
             .stderr(std::fs::File::create(&stderr).expect("stderr file"))
             .spawn()
             .expect("starting bpa run");
-        wait_for_port(port, Duration::from_secs(120));
         let name = std::fs::read_to_string(file)
             .ok()
             .and_then(|t| {
@@ -45,9 +63,14 @@ impl Launched {
         Launched {
             child,
             port,
+            dashboard: 0,
             results: out.join(name),
             stderr,
         }
+    }
+
+    pub fn dashboard_url(&self) -> String {
+        format!("http://127.0.0.1:{}/?token={TOKEN}", self.dashboard)
     }
 
     pub fn page_url(&self, run: &str) -> String {
