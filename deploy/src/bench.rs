@@ -29,7 +29,7 @@ use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// cartpole, transport, learner, advice, navigation or all.
+    /// cartpole, transport, learner, advice, navigation, human or all.
     #[arg(default_value = "all")]
     pub what: String,
     /// Print one JSON object instead of text.
@@ -41,6 +41,9 @@ pub struct BenchArgs {
     /// Transitions per actor process in the transport benchmark.
     #[arg(long, default_value_t = 4_000_000)]
     pub transitions: u64,
+    /// Key presses the human benchmark times (headless Chromium; needs chromium-driver).
+    #[arg(long, default_value_t = 200)]
+    pub human_steps: usize,
     /// Where the transport benchmark writes its (throw-away) results.
     #[arg(long, default_value = "target/bench-results")]
     pub out: PathBuf,
@@ -50,13 +53,16 @@ pub fn main(args: &BenchArgs) -> Result<()> {
     let mut report = serde_json::Map::new();
     let all = args.what == "all";
     if !all
-        && !["cartpole", "transport", "learner", "advice", "navigation"]
+        && !["cartpole", "transport", "learner", "advice", "navigation", "human"]
             .contains(&args.what.as_str())
     {
         anyhow::bail!(
-            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation or all",
+            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, human or all",
             args.what
         );
+    }
+    if all || args.what == "human" {
+        report.insert("human".into(), crate::bench_human::bench_human(args.human_steps)?);
     }
     if all || args.what == "advice" {
         report.insert("advice".into(), bench_advice()?);

@@ -10,7 +10,8 @@
 //! - [`report`]: `summary.json` and `report.md`.
 //! - [`plot`]: `rewards.png`, `elbow.png`, `clusters.png`.
 //! - [`reference`]: the authors' CartPole logs, summarised like ours.
-//! - [`bench`]: `bpa bench`.
+//! - [`bench`]: `bpa bench` ([`bench_human`]: key-to-actor latency through [`browser`], headless
+//!   Chromium over WebDriver, which the browser tests use too).
 //! - [`elbow`]: `bpa elbow`.
 //! - [`eval`]: `bpa eval` and `bpa render` (policies run without learning); [`strip`]: the
 //!   rendered frames.
@@ -18,7 +19,9 @@
 
 pub mod advice_log;
 pub mod bench;
+pub mod bench_human;
 pub mod bench_navigation;
+pub mod browser;
 pub mod cli;
 pub mod dashboard;
 pub mod elbow;

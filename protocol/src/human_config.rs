@@ -19,7 +19,8 @@ pub enum HumanMode {
     /// The run steps at `steps_per_second`; the key held when a step falls due is the advice.
     #[default]
     Realtime,
-    /// Each step waits for a key (at most `deadline_ms`; none by then: no advice).
+    /// Each step waits for a key pressed while it is on show (at most `deadline_ms`; none by
+    /// then: no advice), and is not answered before its time at `steps_per_second`.
     Turns,
 }
 

@@ -1,7 +1,7 @@
 //! Helpers for the black-box tests: the `bpa` binary, scratch folders, results.
 #![allow(dead_code)]
 
-pub mod browser;
+pub use bpa_deploy::browser;
 pub mod human;
 
 use std::path::{Path, PathBuf};

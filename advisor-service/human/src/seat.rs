@@ -190,8 +190,10 @@ impl Seat {
             Status::Running => match self.mode {
                 HumanMode::Realtime => (now >= due).then(|| self.answer_with(self.held, show.shown_at)),
                 HumanMode::Turns => {
+                    // Each turn takes a press of its own: a key still held from the last turn
+                    // does not answer this one.
                     let tapped = self.pressed.filter(|&(_, t)| t >= show.shown_at);
-                    match self.held.or(tapped) {
+                    match tapped {
                         Some(k) if now >= due => Some(self.answer_with(Some(k), show.shown_at)),
                         _ if now >= show.shown_at + self.deadline => Some(Decision::Answer {
                             action: None,
@@ -336,6 +338,24 @@ mod tests {
             s.decide(t0 + ms(1430)),
             Some(Decision::Answer { action: None, latency_ms: None }),
             "1000 ms on show without a key"
+        );
+    }
+
+    #[test]
+    fn a_turn_takes_a_press_of_its_own() {
+        let t0 = Instant::now();
+        let mut s = seat(HumanMode::Turns, OnLeave::Pause);
+        s.page_opened();
+        s.query(0, 0, t0);
+        s.key(Some(1), t0 + ms(50));
+        assert!(matches!(s.decide(t0 + ms(50)), Some(Decision::Answer { action: Some(1), .. })));
+        s.query(0, 1, t0 + ms(60));
+        assert_eq!(s.decide(t0 + ms(200)), None, "the key is still down, but not pressed again");
+        s.key(None, t0 + ms(210));
+        s.key(Some(0), t0 + ms(220));
+        assert_eq!(
+            s.decide(t0 + ms(220)),
+            Some(Decision::Answer { action: Some(0), latency_ms: Some(160) })
         );
     }
 

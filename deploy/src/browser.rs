@@ -1,6 +1,6 @@
-//! Real headless Chromium for the browser tests, driven over WebDriver (Debian's `chromium` and
-//! `chromium-driver`; `.ci/run` installs them when missing). A browser that cannot start fails
-//! the test.
+//! Real headless Chromium driven over WebDriver, for the browser tests and `bpa bench human`
+//! (Debian's `chromium` and `chromium-driver`; `.ci/run` installs them when missing). A browser
+//! that cannot start is an error, never a skip.
 
 use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
@@ -34,14 +34,21 @@ pub fn wait_for_port(port: u16, within: Duration) {
 }
 
 impl Browser {
+    /// Starts chromedriver and a headless Chromium session; panics if either cannot start.
     pub async fn start() -> Browser {
+        Self::try_start().await.unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    pub async fn try_start() -> Result<Browser, String> {
         let port = free_port();
         let driver = Command::new("chromedriver")
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
-            .expect("starting chromedriver (Debian: apt-get install chromium chromium-driver)");
+            .map_err(|e| {
+                format!("starting chromedriver ({e}); on Debian: apt-get install chromium chromium-driver")
+            })?;
         wait_for_port(port, Duration::from_secs(20));
         let caps = serde_json::json!({
             "goog:chromeOptions": {
@@ -50,14 +57,14 @@ impl Browser {
                          "--disable-dev-shm-usage", "--window-size=1100,800"],
             }
         });
-        let serde_json::Value::Object(caps) = caps else { unreachable!() };
+        let caps = caps.as_object().cloned().unwrap_or_default();
         let connector = hyper_util::client::legacy::connect::HttpConnector::new();
         let client = ClientBuilder::new(connector)
             .capabilities(caps)
             .connect(&format!("http://127.0.0.1:{port}"))
             .await
-            .expect("starting headless chromium through chromedriver");
-        Browser { driver, client }
+            .map_err(|e| format!("starting headless chromium through chromedriver: {e}"))?;
+        Ok(Browser { driver, client })
     }
 
     /// Presses (`down`) or releases a key, as a person's keyboard would.
