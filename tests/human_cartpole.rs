@@ -38,13 +38,7 @@ async fn a_person_in_the_browser_advises_a_persistent_cartpole_run() {
     let out = scratch("human-cartpole");
     let run = Launched::start(&experiment_file(&out), &out, &[]);
     let browser = Browser::start().await;
-    browser.client.goto(&run.page_url(RUN)).await.expect("opening the page");
-    browser
-        .wait_until(
-            "return window.bpa.status !== null && window.bpa.status.status === 'running' && window.bpa.frame !== null",
-            Duration::from_secs(60),
-        )
-        .await;
+    run.open_page(&browser, RUN).await;
     let right_down = epoch_ms();
     browser.key(Key::Right, true).await;
     tokio::time::sleep(Duration::from_millis(1200)).await;

@@ -34,13 +34,7 @@ async fn a_person_in_the_browser_advises_a_navigation_run_and_sees_the_robot_whe
     let out = scratch("human-navigation");
     let run = Launched::start(&experiment_file(&out), &out, &[]);
     let browser = Browser::start().await;
-    browser.client.goto(&run.page_url(RUN)).await.expect("opening the page");
-    browser
-        .wait_until(
-            "return window.bpa.status !== null && window.bpa.status.status === 'running' && window.bpa.frame !== null",
-            Duration::from_secs(60),
-        )
-        .await;
+    run.open_page(&browser, RUN).await;
 
     // Hold still on one frame and look for the robot where the physics puts it.
     browser.client.find(Locator::Id("pause")).await.unwrap().click().await.unwrap();

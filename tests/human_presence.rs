@@ -12,26 +12,21 @@ use fantoccini::key::Key;
 
 const RUN: &str = "cartpole-persistent-human-s0";
 
-fn experiment_file(dir: &std::path::Path, name: &str, on_leave: &str) -> std::path::PathBuf {
+fn experiment_file(
+    dir: &std::path::Path,
+    name: &str,
+    on_leave: &str,
+    episodes: u32,
+) -> std::path::PathBuf {
     write_experiment(
         dir,
         name,
         &format!(
-            "preset = \"paper\"\nepisodes = 3\nwarmup_episodes = 0\nseeds = [0]\n\
+            "preset = \"paper\"\nepisodes = {episodes}\nwarmup_episodes = 0\nseeds = [0]\n\
              [grid]\nagents = [\"persistent\"]\nadvisors = [\"human\"]\n\
              [human]\nsteps_per_second = 50\non_leave = \"{on_leave}\"\n"
         ),
     )
-}
-
-async fn open_page(browser: &Browser, run: &Launched) {
-    browser.client.goto(&run.page_url(RUN)).await.expect("opening the page");
-    browser
-        .wait_until(
-            "return window.bpa.status !== null && window.bpa.status.status === 'running'",
-            Duration::from_secs(30),
-        )
-        .await;
 }
 
 async fn wait_for_answers(run: &Launched, at_least: u64) {
@@ -45,7 +40,7 @@ async fn wait_for_answers(run: &Launched, at_least: u64) {
 #[tokio::test(flavor = "multi_thread")]
 async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     let out = scratch("human-pause");
-    let run = Launched::start(&experiment_file(&out, "human-pause", "pause"), &out, &[]);
+    let run = Launched::start(&experiment_file(&out, "human-pause", "pause", 3), &out, &[]);
     // Until the learner, the advisor's fit and the actor are up and asking about step 0.
     let until = std::time::Instant::now() + Duration::from_secs(60);
     while run.run_status(RUN)["step"].is_null() {
@@ -61,7 +56,7 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     assert!(csv_rows(&advice).is_empty());
 
     let browser = Browser::start().await;
-    open_page(&browser, &run).await;
+    run.open_page(&browser, RUN).await;
     wait_for_answers(&run, 20).await;
     browser.client.goto("about:blank").await.expect("leaving the page");
     tokio::time::sleep(Duration::from_millis(500)).await;
@@ -70,7 +65,7 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     tokio::time::sleep(Duration::from_secs(2)).await;
     assert_eq!(run.answered(RUN), left, "a closed tab holds the run");
     // Coming back lets it finish.
-    open_page(&browser, &run).await;
+    run.open_page(&browser, RUN).await;
     let results = run.finish(Duration::from_secs(120));
     browser.close().await;
     assert_eq!(csv_rows(&results.join(format!("runs/{RUN}/episodes.csv"))).len(), 3);
@@ -79,9 +74,9 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_closed_tab_with_on_leave_continue_goes_on_without_advice() {
     let out = scratch("human-continue");
-    let run = Launched::start(&experiment_file(&out, "human-continue", "continue"), &out, &[]);
+    let run = Launched::start(&experiment_file(&out, "human-continue", "continue", 8), &out, &[]);
     let browser = Browser::start().await;
-    open_page(&browser, &run).await;
+    run.open_page(&browser, RUN).await;
     browser.key(Key::Right, true).await;
     wait_for_answers(&run, 10).await;
     // Leave with the key still down: the advice stops with the page.

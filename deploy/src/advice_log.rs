@@ -1,7 +1,7 @@
 //! `runs/<run>/advice.csv` of a human run: one row per step the person was asked about,
 //! appended as the advisor reports them, and the person measured as an advisor from it.
 
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::Write;
 use std::path::Path;
 
@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use bpa_protocol::messages::AdviceRecord;
 
-use crate::results::run_dir;
+use crate::results::create_run_csv;
 
 pub const ADVICE_HEADER: &str = "episode,step,wall_ms,action,oracle_action,cluster,latency_ms";
 
@@ -22,15 +22,7 @@ pub struct AdviceLog {
 
 impl AdviceLog {
     pub fn create(out: &Path, run: &str) -> Result<Self> {
-        let dir = run_dir(out, run);
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join("advice.csv");
-        let mut file = OpenOptions::new()
-            .create_new(true)
-            .append(true)
-            .open(&path)
-            .with_context(|| format!("creating {}", path.display()))?;
-        writeln!(file, "{ADVICE_HEADER}").with_context(|| format!("writing {}", path.display()))?;
+        let file = create_run_csv(out, run, "advice.csv", ADVICE_HEADER)?;
         Ok(AdviceLog { file, rows: 0 })
     }
 

@@ -26,17 +26,23 @@ pub struct EpisodeLog {
     pub rows: u64,
 }
 
+/// Creates `runs/<run>/<name>` with its header line, opened for appending.
+pub fn create_run_csv(out: &Path, run: &str, name: &str, header: &str) -> Result<File> {
+    let dir = run_dir(out, run);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(name);
+    let mut file = OpenOptions::new()
+        .create_new(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("creating {}", path.display()))?;
+    writeln!(file, "{header}").with_context(|| format!("writing {}", path.display()))?;
+    Ok(file)
+}
+
 impl EpisodeLog {
     pub fn create(out: &Path, run: &str) -> Result<Self> {
-        let dir = run_dir(out, run);
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join("episodes.csv");
-        let mut file = OpenOptions::new()
-            .create_new(true)
-            .append(true)
-            .open(&path)
-            .with_context(|| format!("creating {}", path.display()))?;
-        writeln!(file, "{EPISODES_HEADER}")?;
+        let file = create_run_csv(out, run, "episodes.csv", EPISODES_HEADER)?;
         Ok(EpisodeLog { file, rows: 0 })
     }
 

@@ -77,6 +77,18 @@ impl Launched {
         format!("http://127.0.0.1:{}/?token={TOKEN}&run={run}", self.port)
     }
 
+    /// Opens the page of `run` and waits until the run shows as running with a step on show.
+    pub async fn open_page(&self, browser: &super::browser::Browser, run: &str) {
+        browser.client.goto(&self.page_url(run)).await.expect("opening the page");
+        browser
+            .wait_until(
+                "return window.bpa.status !== null && window.bpa.status.status === 'running' \
+                 && window.bpa.frame !== null",
+                Duration::from_secs(60),
+            )
+            .await;
+    }
+
     /// The human node's view of one run (`/api/runs`).
     pub fn run_status(&self, run: &str) -> serde_json::Value {
         let all = get_json(self.port, &format!("/api/runs?token={TOKEN}"));
