@@ -23,7 +23,7 @@ fn experiment_file(
         name,
         &format!(
             "preset = \"paper\"\nepisodes = {episodes}\nwarmup_episodes = 0\nseeds = [0]\n\
-             [grid]\nagents = [\"persistent\"]\nadvisors = [\"human\"]\n\
+             [grid]\nagents = [\"persistent\"]\nadvisors = [\"human\", \"realistic\"]\n\
              [human]\nsteps_per_second = 50\non_leave = \"{on_leave}\"\n"
         ),
     )
@@ -54,6 +54,14 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     assert_eq!(status["step"], 0, "the first step is on show, unanswered");
     let advice = run.results.join(format!("runs/{RUN}/advice.csv"));
     assert!(csv_rows(&advice).is_empty());
+    // The simulated run of the same experiment is not held back.
+    let simulated = run.results.join("runs/cartpole-persistent-realistic-s0/episodes.csv");
+    let until = std::time::Instant::now() + Duration::from_secs(60);
+    while csv_rows(&simulated).len() < 3 {
+        assert!(std::time::Instant::now() < until, "the simulated run waited for the person");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!(run.answered(RUN), 0);
 
     let browser = Browser::start().await;
     run.open_page(&browser, RUN).await;

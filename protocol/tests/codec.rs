@@ -183,13 +183,14 @@ fn bad_input_gets_typed_errors() {
         Err(DecodeError::BadMagic)
     );
     let mut wrong = good.clone();
-    wrong[2] = 2;
+    wrong[2] = 1;
     assert_eq!(
         decode::<EpisodeStats>(&wrong),
         Err(DecodeError::WrongVersion {
-            got: 2,
-            expected: 1
-        })
+            got: 1,
+            expected: 2
+        }),
+        "a version-1 peer is told apart"
     );
     assert_eq!(
         decode::<PolicyWeights>(&good),

@@ -71,4 +71,16 @@ mod tests {
         assert!(!token_ok(&a, Some(&a[..31])));
         assert!(!token_ok(&a, None));
     }
+
+    #[test]
+    fn only_loopback_without_the_flag() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let err = rt
+            .block_on(bind(([0, 0, 0, 0], 0).into(), false, "the page"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--allow-remote"), "{err}");
+        assert!(rt.block_on(bind(([127, 0, 0, 1], 0).into(), false, "the page")).is_ok());
+        assert!(rt.block_on(bind(([0, 0, 0, 0], 0).into(), true, "the page")).is_ok());
+    }
 }
