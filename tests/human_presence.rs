@@ -37,10 +37,34 @@ async fn wait_for_answers(run: &Launched, at_least: u64) {
     }
 }
 
+/// Puts bytes that are no `HumanQuery` to the human node, as a broken or foreign advisor might.
+fn ask_with_garbage(endpoint: &str, key: &str) {
+    use zenoh::Wait;
+    let session = bpa_protocol::session::SessionArgs {
+        connect: vec![endpoint.to_string()],
+        ..Default::default()
+    }
+    .open()
+    .expect("a zenoh session");
+    let replies = session
+        .get(key)
+        .payload(b"not a message".to_vec())
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .expect("a query");
+    while replies.recv().is_ok() {}
+    let _ = session.close().wait();
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     let out = scratch("human-pause");
-    let run = Launched::start(&experiment_file(&out, "human-pause", "pause", 3), &out, &[]);
+    let endpoint = format!("tcp/127.0.0.1:{}", common::browser::free_port());
+    let run = Launched::start(
+        &experiment_file(&out, "human-pause", "pause", 3),
+        &out,
+        &["--listen", &endpoint],
+    );
     // Until the learner, the advisor's fit and the actor are up and asking about step 0.
     let until = std::time::Instant::now() + Duration::from_secs(60);
     while run.run_status(RUN)["step"].is_null() {
@@ -62,6 +86,11 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     assert_eq!(run.answered(RUN), 0);
+    // Garbage on the human node's key is counted and changes nothing.
+    ask_with_garbage(&endpoint, &format!("bpa/human-pause/{RUN}/human"));
+    let all = common::browser::get_json(run.port, &format!("/api/runs?token={}", common::human::TOKEN));
+    assert_eq!(all["rejected"]["human/bad-magic"], 1, "{all}");
+    assert_eq!(run.run_status(RUN)["step"], 0);
 
     let browser = Browser::start().await;
     run.open_page(&browser, RUN).await;
