@@ -18,6 +18,8 @@ use crate::stream::{Greedy, Stream};
 pub struct RunPolicy {
     net: QNet,
     pub version: u64,
+    /// Transitions the learner has taken in from each actor of the run, as it last said.
+    pub consumed: Vec<u64>,
     device: Device,
     obs_dim: usize,
 }
@@ -54,6 +56,7 @@ impl Host {
                 Ok(RunPolicy {
                     net: QNet::new(&shape, &device)?,
                     version: 0,
+                    consumed: vec![0; plan.config.actors.per_run as usize],
                     device: device.clone(),
                     obs_dim: shape.obs_dim,
                 })
@@ -65,6 +68,24 @@ impl Host {
             run_ids,
             policies,
         })
+    }
+
+    /// Whether the learner has taken in every transition stream `i` sent.
+    pub fn all_taken_in(&self, i: usize) -> bool {
+        let s = &self.streams[i];
+        self.slot_of(s.run).is_none_or(|k| {
+            self.policies[k].consumed.get(s.actor as usize).copied().unwrap_or(0) >= s.sent
+        })
+    }
+
+    /// Transitions stream `i` sent that the learner has not taken in yet.
+    pub fn unconsumed(&self, i: usize) -> u64 {
+        let s = &self.streams[i];
+        let taken = self
+            .slot_of(s.run)
+            .and_then(|k| self.policies[k].consumed.get(s.actor as usize).copied())
+            .unwrap_or(0);
+        s.sent.saturating_sub(taken)
     }
 
     /// The index of `run` in `run_ids` and `policies`.
@@ -119,6 +140,9 @@ pub fn apply_weights(
             &format!("message says run {}", weights.run),
         );
         return None;
+    }
+    for (mine, &theirs) in policy.consumed.iter_mut().zip(&weights.consumed) {
+        *mine = (*mine).max(theirs);
     }
     if weights.version < policy.version {
         return Some(policy.version);

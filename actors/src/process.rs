@@ -28,8 +28,11 @@ const FLUSH_AFTER: Duration = Duration::from_millis(50);
 const ADVISOR_WAIT: Duration = Duration::from_secs(120);
 /// How long an actor waits for the learner to appear.
 const LEARNER_WAIT: Duration = Duration::from_secs(60);
-/// How long a round in which every stream was held waits before asking again.
-const HELD_PAUSE: Duration = Duration::from_millis(20);
+/// Async: a stream holds back while this many of its batches are not yet in the learner's
+/// replay (back-pressure: actors never run further ahead of the learner than that).
+const MAX_UNCONSUMED_BATCHES: u64 = 4;
+/// At the end: how long an actor waits for the learner to take in its last transitions.
+const TAKEN_IN_WAIT: Duration = Duration::from_secs(300);
 
 #[derive(Debug, Default, serde::Serialize)]
 pub struct ActorReport {
@@ -39,6 +42,20 @@ pub struct ActorReport {
     pub stop_reason: String,
     /// Advised steps that went without advice because no reply came before the deadline.
     pub advice_missed: u64,
+    /// Per run: transitions sent to the learner.
+    pub produced: std::collections::BTreeMap<String, u64>,
+    /// Rounds in which async streams held back for the learner.
+    pub held_for_learner: u64,
+}
+
+/// What one round did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Round {
+    /// No stream is running.
+    Idle,
+    Stepped,
+    /// Every running stream waits: for its person, or for the learner to catch up.
+    Held,
 }
 
 /// Runs the streams of `assignment` to their last episode (or until a `Stop`), in four phases:
@@ -75,6 +92,12 @@ pub fn run(
         &mut rejects,
     )?;
     drop(channels);
+    for st in &host.streams {
+        *report
+            .produced
+            .entry(plan.runs[st.run as usize].name.clone())
+            .or_default() += st.sent;
+    }
     report.rejected = rejects.to_map();
     report.advice_missed = advisor.missed;
     for (k, v) in advisor.rejects.to_map() {
@@ -272,17 +295,17 @@ fn play(
             STEPS_PER_TURN
         };
         for _ in 0..turn {
-            if !round(plan, host, channels, advisor, &mut last_flush, &mut report)? {
-                break;
+            match round(plan, host, channels, advisor, &mut last_flush, &mut report)? {
+                Round::Stepped => stepped = true,
+                Round::Idle | Round::Held => break,
             }
-            stepped = true;
         }
         if host
             .streams
             .iter()
             .all(|s| s.state == StreamState::Finished)
         {
-            report.stop_reason = "every episode done".into();
+            report.stop_reason = wait_until_taken_in(plan, keys, host, channels, rejects)?;
             return Ok(report);
         }
         if !stepped && let Ok(sample) = channels.weights_rx.recv_timeout(Duration::from_millis(20))
@@ -292,8 +315,40 @@ fn play(
     }
 }
 
+/// Every episode is played: waits until the learner has taken in every transition this process
+/// sent (its weights say how many), so that a run ends with nothing left in flight.
+fn wait_until_taken_in(
+    plan: &Plan,
+    keys: &Keys,
+    host: &mut Host,
+    channels: &Channels,
+    rejects: &mut Rejects,
+) -> Result<String> {
+    let until = Instant::now() + TAKEN_IN_WAIT;
+    while (0..host.streams.len()).any(|i| !host.all_taken_in(i)) {
+        if let Some(reason) = poll_stop(&channels.control, rejects, |_| {}) {
+            return Ok(reason);
+        }
+        if Instant::now() > until {
+            let left: u64 = (0..host.streams.len()).map(|i| host.unconsumed(i)).sum();
+            tracing::warn!("the learner has not taken in {left} transitions after {TAKEN_IN_WAIT:?}");
+            return Ok(format!("every episode done; {left} transitions not taken in"));
+        }
+        while let Ok(Some(s)) = channels.learner.try_recv() {
+            if s.kind() == SampleKind::Delete {
+                bail!("the learner went away");
+            }
+        }
+        if let Ok(sample) = channels.weights_rx.recv_timeout(Duration::from_millis(20)) {
+            on_weights(sample, keys, plan, host, rejects);
+        }
+    }
+    Ok("every episode done".into())
+}
+
 /// One step of every running stream: one advice round for all of them, the steps, then the
-/// transitions and stats that are due. Returns whether any stream was running.
+/// transitions and stats that are due. An async stream too far ahead of the learner, and a human
+/// run without its person's answer, sit the round out.
 fn round(
     plan: &Plan,
     host: &mut Host,
@@ -301,14 +356,22 @@ fn round(
     advisor: &mut AdviceClient,
     last_flush: &mut [Instant],
     report: &mut ActorReport,
-) -> Result<bool> {
+) -> Result<Round> {
     let batch_size = plan.config.actors.batch_transitions;
     let sync = plan.config.schedule == bpa_protocol::plan::Schedule::Sync;
-    let running: Vec<usize> = (0..host.streams.len())
+    let mut running: Vec<usize> = (0..host.streams.len())
         .filter(|&i| host.streams[i].state == StreamState::Running)
         .collect();
     if running.is_empty() {
-        return Ok(false);
+        return Ok(Round::Idle);
+    }
+    if !sync {
+        let ahead = MAX_UNCONSUMED_BATCHES * batch_size as u64;
+        running.retain(|&i| host.unconsumed(i) < ahead);
+        if running.is_empty() {
+            report.held_for_learner += 1;
+            return Ok(Round::Held);
+        }
     }
     let asking: Vec<usize> = running
         .iter()
@@ -349,8 +412,7 @@ fn round(
         }
     }
     if running.iter().all(|&i| held[i]) {
-        std::thread::sleep(HELD_PAUSE);
-        return Ok(true);
+        return Ok(Round::Held);
     }
     for i in running {
         if held[i] {
@@ -391,5 +453,5 @@ fn round(
                 .map_err(|e| anyhow::anyhow!("publishing stats: {e}"))?;
         }
     }
-    Ok(true)
+    Ok(Round::Stepped)
 }

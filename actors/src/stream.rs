@@ -56,6 +56,8 @@ pub struct Stream {
     view: Vec<f32>,
     pending: Pending,
     pub state: StreamState,
+    /// Transitions sent to the learner so far.
+    pub sent: u64,
     /// Episodes finished so far (the current episode's index).
     pub episodes_done: u64,
     total_steps: u64,
@@ -95,6 +97,7 @@ impl Stream {
             view: Vec::new(),
             pending: Pending::default(),
             state: StreamState::Running,
+            sent: 0,
             episodes_done: 0,
             total_steps: 0,
             ep_steps: 0,
@@ -298,6 +301,7 @@ impl Stream {
             return None;
         }
         let p = std::mem::take(&mut self.pending);
+        self.sent += p.actions.len() as u64;
         Some(TransitionBatch {
             run: self.run,
             actor: self.actor,

@@ -61,6 +61,7 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
         let net = QNet::seeded(&NetShape::mlp(4, hidden, 2), &device, 1).unwrap();
         encode(&PolicyWeights {
             run: 0,
+            consumed: Vec::new(),
             version: 0,
             updates: 0,
             record: ByteBuf::from(net.to_bytes().unwrap()),

@@ -269,6 +269,8 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
                     active_seconds: r.active_seconds,
+                    consumed: r.consumed,
+                    updates: r.updates,
                     ..Default::default()
                 },
             )
@@ -296,6 +298,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
                     advice_missed: r.advice_missed,
+                    produced: r.produced,
                     ..Default::default()
                 },
             )

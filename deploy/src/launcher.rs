@@ -29,6 +29,9 @@ use crate::results::{AVERAGE_WINDOW, EpisodeLog};
 const STATS_GRACE: Duration = Duration::from_secs(10);
 /// How long the advice log may trail the last episode's stats.
 const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
+/// How long actors may take, after the last episode, for the learner to take in their last
+/// transitions (they wait for it, up to 300 s, then exit and say so).
+const ACTOR_FINISH_GRACE: Duration = Duration::from_secs(330);
 /// How long children get to exit after `Stop`.
 const EXIT_GRACE: Duration = Duration::from_secs(30);
 
@@ -193,6 +196,8 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         options.progress,
         &board,
     );
+    // Actors finish once the learner has taken in all they sent: wait for them before Stop.
+    let result = result.and_then(|()| wait_for_actors(&mut children));
     let reason = match &result {
         Ok(()) => "every run finished".to_string(),
         Err(e) => format!("aborted: {e}"),
@@ -581,6 +586,39 @@ fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()
         if !fine {
             bail!(
                 "the {} process exited ({status}) before the experiment finished; last lines of {}:\n{}",
+                c.role,
+                c.log.display(),
+                tail(&c.log, 15)
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Waits until every actor child has exited on its own (its runs done and taken in by the
+/// learner); one that fails, or outstays [`ACTOR_FINISH_GRACE`], is an error.
+fn wait_for_actors(children: &mut [ChildProc]) -> Result<()> {
+    let until = Instant::now() + ACTOR_FINISH_GRACE;
+    for c in children.iter_mut().filter(|c| !c.runs.is_empty()) {
+        while c.exited.is_none() {
+            if let Some(status) = c.child.try_wait()? {
+                c.exited = Some((status, Instant::now()));
+            } else if Instant::now() > until {
+                bail!(
+                    "the {} process did not finish within {ACTOR_FINISH_GRACE:?} of its last episode; last lines of {}:\n{}",
+                    c.role,
+                    c.log.display(),
+                    tail(&c.log, 15)
+                );
+            } else {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        if let Some((status, _)) = c.exited
+            && !status.success()
+        {
+            bail!(
+                "the {} process exited ({status}); last lines of {}:\n{}",
                 c.role,
                 c.log.display(),
                 tail(&c.log, 15)

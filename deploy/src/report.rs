@@ -29,6 +29,50 @@ pub struct ProcessReport {
     /// Actors: advised steps that went without advice because no reply came in time.
     #[serde(default)]
     pub advice_missed: u64,
+    /// Actors: transitions sent, per run.
+    #[serde(default)]
+    pub produced: BTreeMap<String, u64>,
+    /// Learner: transitions taken into each run's replay, and its updates.
+    #[serde(default)]
+    pub consumed: BTreeMap<String, u64>,
+    #[serde(default)]
+    pub updates: BTreeMap<String, u64>,
+}
+
+/// One run's transitions from the actors into the learner.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunTransport {
+    pub run: String,
+    pub produced: u64,
+    pub consumed: u64,
+    pub updates: u64,
+    /// Gradient updates per transition taken in (the replay ratio's numerator; × batch size
+    /// gives samples per insert).
+    pub updates_per_transition: f64,
+}
+
+/// Produced (every actor's report) against consumed (the learner's), per run.
+fn transport(plan: &Plan, processes: &[ProcessReport]) -> Vec<RunTransport> {
+    let sum = |f: &dyn Fn(&ProcessReport) -> Option<u64>| -> u64 { processes.iter().filter_map(f).sum() };
+    plan.runs
+        .iter()
+        .map(|r| {
+            let produced = sum(&|p| p.produced.get(&r.name).copied());
+            let consumed = sum(&|p| p.consumed.get(&r.name).copied());
+            let updates = sum(&|p| p.updates.get(&r.name).copied());
+            RunTransport {
+                run: r.name.clone(),
+                produced,
+                consumed,
+                updates,
+                updates_per_transition: if consumed == 0 {
+                    0.0
+                } else {
+                    updates as f64 / consumed as f64
+                },
+            }
+        })
+        .collect()
 }
 
 #[derive(Debug, Serialize)]
@@ -48,6 +92,9 @@ pub struct Summary {
     pub authors_reference: Vec<crate::reference::ReferenceConfiguration>,
     /// Each human run's person, measured as an advisor from its `advice.csv`.
     pub human_advisors: Vec<crate::advice_log::HumanMeasure>,
+    /// Per run: transitions the actors produced and the learner consumed (empty when the
+    /// processes' reports are not at hand, as for `bpa report`).
+    pub transport: Vec<RunTransport>,
 }
 
 /// Reads the results folder and writes `summary.json`, `report.md` and `rewards.png`.
@@ -75,6 +122,11 @@ pub fn write_all(
         .collect::<Result<Vec<_>>>()?;
     let summary = Summary {
         human_advisors,
+        transport: if processes.iter().any(|p| !p.consumed.is_empty()) {
+            transport(plan, &processes)
+        } else {
+            Vec::new()
+        },
         experiment: plan.config.name.clone(),
         preset: plan.config.preset.clone(),
         schedule: format!("{:?}", plan.config.schedule).to_lowercase(),
@@ -336,6 +388,23 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
             "| {} | {:.0} MB | {} | {} |",
             p.role, p.peak_rss_mb, rejected, p.stop_reason
         );
+    }
+    if !s.transport.is_empty() {
+        let _ = writeln!(md, "\n## Transitions\n");
+        let _ = writeln!(
+            md,
+            "Produced by the actors, consumed into the learner's replay (async actors hold back \
+             while more than a few batches are not yet in, and finish only once all are).\n"
+        );
+        let _ = writeln!(md, "| run | produced | consumed | updates | updates per transition |");
+        let _ = writeln!(md, "|---|---|---|---|---|");
+        for t in &s.transport {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {:.3} |",
+                t.run, t.produced, t.consumed, t.updates, t.updates_per_transition
+            );
+        }
     }
     let missed: u64 = s.processes.iter().map(|p| p.advice_missed).sum();
     if missed > 0 {

@@ -31,6 +31,8 @@ const STOP_DRAIN_QUIET: Duration = Duration::from_millis(100);
 #[derive(Debug, Default, serde::Serialize)]
 pub struct LearnerReport {
     pub transitions: u64,
+    /// Per run: transitions taken into its replay.
+    pub consumed: BTreeMap<String, u64>,
     /// Seconds from the first transition batch to the last.
     pub active_seconds: f64,
     pub updates: BTreeMap<String, u64>,
@@ -122,6 +124,14 @@ pub fn run(
             if stopping.is_some() {
                 break;
             }
+            if plan.config.schedule == Schedule::Async {
+                for i in runs.stale() {
+                    let bytes = runs.weights_message(i)?;
+                    publishers[i].put(bytes).wait().map_err(|e| {
+                        anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name)
+                    })?;
+                }
+            }
             continue;
         };
         let Some((i, consumed)) = runs.take_in(&sample, &keys, &mut rejects) else {
@@ -138,6 +148,9 @@ pub fn run(
                 .map_err(|e| anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name))?;
         }
     }
+    for (i, r) in plan.runs.iter().enumerate() {
+        report.consumed.insert(r.name.clone(), runs.taken_in(i));
+    }
     finish(plan, &runs.trainers, options, report, rejects)
 }
 
@@ -149,8 +162,10 @@ struct Runs<'p> {
     records: Vec<(u64, Vec<u8>)>,
     /// The latest encoded weights message, which the queryable answers.
     latest: Vec<Vec<u8>>,
-    /// When, and at how many updates, weights were last published.
-    last_publish: Vec<(Instant, u64)>,
+    /// When, and at how many updates and transitions taken in, weights were last published.
+    last_publish: Vec<(Instant, u64, u64)>,
+    /// Per run, per actor of the run: transitions taken in.
+    consumed: Vec<Vec<u64>>,
     index_of: BTreeMap<&'p str, usize>,
     bytes_per_value: usize,
 }
@@ -173,13 +188,15 @@ impl<'p> Runs<'p> {
                 run: run.index,
                 version: 0,
                 updates: 0,
+                consumed: vec![0; plan.config.actors.per_run as usize],
                 record: record.clone().into(),
             })?);
             records.push((0, record));
         }
         Ok(Runs {
             plan,
-            last_publish: vec![(Instant::now(), 0); trainers.len()],
+            last_publish: vec![(Instant::now(), 0, 0); trainers.len()],
+            consumed: vec![vec![0; plan.config.actors.per_run as usize]; trainers.len()],
             trainers,
             records,
             latest,
@@ -240,8 +257,20 @@ impl<'p> Runs<'p> {
             rejects.reject("transitions", key, Reason::BadShape, &e);
             return None;
         }
+        let Some(count) = self.consumed[i].get_mut(batch.actor as usize) else {
+            rejects.reject(
+                "transitions",
+                key,
+                Reason::BadShape,
+                &format!("actor {} but the run has {}", batch.actor, self.consumed[i].len()),
+            );
+            return None;
+        };
         match self.trainers[i].consume(&batch) {
-            Ok(c) => Some((i, c)),
+            Ok(c) => {
+                *count += c.transitions as u64;
+                Some((i, c))
+            }
             Err(e) => {
                 rejects.reject("transitions", key, Reason::BadShape, &e);
                 None
@@ -249,17 +278,35 @@ impl<'p> Runs<'p> {
         }
     }
 
+    /// Transitions taken into run `i`'s replay.
+    fn taken_in(&self, i: usize) -> u64 {
+        self.consumed[i].iter().sum()
+    }
+
     /// Sync: weights go out at every episode end (the actor waits for that version). Async: when
-    /// they changed, at most every ASYNC_PUBLISH_EVERY.
+    /// they or the counts of what was taken in changed, at most every ASYNC_PUBLISH_EVERY.
     fn publish_due(&self, i: usize, consumed: &Consumed, schedule: Schedule) -> bool {
         let updates = self.trainers[i].dqn().updates();
+        let (when, published_updates, published_in) = self.last_publish[i];
         match schedule {
             Schedule::Sync => consumed.episodes_ended > 0,
             Schedule::Async => {
-                (consumed.updates > 0 || self.last_publish[i].1 != updates)
-                    && self.last_publish[i].0.elapsed() >= ASYNC_PUBLISH_EVERY
+                (consumed.updates > 0 || published_updates != updates || published_in != self.taken_in(i))
+                    && when.elapsed() >= ASYNC_PUBLISH_EVERY
             }
         }
+    }
+
+    /// Async runs whose counts changed since their last weights, to publish once the
+    /// transitions stop coming (so a held-back actor always hears how far the learner got).
+    fn stale(&self) -> Vec<usize> {
+        (0..self.trainers.len())
+            .filter(|&i| {
+                let (when, updates, taken) = self.last_publish[i];
+                (updates != self.trainers[i].dqn().updates() || taken != self.taken_in(i))
+                    && when.elapsed() >= ASYNC_PUBLISH_EVERY
+            })
+            .collect()
     }
 
     /// The run's current weights as a message (the record re-taken only when it trained since).
@@ -269,11 +316,12 @@ impl<'p> Runs<'p> {
         if self.records[i].0 != updates {
             self.records[i] = (updates, t.dqn().policy_bytes().map_err(anyhow::Error::msg)?);
         }
-        self.last_publish[i] = (Instant::now(), updates);
+        self.last_publish[i] = (Instant::now(), updates, self.taken_in(i));
         self.latest[i] = encode(&PolicyWeights {
             run: self.plan.runs[i].index,
             version: t.episodes(),
             updates,
+            consumed: self.consumed[i].clone(),
             record: self.records[i].1.clone().into(),
         })?;
         Ok(self.latest[i].clone())

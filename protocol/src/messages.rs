@@ -108,6 +108,10 @@ pub struct PolicyWeights {
     pub version: u64,
     /// Gradient updates made so far.
     pub updates: u64,
+    /// Transitions taken into the run's replay from each of its actors (by actor index): an
+    /// async actor holds back when it is too far ahead, and finishes only once all of its
+    /// transitions are in.
+    pub consumed: Vec<u64>,
     /// burn record bytes (burnpack) of the Q-network.
     pub record: ByteBuf,
 }

@@ -71,6 +71,7 @@ fn every_message_round_trips() {
     assert_eq!(decode::<Control>(&encode(&c).unwrap()).unwrap(), c);
     let w = PolicyWeights {
         run: 1,
+        consumed: Vec::new(),
         version: 9,
         updates: 80,
         record: vec![1, 2, 3].into(),
