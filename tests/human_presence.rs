@@ -46,6 +46,18 @@ fn ask_with_garbage(endpoint: &str, key: &str) {
     }
     .open()
     .expect("a zenoh session");
+    // A fresh session knows of no queryable yet: wait to see the human node, then for routes.
+    let alive = "bpa/human-pause/alive/human";
+    let until = std::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        let tokens = session.liveliness().get(alive).timeout(Duration::from_millis(500)).wait();
+        if tokens.is_ok_and(|t| t.recv().is_ok_and(|r| r.result().is_ok())) {
+            break;
+        }
+        assert!(std::time::Instant::now() < until, "no human node seen");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
     let replies = session
         .get(key)
         .payload(b"not a message".to_vec())

@@ -11,7 +11,7 @@ use zenoh::Wait;
 
 use bpa_protocol::encode;
 use bpa_protocol::keys::{Channel, Keys, Role};
-use bpa_protocol::messages::PolicyWeights;
+use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::{ActorAssignment, ExperimentConfig, Plan};
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_qnet::{NetShape, QNet};
@@ -57,18 +57,24 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
         .wait()
         .unwrap();
     let device = Device::flex();
-    let record = |hidden: Vec<usize>| {
-        let net = QNet::seeded(&NetShape::mlp(4, hidden, 2), &device, 1).unwrap();
+    let net_bytes = |hidden: Vec<usize>| {
+        QNet::seeded(&NetShape::mlp(4, hidden, 2), &device, 1)
+            .unwrap()
+            .to_bytes()
+            .unwrap()
+    };
+    let record = |bytes: Vec<u8>| {
         encode(&PolicyWeights {
             run: 0,
             consumed: Vec::new(),
             version: 0,
             updates: 0,
-            record: ByteBuf::from(net.to_bytes().unwrap()),
+            record: ByteBuf::from(bytes),
         })
         .unwrap()
     };
-    let (wrong, right) = (record(vec![16]), record(vec![24, 24]));
+    let right_net = net_bytes(vec![24, 24]);
+    let (wrong, right) = (record(net_bytes(vec![16])), record(right_net.clone()));
     let asked = Arc::new(AtomicU32::new(0));
     let counter = asked.clone();
     let key = keys.run_channel(&plan.runs[0].name, Channel::Weights);
@@ -82,6 +88,32 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
         .wait()
         .unwrap();
 
+    // It takes in the transitions and says so (weights with its count), as the learner does:
+    // an actor finishes only once its transitions are in.
+    let transitions = learner
+        .declare_subscriber(keys.run_channel(&plan.runs[0].name, Channel::Transitions))
+        .wait()
+        .unwrap();
+    let publisher = learner.declare_publisher(key.clone()).wait().unwrap();
+    let good = right_net.clone();
+    std::thread::spawn(move || {
+        let mut taken = 0u64;
+        while let Ok(sample) = transitions.recv() {
+            let Ok(batch) = bpa_protocol::decode::<TransitionBatch>(&sample.payload().to_bytes())
+            else {
+                continue;
+            };
+            taken += batch.len() as u64;
+            let weights = PolicyWeights {
+                run: 0,
+                version: 1,
+                updates: 0,
+                consumed: vec![taken],
+                record: ByteBuf::from(good.clone()),
+            };
+            let _ = publisher.put(encode(&weights).unwrap()).wait();
+        }
+    });
     let assignment = ActorAssignment {
         slots: vec![(0, 0)],
     };

@@ -17,13 +17,18 @@ pub const ADVICE_HEADER: &str = "episode,step,wall_ms,action,oracle_action,clust
 /// One human run's `advice.csv`, opened for appending; every row is written through at once.
 pub struct AdviceLog {
     file: File,
+    path: std::path::PathBuf,
     pub rows: u64,
 }
 
 impl AdviceLog {
     pub fn create(out: &Path, run: &str) -> Result<Self> {
         let file = create_run_csv(out, run, "advice.csv", ADVICE_HEADER)?;
-        Ok(AdviceLog { file, rows: 0 })
+        Ok(AdviceLog {
+            file,
+            path: crate::results::run_dir(out, run).join("advice.csv"),
+            rows: 0,
+        })
     }
 
     pub fn append(&mut self, r: &AdviceRecord) -> Result<()> {
@@ -38,7 +43,9 @@ impl AdviceLog {
             r.cluster,
             opt(r.latency_ms)
         );
-        self.file.write_all(line.as_bytes())?;
+        self.file
+            .write_all(line.as_bytes())
+            .with_context(|| format!("appending to {}", self.path.display()))?;
         self.rows += 1;
         Ok(())
     }

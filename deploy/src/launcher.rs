@@ -207,16 +207,26 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
             reason: reason.clone(),
         })?)
         .wait();
+    // Nothing more is read: children never block on a launcher that no longer drains.
+    drop(stats);
+    drop(advice_log);
     shut_down(&mut children);
     for r in &runs {
         r.bar.finish_and_clear();
     }
-    drop(stats);
     let _ = session.close().wait();
 
     let processes = process_reports(&children, rejects, reason);
-    let summary = write_all(&plan, &out, started.elapsed().as_secs_f64(), processes)?;
-    result.map(|()| (out, summary))
+    let written = write_all(&plan, &out, started.elapsed().as_secs_f64(), processes);
+    match (result, written) {
+        (Ok(()), written) => written.map(|summary| (out, summary)),
+        // The first failure is the one to name; a report that could not be written after it
+        // (a full disk) is said too.
+        (Err(e), Err(w)) => Err(anyhow::anyhow!(
+            "{e:#}\n(nor could the report be written after it: {w:#})"
+        )),
+        (Err(e), Ok(_)) => Err(e),
+    }
 }
 
 /// Makes the results folder (refusing one with results unless `--overwrite`) and writes the

@@ -23,6 +23,7 @@ pub fn run_dir(out: &Path, run: &str) -> PathBuf {
 /// One run's `episodes.csv`, opened for appending; every row is written through at once.
 pub struct EpisodeLog {
     file: File,
+    path: PathBuf,
     pub rows: u64,
 }
 
@@ -43,7 +44,11 @@ pub fn create_run_csv(out: &Path, run: &str, name: &str, header: &str) -> Result
 impl EpisodeLog {
     pub fn create(out: &Path, run: &str) -> Result<Self> {
         let file = create_run_csv(out, run, "episodes.csv", EPISODES_HEADER)?;
-        Ok(EpisodeLog { file, rows: 0 })
+        Ok(EpisodeLog {
+            file,
+            path: run_dir(out, run).join("episodes.csv"),
+            rows: 0,
+        })
     }
 
     /// Appends a recorded episode as row number `self.rows`.
@@ -53,7 +58,13 @@ impl EpisodeLog {
             "{},{},{},{},{},{},{}\n",
             self.rows, s.reward, s.steps, s.interactions, s.reuses, s.epsilon, s.wall_ms
         );
-        self.file.write_all(line.as_bytes())?;
+        self.file.write_all(line.as_bytes()).with_context(|| {
+            format!(
+                "appending episode {} to {} (the rows before it are intact)",
+                self.rows,
+                self.path.display()
+            )
+        })?;
         self.rows += 1;
         Ok(())
     }
