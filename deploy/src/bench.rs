@@ -294,7 +294,7 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
         &file,
         format!(
             "name = \"bench-transport\"\npreset = \"tuned\"\nschedule = \"async\"\nepisodes = {episodes}\nseeds = [0, 1]\n\
-             [dqn]\nreplay_capacity = 1000000\nlearning_starts = 1000000000\n\
+             [dqn]\nreplay_capacity = 10000000\nlearning_starts = 10000000\n\
              [epsilon]\nschedule = \"linear\"\nstart = 1.0\nend = 1.0\nsteps = 1\n\
              [actors]\nprocesses = 2\nbatch_transitions = {TRANSPORT_BATCH}\n"
         ),
