@@ -4,7 +4,10 @@
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -34,6 +37,45 @@ const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
 const ACTOR_FINISH_GRACE: Duration = Duration::from_secs(330);
 /// How long children get to exit after `Stop`.
 const EXIT_GRACE: Duration = Duration::from_secs(30);
+
+/// `bpa run` was stopped with Ctrl-C (SIGINT): the children were stopped and the report of what
+/// finished was written into `dir`.
+#[derive(Debug)]
+pub struct Interrupted {
+    pub dir: PathBuf,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "interrupted (Ctrl-C): every process was stopped; what finished is in {} (report.md, summary.json)",
+            self.dir.display()
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// Sets the flag on the first Ctrl-C (SIGINT), from a thread of its own.
+fn watch_ctrl_c() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let set = flag.clone();
+    let started = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map(|rt| {
+            std::thread::spawn(move || {
+                if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+                    set.store(true, Ordering::SeqCst);
+                }
+            })
+        });
+    if let Err(e) = started {
+        tracing::warn!("Ctrl-C will not stop the experiment cleanly: {e}");
+    }
+    flag
+}
 
 pub struct RunOptions {
     /// Results root; the experiment writes `<out>/<name>/`.
@@ -163,6 +205,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         .map_err(|e| anyhow::anyhow!("declaring the launcher token: {e}"))?;
 
     let started = Instant::now();
+    let interrupted = watch_ctrl_c();
     let board = crate::dashboard::Shared::new(&plan);
     if let Some(addr) = options.dashboard {
         let url = crate::dashboard::serve(board.clone(), addr, &options.token, options.allow_remote)?;
@@ -195,6 +238,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         &multi,
         options.progress,
         &board,
+        &interrupted,
     );
     // Actors finish once the learner has taken in all they sent: wait for them before Stop.
     let result = result.and_then(|()| wait_for_actors(&mut children));
@@ -222,6 +266,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         (Ok(()), written) => written.map(|summary| (out, summary)),
         // The first failure is the one to name; a report that could not be written after it
         // (a full disk) is said too.
+        (Err(_), Ok(_)) if interrupted.load(Ordering::SeqCst) => Err(Interrupted { dir: out }.into()),
         (Err(e), Err(w)) => Err(anyhow::anyhow!(
             "{e:#}\n(nor could the report be written after it: {w:#})"
         )),
@@ -315,6 +360,9 @@ impl Spawner {
                 std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
             )
             .envs(envs.iter().copied())
+            // Their own process group: a terminal's Ctrl-C reaches the launcher only, which
+            // stops them in order (and a child whose launcher vanished exits by itself).
+            .process_group(0)
             .spawn()
             .with_context(|| format!("starting the {role} process"))?;
         Ok(ChildProc {
@@ -447,9 +495,13 @@ fn supervise(
     multi: &MultiProgress,
     progress: bool,
     board: &crate::dashboard::Shared,
+    interrupted: &AtomicBool,
 ) -> Result<()> {
     let mut last_check = Instant::now();
     while runs.iter().any(|r| !r.done) {
+        if interrupted.load(Ordering::SeqCst) {
+            bail!("interrupted (Ctrl-C)");
+        }
         while let Ok(Some(sample)) = inbound.advice_log.try_recv() {
             log_advice(plan, keys, &sample, runs, rejects)?;
         }
