@@ -21,9 +21,15 @@ fn async_actors_finish_only_once_the_learner_took_in_all_they_produced() {
     let produced = t["produced"].as_u64().unwrap();
     let consumed = t["consumed"].as_u64().unwrap();
     assert!(produced > 2000, "{t}");
-    assert_eq!(produced, consumed, "every transition the actors sent reached the replay");
+    assert_eq!(
+        produced, consumed,
+        "every transition the actors sent reached the replay"
+    );
     let steps = total_steps(&s);
-    assert!(produced >= steps, "at least every recorded step: {produced} < {steps}");
+    assert!(
+        produced >= steps,
+        "at least every recorded step: {produced} < {steps}"
+    );
     let learner = s["processes"]
         .as_array()
         .unwrap()
@@ -40,10 +46,15 @@ fn async_actors_finish_only_once_the_learner_took_in_all_they_produced() {
         .sum();
     assert_eq!(per_actor, produced);
     let ratio = t["updates_per_transition"].as_f64().unwrap();
-    assert!(ratio > 0.5 && ratio <= 1.0, "the tuned preset trains about once a step: {ratio}");
+    assert!(
+        ratio > 0.5 && ratio <= 1.0,
+        "the tuned preset trains about once a step: {ratio}"
+    );
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(
-        report.contains(&format!("| cartpole-baseline-none-s0 | {produced} | {consumed} |")),
+        report.contains(&format!(
+            "| cartpole-baseline-none-s0 | {produced} | {consumed} |"
+        )),
         "{report}"
     );
 }

@@ -33,7 +33,11 @@ async fn the_dashboard_shows_every_run_and_its_curve_grows() {
     assert!(refused.is_err(), "the endpoint needs the token");
 
     let browser = Browser::start().await;
-    browser.client.goto(&run.dashboard_url()).await.expect("opening the dashboard");
+    browser
+        .client
+        .goto(&run.dashboard_url())
+        .await
+        .expect("opening the dashboard");
     browser
         .wait_until(
             "return document.querySelectorAll('tr.run').length === 2",
@@ -43,7 +47,10 @@ async fn the_dashboard_shows_every_run_and_its_curve_grows() {
     // Wait for the first episodes, then read twice, a moment apart.
     let until = std::time::Instant::now() + Duration::from_secs(60);
     while episodes_done(&get_json(run.dashboard, &endpoint)) < 5 {
-        assert!(std::time::Instant::now() < until, "no episodes on the dashboard");
+        assert!(
+            std::time::Instant::now() < until,
+            "no episodes on the dashboard"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     let first = get_json(run.dashboard, &endpoint);
@@ -67,7 +74,13 @@ async fn the_dashboard_shows_every_run_and_its_curve_grows() {
         .iter()
         .map(|r| r["run"].as_str().unwrap().to_string())
         .collect();
-    assert_eq!(names, ["cartpole-baseline-none-s0", "cartpole-persistent-realistic-s0"]);
+    assert_eq!(
+        names,
+        [
+            "cartpole-baseline-none-s0",
+            "cartpole-persistent-realistic-s0"
+        ]
+    );
     let processes: Vec<&str> = second["processes"]
         .as_array()
         .unwrap()

@@ -28,7 +28,10 @@ fn a_full_disk_stops_the_run_at_the_first_failed_write_and_names_the_file() {
         .arg(&small)
         .status()
         .expect("running mount");
-    assert!(mounted.success(), "mounting a 120 KB tmpfs (needs root, as CI has)");
+    assert!(
+        mounted.success(),
+        "mounting a 120 KB tmpfs (needs root, as CI has)"
+    );
     let _unmount = Mounted(small.clone());
     // No learning, so that episodes stay short and the rows come fast.
     let file = write_experiment(
@@ -50,10 +53,14 @@ fn a_full_disk_stops_the_run_at_the_first_failed_write_and_names_the_file() {
     let err = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success(), "{err}");
     assert!(
-        err.contains("episodes.csv (the rows before it are intact)") && err.contains("No space left on device"),
+        err.contains("episodes.csv (the rows before it are intact)")
+            && err.contains("No space left on device"),
         "the first failed write is named: {err}"
     );
-    assert!(!err.contains("was killed"), "children stop when told: {err}");
+    assert!(
+        !err.contains("was killed"),
+        "children stop when told: {err}"
+    );
     assert!(started.elapsed() < Duration::from_secs(120));
     // Every complete row before the failure reads back.
     let runs = small.join("full-disk/runs");
@@ -67,5 +74,8 @@ fn a_full_disk_stops_the_run_at_the_first_failed_write_and_names_the_file() {
             }
         }
     }
-    assert!(rows > 100, "{rows} rows were written before the disk filled");
+    assert!(
+        rows > 100,
+        "{rows} rows were written before the disk filled"
+    );
 }

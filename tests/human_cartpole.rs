@@ -63,26 +63,45 @@ async fn a_person_in_the_browser_advises_a_persistent_cartpole_run() {
     let interactions: u64 = episodes.iter().map(|r| col(r, 3)).sum();
     let reuses: u64 = episodes.iter().map(|r| col(r, 4)).sum();
     assert!(interactions > 0, "the person's advice was taken");
-    assert!(reuses > 0, "and reused from the PPR table when no key was held");
+    assert!(
+        reuses > 0,
+        "and reused from the PPR table when no key was held"
+    );
 
     let advice = csv_rows(&results.join(format!("runs/{RUN}/advice.csv")));
-    assert_eq!(advice.len() as u64, steps, "one row per step the person was asked about");
+    assert_eq!(
+        advice.len() as u64,
+        steps,
+        "one row per step the person was asked about"
+    );
     let advised: Vec<&Vec<String>> = advice.iter().filter(|r| !r[3].is_empty()).collect();
-    assert_eq!(advised.len() as u64, interactions, "a row with an action per interaction");
+    assert_eq!(
+        advised.len() as u64,
+        interactions,
+        "a row with an action per interaction"
+    );
     // A margin for the key to travel and for the step that was due when it changed.
     let margin = 150;
     let within = |r: &Vec<String>, (from, to): (u64, u64)| {
         let t = col(r, 2);
         t > from + margin && t + margin < to
     };
-    let rows_in = |span| advice.iter().filter(move |r| within(r, span)).collect::<Vec<_>>();
+    let rows_in = |span| {
+        advice
+            .iter()
+            .filter(move |r| within(r, span))
+            .collect::<Vec<_>>()
+    };
     let pushed_right = rows_in(right);
     let quiet = rows_in((quiet_from, quiet_to));
     let pushed_left = rows_in(left);
     assert!(pushed_right.len() > 10 && quiet.len() > 10 && pushed_left.len() > 10);
     assert!(pushed_right.iter().all(|r| r[3] == "1"), "→ pushes right");
     assert!(pushed_left.iter().all(|r| r[3] == "0"), "← pushes left");
-    assert!(quiet.iter().all(|r| r[3].is_empty()), "no key held, no advice");
+    assert!(
+        quiet.iter().all(|r| r[3].is_empty()),
+        "no key held, no advice"
+    );
     // The report measures the person from advice.csv, beside the paper's profiles.
     let report = std::fs::read_to_string(results.join("report.md")).unwrap();
     let agree = advised.iter().filter(|r| r[3] == r[4]).count();
@@ -95,7 +114,10 @@ async fn a_person_in_the_browser_advises_a_persistent_cartpole_run() {
     assert!(report.contains(&line), "{line} in:\n{report}");
     assert!(report.contains("| realistic (paper) | | | 47.3 % | 94.9 % | |"));
     let summary = summary(&results);
-    assert_eq!(summary["human_advisors"][0]["advised"], advised.len() as u64);
+    assert_eq!(
+        summary["human_advisors"][0]["advised"],
+        advised.len() as u64
+    );
     // The pace: 20 steps a second while a key was held (the advisor's relay within it).
     let rate = pushed_right.len() as f64 / ((right.1 - right.0 - 2 * margin) as f64 / 1000.0);
     assert!((15.0..=22.0).contains(&rate), "{rate} steps/s");

@@ -5,8 +5,8 @@ mod common;
 
 use std::time::Duration;
 
-use bpa_envs::navigation::render::{ROBOT, to_pixel};
 use bpa_envs::navigation::Layout;
+use bpa_envs::navigation::render::{ROBOT, to_pixel};
 use common::browser::{Browser, epoch_ms};
 use common::human::{Launched, csv_rows};
 use common::*;
@@ -37,9 +37,19 @@ async fn a_person_in_the_browser_advises_a_navigation_run_and_sees_the_robot_whe
     run.open_page(&browser, RUN).await;
 
     // Hold still on one frame and look for the robot where the physics puts it.
-    browser.client.find(Locator::Id("pause")).await.unwrap().click().await.unwrap();
     browser
-        .wait_until("return window.bpa.status.status === 'paused'", Duration::from_secs(10))
+        .client
+        .find(Locator::Id("pause"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    browser
+        .wait_until(
+            "return window.bpa.status.status === 'paused'",
+            Duration::from_secs(10),
+        )
         .await;
     tokio::time::sleep(Duration::from_millis(400)).await;
     let layout = Layout::load("rooms").unwrap();
@@ -68,9 +78,25 @@ async fn a_person_in_the_browser_advises_a_navigation_run_and_sees_the_robot_whe
             py.floor()
         ))
         .await;
-    let rgb: Vec<u8> = rgb.as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as u8).collect();
-    assert_eq!(rgb, ROBOT.to_vec(), "the robot's colour at ({x}, {y}) → pixel ({px}, {py})");
-    browser.client.find(Locator::Id("resume")).await.unwrap().click().await.unwrap();
+    let rgb: Vec<u8> = rgb
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as u8)
+        .collect();
+    assert_eq!(
+        rgb,
+        ROBOT.to_vec(),
+        "the robot's colour at ({x}, {y}) → pixel ({px}, {py})"
+    );
+    browser
+        .client
+        .find(Locator::Id("resume"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
 
     let mut spans = Vec::new();
     for (key, action) in [(Key::Up, "0"), (Key::Left, "1"), (Key::Right, "2")] {
@@ -91,7 +117,10 @@ async fn a_person_in_the_browser_advises_a_navigation_run_and_sees_the_robot_whe
     assert!(interactions > 0);
     let advice = csv_rows(&results.join(format!("runs/{RUN}/advice.csv")));
     let advised = advice.iter().filter(|r| !r[3].is_empty()).count() as u64;
-    assert_eq!(advised, interactions, "a row with an action per interaction");
+    assert_eq!(
+        advised, interactions,
+        "a row with an action per interaction"
+    );
     for (down, up, action) in spans {
         let rows: Vec<_> = advice
             .iter()
@@ -101,6 +130,9 @@ async fn a_person_in_the_browser_advises_a_navigation_run_and_sees_the_robot_whe
             })
             .collect();
         assert!(rows.len() > 5, "key {action}: {} rows", rows.len());
-        assert!(rows.iter().all(|r| r[3] == action), "key {action}: {rows:?}");
+        assert!(
+            rows.iter().all(|r| r[3] == action),
+            "key {action}: {rows:?}"
+        );
     }
 }

@@ -32,7 +32,10 @@ fn experiment_file(
 async fn wait_for_answers(run: &Launched, at_least: u64) {
     let until = std::time::Instant::now() + Duration::from_secs(30);
     while run.answered(RUN) < at_least {
-        assert!(std::time::Instant::now() < until, "fewer than {at_least} answers");
+        assert!(
+            std::time::Instant::now() < until,
+            "fewer than {at_least} answers"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
@@ -50,7 +53,11 @@ fn ask_with_garbage(endpoint: &str, key: &str) {
     let alive = "bpa/human-pause/alive/human";
     let until = std::time::Instant::now() + Duration::from_secs(20);
     loop {
-        let tokens = session.liveliness().get(alive).timeout(Duration::from_millis(500)).wait();
+        let tokens = session
+            .liveliness()
+            .get(alive)
+            .timeout(Duration::from_millis(500))
+            .wait();
         if tokens.is_ok_and(|t| t.recv().is_ok_and(|r| r.result().is_ok())) {
             break;
         }
@@ -80,7 +87,10 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     // Until the learner, the advisor's fit and the actor are up and asking about step 0.
     let until = std::time::Instant::now() + Duration::from_secs(60);
     while run.run_status(RUN)["step"].is_null() {
-        assert!(std::time::Instant::now() < until, "no query about the first step");
+        assert!(
+            std::time::Instant::now() < until,
+            "no query about the first step"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     tokio::time::sleep(Duration::from_secs(2)).await;
@@ -91,23 +101,35 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     let advice = run.results.join(format!("runs/{RUN}/advice.csv"));
     assert!(csv_rows(&advice).is_empty());
     // The simulated run of the same experiment is not held back.
-    let simulated = run.results.join("runs/cartpole-persistent-realistic-s0/episodes.csv");
+    let simulated = run
+        .results
+        .join("runs/cartpole-persistent-realistic-s0/episodes.csv");
     let until = std::time::Instant::now() + Duration::from_secs(60);
     while csv_rows(&simulated).len() < 3 {
-        assert!(std::time::Instant::now() < until, "the simulated run waited for the person");
+        assert!(
+            std::time::Instant::now() < until,
+            "the simulated run waited for the person"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     assert_eq!(run.answered(RUN), 0);
     // Garbage on the human node's key is counted and changes nothing.
     ask_with_garbage(&endpoint, &format!("bpa/human-pause/{RUN}/human"));
-    let all = common::browser::get_json(run.port, &format!("/api/runs?token={}", common::human::TOKEN));
+    let all = common::browser::get_json(
+        run.port,
+        &format!("/api/runs?token={}", common::human::TOKEN),
+    );
     assert_eq!(all["rejected"]["human/bad-magic"], 1, "{all}");
     assert_eq!(run.run_status(RUN)["step"], 0);
 
     let browser = Browser::start().await;
     run.open_page(&browser, RUN).await;
     wait_for_answers(&run, 20).await;
-    browser.client.goto("about:blank").await.expect("leaving the page");
+    browser
+        .client
+        .goto("about:blank")
+        .await
+        .expect("leaving the page");
     tokio::time::sleep(Duration::from_millis(500)).await;
     let left = run.answered(RUN);
     assert_eq!(run.run_status(RUN)["status"], "left");
@@ -117,19 +139,30 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     run.open_page(&browser, RUN).await;
     let results = run.finish(Duration::from_secs(120));
     browser.close().await;
-    assert_eq!(csv_rows(&results.join(format!("runs/{RUN}/episodes.csv"))).len(), 3);
+    assert_eq!(
+        csv_rows(&results.join(format!("runs/{RUN}/episodes.csv"))).len(),
+        3
+    );
 }
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_closed_tab_with_on_leave_continue_goes_on_without_advice() {
     let out = scratch("human-continue");
-    let run = Launched::start(&experiment_file(&out, "human-continue", "continue", 8), &out, &[]);
+    let run = Launched::start(
+        &experiment_file(&out, "human-continue", "continue", 8),
+        &out,
+        &[],
+    );
     let browser = Browser::start().await;
     run.open_page(&browser, RUN).await;
     browser.key(Key::Right, true).await;
     wait_for_answers(&run, 10).await;
     // Leave with the key still down: the advice stops with the page.
-    browser.client.goto("about:blank").await.expect("leaving the page");
+    browser
+        .client
+        .goto("about:blank")
+        .await
+        .expect("leaving the page");
     let left_at = epoch_ms();
     let results = run.finish(Duration::from_secs(120));
     browser.close().await;
@@ -137,7 +170,14 @@ async fn a_closed_tab_with_on_leave_continue_goes_on_without_advice() {
     let (before, after): (Vec<_>, Vec<_>) = advice
         .iter()
         .partition(|r| r[2].parse::<u64>().unwrap() < left_at + 100);
-    assert!(before.iter().any(|r| r[3] == "1"), "advice while the page was open");
-    assert!(after.len() > 10, "the run went on: {} rows after leaving", after.len());
+    assert!(
+        before.iter().any(|r| r[3] == "1"),
+        "advice while the page was open"
+    );
+    assert!(
+        after.len() > 10,
+        "the run went on: {} rows after leaving",
+        after.len()
+    );
     assert!(after.iter().all(|r| r[3].is_empty()), "and without advice");
 }

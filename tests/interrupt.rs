@@ -43,8 +43,14 @@ fn ctrl_c_stops_every_process_and_writes_the_report_of_what_finished() {
     let output = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(130), "{err}");
-    assert!(stopped.elapsed() < Duration::from_secs(30), "children stopped promptly");
-    assert!(err.contains("interrupted (Ctrl-C)") && err.contains(&dir.display().to_string()), "{err}");
+    assert!(
+        stopped.elapsed() < Duration::from_secs(30),
+        "children stopped promptly"
+    );
+    assert!(
+        err.contains("interrupted (Ctrl-C)") && err.contains(&dir.display().to_string()),
+        "{err}"
+    );
     assert!(!err.contains("was killed"), "{err}");
     let s = summary(&dir);
     assert_eq!(s["complete"], false);

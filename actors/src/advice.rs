@@ -12,9 +12,9 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::Reply;
 use zenoh::sample::Sample;
 
+use bpa_protocol::human_config::HUMAN_HOLD_MS;
 use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::keys::Channel;
-use bpa_protocol::human_config::HUMAN_HOLD_MS;
 use bpa_protocol::messages::{
     Advice, AdviceQuery, AdviceReply, ClusterModel, PprReuse, PprUpdate, StepView, f32_blob,
 };

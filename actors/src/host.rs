@@ -74,7 +74,12 @@ impl Host {
     pub fn all_taken_in(&self, i: usize) -> bool {
         let s = &self.streams[i];
         self.slot_of(s.run).is_none_or(|k| {
-            self.policies[k].consumed.get(s.actor as usize).copied().unwrap_or(0) >= s.sent
+            self.policies[k]
+                .consumed
+                .get(s.actor as usize)
+                .copied()
+                .unwrap_or(0)
+                >= s.sent
         })
     }
 

@@ -331,8 +331,12 @@ fn wait_until_taken_in(
         }
         if Instant::now() > until {
             let left: u64 = (0..host.streams.len()).map(|i| host.unconsumed(i)).sum();
-            tracing::warn!("the learner has not taken in {left} transitions after {TAKEN_IN_WAIT:?}");
-            return Ok(format!("every episode done; {left} transitions not taken in"));
+            tracing::warn!(
+                "the learner has not taken in {left} transitions after {TAKEN_IN_WAIT:?}"
+            );
+            return Ok(format!(
+                "every episode done; {left} transitions not taken in"
+            ));
         }
         while let Ok(Some(s)) = channels.learner.try_recv() {
             if s.kind() == SampleKind::Delete {

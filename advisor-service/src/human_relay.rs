@@ -71,7 +71,10 @@ impl HumanRelay {
             .clone()
             .ok_or("a human run's query carries nothing to show its person")?;
         let [j] = judged[..] else {
-            return Err(format!("a human run's query has {} states, not 1", judged.len()));
+            return Err(format!(
+                "a human run's query has {} states, not 1",
+                judged.len()
+            ));
         };
         let ask = HumanQuery {
             run: q.run,
@@ -107,8 +110,8 @@ impl HumanRelay {
         for (&run, w) in &self.waiting {
             let answer = match w.replies.try_recv() {
                 Ok(Some(reply)) => match reply.result() {
-                    Ok(sample) => decode_sample::<HumanAnswer>(sample, "human", rejects)
-                        .filter(|a| {
+                    Ok(sample) => {
+                        decode_sample::<HumanAnswer>(sample, "human", rejects).filter(|a| {
                             let fits = a.run == run && a.episode == w.episode && a.step == w.step;
                             if !fits {
                                 rejects.reject(
@@ -122,7 +125,8 @@ impl HumanRelay {
                                 );
                             }
                             fits
-                        }),
+                        })
+                    }
                     Err(_) => None,
                 },
                 Ok(None) => continue,

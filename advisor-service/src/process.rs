@@ -22,12 +22,12 @@ use bpa_protocol::plan::EnvKind;
 use crate::fit::{
     ClusterCount, cartpole_oracle_states, fit_generalisation, navigation_oracle_views, project,
 };
+use crate::human_relay::{HumanRelay, Outcome, publish_record};
 use crate::kmeans::Elbow;
 use crate::oracle::Oracle;
 use crate::planner::Planner;
 use crate::ppr::PprTable;
 use crate::profile::Profile;
-use crate::human_relay::{HumanRelay, Outcome, publish_record};
 use crate::service::{AdvisorCore, RunAdvisor, Stored};
 
 /// Seed of the oracle's state visits and of k-means (one model per experiment).
@@ -94,13 +94,14 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
         PprStores::Oracle => Stored::Oracle,
     };
     for run in plan.runs.iter().filter(|r| r.agent != AgentKind::Baseline) {
-        let profile = if run.is_human() {
-            None
-        } else {
-            Some(Profile::named(&run.advisor).ok_or_else(|| {
-                anyhow!("run {}: unknown advisor `{}`", run.name, run.advisor)
-            })?)
-        };
+        let profile =
+            if run.is_human() {
+                None
+            } else {
+                Some(Profile::named(&run.advisor).ok_or_else(|| {
+                    anyhow!("run {}: unknown advisor `{}`", run.name, run.advisor)
+                })?)
+            };
         let ppr =
             (run.agent == AgentKind::Persistent).then(|| PprTable::new(a.ppr_initial, a.ppr_decay));
         core.serve(run.index, RunAdvisor::new(profile, ppr, stored, run.seed));

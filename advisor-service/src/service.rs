@@ -204,7 +204,12 @@ impl AdvisorCore {
     /// Books what was advised on judged states (`given[i]` for `judged[i]`): counts the run's
     /// steps, looks up and stores its PPR entries, and returns the reply. An unknown run gets
     /// an empty reply.
-    pub fn settle(&mut self, run_index: u32, judged: &[Judged], given: &[Option<usize>]) -> AdviceReply {
+    pub fn settle(
+        &mut self,
+        run_index: u32,
+        judged: &[Judged],
+        given: &[Option<usize>],
+    ) -> AdviceReply {
         let mut advice = Vec::with_capacity(judged.len());
         let mut stored = Vec::new();
         let Some(run) = self.runs.get_mut(&run_index) else {
@@ -287,11 +292,21 @@ mod tests {
         let optimistic = Profile::named("optimistic").unwrap();
         core.serve(
             0,
-            RunAdvisor::new(Some(optimistic), Some(PprTable::new(0.8, 0.05)), Stored::Given, 1),
+            RunAdvisor::new(
+                Some(optimistic),
+                Some(PprTable::new(0.8, 0.05)),
+                Stored::Given,
+                1,
+            ),
         );
         core.serve(
             1,
-            RunAdvisor::new(Some(optimistic), Some(PprTable::new(0.8, 0.05)), Stored::Given, 2),
+            RunAdvisor::new(
+                Some(optimistic),
+                Some(PprTable::new(0.8, 0.05)),
+                Stored::Given,
+                2,
+            ),
         );
         core.serve(2, RunAdvisor::new(Some(optimistic), None, Stored::Given, 3));
         core

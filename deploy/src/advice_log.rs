@@ -117,7 +117,13 @@ pub fn measure(run: &str, rows: &[AdviceRow]) -> HumanMeasure {
         .count();
     let mut latencies: Vec<u32> = rows.iter().filter_map(|r| r.latency_ms).collect();
     latencies.sort_unstable();
-    let ratio = |a: usize, b: usize| if b == 0 { f64::NAN } else { a as f64 / b as f64 };
+    let ratio = |a: usize, b: usize| {
+        if b == 0 {
+            f64::NAN
+        } else {
+            a as f64 / b as f64
+        }
+    };
     HumanMeasure {
         run: run.to_string(),
         steps: rows.len() as u64,
@@ -220,8 +226,14 @@ mod tests {
         assert!(e.contains("bad.csv:2"), "{e}");
         let mut md = String::new();
         markdown_section(&mut md, &[m]);
-        assert!(md.contains("| r (person) | 4 | 3 | 75.0 % | 66.7 % | 120 ms |"), "{md}");
-        assert!(md.contains("| realistic (paper) | | | 47.3 % | 94.9 % | |"), "{md}");
+        assert!(
+            md.contains("| r (person) | 4 | 3 | 75.0 % | 66.7 % | 120 ms |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| realistic (paper) | | | 47.3 % | 94.9 % | |"),
+            "{md}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

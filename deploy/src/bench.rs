@@ -53,8 +53,15 @@ pub fn main(args: &BenchArgs) -> Result<()> {
     let mut report = serde_json::Map::new();
     let all = args.what == "all";
     if !all
-        && !["cartpole", "transport", "learner", "advice", "navigation", "human"]
-            .contains(&args.what.as_str())
+        && ![
+            "cartpole",
+            "transport",
+            "learner",
+            "advice",
+            "navigation",
+            "human",
+        ]
+        .contains(&args.what.as_str())
     {
         anyhow::bail!(
             "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, human or all",
@@ -62,7 +69,10 @@ pub fn main(args: &BenchArgs) -> Result<()> {
         );
     }
     if all || args.what == "human" {
-        report.insert("human".into(), crate::bench_human::bench_human(args.human_steps)?);
+        report.insert(
+            "human".into(),
+            crate::bench_human::bench_human(args.human_steps)?,
+        );
     }
     if all || args.what == "advice" {
         report.insert("advice".into(), bench_advice()?);

@@ -67,7 +67,9 @@ fn ask(session: &zenoh::Session, key: &str, run: u32, step: u32, human: bool) ->
             .map_err(|e| anyhow!("asking on {key}: {e}"))?;
         let reply = replies.recv().map_err(|_| anyhow!("no reply on {key}"))?;
         let arrived = epoch_ms();
-        let sample = reply.result().map_err(|e| anyhow!("an error reply on {key}: {e:?}"))?;
+        let sample = reply
+            .result()
+            .map_err(|e| anyhow!("an error reply on {key}: {e:?}"))?;
         let r: AdviceReply = decode(&sample.payload().to_bytes())?;
         if !r.held {
             return Ok(arrived);
@@ -110,11 +112,16 @@ pub fn bench_human(steps: usize) -> Result<serde_json::Value> {
         follow_launcher: false,
     };
     let human_plan = plan.clone();
-    let human = std::thread::spawn(move || bpa_human::node::run(&human_plan, &human_session, &options));
+    let human =
+        std::thread::spawn(move || bpa_human::node::run(&human_plan, &human_session, &options));
     for role in [Role::Advisor, Role::Human] {
         let until = Instant::now() + Duration::from_secs(60);
         loop {
-            let tokens = actor.liveliness().get(keys.alive(role)).timeout(Duration::from_millis(500)).wait();
+            let tokens = actor
+                .liveliness()
+                .get(keys.alive(role))
+                .timeout(Duration::from_millis(500))
+                .wait();
             if tokens.is_ok_and(|t| t.recv().is_ok_and(|r| r.result().is_ok())) {
                 break;
             }
@@ -128,7 +135,13 @@ pub fn bench_human(steps: usize) -> Result<serde_json::Value> {
         plan.runs
             .iter()
             .find(|r| r.advisor == advisor)
-            .map(|r| (r.index, keys.run_channel(&r.name, Channel::Advice), r.name.clone()))
+            .map(|r| {
+                (
+                    r.index,
+                    keys.run_channel(&r.name, Channel::Advice),
+                    r.name.clone(),
+                )
+            })
             .context("a run of the bench")
     };
     let (sim_run, sim_key, _) = run_of("realistic")?;
@@ -144,9 +157,13 @@ pub fn bench_human(steps: usize) -> Result<serde_json::Value> {
     // The person: the actor asks about each step; the browser presses → once the step shows.
     let session = actor.clone();
     let asker = std::thread::spawn(move || -> Result<Vec<f64>> {
-        (0..steps as u32).map(|step| ask(&session, &human_key, human_run, step, true)).collect()
+        (0..steps as u32)
+            .map(|step| ask(&session, &human_key, human_run, step, true))
+            .collect()
     });
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     let key_times: Vec<f64> = runtime.block_on(async {
         let browser = Browser::try_start().await.map_err(anyhow::Error::msg)?;
         let url = format!("http://{http}/?token={token}&run={human_name}");
@@ -154,7 +171,9 @@ pub fn bench_human(steps: usize) -> Result<serde_json::Value> {
         for step in 0..steps {
             browser
                 .wait_until(
-                    &format!("return window.bpa.frame !== null && window.bpa.frame.step === {step}"),
+                    &format!(
+                        "return window.bpa.frame !== null && window.bpa.frame.step === {step}"
+                    ),
                     Duration::from_secs(30),
                 )
                 .await;
@@ -173,13 +192,28 @@ pub fn bench_human(steps: usize) -> Result<serde_json::Value> {
                 .collect(),
         )
     })?;
-    let arrivals = asker.join().map_err(|_| anyhow!("the asking thread panicked"))??;
+    let arrivals = asker
+        .join()
+        .map_err(|_| anyhow!("the asking thread panicked"))??;
     if key_times.len() != arrivals.len() {
-        bail!("{} key events for {} answers", key_times.len(), arrivals.len());
+        bail!(
+            "{} key events for {} answers",
+            key_times.len(),
+            arrivals.len()
+        );
     }
-    let latencies: Vec<f64> = arrivals.iter().zip(&key_times).map(|(a, k)| a - k).collect();
+    let latencies: Vec<f64> = arrivals
+        .iter()
+        .zip(&key_times)
+        .map(|(a, k)| a - k)
+        .collect();
     actor
-        .put(keys.control(), encode(&Control::Stop { reason: "bench done".into() })?)
+        .put(
+            keys.control(),
+            encode(&Control::Stop {
+                reason: "bench done".into(),
+            })?,
+        )
         .wait()
         .map_err(|e| anyhow!("stopping: {e}"))?;
     let _ = advisor.join();

@@ -28,7 +28,10 @@ pub fn free_port() -> u16 {
 pub fn wait_for_port(port: u16, within: Duration) {
     let until = Instant::now() + within;
     while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(Instant::now() < until, "nothing listens on port {port} after {within:?}");
+        assert!(
+            Instant::now() < until,
+            "nothing listens on port {port} after {within:?}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -83,14 +86,20 @@ impl Browser {
 
     /// Evaluates `script` (a function body that returns a value) in the page.
     pub async fn eval(&self, script: &str) -> serde_json::Value {
-        self.client.execute(script, Vec::new()).await.expect("running a script in the page")
+        self.client
+            .execute(script, Vec::new())
+            .await
+            .expect("running a script in the page")
     }
 
     /// Waits until `script` returns true.
     pub async fn wait_until(&self, script: &str, within: Duration) {
         let until = Instant::now() + within;
         while self.eval(script).await != serde_json::Value::Bool(true) {
-            assert!(Instant::now() < until, "not true within {within:?}: {script}");
+            assert!(
+                Instant::now() < until,
+                "not true within {within:?}: {script}"
+            );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
     }

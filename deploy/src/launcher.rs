@@ -3,8 +3,8 @@
 //! and writes the results as episodes end.
 
 use std::fs::File;
-use std::path::{Path, PathBuf};
 use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,8 +24,8 @@ use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_protocol::{Keys, encode};
 
-use crate::report::{ProcessReport, Summary, write_all};
 use crate::advice_log::AdviceLog;
+use crate::report::{ProcessReport, Summary, write_all};
 use crate::results::{AVERAGE_WINDOW, EpisodeLog};
 
 /// How long a finished actor's last stats may take to arrive.
@@ -208,7 +208,8 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
     let interrupted = watch_ctrl_c();
     let board = crate::dashboard::Shared::new(&plan);
     if let Some(addr) = options.dashboard {
-        let url = crate::dashboard::serve(board.clone(), addr, &options.token, options.allow_remote)?;
+        let url =
+            crate::dashboard::serve(board.clone(), addr, &options.token, options.allow_remote)?;
         eprintln!("dashboard: {url}");
     }
     let spawner = Spawner::new(&out, &session_args)?;
@@ -266,7 +267,9 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         (Ok(()), written) => written.map(|summary| (out, summary)),
         // The first failure is the one to name; a report that could not be written after it
         // (a full disk) is said too.
-        (Err(_), Ok(_)) if interrupted.load(Ordering::SeqCst) => Err(Interrupted { dir: out }.into()),
+        (Err(_), Ok(_)) if interrupted.load(Ordering::SeqCst) => {
+            Err(Interrupted { dir: out }.into())
+        }
         (Err(e), Err(w)) => Err(anyhow::anyhow!(
             "{e:#}\n(nor could the report be written after it: {w:#})"
         )),

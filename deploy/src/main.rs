@@ -12,7 +12,10 @@ fn main() -> std::process::ExitCode {
         .init();
     match bpa_deploy::cli::main(bpa_deploy::cli::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) if e.downcast_ref::<bpa_deploy::launcher::Interrupted>().is_some() => {
+        Err(e)
+            if e.downcast_ref::<bpa_deploy::launcher::Interrupted>()
+                .is_some() =>
+        {
             eprintln!("{e}");
             // The shell's code for a SIGINT.
             std::process::ExitCode::from(130)

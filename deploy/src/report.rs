@@ -53,7 +53,8 @@ pub struct RunTransport {
 
 /// Produced (every actor's report) against consumed (the learner's), per run.
 fn transport(plan: &Plan, processes: &[ProcessReport]) -> Vec<RunTransport> {
-    let sum = |f: &dyn Fn(&ProcessReport) -> Option<u64>| -> u64 { processes.iter().filter_map(f).sum() };
+    let sum =
+        |f: &dyn Fn(&ProcessReport) -> Option<u64>| -> u64 { processes.iter().filter_map(f).sum() };
     plan.runs
         .iter()
         .map(|r| {
@@ -396,7 +397,10 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
             "Produced by the actors, consumed into the learner's replay (async actors hold back \
              while more than a few batches are not yet in, and finish only once all are).\n"
         );
-        let _ = writeln!(md, "| run | produced | consumed | updates | updates per transition |");
+        let _ = writeln!(
+            md,
+            "| run | produced | consumed | updates | updates per transition |"
+        );
         let _ = writeln!(md, "|---|---|---|---|---|");
         for t in &s.transport {
             let _ = writeln!(

@@ -262,7 +262,11 @@ impl<'p> Runs<'p> {
                 "transitions",
                 key,
                 Reason::BadShape,
-                &format!("actor {} but the run has {}", batch.actor, self.consumed[i].len()),
+                &format!(
+                    "actor {} but the run has {}",
+                    batch.actor,
+                    self.consumed[i].len()
+                ),
             );
             return None;
         };
@@ -291,7 +295,9 @@ impl<'p> Runs<'p> {
         match schedule {
             Schedule::Sync => consumed.episodes_ended > 0,
             Schedule::Async => {
-                (consumed.updates > 0 || published_updates != updates || published_in != self.taken_in(i))
+                (consumed.updates > 0
+                    || published_updates != updates
+                    || published_in != self.taken_in(i))
                     && when.elapsed() >= ASYNC_PUBLISH_EVERY
             }
         }

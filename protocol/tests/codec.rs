@@ -133,7 +133,10 @@ fn every_message_round_trips() {
         latency_ms: None,
     };
     assert_eq!(decode::<AdviceRecord>(&encode(&rec).unwrap()).unwrap(), rec);
-    assert!(decode::<HumanAnswer>(&encode(&rec).unwrap()).is_err(), "kinds differ");
+    assert!(
+        decode::<HumanAnswer>(&encode(&rec).unwrap()).is_err(),
+        "kinds differ"
+    );
     let r = AdviceReply {
         run: 0,
         advice: vec![

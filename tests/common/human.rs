@@ -56,8 +56,10 @@ impl Launched {
         let name = std::fs::read_to_string(file)
             .ok()
             .and_then(|t| {
-                t.lines()
-                    .find_map(|l| l.strip_prefix("name = \"").map(|r| r.trim_end_matches('"').to_string()))
+                t.lines().find_map(|l| {
+                    l.strip_prefix("name = \"")
+                        .map(|r| r.trim_end_matches('"').to_string())
+                })
             })
             .expect("the experiment's name");
         Launched {
@@ -79,7 +81,11 @@ impl Launched {
 
     /// Opens the page of `run` and waits until the run shows as running with a step on show.
     pub async fn open_page(&self, browser: &super::browser::Browser, run: &str) {
-        browser.client.goto(&self.page_url(run)).await.expect("opening the page");
+        browser
+            .client
+            .goto(&self.page_url(run))
+            .await
+            .expect("opening the page");
         browser
             .wait_until(
                 "return window.bpa.status !== null && window.bpa.status.status === 'running' \

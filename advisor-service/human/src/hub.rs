@@ -33,7 +33,10 @@ pub struct RunSlot {
 impl RunSlot {
     /// The page's status line of this run.
     pub fn status_json(&self, env: EnvKind) -> serde_json::Value {
-        let (episode, step) = self.seat.on_show().map_or((None, None), |(e, s)| (Some(e), Some(s)));
+        let (episode, step) = self
+            .seat
+            .on_show()
+            .map_or((None, None), |(e, s)| (Some(e), Some(s)));
         serde_json::json!({
             "type": "status",
             "run": self.name,
@@ -49,7 +52,8 @@ impl RunSlot {
     }
 
     fn tell_pages(&mut self, text: &str) {
-        self.pages.retain(|(_, tx)| tx.send(text.to_string()).is_ok());
+        self.pages
+            .retain(|(_, tx)| tx.send(text.to_string()).is_ok());
     }
 }
 
@@ -116,7 +120,8 @@ impl Shared {
             Ok(q) if q.run == hub.runs[slot].index => q,
             Ok(q) => {
                 let detail = format!("message says run {}", q.run);
-                hub.rejects.reject("human", &key, Reason::RunMismatch, &detail);
+                hub.rejects
+                    .reject("human", &key, Reason::RunMismatch, &detail);
                 return;
             }
             Err((reason, detail)) => {
@@ -248,7 +253,11 @@ pub fn base64(bytes: &[u8]) -> String {
     const ABC: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
     for chunk in bytes.chunks(3) {
-        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
         let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
         for i in 0..4 {
             if i <= chunk.len() {

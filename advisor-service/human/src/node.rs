@@ -9,11 +9,11 @@ use anyhow::{Result, anyhow, bail};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 
+use bpa_protocol::Keys;
 use bpa_protocol::inbox::{LauncherWatch, poll_stop};
 use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::Rejects;
-use bpa_protocol::Keys;
 
 use crate::hub::Shared;
 
@@ -37,7 +37,10 @@ pub struct HumanReport {
 /// Runs the node until `Stop` (or the launcher goes away).
 pub fn run(plan: &Plan, session: &zenoh::Session, options: &NodeOptions) -> Result<HumanReport> {
     if plan.human_runs().next().is_none() {
-        bail!("experiment `{}` has no human runs: add \"human\" to grid.advisors", plan.config.name);
+        bail!(
+            "experiment `{}` has no human runs: add \"human\" to grid.advisors",
+            plan.config.name
+        );
     }
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let shared = Shared::new(plan);
@@ -45,7 +48,11 @@ pub fn run(plan: &Plan, session: &zenoh::Session, options: &NodeOptions) -> Resu
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let listener = runtime.block_on(crate::web::bind(options.http, options.allow_remote, "the human page"))?;
+    let listener = runtime.block_on(crate::web::bind(
+        options.http,
+        options.allow_remote,
+        "the human page",
+    ))?;
     let bound = listener.local_addr()?;
     let app = crate::page::router(shared.clone(), &options.token);
     runtime.spawn(async move {
@@ -116,4 +123,3 @@ pub fn run(plan: &Plan, session: &zenoh::Session, options: &NodeOptions) -> Resu
         stop_reason,
     })
 }
-

@@ -33,11 +33,15 @@ struct Params {
 #[serde(tag = "type", rename_all = "kebab-case")]
 enum FromPage {
     /// The key held now (`null`: none).
-    Key { action: Option<u8> },
+    Key {
+        action: Option<u8>,
+    },
     Pause,
     Resume,
     /// Multiply the pace by `factor`.
-    Pace { factor: f64 },
+    Pace {
+        factor: f64,
+    },
 }
 
 pub fn router(shared: Arc<Shared>, token: &str) -> Router {
@@ -64,7 +68,8 @@ async fn runs(State(app): State<App>, Query(p): Query<Params>) -> Response {
     }
     let hub = app.shared.lock();
     let runs: Vec<serde_json::Value> = hub.runs.iter().map(|r| r.status_json(hub.env)).collect();
-    axum::Json(serde_json::json!({ "runs": runs, "rejected": hub.rejects.to_map() })).into_response()
+    axum::Json(serde_json::json!({ "runs": runs, "rejected": hub.rejects.to_map() }))
+        .into_response()
 }
 
 async fn socket(
@@ -83,7 +88,11 @@ async fn socket(
         }
     };
     let Some(slot) = slot else {
-        return (axum::http::StatusCode::NOT_FOUND, "no human run of that name\n").into_response();
+        return (
+            axum::http::StatusCode::NOT_FOUND,
+            "no human run of that name\n",
+        )
+            .into_response();
     };
     upgrade.on_upgrade(move |ws| serve_page(ws, app.shared, slot))
 }

@@ -5,7 +5,9 @@
 
 use std::time::{Duration, Instant};
 
-use bpa_protocol::human_config::{HUMAN_HOLD_MS, HUMAN_PACE_RANGE, HumanConfig, HumanMode, OnLeave};
+use bpa_protocol::human_config::{
+    HUMAN_HOLD_MS, HUMAN_PACE_RANGE, HumanConfig, HumanMode, OnLeave,
+};
 
 /// What the node does with the open query of a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -182,13 +184,17 @@ impl Seat {
         let hold_until = open_since + Duration::from_millis(HUMAN_HOLD_MS);
         let due = self.due(show.shown_at);
         let decision = match self.status() {
-            Status::Waiting | Status::Left | Status::Paused => (now >= hold_until).then_some(Decision::Hold),
+            Status::Waiting | Status::Left | Status::Paused => {
+                (now >= hold_until).then_some(Decision::Hold)
+            }
             Status::Continuing => (now >= due).then_some(Decision::Answer {
                 action: None,
                 latency_ms: None,
             }),
             Status::Running => match self.mode {
-                HumanMode::Realtime => (now >= due).then(|| self.answer_with(self.held, show.shown_at)),
+                HumanMode::Realtime => {
+                    (now >= due).then(|| self.answer_with(self.held, show.shown_at))
+                }
                 HumanMode::Turns => {
                     // Each turn takes a press of its own: a key still held from the last turn
                     // does not answer this one.
@@ -285,28 +291,44 @@ mod tests {
         s.query(0, 0, t0);
         assert_eq!(
             s.decide(t0),
-            Some(Decision::Answer { action: None, latency_ms: None }),
+            Some(Decision::Answer {
+                action: None,
+                latency_ms: None
+            }),
             "the first step is due at once; no key, no advice"
         );
         s.query(0, 1, t0 + ms(5));
         s.key(Some(1), t0 + ms(40));
-        assert_eq!(s.next_wake(), Some(t0 + ms(100)), "due one period after the last answer");
+        assert_eq!(
+            s.next_wake(),
+            Some(t0 + ms(100)),
+            "due one period after the last answer"
+        );
         assert_eq!(s.decide(t0 + ms(60)), None);
         assert_eq!(
             s.decide(t0 + ms(100)),
-            Some(Decision::Answer { action: Some(1), latency_ms: Some(35) })
+            Some(Decision::Answer {
+                action: Some(1),
+                latency_ms: Some(35)
+            })
         );
         // Still held: the next step gets it too, with no latency of its own.
         s.query(0, 2, t0 + ms(105));
         assert_eq!(
             s.decide(t0 + ms(200)),
-            Some(Decision::Answer { action: Some(1), latency_ms: None })
+            Some(Decision::Answer {
+                action: Some(1),
+                latency_ms: None
+            })
         );
         s.key(None, t0 + ms(210));
         s.query(0, 3, t0 + ms(215));
         assert_eq!(
             s.decide(t0 + ms(300)),
-            Some(Decision::Answer { action: None, latency_ms: None })
+            Some(Decision::Answer {
+                action: None,
+                latency_ms: None
+            })
         );
         assert_eq!((s.answered, s.advised), (4, 2));
     }
@@ -324,7 +346,10 @@ mod tests {
         s.key(None, t0 + ms(420));
         assert_eq!(
             s.decide(t0 + ms(421)),
-            Some(Decision::Answer { action: Some(0), latency_ms: Some(400) }),
+            Some(Decision::Answer {
+                action: Some(0),
+                latency_ms: Some(400)
+            }),
             "the latency counts from when the step was first shown"
         );
         s.query(0, 1, t0 + ms(430));
@@ -336,7 +361,10 @@ mod tests {
         s.query(0, 1, t0 + ms(1420));
         assert_eq!(
             s.decide(t0 + ms(1430)),
-            Some(Decision::Answer { action: None, latency_ms: None }),
+            Some(Decision::Answer {
+                action: None,
+                latency_ms: None
+            }),
             "1000 ms on show without a key"
         );
     }
@@ -348,14 +376,27 @@ mod tests {
         s.page_opened();
         s.query(0, 0, t0);
         s.key(Some(1), t0 + ms(50));
-        assert!(matches!(s.decide(t0 + ms(50)), Some(Decision::Answer { action: Some(1), .. })));
+        assert!(matches!(
+            s.decide(t0 + ms(50)),
+            Some(Decision::Answer {
+                action: Some(1),
+                ..
+            })
+        ));
         s.query(0, 1, t0 + ms(60));
-        assert_eq!(s.decide(t0 + ms(200)), None, "the key is still down, but not pressed again");
+        assert_eq!(
+            s.decide(t0 + ms(200)),
+            None,
+            "the key is still down, but not pressed again"
+        );
         s.key(None, t0 + ms(210));
         s.key(Some(0), t0 + ms(220));
         assert_eq!(
             s.decide(t0 + ms(220)),
-            Some(Decision::Answer { action: Some(0), latency_ms: Some(160) })
+            Some(Decision::Answer {
+                action: Some(0),
+                latency_ms: Some(160)
+            })
         );
     }
 
@@ -368,7 +409,13 @@ mod tests {
             s.page_opened();
             s.key(Some(1), t0);
             s.query(0, 0, t0);
-            assert!(matches!(s.decide(t0), Some(Decision::Answer { action: Some(1), .. })));
+            assert!(matches!(
+                s.decide(t0),
+                Some(Decision::Answer {
+                    action: Some(1),
+                    ..
+                })
+            ));
             s.page_closed();
             s.query(0, 1, t0 + ms(10));
         }
@@ -377,7 +424,10 @@ mod tests {
         assert_eq!(going.status(), Status::Continuing);
         assert_eq!(
             going.decide(t0 + ms(100)),
-            Some(Decision::Answer { action: None, latency_ms: None }),
+            Some(Decision::Answer {
+                action: None,
+                latency_ms: None
+            }),
             "the key let go with the page; the pace goes on"
         );
         // Pause from the page holds; resume goes on.
@@ -388,7 +438,10 @@ mod tests {
         assert_eq!(s.decide(t0 + ms(HUMAN_HOLD_MS)), Some(Decision::Hold));
         s.set_paused(false);
         s.query(0, 0, t0 + ms(300));
-        assert!(matches!(s.decide(t0 + ms(300)), Some(Decision::Answer { .. })));
+        assert!(matches!(
+            s.decide(t0 + ms(300)),
+            Some(Decision::Answer { .. })
+        ));
     }
 
     #[test]

@@ -35,7 +35,11 @@ pub fn forbidden() -> Response {
 
 /// Binds `addr`. Anything but a loopback address needs `allow_remote` (the page is then
 /// reachable from other machines, guarded by its token alone), and a warning is printed.
-pub async fn bind(addr: SocketAddr, allow_remote: bool, what: &str) -> Result<tokio::net::TcpListener> {
+pub async fn bind(
+    addr: SocketAddr,
+    allow_remote: bool,
+    what: &str,
+) -> Result<tokio::net::TcpListener> {
     if !addr.ip().is_loopback() {
         if !allow_remote {
             bail!(
@@ -74,13 +78,22 @@ mod tests {
 
     #[test]
     fn only_loopback_without_the_flag() {
-        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
         let err = rt
             .block_on(bind(([0, 0, 0, 0], 0).into(), false, "the page"))
             .unwrap_err()
             .to_string();
         assert!(err.contains("--allow-remote"), "{err}");
-        assert!(rt.block_on(bind(([127, 0, 0, 1], 0).into(), false, "the page")).is_ok());
-        assert!(rt.block_on(bind(([0, 0, 0, 0], 0).into(), true, "the page")).is_ok());
+        assert!(
+            rt.block_on(bind(([127, 0, 0, 1], 0).into(), false, "the page"))
+                .is_ok()
+        );
+        assert!(
+            rt.block_on(bind(([0, 0, 0, 0], 0).into(), true, "the page"))
+                .is_ok()
+        );
     }
 }
