@@ -18,7 +18,6 @@ pub const ADVICE_HEADER: &str = "episode,step,wall_ms,action,oracle_action,clust
 pub struct AdviceLog {
     file: File,
     path: std::path::PathBuf,
-    pub rows: u64,
 }
 
 impl AdviceLog {
@@ -27,7 +26,6 @@ impl AdviceLog {
         Ok(AdviceLog {
             file,
             path: crate::results::run_dir(out, run).join("advice.csv"),
-            rows: 0,
         })
     }
 
@@ -46,24 +44,12 @@ impl AdviceLog {
         self.file
             .write_all(line.as_bytes())
             .with_context(|| format!("appending to {}", self.path.display()))?;
-        self.rows += 1;
         Ok(())
     }
 }
 
-/// A row read back from `advice.csv`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct AdviceRow {
-    pub episode: u64,
-    pub step: u32,
-    pub wall_ms: u64,
-    pub action: Option<u8>,
-    pub oracle_action: u8,
-    pub cluster: u32,
-    pub latency_ms: Option<u32>,
-}
-
-pub fn read_advice(path: &Path) -> Result<Vec<AdviceRow>> {
+/// The rows of run `run`'s `advice.csv`, as the records they were written from.
+pub fn read_advice(path: &Path, run: u32) -> Result<Vec<AdviceRecord>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut rows = Vec::new();
@@ -73,21 +59,22 @@ pub fn read_advice(path: &Path) -> Result<Vec<AdviceRow>> {
         if f.len() != 7 {
             anyhow::bail!(bad());
         }
-        let opt = |s: &str| -> Result<Option<u32>> {
+        fn opt<T: std::str::FromStr>(s: &str) -> Option<Option<T>> {
             if s.is_empty() {
-                Ok(None)
+                Some(None)
             } else {
-                s.parse().map(Some).with_context(bad)
+                s.parse().ok().map(Some)
             }
-        };
-        rows.push(AdviceRow {
+        }
+        rows.push(AdviceRecord {
+            run,
             episode: f[0].parse().with_context(bad)?,
             step: f[1].parse().with_context(bad)?,
             wall_ms: f[2].parse().with_context(bad)?,
-            action: opt(f[3])?.map(|a| a as u8),
+            action: opt(f[3]).with_context(bad)?,
             oracle_action: f[4].parse().with_context(bad)?,
             cluster: f[5].parse().with_context(bad)?,
-            latency_ms: opt(f[6])?,
+            latency_ms: opt(f[6]).with_context(bad)?,
         });
     }
     Ok(rows)
@@ -109,8 +96,8 @@ pub struct HumanMeasure {
     pub median_latency_ms: f64,
 }
 
-pub fn measure(run: &str, rows: &[AdviceRow]) -> HumanMeasure {
-    let advised: Vec<&AdviceRow> = rows.iter().filter(|r| r.action.is_some()).collect();
+pub fn measure(run: &str, rows: &[AdviceRecord]) -> HumanMeasure {
+    let advised: Vec<&AdviceRecord> = rows.iter().filter(|r| r.action.is_some()).collect();
     let agree = advised
         .iter()
         .filter(|r| r.action == Some(r.oracle_action))
@@ -212,7 +199,7 @@ mod tests {
         ] {
             log.append(&r).unwrap();
         }
-        let rows = read_advice(&dir.join("runs/r/advice.csv")).unwrap();
+        let rows = read_advice(&dir.join("runs/r/advice.csv"), 0).unwrap();
         assert_eq!(rows.len(), 4);
         assert_eq!(rows[2].action, None);
         assert_eq!(rows[0].latency_ms, Some(120));
@@ -222,7 +209,9 @@ mod tests {
         assert!((m.accuracy - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(m.median_latency_ms, 120.0);
         std::fs::write(dir.join("bad.csv"), format!("{ADVICE_HEADER}\n1,2,3\n")).unwrap();
-        let e = read_advice(&dir.join("bad.csv")).unwrap_err().to_string();
+        let e = read_advice(&dir.join("bad.csv"), 0)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("bad.csv:2"), "{e}");
         let mut md = String::new();
         markdown_section(&mut md, &[m]);

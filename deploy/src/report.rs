@@ -114,7 +114,7 @@ pub fn write_all(
         .map(|r| {
             let path = crate::results::run_dir(out, &r.name).join("advice.csv");
             let rows = if path.exists() {
-                crate::advice_log::read_advice(&path)?
+                crate::advice_log::read_advice(&path, r.index)?
             } else {
                 Vec::new()
             };
