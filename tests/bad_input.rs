@@ -82,6 +82,7 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
     let weights = PolicyWeights {
         run: 0,
         consumed: Vec::new(),
+        episodes: Vec::new(),
         version: 1_000,
         updates: 0,
         record: vec![7u8; 64].into(),

@@ -48,6 +48,8 @@ pub struct Want<'s> {
     pub obs: &'s [f32],
     /// Steps the stream has taken.
     pub step: u64,
+    /// The episode the stream is in.
+    pub episode: u64,
     /// Human runs: what the person is shown.
     pub shown: Option<StepView>,
 }
@@ -168,6 +170,7 @@ impl<'a> AdviceClient<'a> {
                 obs_dim: self.obs_dim as u32,
                 states: f32_blob(&states),
                 steps: members.iter().map(|&i| wants[i].step).collect(),
+                episodes: members.iter().map(|&i| wants[i].episode).collect(),
                 shown: wants[members[0]].shown.clone(),
             };
             let deadline = if self.human_runs.contains(&run) {

@@ -20,6 +20,8 @@ pub struct RunPolicy {
     pub version: u64,
     /// Transitions the learner has taken in from each actor of the run, as it last said.
     pub consumed: Vec<u64>,
+    /// Episodes the learner has taken in from each actor of the run.
+    pub episodes: Vec<u64>,
     device: Device,
     obs_dim: usize,
 }
@@ -57,6 +59,7 @@ impl Host {
                     net: QNet::new(&shape, &device)?,
                     version: 0,
                     consumed: vec![0; plan.config.actors.per_run as usize],
+                    episodes: vec![0; plan.config.actors.per_run as usize],
                     device: device.clone(),
                     obs_dim: shape.obs_dim,
                 })
@@ -147,6 +150,9 @@ pub fn apply_weights(
         return None;
     }
     for (mine, &theirs) in policy.consumed.iter_mut().zip(&weights.consumed) {
+        *mine = (*mine).max(theirs);
+    }
+    for (mine, &theirs) in policy.episodes.iter_mut().zip(&weights.episodes) {
         *mine = (*mine).max(theirs);
     }
     if weights.version < policy.version {

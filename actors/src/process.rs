@@ -228,6 +228,21 @@ fn fetch_first_weights(
     }
     for i in 0..host.streams.len() {
         if let Some(k) = host.slot_of(host.streams[i].run) {
+            // After a restart the learner already holds this stream's first episodes.
+            let actor = host.streams[i].actor as usize;
+            let p = &host.policies[k];
+            let (episodes, steps) = (
+                p.episodes.get(actor).copied().unwrap_or(0),
+                p.consumed.get(actor).copied().unwrap_or(0),
+            );
+            if episodes > 0 {
+                tracing::info!(
+                    run = host.streams[i].run,
+                    episodes,
+                    "taking the stream up where the learner's checkpoint left it"
+                );
+            }
+            host.streams[i].take_up(episodes, steps);
             let version = host.policies[k].version;
             host.streams[i].weights_arrived(version);
         }
@@ -401,6 +416,7 @@ fn round(
             actor: s.actor,
             obs: s.advisor_view(),
             step: s.total_steps(),
+            episode: s.episodes_done,
             shown,
         });
     }

@@ -42,6 +42,8 @@ pub struct Stream {
     ep_interactions: u32,
     ep_reuses: u32,
     env: Box<dyn Environment>,
+    /// This stream's seed; episode e's generator is derived from it and e.
+    seed: u64,
     rng: Rng,
     epsilon: EpsilonConfig,
     stored_reward: StoredReward,
@@ -85,7 +87,8 @@ impl Stream {
             ep_interactions: 0,
             ep_reuses: 0,
             env,
-            rng: Rng::new(derive_seed(spec.seed, SeedStream::Actor, u64::from(actor))),
+            seed: derive_seed(spec.seed, SeedStream::Actor, u64::from(actor)),
+            rng: Rng::new(0),
             epsilon: plan.config.epsilon.clone(),
             stored_reward: plan.config.dqn.stored_reward,
             sync: plan.config.schedule == bpa_protocol::plan::Schedule::Sync,
@@ -128,6 +131,13 @@ impl Stream {
     }
 
     fn begin_episode(&mut self) {
+        // Each episode's randomness from the stream's seed and the episode's index alone, so a
+        // stream taken up at episode e after a restart plays it as an uninterrupted one would.
+        self.rng = Rng::new(derive_seed(
+            self.seed,
+            SeedStream::Episode,
+            self.episodes_done,
+        ));
         self.env.reset(&mut self.rng);
         self.env.observe(&mut self.obs);
         self.refresh_view();
@@ -137,6 +147,28 @@ impl Stream {
         self.ep_reuses = 0;
         self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
         self.ep_started = Instant::now();
+    }
+
+    /// A restart: the learner has this stream's first `episodes` episodes (`steps` transitions)
+    /// from before, so the stream starts at the next one. Only a stream that has not stepped.
+    pub fn take_up(&mut self, episodes: u64, steps: u64) {
+        if episodes == 0 || self.episodes_done != 0 || self.total_steps != 0 {
+            return;
+        }
+        self.episodes_done = episodes.min(self.total_episodes);
+        self.total_steps = steps;
+        self.sent = steps;
+        self.pending = Pending::default();
+        if self.episodes_done >= self.total_episodes {
+            self.state = StreamState::Finished;
+            return;
+        }
+        if self.sync {
+            self.state = StreamState::Waiting {
+                version: self.episodes_done,
+            };
+        }
+        self.begin_episode();
     }
 
     /// Weights of `version` arrived for this stream's run: a waiting stream may go on.

@@ -67,6 +67,7 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
         encode(&PolicyWeights {
             run: 0,
             consumed: Vec::new(),
+            episodes: Vec::new(),
             version: 0,
             updates: 0,
             record: ByteBuf::from(bytes),
@@ -109,6 +110,7 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
                 version: 1,
                 updates: 0,
                 consumed: vec![taken],
+                episodes: vec![1],
                 record: ByteBuf::from(good.clone()),
             };
             let _ = publisher.put(encode(&weights).unwrap()).wait();

@@ -16,4 +16,5 @@ pub mod planner;
 pub mod ppr;
 pub mod process;
 pub mod profile;
+pub mod saving;
 pub mod service;

@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Entry {
     pub action: usize,
     /// Step of the run at which the advice was stored.
@@ -37,6 +37,16 @@ impl PprTable {
                 stored_at: step,
             },
         );
+    }
+
+    /// Every entry by cluster (a checkpoint's copy).
+    pub fn entries(&self) -> Vec<(usize, Entry)> {
+        self.entries.iter().map(|(&c, &e)| (c, e)).collect()
+    }
+
+    /// Replaces every entry with `entries` (a checkpoint's).
+    pub fn restore(&mut self, entries: Vec<(usize, Entry)>) {
+        self.entries = entries.into_iter().collect();
     }
 
     pub fn entry(&self, cluster: usize) -> Option<&Entry> {

@@ -45,8 +45,12 @@ pub struct Fitted {
 }
 
 /// Builds the advisor for every advised run of `plan`: the fitted clusters and one
-/// [`RunAdvisor`] per run.
-pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
+/// [`RunAdvisor`] per run. With `fitted`, a model saved by an earlier advisor of the experiment
+/// (a restart), that model is taken instead of a new fit.
+pub fn build(
+    plan: &Plan,
+    fitted: Option<crate::kmeans::Clusters>,
+) -> Result<(AdvisorCore, Fitted)> {
     let c = &plan.config;
     let a = &c.advice;
     let view_names = c.env.advisor_view_names();
@@ -86,7 +90,15 @@ pub fn build(plan: &Plan) -> Result<(AdvisorCore, Fitted)> {
             k_max: a.elbow_k_max as usize,
         }
     };
-    let (clusters, curve) = fit_generalisation(&states, features.len(), count, FIT_SEED)?;
+    let (clusters, curve) = match fitted {
+        Some(c) if c.dim == features.len() => (c, None),
+        Some(c) => bail!(
+            "the saved cluster model has {} features, advice.cluster_features {}",
+            c.dim,
+            features.len()
+        ),
+        None => fit_generalisation(&states, features.len(), count, FIT_SEED)?,
+    };
     let mut core = AdvisorCore::new(view_dim, c.env.num_actions(), clusters.clone(), oracle)
         .with_features(features.clone());
     let stored = match a.ppr_stores {
@@ -139,16 +151,20 @@ pub struct AdvisorReport {
     pub human_answers: u64,
     /// PPR updates published (one per answered query that stored advice).
     pub ppr_updates: u64,
+    /// Run checkpoints written.
+    pub checkpoints: u64,
     pub rejected: BTreeMap<String, u64>,
     pub stop_reason: String,
 }
 
-/// Answers advice queries until `Stop` (or the launcher goes away, with `follow_launcher`).
+/// Answers advice queries until `Stop` (or the launcher goes away, with `follow_launcher`),
+/// saving runs at their checkpoint boundaries with `saving`.
 pub fn run(
     plan: &Plan,
     session: &zenoh::Session,
     mut core: AdvisorCore,
     follow_launcher: bool,
+    mut saving: Option<crate::saving::Saving>,
 ) -> Result<AdvisorReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let queries = session
@@ -245,6 +261,11 @@ pub fn run(
                 &format!("message says run {}", q.run),
             );
             continue;
+        }
+        if let Some(saving) = &mut saving {
+            // A checkpoint that cannot be written (a full disk) stops the advisor, naming it.
+            saving.before(&core, &q)?;
+            report.checkpoints = saving.written;
         }
         if core.is_human(q.run) {
             let asked = core

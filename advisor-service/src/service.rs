@@ -18,7 +18,7 @@ use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
 use crate::kmeans::Clusters;
 use crate::oracle::Oracle;
-use crate::ppr::PprTable;
+use crate::ppr::{Entry, PprTable};
 use crate::profile::Profile;
 
 /// Which action a persistent run stores when advice is given.
@@ -70,6 +70,36 @@ impl RunAdvisor {
     pub fn ppr(&self) -> Option<&PprTable> {
         self.ppr.as_ref()
     }
+
+    /// What a checkpoint keeps: the generator, the step counter and the PPR entries.
+    pub fn state(&self) -> RunAdvisorState {
+        RunAdvisorState {
+            rng: self.rng.clone(),
+            steps: self.steps,
+            ppr: self.ppr.as_ref().map(PprTable::entries),
+        }
+    }
+
+    /// Takes up a checkpoint's state; an error when it is of another kind of run.
+    pub fn restore(&mut self, state: RunAdvisorState) -> Result<(), String> {
+        match (&mut self.ppr, state.ppr) {
+            (Some(table), Some(entries)) => table.restore(entries),
+            (None, None) => {}
+            (Some(_), None) => return Err("saved for a run without a PPR table".into()),
+            (None, Some(_)) => return Err("saved for a run with a PPR table".into()),
+        }
+        self.rng = state.rng;
+        self.steps = state.steps;
+        Ok(())
+    }
+}
+
+/// One advised run as a checkpoint holds it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunAdvisorState {
+    pub rng: Rng,
+    pub steps: u64,
+    pub ppr: Option<Vec<(usize, Entry)>>,
 }
 
 pub struct AdvisorCore {
@@ -109,6 +139,15 @@ impl AdvisorCore {
 
     pub fn run(&self, run: u32) -> Option<&RunAdvisor> {
         self.runs.get(&run)
+    }
+
+    pub fn run_mut(&mut self, run: u32) -> Option<&mut RunAdvisor> {
+        self.runs.get_mut(&run)
+    }
+
+    /// The fitted clusters.
+    pub fn clusters(&self) -> &Clusters {
+        &self.clusters
     }
 
     /// The k-means model as actors receive it.
@@ -320,6 +359,7 @@ mod tests {
             obs_dim: 4,
             states: f32_blob(&[0.0, 0.0, theta, 0.0]),
             steps: vec![0],
+            episodes: vec![0],
             shown: None,
         }
     }

@@ -47,7 +47,7 @@ fn ask(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<AdviceRe
 #[test]
 fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     let plan = plan();
-    let (core, fitted) = bpa_advisor::process::build(&plan).unwrap();
+    let (core, fitted) = bpa_advisor::process::build(&plan, None).unwrap();
     assert!(fitted.curve.is_none(), "k was fixed");
     assert_eq!(fitted.clusters.k(), 3);
     let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
@@ -65,7 +65,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     .unwrap();
     let thread_plan = plan.clone();
     let handle = std::thread::spawn(move || {
-        let report = bpa_advisor::process::run(&thread_plan, &server, core, false);
+        let report = bpa_advisor::process::run(&thread_plan, &server, core, false, None);
         let _ = server.close().wait();
         report
     });
@@ -92,6 +92,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
         obs_dim: 4,
         states: f32_blob(&[0.0, 0.0, 0.05, 0.0]),
         steps: vec![0],
+        episodes: vec![0],
         shown: None,
     };
     let first = ask(&client, &run0, encode(&query(0, 0)).unwrap()).expect("an answer");

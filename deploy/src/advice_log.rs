@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use bpa_protocol::messages::AdviceRecord;
 
-use crate::results::create_run_csv;
+use crate::results::open_run_csv;
 
 pub const ADVICE_HEADER: &str = "episode,step,wall_ms,action,oracle_action,cluster,latency_ms";
 
@@ -21,8 +21,8 @@ pub struct AdviceLog {
 }
 
 impl AdviceLog {
-    pub fn create(out: &Path, run: &str) -> Result<Self> {
-        let file = create_run_csv(out, run, "advice.csv", ADVICE_HEADER)?;
+    pub fn open(out: &Path, run: &str) -> Result<Self> {
+        let (file, _) = open_run_csv(out, run, "advice.csv", ADVICE_HEADER)?;
         Ok(AdviceLog {
             file,
             path: crate::results::run_dir(out, run).join("advice.csv"),
@@ -179,7 +179,7 @@ mod tests {
     fn rows_round_trip_and_the_person_is_measured_like_a_profile() {
         let dir = std::env::temp_dir().join(format!("bpa-advice-log-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let mut log = AdviceLog::create(&dir, "r").unwrap();
+        let mut log = AdviceLog::open(&dir, "r").unwrap();
         let rec = |step: u32, action: Option<u8>, oracle: u8, latency: Option<u32>| AdviceRecord {
             run: 0,
             episode: 0,

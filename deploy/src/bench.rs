@@ -7,6 +7,8 @@
 //!   decoding and inserting the same batches in one process without zenoh.
 //! - `learner`: DQN updates per second (batch 128) for the paper's 24-24 MLP and wider ones,
 //!   beside single-state inference.
+//! - `checkpoint` (`bench_checkpoint`): a run checkpoint's size, encode and write times against
+//!   DQN updates, for CartPole and navigation replays.
 //! - `navigation` (`bench_navigation`): navigation steps with and without rendering, the paper's
 //!   CNN's inference and training step, each against CartPole's figure of the same run.
 
@@ -29,7 +31,7 @@ use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// cartpole, transport, learner, advice, navigation, human or all.
+    /// cartpole, transport, learner, advice, navigation, human, checkpoint or all.
     #[arg(default_value = "all")]
     pub what: String,
     /// Print one JSON object instead of text.
@@ -60,11 +62,12 @@ pub fn main(args: &BenchArgs) -> Result<()> {
             "advice",
             "navigation",
             "human",
+            "checkpoint",
         ]
         .contains(&args.what.as_str())
     {
         anyhow::bail!(
-            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, human or all",
+            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, human, checkpoint or all",
             args.what
         );
     }
@@ -87,6 +90,12 @@ pub fn main(args: &BenchArgs) -> Result<()> {
         report.insert(
             "navigation".into(),
             crate::bench_navigation::bench_navigation(args.steps / 100)?,
+        );
+    }
+    if all || args.what == "checkpoint" {
+        report.insert(
+            "checkpoint".into(),
+            crate::bench_checkpoint::bench_checkpoint()?,
         );
     }
     if all || args.what == "transport" {
@@ -282,7 +291,7 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
     config.train_every_steps = 0;
     config.target_update_every_updates = 1;
     let shape = NetShape::mlp(4, vec![24, 24], 2);
-    let mut trainer = RunTrainer::new(&shape, &config, 0, false).map_err(anyhow::Error::msg)?;
+    let mut trainer = RunTrainer::new(&shape, &config, 0, false, 1).map_err(anyhow::Error::msg)?;
     let rounds = 8;
     let start = Instant::now();
     for _ in 0..rounds {
@@ -353,10 +362,11 @@ fn bench_advice() -> Result<serde_json::Value> {
                 .collect::<Vec<_>>(),
         ),
         steps: vec![0; n],
+        episodes: vec![0; n],
         shown: None,
     };
     // Baseline: the advisor's work without zenoh.
-    let (mut core, _) = bpa_advisor::process::build(&plan)?;
+    let (mut core, _) = bpa_advisor::process::build(&plan, None)?;
     let n_local = 20_000;
     let queries: Vec<AdviceQuery> = (0..100).map(|_| query(1, &mut rng)).collect();
     let start = Instant::now();
@@ -368,7 +378,7 @@ fn bench_advice() -> Result<serde_json::Value> {
     }
     let local_rate = n_local as f64 / start.elapsed().as_secs_f64();
 
-    let (core, _) = bpa_advisor::process::build(&plan)?;
+    let (core, _) = bpa_advisor::process::build(&plan, None)?;
     let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port()?);
     let server = SessionArgs {
         listen: vec![endpoint.clone()],
@@ -382,7 +392,7 @@ fn bench_advice() -> Result<serde_json::Value> {
     .open()?;
     let thread_plan = plan.clone();
     let handle = std::thread::spawn(move || {
-        let r = bpa_advisor::process::run(&thread_plan, &server, core, false);
+        let r = bpa_advisor::process::run(&thread_plan, &server, core, false, None);
         let _ = server.close().wait();
         r
     });

@@ -49,6 +49,7 @@ fn ask(session: &zenoh::Session, key: &str, run: u32, step: u32, human: bool) ->
             obs_dim: 4,
             states: f32_blob(&[0.0, 0.0, 0.02 * (step % 5) as f32, 0.0]),
             steps: vec![u64::from(step)],
+            episodes: vec![0],
             shown: human.then(|| StepView {
                 episode: 0,
                 step,
@@ -98,10 +99,10 @@ pub fn bench_human(steps: usize) -> Result<serde_json::Value> {
         .open()
     };
     let (advisor_session, human_session) = (peer()?, peer()?);
-    let (core, _) = bpa_advisor::process::build(&plan)?;
+    let (core, _) = bpa_advisor::process::build(&plan, None)?;
     let advisor_plan = plan.clone();
     let advisor = std::thread::spawn(move || {
-        bpa_advisor::process::run(&advisor_plan, &advisor_session, core, false)
+        bpa_advisor::process::run(&advisor_plan, &advisor_session, core, false, None)
     });
     let http = ([127, 0, 0, 1], free_port()).into();
     let token = bpa_human::web::new_token()?;

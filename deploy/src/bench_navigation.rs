@@ -46,7 +46,7 @@ fn seconds_per(n: u32, mut f: impl FnMut()) -> f64 {
 }
 
 /// Update time of a DQN of `shape` on a replay of random observations, batch 32.
-fn update_seconds(shape: &NetShape, image: bool, n: u32) -> Result<f64> {
+pub fn update_seconds(shape: &NetShape, image: bool, n: u32) -> Result<f64> {
     let mut rng = Rng::new(3);
     let d = shape.obs_dim;
     let mut replay = Replay::with_frames(d, 2_000, image);

@@ -30,8 +30,12 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
-    /// Run an experiment: learner + actors as child processes, results under --out.
+    /// Run an experiment: learner + actors as child processes, results under --out. A process
+    /// that dies is restarted from the checkpoints (`[supervise] max_restarts`).
     Run(RunArgs),
+    /// Go on with an experiment whose launcher died (or whose machine rebooted): every run
+    /// resumes from its last checkpoint, its CSVs cut back to match.
+    Resume(ResumeArgs),
     /// Run the learner of an experiment (started by `bpa run`, or by hand on another host).
     Learner(LearnerArgs),
     /// Run one actor process of an experiment (started by `bpa run`, or by hand).
@@ -104,6 +108,22 @@ pub struct RunArgs {
     /// Replace the experiment's existing results folder.
     #[arg(long)]
     pub overwrite: bool,
+    #[command(flatten)]
+    pub launch: LaunchFlags,
+}
+
+/// `bpa resume DIR`: the results folder of an experiment whose launcher died.
+#[derive(Args)]
+pub struct ResumeArgs {
+    /// The experiment's results folder (holds plan.json, runs/ and checkpoints/).
+    pub dir: PathBuf,
+    #[command(flatten)]
+    pub launch: LaunchFlags,
+}
+
+/// How `bpa run` and `bpa resume` start and show the processes.
+#[derive(Args)]
+pub struct LaunchFlags {
     /// Number of actor processes (overrides actors.processes).
     #[arg(long)]
     pub actor_processes: Option<u32>,
@@ -147,9 +167,14 @@ pub struct RoleArgs {
 pub struct LearnerArgs {
     #[command(flatten)]
     pub role: RoleArgs,
-    /// Write <run>.bpk policy checkpoints here at exit.
+    /// Checkpoint each run here (<run>/learner-e<episode>.ckpt, at the [checkpoint]
+    /// boundaries) and write <run>.bpk policies at exit.
     #[arg(long)]
     pub checkpoints: Option<PathBuf>,
+    /// Take the runs up at the episodes this resume.json names (written by `bpa run` /
+    /// `bpa resume` before a restart), from the checkpoints.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
     /// Keep running when the launcher goes away (for a learner started by hand).
     #[arg(long)]
     pub standalone: bool,
@@ -159,9 +184,14 @@ pub struct LearnerArgs {
 pub struct AdvisorArgs {
     #[command(flatten)]
     pub role: RoleArgs,
-    /// Write the fitted clusters (elbow and clusters, JSON and PNG) here.
+    /// The results folder: the fitted clusters (elbow and clusters, JSON and PNG) go here, and
+    /// run checkpoints under its checkpoints/.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Take the runs up at the episodes this resume.json names, from the checkpoints under
+    /// --out (the saved cluster model instead of a new fit).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
     /// Keep running when the launcher goes away (for an advisor started by hand).
     #[arg(long)]
     pub standalone: bool,
@@ -214,40 +244,18 @@ pub fn main(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run(a) => {
             let plan = load_plan(&a.experiment)?;
-            let options = RunOptions {
-                out: a.out,
-                session: a.zenoh.over(&plan.config.zenoh),
-                spawn_learner: a.local.iter().any(|r| r == "learner"),
-                spawn_actors: a.local.iter().any(|r| r == "actors"),
-                spawn_advisor: a.local.iter().any(|r| r == "advisor"),
-                spawn_human: a.local.iter().any(|r| r == "human"),
-                human_http: a.human_http,
-                dashboard: a.dashboard,
-                token: match a.token {
-                    Some(t) => t,
-                    None => bpa_human::web::new_token()?,
-                },
-                allow_remote: a.allow_remote,
-                actor_processes: a.actor_processes,
-                overwrite: a.overwrite,
-                progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
-            };
+            let mut options = run_options(&a.launch, &plan)?;
+            options.out = a.out;
+            options.overwrite = a.overwrite;
             let (dir, summary) = run_experiment(&a.experiment, &options)?;
-            println!("results: {}", dir.display());
-            for c in &summary.configurations {
-                println!(
-                    "  {:<36} final avg-100 {:>6.1} ± {:<5.1} mean reward {:>6.1}",
-                    c.configuration,
-                    c.final_average_100_mean,
-                    c.final_average_100_std,
-                    c.mean_reward
-                );
-            }
-            println!(
-                "  wall time {:.1} s; report: {}",
-                summary.wall_seconds,
-                dir.join("report.md").display()
-            );
+            print_results(&dir, &summary);
+            Ok(())
+        }
+        Command::Resume(a) => {
+            let plan = load_plan(&a.dir.join("plan.json"))?;
+            let options = run_options(&a.launch, &plan)?;
+            let (dir, summary) = crate::launcher::resume_experiment(&a.dir, &options)?;
+            print_results(&dir, &summary);
             Ok(())
         }
         Command::Learner(a) => {
@@ -255,6 +263,7 @@ pub fn main(cli: Cli) -> Result<()> {
             let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
             let options = bpa_learner::process::LearnerOptions {
                 checkpoint_dir: a.checkpoints,
+                resume: read_resume(a.resume.as_deref())?,
                 follow_launcher: !a.standalone,
             };
             let result = bpa_learner::process::run(&plan, &session, &options);
@@ -271,6 +280,10 @@ pub fn main(cli: Cli) -> Result<()> {
                     active_seconds: r.active_seconds,
                     consumed: r.consumed,
                     updates: r.updates,
+                    checkpoints: r.checkpoints,
+                    checkpoint_bytes: r.checkpoint_bytes,
+                    checkpoint_seconds: r.checkpoint_seconds,
+                    resumed_at: r.resumed_at,
                     ..Default::default()
                 },
             )
@@ -305,12 +318,29 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Advisor(a) => {
             let plan = load_plan(&a.role.plan)?;
-            let (core, fitted) = bpa_advisor::process::build(&plan)?;
-            if let Some(dir) = &a.out {
-                crate::report::write_advisor_fit(dir, &fitted)?;
+            let resume = read_resume(a.resume.as_deref())?;
+            let root = a.out.as_ref().map(|d| d.join("checkpoints"));
+            let saved = match (&root, a.resume.is_some()) {
+                (Some(root), true) => Some(bpa_advisor::saving::load_clusters(root)?),
+                _ => None,
+            };
+            let refit = saved.is_none();
+            let (mut core, fitted) = bpa_advisor::process::build(&plan, saved)?;
+            let mut saving = None;
+            if let (Some(dir), Some(root)) = (&a.out, &root) {
+                if refit {
+                    crate::report::write_advisor_fit(dir, &fitted)?;
+                    bpa_advisor::saving::save_clusters(root, core.clusters())?;
+                }
+                bpa_advisor::saving::restore_runs(&mut core, &plan, root, &resume)?;
+                saving = Some(bpa_advisor::saving::Saving::new(
+                    &plan,
+                    root.clone(),
+                    &resume,
+                ));
             }
             let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
-            let result = bpa_advisor::process::run(&plan, &session, core, !a.standalone);
+            let result = bpa_advisor::process::run(&plan, &session, core, !a.standalone, saving);
             let _ = session.close().wait();
             let r = result?;
             write_report(
@@ -321,6 +351,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
                     transitions: r.queries,
+                    checkpoints: r.checkpoints,
                     ..Default::default()
                 },
             )
@@ -368,4 +399,48 @@ pub fn main(cli: Cli) -> Result<()> {
         Command::Eval(args) => crate::eval::eval_main(&args),
         Command::Render(args) => crate::eval::render_main(&args),
     }
+}
+
+/// The resume points a restarted learner or advisor was handed (none: everything from zero).
+fn read_resume(path: Option<&std::path::Path>) -> Result<bpa_protocol::checkpoint::ResumePoints> {
+    path.map(bpa_protocol::checkpoint::ResumePoints::read)
+        .transpose()
+        .map_err(anyhow::Error::msg)
+        .map(Option::unwrap_or_default)
+}
+
+fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOptions> {
+    Ok(RunOptions {
+        out: PathBuf::from("results"),
+        session: a.zenoh.over(&plan.config.zenoh),
+        spawn_learner: a.local.iter().any(|r| r == "learner"),
+        spawn_actors: a.local.iter().any(|r| r == "actors"),
+        spawn_advisor: a.local.iter().any(|r| r == "advisor"),
+        spawn_human: a.local.iter().any(|r| r == "human"),
+        human_http: a.human_http,
+        dashboard: a.dashboard,
+        token: match &a.token {
+            Some(t) => t.clone(),
+            None => bpa_human::web::new_token()?,
+        },
+        allow_remote: a.allow_remote,
+        actor_processes: a.actor_processes,
+        overwrite: false,
+        progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    })
+}
+
+fn print_results(dir: &Path, summary: &crate::report::Summary) {
+    println!("results: {}", dir.display());
+    for c in &summary.configurations {
+        println!(
+            "  {:<36} final avg-100 {:>6.1} ± {:<5.1} mean reward {:>6.1}",
+            c.configuration, c.final_average_100_mean, c.final_average_100_std, c.mean_reward
+        );
+    }
+    println!(
+        "  wall time {:.1} s; report: {}",
+        summary.wall_seconds,
+        dir.join("report.md").display()
+    );
 }

@@ -1,6 +1,7 @@
 //! `bpa run`: expands an experiment into runs, starts the learner and the actors as child
-//! processes, supervises them (a child that dies is reported, never restarted), shows progress,
-//! and writes the results as episodes end.
+//! processes, supervises them (when one dies, every process is stopped, each run rolls back to
+//! its checkpoint and they start again, up to `[supervise] max_restarts`), shows progress, and
+//! writes the results as episodes end. `bpa resume` takes a folder up again the same way.
 
 use std::fs::File;
 use std::os::unix::process::CommandExt;
@@ -49,7 +50,8 @@ impl std::fmt::Display for Interrupted {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "interrupted (Ctrl-C): every process was stopped; what finished is in {} (report.md, summary.json)",
+            "interrupted (Ctrl-C): every process was stopped; what finished is in {} (report.md, summary.json); go on with: bpa resume {}",
+            self.dir.display(),
             self.dir.display()
         )
     }
@@ -175,7 +177,59 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         plan.config.actors.processes = n;
     }
     let out = prepare_results(&plan, options)?;
+    run_plan(&plan, out, options, None)
+}
 
+/// `bpa resume DIR`: takes up the experiment whose results folder is `dir` (its launcher died,
+/// or the machine rebooted) from its checkpoints and CSVs, and runs it to its end.
+pub fn resume_experiment(dir: &Path, options: &RunOptions) -> Result<(PathBuf, Summary)> {
+    let plan_path = dir.join("plan.json");
+    if !plan_path.exists() {
+        bail!(
+            "{} is not a results folder of `bpa run` (it has no plan.json)",
+            dir.display()
+        );
+    }
+    let mut plan = crate::experiment::load_plan(&plan_path)?;
+    if let Some(n) = options.actor_processes {
+        if n == 0 {
+            bail!("--actor-processes must be at least 1");
+        }
+        plan.config.actors.processes = n;
+    }
+    let take = crate::resume::choose(&plan, dir);
+    for why in &take.refused {
+        eprintln!("passed over: {why}");
+    }
+    crate::resume::roll_back(&plan, dir, &take)?;
+    crate::resume::record_restart(
+        dir,
+        crate::resume::Restart {
+            after_seconds: 0.0,
+            process: "launcher".into(),
+            status: "bpa resume".into(),
+            resumed_at: take.points.runs.clone(),
+            episodes_replayed: take.replayed(),
+        },
+    )?;
+    eprintln!(
+        "resuming {}: {} of {} runs from a checkpoint, {} recorded episodes to play again",
+        plan.config.name,
+        take.points.runs.len(),
+        plan.runs.len(),
+        take.replayed()
+    );
+    run_plan(&plan, dir.to_path_buf(), options, Some(take))
+}
+
+/// Runs `plan` into the results folder `out` (prepared), restarting the processes from their
+/// checkpoints when one dies (`[supervise]`); `take`: the experiment is being taken up again.
+fn run_plan(
+    plan: &Plan,
+    out: PathBuf,
+    options: &RunOptions,
+    take: Option<crate::resume::TakeUp>,
+) -> Result<(PathBuf, Summary)> {
     // Our session: on loopback by default, on a free port the children connect to.
     let mut session_args = options.session.clone();
     if session_args.listen.is_empty() && session_args.config_file.is_none() {
@@ -206,41 +260,91 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
 
     let started = Instant::now();
     let interrupted = watch_ctrl_c();
-    let board = crate::dashboard::Shared::new(&plan);
+    let board = crate::dashboard::Shared::new(plan);
     if let Some(addr) = options.dashboard {
         let url =
             crate::dashboard::serve(board.clone(), addr, &options.token, options.allow_remote)?;
         eprintln!("dashboard: {url}");
     }
     let spawner = Spawner::new(&out, &session_args)?;
-    let mut children = start_children(&plan, &out, options, &spawner)?;
-    for c in &children {
-        board.process(&c.role, "running".into());
-    }
+    let mut resume = take.is_some().then(|| crate::resume::resume_file(&out));
     let multi = MultiProgress::with_draw_target(if options.progress {
         ProgressDrawTarget::stderr()
     } else {
         ProgressDrawTarget::hidden()
     });
-    let mut runs = run_progress(&plan, &out, &multi)?;
-
     let mut rejects = Rejects::default();
-    let result = supervise(
-        &plan,
-        &keys,
-        Inbound {
-            stats: &stats,
-            advice_log: &advice_log,
-        },
-        &control,
-        &mut runs,
-        &mut children,
-        &mut rejects,
-        &multi,
-        options.progress,
-        &board,
-        &interrupted,
-    );
+    let mut restarts = 0u32;
+    let (result, children, runs) = loop {
+        let mut children = start_children(plan, &out, options, &spawner, resume.as_deref())?;
+        for c in &children {
+            board.process(&c.role, "running".into());
+        }
+        let mut runs = run_progress(plan, &out, &multi)?;
+        let result = supervise(
+            plan,
+            &keys,
+            Inbound {
+                stats: &stats,
+                advice_log: &advice_log,
+            },
+            &control,
+            &mut runs,
+            &mut children,
+            &mut rejects,
+            &multi,
+            options.progress,
+            &board,
+            &interrupted,
+        );
+        let died = match &result {
+            Err(e) => e.downcast_ref::<ChildDied>().cloned(),
+            Ok(()) => None,
+        };
+        let Some(died) = died.filter(|_| restarts < plan.config.supervise.max_restarts) else {
+            break (result, children, runs);
+        };
+        // A process died: stop the others, roll every run back to its checkpoint, start again.
+        restarts += 1;
+        let _ = control
+            .put(encode(&Control::Stop {
+                reason: format!("restarting: the {} process died", died.role),
+            })?)
+            .wait();
+        shut_down(&mut children);
+        for r in &runs {
+            r.bar.finish_and_clear();
+        }
+        drop(runs);
+        // What the stopped processes still sent is dropped: the roll-back cuts it anyway.
+        while let Ok(Some(_)) = stats.try_recv() {}
+        while let Ok(Some(_)) = advice_log.try_recv() {}
+        let take = crate::resume::choose(plan, &out);
+        for why in &take.refused {
+            eprintln!("passed over: {why}");
+        }
+        resume = Some(crate::resume::roll_back(plan, &out, &take)?);
+        crate::resume::record_restart(
+            &out,
+            crate::resume::Restart {
+                after_seconds: started.elapsed().as_secs_f64(),
+                process: died.role.clone(),
+                status: died.status.clone(),
+                resumed_at: take.points.runs.clone(),
+                episodes_replayed: take.replayed(),
+            },
+        )?;
+        let wait = plan.config.supervise.backoff(restarts);
+        eprintln!(
+            "the {} process died ({}); restart {restarts} of {} in {wait:?}: every run rolls back to its checkpoint ({} recorded episodes to play again)",
+            died.role,
+            died.status,
+            plan.config.supervise.max_restarts,
+            take.replayed()
+        );
+        std::thread::sleep(wait);
+    };
+    let mut children = children;
     // Actors finish once the learner has taken in all they sent: wait for them before Stop.
     let result = result.and_then(|()| wait_for_actors(&mut children));
     let reason = match &result {
@@ -262,7 +366,7 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
     let _ = session.close().wait();
 
     let processes = process_reports(&children, rejects, reason);
-    let written = write_all(&plan, &out, started.elapsed().as_secs_f64(), processes);
+    let written = write_all(plan, &out, started.elapsed().as_secs_f64(), processes);
     match (result, written) {
         (Ok(()), written) => written.map(|summary| (out, summary)),
         // The first failure is the one to name; a report that could not be written after it
@@ -385,19 +489,26 @@ fn start_children(
     out: &Path,
     options: &RunOptions,
     spawner: &Spawner,
+    resume: Option<&Path>,
 ) -> Result<Vec<ChildProc>> {
     let mut children = Vec::new();
+    let resume_args: Vec<String> = resume
+        .map(|p| vec!["--resume".to_string(), p.display().to_string()])
+        .unwrap_or_default();
     if options.spawn_learner {
         let ckpt = out.join("checkpoints").display().to_string();
-        children.push(spawner.spawn("learner", &["--checkpoints".into(), ckpt], Vec::new())?);
+        let mut args = vec!["--checkpoints".to_string(), ckpt];
+        args.extend(resume_args.iter().cloned());
+        children.push(spawner.spawn("learner", &args, Vec::new())?);
     }
     let advised = plan
         .runs
         .iter()
         .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
     if options.spawn_advisor && advised {
-        let out_dir = out.display().to_string();
-        children.push(spawner.spawn("advisor", &["--out".into(), out_dir], Vec::new())?);
+        let mut args = vec!["--out".to_string(), out.display().to_string()];
+        args.extend(resume_args.iter().cloned());
+        children.push(spawner.spawn("advisor", &args, Vec::new())?);
     }
     if options.spawn_human && plan.human_runs().next().is_some() {
         let mut args = vec!["--http".to_string(), options.human_http.to_string()];
@@ -439,17 +550,36 @@ fn run_progress(plan: &Plan, out: &Path, multi: &MultiProgress) -> Result<Vec<Ru
         let bar = multi.add(ProgressBar::new(plan.config.episodes));
         bar.set_style(style.clone());
         bar.set_prefix(spec.name.clone());
+        let log = EpisodeLog::open(out, &spec.name)?;
+        // Taken up again: the rows kept count towards the run (and its running average).
+        let rewards: Vec<f64> = if log.rows > 0 {
+            crate::results::read_episodes(
+                &crate::results::run_dir(out, &spec.name).join("episodes.csv"),
+            )?
+            .iter()
+            .map(|r| r.reward)
+            .collect()
+        } else {
+            Vec::new()
+        };
+        bar.set_position(log.rows);
+        let window = &rewards[rewards.len().saturating_sub(AVERAGE_WINDOW)..];
+        let average =
+            (!window.is_empty()).then(|| window.iter().sum::<f64>() / window.len() as f64);
+        let solved = plan.config.stop_when_solved
+            && rewards.len() >= AVERAGE_WINDOW
+            && average.is_some_and(|a| a >= plan.config.solved_at);
         runs.push(RunProgress {
-            log: EpisodeLog::create(out, &spec.name)?,
+            done: log.rows >= plan.config.episodes || solved,
+            log,
             advice: if spec.is_human() {
-                Some(AdviceLog::create(out, &spec.name)?)
+                Some(AdviceLog::open(out, &spec.name)?)
             } else {
                 None
             },
-            rewards: Vec::new(),
+            rewards,
             average: None,
             bar,
-            done: false,
         });
     }
     Ok(runs)
@@ -635,6 +765,22 @@ fn record(
     Ok(run.done && run.log.rows < plan.config.episodes)
 }
 
+/// A child exited before the experiment was over (the supervisor may restart the processes).
+#[derive(Debug, Clone)]
+struct ChildDied {
+    role: String,
+    status: String,
+    message: String,
+}
+
+impl std::fmt::Display for ChildDied {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for ChildDied {}
+
 fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()> {
     for c in children.iter_mut() {
         if c.exited.is_none()
@@ -649,12 +795,17 @@ fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()
         let fine =
             status.success() && (runs_done || (!c.runs.is_empty() && when.elapsed() < STATS_GRACE));
         if !fine {
-            bail!(
-                "the {} process exited ({status}) before the experiment finished; last lines of {}:\n{}",
-                c.role,
-                c.log.display(),
-                tail(&c.log, 15)
-            );
+            return Err(ChildDied {
+                role: c.role.clone(),
+                status: status.to_string(),
+                message: format!(
+                    "the {} process exited ({status}) before the experiment finished; last lines of {}:\n{}",
+                    c.role,
+                    c.log.display(),
+                    tail(&c.log, 15)
+                ),
+            }
+            .into());
         }
     }
     Ok(())

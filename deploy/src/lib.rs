@@ -19,6 +19,7 @@
 
 pub mod advice_log;
 pub mod bench;
+pub mod bench_checkpoint;
 pub mod bench_human;
 pub mod bench_navigation;
 pub mod browser;
@@ -32,6 +33,7 @@ pub mod plot;
 pub mod reference;
 pub mod report;
 pub mod results;
+pub mod resume;
 pub mod strip;
 
 #[cfg(test)]

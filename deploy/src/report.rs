@@ -37,6 +37,16 @@ pub struct ProcessReport {
     pub consumed: BTreeMap<String, u64>,
     #[serde(default)]
     pub updates: BTreeMap<String, u64>,
+    /// Learner and advisor: run checkpoints written; the learner's bytes and writer seconds.
+    #[serde(default)]
+    pub checkpoints: u64,
+    #[serde(default)]
+    pub checkpoint_bytes: u64,
+    #[serde(default)]
+    pub checkpoint_seconds: f64,
+    /// Learner: the episode each run was taken up at after a restart (runs not named: 0).
+    #[serde(default)]
+    pub resumed_at: BTreeMap<String, u64>,
 }
 
 /// One run's transitions from the actors into the learner.
@@ -96,6 +106,11 @@ pub struct Summary {
     /// Per run: transitions the actors produced and the learner consumed (empty when the
     /// processes' reports are not at hand, as for `bpa report`).
     pub transport: Vec<RunTransport>,
+    /// Each time the processes were restarted from their checkpoints (a process died, or
+    /// `bpa resume`), from `restarts.json`.
+    pub restarts: Vec<crate::resume::Restart>,
+    /// Run checkpoints the learner and the advisor wrote (this launcher's processes).
+    pub checkpoints: u64,
 }
 
 /// Reads the results folder and writes `summary.json`, `report.md` and `rewards.png`.
@@ -123,6 +138,8 @@ pub fn write_all(
         .collect::<Result<Vec<_>>>()?;
     let summary = Summary {
         human_advisors,
+        restarts: crate::resume::read_restarts(out),
+        checkpoints: processes.iter().map(|p| p.checkpoints).sum(),
         transport: if processes.iter().any(|p| !p.consumed.is_empty()) {
             transport(plan, &processes)
         } else {
@@ -407,6 +424,32 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
                 md,
                 "| {} | {} | {} | {} | {:.3} |",
                 t.run, t.produced, t.consumed, t.updates, t.updates_per_transition
+            );
+        }
+    }
+    if !s.restarts.is_empty() {
+        let _ = writeln!(md, "\n## Restarts\n");
+        let _ = writeln!(
+            md,
+            "Each time, every process was started again and every run rolled back to its last \
+             checkpoint (`[checkpoint] every_episodes` = {}); the episodes after it were played \
+             again and their first rows replaced.\n",
+            plan.config.checkpoint.every_episodes
+        );
+        let _ = writeln!(
+            md,
+            "| after | what died | status | runs from a checkpoint | recorded episodes replayed |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|");
+        for r in &s.restarts {
+            let _ = writeln!(
+                md,
+                "| {:.1} s | {} | {} | {} | {} |",
+                r.after_seconds,
+                r.process,
+                r.status,
+                r.resumed_at.len(),
+                r.episodes_replayed
             );
         }
     }

@@ -27,27 +27,40 @@ pub struct EpisodeLog {
     pub rows: u64,
 }
 
-/// Creates `runs/<run>/<name>` with its header line, opened for appending.
-pub fn create_run_csv(out: &Path, run: &str, name: &str, header: &str) -> Result<File> {
+/// Opens `runs/<run>/<name>` for appending: a new file gets its header line; an existing one
+/// (an experiment taken up again, cut back to whole rows by `resume::roll_back`) is appended
+/// to. Returns the file and the rows it already holds.
+pub fn open_run_csv(out: &Path, run: &str, name: &str, header: &str) -> Result<(File, u64)> {
     let dir = run_dir(out, run);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let path = dir.join(name);
+    if path.exists() {
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let rows = text.lines().count().saturating_sub(1) as u64;
+        let file = OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        return Ok((file, rows));
+    }
     let mut file = OpenOptions::new()
         .create_new(true)
         .append(true)
         .open(&path)
         .with_context(|| format!("creating {}", path.display()))?;
     writeln!(file, "{header}").with_context(|| format!("writing {}", path.display()))?;
-    Ok(file)
+    Ok((file, 0))
 }
 
 impl EpisodeLog {
-    pub fn create(out: &Path, run: &str) -> Result<Self> {
-        let file = create_run_csv(out, run, "episodes.csv", EPISODES_HEADER)?;
+    /// Opens the run's log, new or (taken up again) as far as it goes.
+    pub fn open(out: &Path, run: &str) -> Result<Self> {
+        let (file, rows) = open_run_csv(out, run, "episodes.csv", EPISODES_HEADER)?;
         Ok(EpisodeLog {
             file,
             path: run_dir(out, run).join("episodes.csv"),
-            rows: 0,
+            rows,
         })
     }
 

@@ -10,7 +10,7 @@ use burn::prelude::*;
 use bpa_protocol::plan::{DqnConfig, Loss, OptimizerKind};
 use bpa_protocol::rng::Rng;
 
-use crate::nadam::Nadam;
+use crate::nadam::{Nadam, NadamState};
 use crate::replay::{Minibatch, Replay};
 use bpa_qnet::{NetShape, QNet};
 
@@ -35,6 +35,31 @@ impl Optimizer {
             OptimizerKind::Nadam => {
                 Optimizer::Nadam(Nadam::new(config.optimizer_epsilon, config.grad_clip_norm))
             }
+        }
+    }
+
+    fn state(&self) -> Result<OptimizerState, String> {
+        Ok(match self {
+            Optimizer::Adam(adam) => OptimizerState::Adam(
+                adam.into_bytes()
+                    .map_err(|e| format!("saving Adam's state: {e:?}"))?
+                    .to_vec(),
+            ),
+            Optimizer::Nadam(nadam) => OptimizerState::Nadam(nadam.state()?),
+        })
+    }
+
+    fn restore(self, state: OptimizerState, device: &Device) -> Result<Self, String> {
+        match (self, state) {
+            (Optimizer::Adam(adam), OptimizerState::Adam(bytes)) => adam
+                .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+                .map(Optimizer::Adam)
+                .map_err(|e| format!("not an Adam state: {e:?}")),
+            (Optimizer::Nadam(mut nadam), OptimizerState::Nadam(state)) => {
+                nadam.restore(state, device)?;
+                Ok(Optimizer::Nadam(nadam))
+            }
+            _ => Err("the checkpoint's optimiser is not this run's dqn.optimizer".into()),
         }
     }
 
@@ -70,6 +95,24 @@ pub fn plain_config(hidden: Vec<usize>, batch_size: usize, replay_capacity: usiz
         target_tau: 1.0,
         stored_reward: bpa_protocol::plan::StoredReward::Env,
     }
+}
+
+/// An optimiser's state in a checkpoint: burn's Adam record (burnpack bytes), or ours.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+enum OptimizerState {
+    Adam(#[serde(with = "serde_bytes")] Vec<u8>),
+    Nadam(NadamState),
+}
+
+/// Everything a [`Dqn`] needs to go on exactly where it was.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct DqnState {
+    #[serde(with = "serde_bytes")]
+    online: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    target: Vec<u8>,
+    optimizer: OptimizerState,
+    updates: u64,
 }
 
 pub struct Dqn {
@@ -108,6 +151,36 @@ impl Dqn {
 
     pub fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// Its whole state (both networks with their parameter ids, the optimiser, the update
+    /// count), for a checkpoint.
+    pub fn state(&self) -> Result<DqnState, String> {
+        Ok(DqnState {
+            online: self.online.to_bytes()?,
+            target: self.target.to_bytes()?,
+            optimizer: self.optimizer.state()?,
+            updates: self.updates,
+        })
+    }
+
+    /// A DQN that goes on from `state` exactly as the one that saved it would have.
+    pub fn restore(shape: &NetShape, config: &DqnConfig, state: DqnState) -> Result<Self, String> {
+        let mut dqn = Dqn::new(shape, config, 0)?;
+        dqn.online = dqn
+            .online
+            .clone()
+            .load_bytes(&state.online)
+            .map_err(|e| format!("online network: {e}"))?;
+        dqn.target = dqn
+            .target
+            .clone()
+            .load_bytes(&state.target)
+            .map_err(|e| format!("target network: {e}"))?;
+        let device = dqn.infer_device.clone();
+        dqn.optimizer = dqn.optimizer.restore(state.optimizer, &device)?;
+        dqn.updates = state.updates;
+        Ok(dqn)
     }
 
     /// The learning rate of the next update (linear decay, then constant).

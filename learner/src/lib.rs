@@ -3,7 +3,7 @@
 //!
 //! Owns: the update ([`dqn`]) with its optimisers (burn's Adam, Keras's Nadam in [`nadam`]),
 //! replay ([`replay`]), the per-run training schedule ([`trainer`]) and the process loop
-//! ([`process`]). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
+//! ([`process`]), which checkpoints runs through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
 //! the protocol and `bpa-qnet`; never on the environments, the actors, the advisor or the
 //! launcher.
 
@@ -11,4 +11,5 @@ pub mod dqn;
 pub mod nadam;
 pub mod process;
 pub mod replay;
+pub mod saver;
 pub mod trainer;

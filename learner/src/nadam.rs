@@ -37,6 +37,14 @@ struct Moments {
     v: Tensor<1>,
 }
 
+/// What a checkpoint keeps of a [`Nadam`]: moments as `(parameter id, m, v)`, by id.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NadamState {
+    pub t: u64,
+    pub u_product: f64,
+    pub moments: Vec<(u64, Vec<f32>, Vec<f32>)>,
+}
+
 #[derive(Clone)]
 pub struct Nadam {
     epsilon: f64,
@@ -60,6 +68,50 @@ impl Nadam {
             u_product: 1.0,
             moments: HashMap::new(),
         }
+    }
+
+    /// Its state (step, schedule product, every variable's moments by parameter id), for a
+    /// checkpoint. An error when a moment cannot be read back.
+    pub fn state(&self) -> Result<NadamState, String> {
+        let mut moments = Vec::with_capacity(self.moments.len());
+        for (id, m) in &self.moments {
+            let read = |t: &Tensor<1>| {
+                t.clone()
+                    .into_data()
+                    .try_into_vec::<f32>()
+                    .map_err(|e| format!("reading a Nadam moment: {e:?}"))
+            };
+            moments.push((id.val(), read(&m.m)?, read(&m.v)?));
+        }
+        moments.sort_by_key(|m| m.0);
+        Ok(NadamState {
+            t: self.t,
+            u_product: self.u_product,
+            moments,
+        })
+    }
+
+    /// Takes up `state` (moments on `device`, the inner device of the trained module).
+    pub fn restore(&mut self, state: NadamState, device: &Device) -> Result<(), String> {
+        let mut moments = HashMap::with_capacity(state.moments.len());
+        for (id, m, v) in state.moments {
+            if m.len() != v.len() {
+                return Err(format!("Nadam moments of parameter {id} differ in length"));
+            }
+            let n = m.len();
+            let tensor = |x: Vec<f32>| Tensor::<1>::from_data(TensorData::new(x, [n]), device);
+            moments.insert(
+                ParamId::from(id),
+                Moments {
+                    m: tensor(m),
+                    v: tensor(v),
+                },
+            );
+        }
+        self.t = state.t;
+        self.u_product = state.u_product;
+        self.moments = moments;
+        Ok(())
     }
 
     /// One step of every parameter of `module` that has a gradient in `grads`.

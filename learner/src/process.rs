@@ -9,6 +9,7 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
+use bpa_protocol::checkpoint::{self, CheckpointKind, ResumePoints};
 use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_stop};
 use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
@@ -18,6 +19,7 @@ use bpa_protocol::{Keys, encode};
 
 use bpa_qnet::NetShape;
 
+use crate::saver::Saver;
 use crate::trainer::{Consumed, RunTrainer};
 
 /// Async schedule: the most often one run's weights are published.
@@ -38,11 +40,20 @@ pub struct LearnerReport {
     pub updates: BTreeMap<String, u64>,
     pub rejected: BTreeMap<String, u64>,
     pub stop_reason: String,
+    /// Run checkpoints written, their bytes and the seconds the writer spent on them.
+    pub checkpoints: u64,
+    pub checkpoint_bytes: u64,
+    pub checkpoint_seconds: f64,
+    /// Per run: the episode it was taken up at (restarts), when not 0.
+    pub resumed_at: BTreeMap<String, u64>,
 }
 
 pub struct LearnerOptions {
-    /// Where to write `<run>.bpk` policy checkpoints at exit.
+    /// Where to write run checkpoints (`<run>/learner-e<episode>.ckpt`, at the
+    /// `[checkpoint]` boundaries) and `<run>.bpk` policies at exit.
     pub checkpoint_dir: Option<PathBuf>,
+    /// Take each run up at its checkpoint of this episode.
+    pub resume: ResumePoints,
     /// Exit when the launcher's liveliness token disappears.
     pub follow_launcher: bool,
 }
@@ -56,7 +67,11 @@ pub fn run(
     options: &LearnerOptions,
 ) -> Result<LearnerReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let mut runs = Runs::new(plan)?;
+    let mut runs = Runs::new(plan, options)?;
+    let mut saver = options
+        .checkpoint_dir
+        .as_ref()
+        .map(|dir| Saver::start(dir.clone(), plan.config.checkpoint.keep));
     let publishers = plan
         .runs
         .iter()
@@ -94,6 +109,11 @@ pub fn run(
 
     let mut rejects = Rejects::default();
     let mut report = LearnerReport::default();
+    for (r, t) in plan.runs.iter().zip(&runs.trainers) {
+        if t.episodes() > 0 {
+            report.resumed_at.insert(r.name.clone(), t.episodes());
+        }
+    }
     let mut first_batch: Option<Instant> = None;
     // After a stop, transitions still in flight (an actor sends its last batch before its last
     // stats, on another key) are taken in until none comes for a while.
@@ -137,6 +157,13 @@ pub fn run(
         let Some((i, consumed)) = runs.take_in(&sample, &keys, &mut rejects) else {
             continue;
         };
+        if let Some(saver) = &mut saver {
+            // A checkpoint that cannot be written (a full disk) stops the learner, naming it.
+            saver.failed()?;
+            for (episode, payload) in runs.trainers[i].take_saved() {
+                saver.save(&plan.runs[i].name, episode, payload);
+            }
+        }
         report.transitions += consumed.transitions as u64;
         let first = *first_batch.get_or_insert_with(Instant::now);
         report.active_seconds = first.elapsed().as_secs_f64();
@@ -151,6 +178,12 @@ pub fn run(
     for (i, r) in plan.runs.iter().enumerate() {
         report.consumed.insert(r.name.clone(), runs.taken_in(i));
     }
+    if let Some(saver) = saver {
+        let written = saver.finish()?;
+        report.checkpoints = written.files;
+        report.checkpoint_bytes = written.bytes;
+        report.checkpoint_seconds = written.seconds;
+    }
     finish(plan, &runs.trainers, options, report, rejects)
 }
 
@@ -164,42 +197,50 @@ struct Runs<'p> {
     latest: Vec<Vec<u8>>,
     /// When, and at how many updates and transitions taken in, weights were last published.
     last_publish: Vec<(Instant, u64, u64)>,
-    /// Per run, per actor of the run: transitions taken in.
-    consumed: Vec<Vec<u64>>,
     index_of: BTreeMap<&'p str, usize>,
     bytes_per_value: usize,
 }
 
 impl<'p> Runs<'p> {
-    fn new(plan: &'p Plan) -> Result<Self> {
+    fn new(plan: &'p Plan, options: &LearnerOptions) -> Result<Self> {
         let shape = NetShape::of_plan(plan);
         let image = plan.config.env.image_obs();
-        let trainers = plan
-            .runs
-            .iter()
-            .map(|r| RunTrainer::new(&shape, &plan.config.dqn, r.seed, image))
-            .collect::<Result<Vec<_>, String>>()
-            .map_err(|e| anyhow::anyhow!("building the networks: {e}"))?;
-        let mut records = Vec::with_capacity(trainers.len());
-        let mut latest = Vec::with_capacity(trainers.len());
-        for (run, t) in plan.runs.iter().zip(&trainers) {
-            let record = t.dqn().policy_bytes().map_err(anyhow::Error::msg)?;
-            latest.push(encode(&PolicyWeights {
-                run: run.index,
-                version: 0,
-                updates: 0,
-                consumed: vec![0; plan.config.actors.per_run as usize],
-                record: record.clone().into(),
-            })?);
-            records.push((0, record));
+        let per_run = plan.config.actors.per_run as usize;
+        let mut trainers = Vec::with_capacity(plan.runs.len());
+        for r in &plan.runs {
+            let at = options.resume.episode_of(&r.name);
+            let trainer = match (&options.checkpoint_dir, at) {
+                (_, 0) => RunTrainer::new(&shape, &plan.config.dqn, r.seed, image, per_run)
+                    .map_err(|e| anyhow::anyhow!("building the networks of {}: {e}", r.name))?,
+                (Some(dir), at) => {
+                    let path = checkpoint::run_folder(dir, &r.name)
+                        .join(checkpoint::file_name(CheckpointKind::Learner, at));
+                    let (_, payload) = checkpoint::read(&path, CheckpointKind::Learner)?;
+                    let t = RunTrainer::restore(&shape, &plan.config.dqn, image, &payload)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                    tracing::info!(run = %r.name, episode = at, "taken up from {}", path.display());
+                    t
+                }
+                (None, _) => anyhow::bail!("resuming {} needs --checkpoints", r.name),
+            };
+            trainers.push(match &options.checkpoint_dir {
+                Some(_) => trainer.save_at(&plan.config.checkpoint, plan.run_episodes_in_all()),
+                None => trainer,
+            });
         }
-        Ok(Runs {
+        let mut records = Vec::with_capacity(trainers.len());
+        for t in &trainers {
+            records.push((
+                t.dqn().updates(),
+                t.dqn().policy_bytes().map_err(anyhow::Error::msg)?,
+            ));
+        }
+        let mut runs = Runs {
             plan,
             last_publish: vec![(Instant::now(), 0, 0); trainers.len()],
-            consumed: vec![vec![0; plan.config.actors.per_run as usize]; trainers.len()],
             trainers,
             records,
-            latest,
+            latest: Vec::new(),
             index_of: plan
                 .runs
                 .iter()
@@ -207,7 +248,11 @@ impl<'p> Runs<'p> {
                 .map(|(i, r)| (r.name.as_str(), i))
                 .collect(),
             bytes_per_value: if image { 1 } else { 4 },
-        })
+        };
+        for i in 0..plan.runs.len() {
+            runs.weights_message(i)?;
+        }
+        Ok(runs)
     }
 
     /// Answers a weights query with the run's latest weights.
@@ -257,24 +302,8 @@ impl<'p> Runs<'p> {
             rejects.reject("transitions", key, Reason::BadShape, &e);
             return None;
         }
-        let Some(count) = self.consumed[i].get_mut(batch.actor as usize) else {
-            rejects.reject(
-                "transitions",
-                key,
-                Reason::BadShape,
-                &format!(
-                    "actor {} but the run has {}",
-                    batch.actor,
-                    self.consumed[i].len()
-                ),
-            );
-            return None;
-        };
         match self.trainers[i].consume(&batch) {
-            Ok(c) => {
-                *count += c.transitions as u64;
-                Some((i, c))
-            }
+            Ok(c) => Some((i, c)),
             Err(e) => {
                 rejects.reject("transitions", key, Reason::BadShape, &e);
                 None
@@ -284,7 +313,11 @@ impl<'p> Runs<'p> {
 
     /// Transitions taken into run `i`'s replay.
     fn taken_in(&self, i: usize) -> u64 {
-        self.consumed[i].iter().sum()
+        self.trainers[i]
+            .actors()
+            .iter()
+            .map(|a| a.transitions)
+            .sum()
     }
 
     /// Sync: weights go out at every episode end (the actor waits for that version). Async: when
@@ -323,14 +356,19 @@ impl<'p> Runs<'p> {
             self.records[i] = (updates, t.dqn().policy_bytes().map_err(anyhow::Error::msg)?);
         }
         self.last_publish[i] = (Instant::now(), updates, self.taken_in(i));
-        self.latest[i] = encode(&PolicyWeights {
+        let message = encode(&PolicyWeights {
             run: self.plan.runs[i].index,
             version: t.episodes(),
             updates,
-            consumed: self.consumed[i].clone(),
+            consumed: t.actors().iter().map(|a| a.transitions).collect(),
+            episodes: t.actors().iter().map(|a| a.episodes).collect(),
             record: self.records[i].1.clone().into(),
         })?;
-        Ok(self.latest[i].clone())
+        match self.latest.get_mut(i) {
+            Some(latest) => *latest = message.clone(),
+            None => self.latest.push(message.clone()),
+        }
+        Ok(message)
     }
 }
 

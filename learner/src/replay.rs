@@ -5,6 +5,8 @@
 //! frames, not 2n. Image observations are kept as bytes (a 64×64 RGB frame is 12 KB, not 48 KB),
 //! and storage grows with use instead of being reserved for the whole capacity up front.
 
+use serde::{Deserialize, Serialize};
+
 use bpa_protocol::rng::Rng;
 
 /// One sampled minibatch, flat: `states[i*obs_dim..]` is transition i.
@@ -26,10 +28,10 @@ pub enum Obs<'a> {
 }
 
 /// Observations, flat: f32 values, or bytes that stand for `byte / 255`.
-#[derive(Debug)]
+#[derive(Debug, Serialize, Deserialize)]
 enum Frames {
     F32(Vec<f32>),
-    Bytes(Vec<u8>),
+    Bytes(#[serde(with = "serde_bytes")] Vec<u8>),
 }
 
 impl Frames {
@@ -99,7 +101,7 @@ fn put_slot<T: Copy>(v: &mut Vec<T>, i: usize, d: usize, o: &[T]) {
 }
 
 /// Where a slot's state lies.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 enum StateRef {
     /// The next state of the slot before it.
     Previous,
@@ -107,7 +109,8 @@ enum StateRef {
     Own(usize),
 }
 
-#[derive(Debug)]
+/// Serialisable whole (a checkpoint carries it, each stored state once, as here).
+#[derive(Debug, Serialize, Deserialize)]
 pub struct Replay {
     obs_dim: usize,
     capacity: usize,
@@ -150,6 +153,48 @@ impl Replay {
 
     pub fn len(&self) -> usize {
         self.len
+    }
+
+    /// Whether this replay (say, one read from a checkpoint) is of `obs_dim`-value
+    /// observations, `capacity` slots and the given kind of frames, with its parts in step.
+    pub fn fits(&self, obs_dim: usize, capacity: usize, image: bool) -> Result<(), String> {
+        let kind_ok = matches!(
+            (&self.next_states, image),
+            (Frames::Bytes(_), true) | (Frames::F32(_), false)
+        );
+        let frames = |f: &Frames| match f {
+            Frames::F32(v) => v.len(),
+            Frames::Bytes(v) => v.len(),
+        };
+        let whole = self.states.len() == capacity
+            && self.actions.len() == capacity
+            && self.rewards.len() == capacity
+            && self.terminated.len() == capacity
+            && self.len <= capacity
+            && self.next < capacity.max(1)
+            && frames(&self.next_states) == self.len.min(capacity) * obs_dim
+            && frames(&self.own_states) == self.own_count * obs_dim
+            && self.states.iter().all(|r| match r {
+                StateRef::Own(i) => *i < self.own_count,
+                StateRef::Previous => true,
+            })
+            && self.free_own.iter().all(|&i| i < self.own_count);
+        if self.obs_dim != obs_dim || self.capacity != capacity || !kind_ok {
+            return Err(format!(
+                "a replay of {} values x {} slots ({}), this run's is {obs_dim} x {capacity} ({})",
+                self.obs_dim,
+                self.capacity,
+                match self.next_states {
+                    Frames::Bytes(_) => "images",
+                    Frames::F32(_) => "f32",
+                },
+                if image { "images" } else { "f32" },
+            ));
+        }
+        if !whole {
+            return Err("a replay whose parts do not agree".into());
+        }
+        Ok(())
     }
 
     pub fn is_empty(&self) -> bool {

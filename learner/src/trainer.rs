@@ -1,11 +1,14 @@
 //! When one run trains: the schedule of docs/METHOD.md §1 applied transition by transition, so that
 //! the replay holds exactly the transitions before each update whatever the batching on the wire.
 
+use serde::{Deserialize, Serialize};
+
 use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32s_of};
+use bpa_protocol::persist_config::CheckpointConfig;
 use bpa_protocol::plan::DqnConfig;
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
-use crate::dqn::Dqn;
+use crate::dqn::{Dqn, DqnState};
 use crate::replay::{Obs, Replay};
 use bpa_qnet::NetShape;
 
@@ -18,7 +21,58 @@ pub struct RunTrainer {
     rng: Rng,
     transitions: u64,
     episodes: u64,
+    /// Per actor of the run: what was taken in from it.
+    actors: Vec<ActorCount>,
     last_loss: f32,
+    /// When to save: the interval, and the run's episodes in all.
+    saving: Option<(CheckpointConfig, u64)>,
+    /// Checkpoints taken since the caller last asked: (episodes of the run, payload).
+    saved: Vec<(u64, Vec<u8>)>,
+}
+
+/// What the learner has taken in from one actor of a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ActorCount {
+    pub transitions: u64,
+    pub episodes: u64,
+}
+
+/// A run's trainer as a checkpoint holds it. `actors` comes first, so
+/// [`actors_in_checkpoint`] reads it without decoding the rest.
+#[derive(Serialize)]
+struct CheckpointOut<'a> {
+    actors: &'a [ActorCount],
+    episodes: u64,
+    transitions: u64,
+    obs_dim: usize,
+    actions: usize,
+    image_obs: bool,
+    rng: &'a Rng,
+    last_loss: f32,
+    dqn: DqnState,
+    replay: &'a Replay,
+}
+
+/// [`CheckpointOut`] read back (the same fields in the same order).
+#[derive(Deserialize)]
+struct CheckpointIn {
+    actors: Vec<ActorCount>,
+    episodes: u64,
+    transitions: u64,
+    obs_dim: usize,
+    actions: usize,
+    image_obs: bool,
+    rng: Rng,
+    last_loss: f32,
+    dqn: DqnState,
+    replay: Replay,
+}
+
+/// The per-actor counts of a learner checkpoint's payload, without decoding the rest.
+pub fn actors_in_checkpoint(payload: &[u8]) -> Result<Vec<ActorCount>, String> {
+    postcard::take_from_bytes::<Vec<ActorCount>>(payload)
+        .map(|(a, _)| a)
+        .map_err(|e| format!("not a learner checkpoint: {e}"))
 }
 
 /// What one batch did.
@@ -31,11 +85,13 @@ pub struct Consumed {
 
 impl RunTrainer {
     /// `image_obs`: observations arrive (and are kept) as one byte per value.
+    /// `actors`: the run's actors (`actors.per_run`).
     pub fn new(
         shape: &NetShape,
         config: &DqnConfig,
         run_seed: u64,
         image_obs: bool,
+        actors: usize,
     ) -> Result<Self, String> {
         Ok(RunTrainer {
             config: config.clone(),
@@ -46,8 +102,79 @@ impl RunTrainer {
             image_obs,
             transitions: 0,
             episodes: 0,
+            actors: vec![ActorCount::default(); actors.max(1)],
             last_loss: f32::NAN,
+            saving: None,
+            saved: Vec::new(),
         })
+    }
+
+    /// Saves the run at the boundaries `config` names (`total`: the run's episodes in all).
+    pub fn save_at(mut self, config: &CheckpointConfig, total: u64) -> Self {
+        self.saving = Some((config.clone(), total));
+        self
+    }
+
+    /// The trainer exactly as it was when it wrote `payload` (a learner checkpoint), for the
+    /// same shape and configuration; an error says what does not fit.
+    pub fn restore(
+        shape: &NetShape,
+        config: &DqnConfig,
+        image_obs: bool,
+        payload: &[u8],
+    ) -> Result<Self, String> {
+        let c: CheckpointIn =
+            postcard::from_bytes(payload).map_err(|e| format!("not a learner checkpoint: {e}"))?;
+        if (c.obs_dim, c.actions, c.image_obs) != (shape.obs_dim, shape.actions, image_obs) {
+            return Err(format!(
+                "saved for {} observation values and {} actions, this run has {} and {}",
+                c.obs_dim, c.actions, shape.obs_dim, shape.actions
+            ));
+        }
+        c.replay
+            .fits(shape.obs_dim, config.replay_capacity, image_obs)
+            .map_err(|e| format!("its replay: {e}"))?;
+        Ok(RunTrainer {
+            config: config.clone(),
+            actions: shape.actions,
+            dqn: Dqn::restore(shape, config, c.dqn)?,
+            replay: c.replay,
+            image_obs,
+            rng: c.rng,
+            transitions: c.transitions,
+            episodes: c.episodes,
+            actors: c.actors,
+            last_loss: c.last_loss,
+            saving: None,
+            saved: Vec::new(),
+        })
+    }
+
+    /// The whole trainer as a checkpoint payload.
+    pub fn checkpoint(&self) -> Result<Vec<u8>, String> {
+        postcard::to_allocvec(&CheckpointOut {
+            actors: &self.actors,
+            episodes: self.episodes,
+            transitions: self.transitions,
+            obs_dim: self.replay.obs_dim(),
+            actions: self.actions,
+            image_obs: self.image_obs,
+            rng: &self.rng,
+            last_loss: self.last_loss,
+            dqn: self.dqn.state()?,
+            replay: &self.replay,
+        })
+        .map_err(|e| format!("encoding a checkpoint: {e}"))
+    }
+
+    /// Checkpoints taken by [`RunTrainer::consume`] since the last call.
+    pub fn take_saved(&mut self) -> Vec<(u64, Vec<u8>)> {
+        std::mem::take(&mut self.saved)
+    }
+
+    /// What was taken in from each actor of the run.
+    pub fn actors(&self) -> &[ActorCount] {
+        &self.actors
     }
 
     pub fn dqn(&self) -> &Dqn {
@@ -105,6 +232,16 @@ impl RunTrainer {
                 self.actions
             ));
         }
+        let Some(actor) = usize::try_from(batch.actor)
+            .ok()
+            .filter(|&a| a < self.actors.len())
+        else {
+            return Err(format!(
+                "actor {} but the run has {}",
+                batch.actor,
+                self.actors.len()
+            ));
+        };
         let mut done = Consumed::default();
         for i in 0..batch.len() {
             let flags = batch.flags[i];
@@ -127,6 +264,7 @@ impl RunTrainer {
                 flags & FLAG_TERMINATED != 0,
             );
             self.transitions += 1;
+            self.actors[actor].transitions += 1;
             done.transitions += 1;
             let every = self.config.train_every_steps;
             if every > 0 && self.transitions.is_multiple_of(every) {
@@ -140,6 +278,13 @@ impl RunTrainer {
                 }
                 if self.config.target_update_every_updates == 0 {
                     self.dqn.sync_target();
+                }
+                self.actors[actor].episodes += 1;
+                if let Some((saving, total)) = &self.saving
+                    && saving.due(self.episodes, *total)
+                {
+                    let payload = self.checkpoint()?;
+                    self.saved.push((self.episodes, payload));
                 }
             }
         }
@@ -182,7 +327,7 @@ mod tests {
     #[test]
     fn episode_schedule_trains_once_per_episode_end_after_learning_starts() {
         let shape = NetShape::mlp(4, vec![8], 2);
-        let mut t = RunTrainer::new(&shape, &config(0), 1, false).unwrap();
+        let mut t = RunTrainer::new(&shape, &config(0), 1, false, 1).unwrap();
         // 3 transitions ending an episode: below learning_starts, no update.
         assert_eq!(
             t.consume(&batch(3, Some(2), 1)).unwrap(),
@@ -207,8 +352,8 @@ mod tests {
     #[test]
     fn step_schedule_trains_every_n_transitions_whatever_the_batching() {
         let shape = NetShape::mlp(4, vec![8], 2);
-        let mut one = RunTrainer::new(&shape, &config(3), 1, false).unwrap();
-        let mut many = RunTrainer::new(&shape, &config(3), 1, false).unwrap();
+        let mut one = RunTrainer::new(&shape, &config(3), 1, false, 1).unwrap();
+        let mut many = RunTrainer::new(&shape, &config(3), 1, false, 1).unwrap();
         let updates_one = one.consume(&batch(12, None, 1)).unwrap().updates;
         let updates_many: u64 = (0..4)
             .map(|_| many.consume(&batch(3, None, 1)).unwrap().updates)
@@ -218,7 +363,7 @@ mod tests {
         let probe = [0.1f32, 0.2, -0.1, 0.0];
         let q = one.dqn().q_values(&probe, 4).unwrap();
         assert_eq!(q, many.dqn().q_values(&probe, 4).unwrap());
-        let fresh = RunTrainer::new(&shape, &config(3), 1, false).unwrap();
+        let fresh = RunTrainer::new(&shape, &config(3), 1, false, 1).unwrap();
         assert_ne!(
             q,
             fresh.dqn().q_values(&probe, 4).unwrap(),
@@ -229,11 +374,75 @@ mod tests {
     #[test]
     fn out_of_range_actions_and_wrong_shapes_are_refused() {
         let shape = NetShape::mlp(4, vec![8], 2);
-        let mut t = RunTrainer::new(&shape, &config(1), 1, false).unwrap();
+        let mut t = RunTrainer::new(&shape, &config(1), 1, false, 1).unwrap();
         assert!(t.consume(&batch(2, None, 5)).is_err());
         let mut b = batch(2, None, 0);
         b.obs_dim = 3;
         assert!(t.consume(&b).is_err());
         assert_eq!(t.replay_len(), 0);
+    }
+
+    fn varied(n: usize, k: usize, end: bool) -> TransitionBatch {
+        let mut b = batch(n, end.then_some(n - 1), (k % 2) as u8);
+        let states: Vec<f32> = (0..n * 4).map(|j| ((j + k) % 7) as f32 / 7.0).collect();
+        b.states = f32_blob(&states);
+        b
+    }
+
+    #[test]
+    fn a_restored_trainer_goes_on_exactly_as_the_one_that_saved_it() {
+        let shape = NetShape::mlp(4, vec![8], 2);
+        for optimizer in [
+            bpa_protocol::plan::OptimizerKind::Adam,
+            bpa_protocol::plan::OptimizerKind::Nadam,
+        ] {
+            let config = DqnConfig {
+                optimizer,
+                target_update_every_updates: 3,
+                ..config(1)
+            };
+            let saving = CheckpointConfig {
+                every_episodes: 2,
+                keep: 2,
+            };
+            let mut t = RunTrainer::new(&shape, &config, 5, false, 1)
+                .unwrap()
+                .save_at(&saving, 100);
+            for k in 0..4 {
+                t.consume(&varied(6, k, k % 2 == 1)).unwrap();
+            }
+            let saved = t.take_saved();
+            assert_eq!(
+                saved.iter().map(|s| s.0).collect::<Vec<_>>(),
+                vec![2],
+                "at episode 2 (4 is not reached: 2 episodes ended)"
+            );
+            let mut back =
+                RunTrainer::restore(&shape, &config, false, &t.checkpoint().unwrap()).unwrap();
+            assert_eq!(
+                actors_in_checkpoint(&t.checkpoint().unwrap()).unwrap(),
+                t.actors()
+            );
+            for k in 4..9 {
+                let b = varied(5, k, k % 2 == 0);
+                assert_eq!(t.consume(&b).unwrap(), back.consume(&b).unwrap());
+            }
+            let probe = [0.3f32, -0.2, 0.1, 0.5];
+            assert_eq!(
+                t.dqn().q_values(&probe, 4).unwrap(),
+                back.dqn().q_values(&probe, 4).unwrap(),
+                "{optimizer:?}: same networks after the same updates"
+            );
+            // (Not byte for byte: burn writes Adam's per-parameter state in hash-map order.)
+            assert_eq!(t.actors(), back.actors());
+            let fresh = RunTrainer::new(&shape, &config, 5, false, 1).unwrap();
+            assert_ne!(
+                fresh.dqn().q_values(&probe, 4).unwrap(),
+                back.dqn().q_values(&probe, 4).unwrap()
+            );
+            let other = NetShape::mlp(4, vec![9], 2);
+            assert!(RunTrainer::restore(&other, &config, false, &saved[0].1).is_err());
+            assert!(RunTrainer::restore(&shape, &config, false, &saved[0].1[..40]).is_err());
+        }
     }
 }

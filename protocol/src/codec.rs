@@ -11,8 +11,8 @@
 
 use serde::{Serialize, de::DeserializeOwned};
 
-/// Bumped whenever the bytes of any message change. Golden-byte tests pin the current version (2: human advice).
-pub const PROTOCOL_VERSION: u16 = 2;
+/// Bumped whenever the bytes of any message change. Golden-byte tests pin the current version (3: episodes in weights and advice queries, for restarts).
+pub const PROTOCOL_VERSION: u16 = 3;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"BP";
 /// Envelope length before the postcard body.

@@ -11,18 +11,22 @@
 //! - [`keys`]: the key space `bpa/<experiment>/<run>/<channel>`.
 //! - [`env_facts`]: observation sizes, action counts and advisor views of each environment.
 //! - [`human_config`]: the `[human]` table (pace, mode, what happens when the page closes).
+//! - [`checkpoint`]: checkpoint files (atomic write, format version, checksum, fallback, pruning).
+//! - [`persist_config`]: the `[checkpoint]` and `[supervise]` tables.
 //! - [`plan`]: the resolved experiment every process reads (runs, hyperparameters, placement).
 //! - [`rng`]: the seedable generator (xoshiro256++ from `rand_xoshiro`) and the seed derivation for runs and actors.
 //! - [`session`]: opening a zenoh session from the embedded default or from endpoints / a file.
 //! - [`inbox`]: decoding received samples (rejects counted) and the shared `Stop` check.
 //! - [`rejects`]: counting and logging malformed messages without ever ending a receive loop.
 
+pub mod checkpoint;
 pub mod codec;
 pub mod env_facts;
 pub mod human_config;
 pub mod inbox;
 pub mod keys;
 pub mod messages;
+pub mod persist_config;
 pub mod plan;
 pub mod rejects;
 pub mod rng;

@@ -112,6 +112,9 @@ pub struct PolicyWeights {
     /// async actor holds back when it is too far ahead, and finishes only once all of its
     /// transitions are in.
     pub consumed: Vec<u64>,
+    /// Episodes the learner has taken in from each actor of the run: a restarted actor takes
+    /// its streams up at these.
+    pub episodes: Vec<u64>,
     /// burn record bytes (burnpack) of the Q-network.
     pub record: ByteBuf,
 }
@@ -176,6 +179,9 @@ pub struct AdviceQuery {
     /// Steps each asking stream has taken (informational: the advisor counts the run's steps
     /// itself, and PPR decays by those).
     pub steps: Vec<u64>,
+    /// The episode each asking stream is in (warm-up included): the advisor saves a run's
+    /// table at the same episode boundaries as the learner.
+    pub episodes: Vec<u64>,
     /// Human runs: what the person is shown of the step (one stream per human run).
     pub shown: Option<StepView>,
 }

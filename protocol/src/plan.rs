@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::human_config::{HUMAN_ADVISOR, HumanConfig};
 use crate::keys::check_chunk;
+use crate::persist_config::{CheckpointConfig, SuperviseConfig};
 use crate::session::SessionArgs;
 
 /// When the learner trains relative to the actors.
@@ -240,6 +241,12 @@ pub struct ExperimentConfig {
     /// How a person advises the `human` runs (read only when the grid has some).
     #[serde(default)]
     pub human: HumanConfig,
+    /// How often each run is saved (learner and advisor).
+    #[serde(default)]
+    pub checkpoint: CheckpointConfig,
+    /// How `bpa run` restarts processes that died.
+    #[serde(default)]
+    pub supervise: SuperviseConfig,
     #[serde(default)]
     pub zenoh: SessionArgs,
 }
@@ -601,6 +608,12 @@ impl ExperimentConfig {
                 "human runs take one stream each (a person advises one environment): set 1",
             )?;
         }
+        self.checkpoint
+            .check()
+            .map_err(|(f, m)| field_error(f, &m))?;
+        self.supervise
+            .check()
+            .map_err(|(f, m)| field_error(f, &m))?;
         self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
         Ok(())
     }
@@ -688,6 +701,11 @@ impl Plan {
     /// The runs a person advises.
     pub fn human_runs(&self) -> impl Iterator<Item = &RunSpec> {
         self.runs.iter().filter(|r| r.is_human())
+    }
+
+    /// Episodes one run plays in all: every stream's warm-up, then the recorded ones.
+    pub fn run_episodes_in_all(&self) -> u64 {
+        u64::from(self.config.actors.per_run) * self.config.warmup_episodes + self.config.episodes
     }
 
     /// Recorded episodes actor `actor` of a run contributes: the run's `episodes` split evenly

@@ -18,8 +18,12 @@ fn splitmix64(state: &mut u64) -> u64 {
 /// The random streams of a run, each drawn from its own seed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SeedStream {
-    /// An actor stream's environment resets and action choice (index: the actor).
+    /// An actor stream's seed (index: the actor), from which each episode's is derived.
     Actor,
+    /// One episode of a stream: its environment reset and action choices (index: the episode,
+    /// warm-up included; derived from the stream's `Actor` seed), so that a restarted stream
+    /// plays episode e exactly as an uninterrupted one.
+    Episode,
     /// The learner's minibatch sampling.
     Replay,
     /// A network's initial weights.
@@ -37,6 +41,7 @@ impl SeedStream {
     pub fn name(self) -> &'static str {
         match self {
             SeedStream::Actor => "actor",
+            SeedStream::Episode => "episode",
             SeedStream::Replay => "replay",
             SeedStream::Init => "init",
             SeedStream::Advisor => "advisor",

@@ -1,4 +1,4 @@
-//! The wire format, pinned: golden bytes of version 2 and the typed decode errors.
+//! The wire format, pinned: golden bytes of version 3 and the typed decode errors.
 
 use bpa_protocol::messages::*;
 use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
@@ -19,13 +19,13 @@ fn stats() -> EpisodeStats {
 }
 
 #[test]
-fn golden_bytes_of_version_2() {
-    assert_eq!(PROTOCOL_VERSION, 2);
-    // magic "BP", version 2 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
+fn golden_bytes_of_version_3() {
+    assert_eq!(PROTOCOL_VERSION, 3);
+    // magic "BP", version 3 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
     assert_eq!(
         encode(&stats()).unwrap(),
         [
-            b'B', b'P', 2, 0, 3, // envelope
+            b'B', b'P', 3, 0, 3, // envelope
             2, 1, 0xAC, 0x02, 1, // run, actor, episode 300 (varint), recorded
             0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
             0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
@@ -38,7 +38,7 @@ fn golden_bytes_of_version_2() {
             reason: "ok".into()
         })
         .unwrap(),
-        [b'B', b'P', 2, 0, 4, 0, 2, b'o', b'k']
+        [b'B', b'P', 3, 0, 4, 0, 2, b'o', b'k']
     );
     let batch = TransitionBatch {
         run: 0,
@@ -54,13 +54,30 @@ fn golden_bytes_of_version_2() {
     assert_eq!(
         encode(&batch).unwrap(),
         [
-            b'B', b'P', 2, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
+            b'B', b'P', 3, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
             4, 0, 0, 0x80, 0x3F, // states: [1.0] as a 4-byte blob
             1, 1, // actions
             4, 0, 0, 0x80, 0xBF, // rewards: [-1.0]
             4, 0, 0, 0, 0, // next_states
             1, 3, // flags
             4, // episodes_done
+        ]
+    );
+    let weights = PolicyWeights {
+        run: 1,
+        version: 9,
+        updates: 80,
+        consumed: vec![5],
+        episodes: vec![2],
+        record: vec![1, 2, 3].into(),
+    };
+    assert_eq!(
+        encode(&weights).unwrap(),
+        [
+            b'B', b'P', 3, 0, 2, 1, 9, 80, // envelope, run, version, updates
+            1, 5, // consumed: [5]
+            1, 2, // episodes: [2]
+            3, 1, 2, 3, // record
         ]
     );
 }
@@ -72,6 +89,7 @@ fn every_message_round_trips() {
     let w = PolicyWeights {
         run: 1,
         consumed: Vec::new(),
+        episodes: vec![9],
         version: 9,
         updates: 80,
         record: vec![1, 2, 3].into(),
@@ -88,6 +106,7 @@ fn every_message_round_trips() {
         obs_dim: 1,
         states: f32_blob(&[0.5, 0.25]),
         steps: vec![10, 11],
+        episodes: vec![3, 4],
         shown: None,
     };
     assert_eq!(decode::<AdviceQuery>(&encode(&q).unwrap()).unwrap(), q);
@@ -239,7 +258,7 @@ fn random_bytes_never_panic() {
         let len = rng.below(64) as usize;
         let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         if len >= 5 && rng.chance(0.5) {
-            bytes[..5].copy_from_slice(&[b'B', b'P', 2, 0, 1 + rng.below(7) as u8]);
+            bytes[..5].copy_from_slice(&[b'B', b'P', 3, 0, 1 + rng.below(7) as u8]);
         }
         let _ = decode::<TransitionBatch>(&bytes);
         let _ = decode::<PolicyWeights>(&bytes);

@@ -1,0 +1,126 @@
+//! The advisor's checkpoints: per advised run its PPR table, generator and step counter, saved
+//! at the same episode boundaries as the learner's (`[checkpoint] every_episodes`), and the
+//! k-means model once for the experiment. A run's state is saved before the first query of a
+//! boundary episode is answered, so it holds exactly what the episodes before it left.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Result, anyhow};
+
+use bpa_protocol::checkpoint::{self, CheckpointKind, ResumePoints};
+use bpa_protocol::messages::AdviceQuery;
+use bpa_protocol::plan::{AgentKind, Plan};
+
+use crate::kmeans::Clusters;
+use crate::service::{AdvisorCore, RunAdvisorState};
+
+/// The clusters' file in the experiment's `checkpoints/`.
+pub fn clusters_path(root: &Path) -> PathBuf {
+    root.join(checkpoint::file_name(CheckpointKind::Clusters, 0))
+}
+
+/// Writes the k-means model (once, after the fit).
+pub fn save_clusters(root: &Path, clusters: &Clusters) -> Result<()> {
+    let payload = postcard::to_allocvec(clusters)?;
+    checkpoint::write(&clusters_path(root), CheckpointKind::Clusters, 0, &payload)?;
+    Ok(())
+}
+
+/// The k-means model a previous advisor of this experiment fitted, if its file reads back.
+pub fn load_clusters(root: &Path) -> Result<Clusters> {
+    let (_, payload) = checkpoint::read(&clusters_path(root), CheckpointKind::Clusters)?;
+    postcard::from_bytes(&payload).map_err(|e| {
+        anyhow!(
+            "{}: not a cluster model: {e}",
+            clusters_path(root).display()
+        )
+    })
+}
+
+/// Takes each advised run of `resume` up at its checkpoint; a missing or corrupt one is an
+/// error that names the file (the launcher chose the episode from files it read whole).
+pub fn restore_runs(
+    core: &mut AdvisorCore,
+    plan: &Plan,
+    root: &Path,
+    resume: &ResumePoints,
+) -> Result<()> {
+    let total = plan.run_episodes_in_all();
+    for run in plan.runs.iter().filter(|r| r.agent != AgentKind::Baseline) {
+        let at = resume.episode_of(&run.name);
+        if at == 0 || at >= total {
+            continue;
+        }
+        let path = checkpoint::run_folder(root, &run.name)
+            .join(checkpoint::file_name(CheckpointKind::Advisor, at));
+        let (_, payload) = checkpoint::read(&path, CheckpointKind::Advisor)?;
+        let state: RunAdvisorState = postcard::from_bytes(&payload)
+            .map_err(|e| anyhow!("{}: not an advisor checkpoint: {e}", path.display()))?;
+        core.run_mut(run.index)
+            .ok_or_else(|| anyhow!("run {} is not advised here", run.name))?
+            .restore(state)
+            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        tracing::info!(run = %run.name, episode = at, "taken up from {}", path.display());
+    }
+    Ok(())
+}
+
+/// Saves runs at episode boundaries as their queries cross them.
+pub struct Saving {
+    root: PathBuf,
+    every: u64,
+    keep: usize,
+    names: BTreeMap<u32, String>,
+    /// Per run: the last boundary saved (or taken up at).
+    saved_through: BTreeMap<u32, u64>,
+    pub written: u64,
+}
+
+impl Saving {
+    pub fn new(plan: &Plan, root: PathBuf, resume: &ResumePoints) -> Self {
+        Saving {
+            root,
+            every: plan.config.checkpoint.every_episodes.max(1),
+            keep: plan.config.checkpoint.keep,
+            names: plan
+                .runs
+                .iter()
+                .map(|r| (r.index, r.name.clone()))
+                .collect(),
+            saved_through: plan
+                .runs
+                .iter()
+                .map(|r| (r.index, resume.episode_of(&r.name)))
+                .collect(),
+            written: 0,
+        }
+    }
+
+    /// Before `query` is answered: when its streams have all entered a boundary episode not yet
+    /// saved, saves the run's state at that boundary.
+    pub fn before(&mut self, core: &AdvisorCore, query: &AdviceQuery) -> Result<()> {
+        let Some(&episode) = query.episodes.iter().min() else {
+            return Ok(());
+        };
+        let boundary = episode / self.every * self.every;
+        let (Some(through), Some(name), Some(run)) = (
+            self.saved_through.get_mut(&query.run),
+            self.names.get(&query.run),
+            core.run(query.run),
+        ) else {
+            return Ok(());
+        };
+        if boundary == 0 || boundary <= *through {
+            return Ok(());
+        }
+        let dir = checkpoint::run_folder(&self.root, name);
+        let path = dir.join(checkpoint::file_name(CheckpointKind::Advisor, boundary));
+        let payload = postcard::to_allocvec(&run.state())?;
+        checkpoint::write(&path, CheckpointKind::Advisor, boundary, &payload)?;
+        checkpoint::prune(&dir, CheckpointKind::Advisor, self.keep)?;
+        *through = boundary;
+        self.written += 1;
+        Ok(())
+    }
+}

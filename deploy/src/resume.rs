@@ -1,0 +1,211 @@
+//! Taking an experiment up again after a process (or the launcher) died: which checkpoint each
+//! run resumes from, cutting its CSVs back to match, and the record of restarts.
+//!
+//! A run resumes at the newest episode boundary E for which
+//! - the learner's checkpoint reads back whole (format, checksum),
+//! - the advisor's checkpoint of E does too (advised runs not finished at E),
+//! - `episodes.csv` holds at least the recorded episodes the checkpoint has;
+//!
+//! newer files that fail are named and passed over; no boundary at all means E = 0 (afresh).
+//! `episodes.csv` is then cut back to the checkpoint's recorded episodes and `advice.csv` to the
+//! steps of episodes before E, so nothing is doubled once those episodes are played again.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use bpa_learner::trainer::actors_in_checkpoint;
+use bpa_protocol::checkpoint::{self, CheckpointKind, ResumePoints};
+use bpa_protocol::plan::{AgentKind, Plan};
+
+use crate::results::run_dir;
+
+/// Where `bpa run` / `bpa resume` write the resume points they hand to restarted processes.
+pub fn resume_file(out: &Path) -> PathBuf {
+    out.join("resume.json")
+}
+
+/// The record of restarts, kept across `bpa resume` (read by the report).
+pub fn restarts_file(out: &Path) -> PathBuf {
+    out.join("restarts.json")
+}
+
+/// One restart of the experiment's processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Restart {
+    /// Seconds since this launcher started.
+    pub after_seconds: f64,
+    /// What died (`learner`, `actor-1`, …), or `launcher` for `bpa resume`.
+    pub process: String,
+    /// Its exit status as the launcher saw it.
+    pub status: String,
+    /// The episode each run was taken up at (warm-up included).
+    pub resumed_at: std::collections::BTreeMap<String, u64>,
+    /// Episodes played again because they came after the checkpoint (recorded ones).
+    pub episodes_replayed: u64,
+}
+
+pub fn read_restarts(out: &Path) -> Vec<Restart> {
+    std::fs::read_to_string(restarts_file(out))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default()
+}
+
+pub fn record_restart(out: &Path, restart: Restart) -> Result<()> {
+    let mut all = read_restarts(out);
+    all.push(restart);
+    let path = restarts_file(out);
+    std::fs::write(&path, serde_json::to_string_pretty(&all)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Each run's resume point, how many recorded rows it keeps, and what was refused on the way.
+#[derive(Debug, Default)]
+pub struct TakeUp {
+    pub points: ResumePoints,
+    /// Per run (plan order): recorded episodes kept in `episodes.csv`.
+    pub keep_rows: Vec<u64>,
+    /// Per run: rows `episodes.csv` held before the cut.
+    pub had_rows: Vec<u64>,
+    /// Checkpoints passed over, with why (each names its file).
+    pub refused: Vec<String>,
+}
+
+impl TakeUp {
+    /// Recorded episodes that will be played again.
+    pub fn replayed(&self) -> u64 {
+        self.had_rows
+            .iter()
+            .zip(&self.keep_rows)
+            .map(|(h, k)| h.saturating_sub(*k))
+            .sum()
+    }
+}
+
+fn csv_rows(path: &Path) -> u64 {
+    std::fs::read_to_string(path)
+        .map(|t| t.lines().skip(1).take_while(|l| !l.is_empty()).count() as u64)
+        .unwrap_or(0)
+}
+
+/// Chooses every run's resume point from the results folder `out`.
+pub fn choose(plan: &Plan, out: &Path) -> TakeUp {
+    let root = out.join("checkpoints");
+    let total = plan.run_episodes_in_all();
+    let warmup = plan.config.warmup_episodes;
+    let mut take = TakeUp::default();
+    for run in &plan.runs {
+        let rows = csv_rows(&run_dir(out, &run.name).join("episodes.csv"));
+        let dir = checkpoint::run_folder(&root, &run.name);
+        let advised = run.agent != AgentKind::Baseline;
+        let mut chosen = (0, 0);
+        for e in checkpoint::episodes_in(&dir, CheckpointKind::Learner)
+            .into_iter()
+            .rev()
+        {
+            let path = dir.join(checkpoint::file_name(CheckpointKind::Learner, e));
+            let recorded = match checkpoint::read(&path, CheckpointKind::Learner)
+                .map_err(|err| err.to_string())
+                .and_then(|(_, payload)| {
+                    actors_in_checkpoint(&payload).map_err(|m| format!("{}: {m}", path.display()))
+                }) {
+                Ok(actors) => actors
+                    .iter()
+                    .map(|a| a.episodes.saturating_sub(warmup))
+                    .sum::<u64>(),
+                Err(why) => {
+                    take.refused.push(why);
+                    continue;
+                }
+            };
+            if recorded > rows {
+                continue;
+            }
+            if advised && e < total {
+                let path = dir.join(checkpoint::file_name(CheckpointKind::Advisor, e));
+                if let Err(err) = checkpoint::read(&path, CheckpointKind::Advisor) {
+                    take.refused.push(err.to_string());
+                    continue;
+                }
+            }
+            chosen = (e, recorded);
+            break;
+        }
+        if chosen.0 > 0 {
+            take.points.runs.insert(run.name.clone(), chosen.0);
+        }
+        take.keep_rows.push(chosen.1);
+        take.had_rows.push(rows);
+    }
+    take
+}
+
+/// Keeps the header and the first `keep` rows of a CSV file (rows failing `keep_row` after
+/// them are dropped too), rewriting it atomically.
+fn cut_csv(path: &Path, keep: impl Fn(usize, &str) -> bool) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let mut out = String::with_capacity(text.len());
+    for (i, line) in text.split_inclusive('\n').enumerate() {
+        // Only whole lines: a row half-written when the process died goes.
+        if !line.ends_with('\n') {
+            break;
+        }
+        if i == 0 || keep(i - 1, line.trim_end()) {
+            out.push_str(line);
+        }
+    }
+    let tmp = path.with_extension("csv.tmp");
+    let mut f =
+        std::fs::File::create(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
+    f.write_all(out.as_bytes())
+        .and_then(|()| f.sync_all())
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))
+}
+
+/// Cuts every run's CSVs back to its resume point and writes `resume.json`.
+pub fn roll_back(plan: &Plan, out: &Path, take: &TakeUp) -> Result<PathBuf> {
+    for (i, run) in plan.runs.iter().enumerate() {
+        let dir = run_dir(out, &run.name);
+        let keep = take.keep_rows[i] as usize;
+        cut_csv(&dir.join("episodes.csv"), |row, _| row < keep)?;
+        if run.is_human() {
+            let episode = take.points.episode_of(&run.name);
+            cut_csv(&dir.join("advice.csv"), |_, line| {
+                line.split(',')
+                    .next()
+                    .and_then(|e| e.parse::<u64>().ok())
+                    .is_some_and(|e| e < episode)
+            })?;
+        }
+    }
+    let path = resume_file(out);
+    take.points.write(&path).map_err(anyhow::Error::msg)?;
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_csv_is_cut_to_whole_rows_before_the_resume_point() {
+        let dir = std::env::temp_dir().join(format!("bpa-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("episodes.csv");
+        std::fs::write(&path, "h\n0,1\n1,2\n2,3\n3,4").unwrap();
+        cut_csv(&path, |row, _| row < 5).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            "h\n0,1\n1,2\n2,3\n"
+        );
+        cut_csv(&path, |row, _| row < 2).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "h\n0,1\n1,2\n");
+        assert_eq!(csv_rows(&path), 2);
+    }
+}

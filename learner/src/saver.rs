@@ -1,0 +1,110 @@
+//! Writes run checkpoints on a thread of its own, so training never waits for the disk: the
+//! learner hands over a payload taken at an episode boundary; the thread writes it atomically
+//! (`bpa_protocol::checkpoint::write`), prunes the run's older ones, and keeps the first error,
+//! which the learner then stops on.
+
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use anyhow::Result;
+
+use bpa_protocol::checkpoint::{self, CheckpointKind};
+
+/// What the writer did.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Written {
+    pub files: u64,
+    pub bytes: u64,
+    pub seconds: f64,
+}
+
+struct Job {
+    run: String,
+    episode: u64,
+    payload: Vec<u8>,
+}
+
+pub struct Saver {
+    jobs: Option<mpsc::Sender<Job>>,
+    thread: Option<JoinHandle<Written>>,
+    error: Arc<Mutex<Option<String>>>,
+}
+
+impl Saver {
+    /// Writes under `root/<run>/`, keeping the newest `keep` of each run.
+    pub fn start(root: PathBuf, keep: usize) -> Self {
+        let (tx, rx) = mpsc::channel::<Job>();
+        let error = Arc::new(Mutex::new(None));
+        let first_error = error.clone();
+        let thread = std::thread::spawn(move || {
+            let mut written = Written::default();
+            for job in rx {
+                let dir = checkpoint::run_folder(&root, &job.run);
+                let path = dir.join(checkpoint::file_name(CheckpointKind::Learner, job.episode));
+                let started = Instant::now();
+                let result =
+                    checkpoint::write(&path, CheckpointKind::Learner, job.episode, &job.payload)
+                        .and_then(|n| {
+                            checkpoint::prune(&dir, CheckpointKind::Learner, keep)?;
+                            Ok(n)
+                        });
+                written.seconds += started.elapsed().as_secs_f64();
+                match result {
+                    Ok(n) => {
+                        written.files += 1;
+                        written.bytes += n;
+                    }
+                    Err(e) => {
+                        if let Ok(mut slot) = first_error.lock() {
+                            slot.get_or_insert(e.to_string());
+                        }
+                        break;
+                    }
+                }
+            }
+            written
+        });
+        Saver {
+            jobs: Some(tx),
+            thread: Some(thread),
+            error,
+        }
+    }
+
+    /// Queues run `run`'s checkpoint at `episode`.
+    pub fn save(&mut self, run: &str, episode: u64, payload: Vec<u8>) {
+        if let Some(jobs) = &self.jobs {
+            // A send fails only once the thread stopped on an error, which `failed` reports.
+            let _ = jobs.send(Job {
+                run: run.to_string(),
+                episode,
+                payload,
+            });
+        }
+    }
+
+    /// The first write that failed, as an error.
+    pub fn failed(&self) -> Result<()> {
+        match self.error.lock().ok().and_then(|e| e.clone()) {
+            Some(e) => anyhow::bail!("{e}"),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes what is queued, then reports.
+    pub fn finish(mut self) -> Result<Written> {
+        drop(self.jobs.take());
+        let written = self
+            .thread
+            .take()
+            .map(|t| t.join())
+            .transpose()
+            .map_err(|_| anyhow::anyhow!("the checkpoint writer panicked"))?
+            .unwrap_or_default();
+        self.failed()?;
+        Ok(written)
+    }
+}

@@ -1,0 +1,311 @@
+//! Nothing lost when a process dies. Each test kills a real process of an advised CartPole
+//! experiment (a persistent run and a baseline run, sync schedule) with SIGKILL once the
+//! persistent run is past its first checkpoints; then `bpa run` (or `bpa resume`) must exit 0
+//! with every episode of every run recorded once, and each `episodes.csv` equal, `wall_ms` aside,
+//! to that of a run that was never interrupted.
+
+mod common;
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use common::*;
+
+const RUNS: [&str; 2] = [
+    "cartpole-baseline-none-s0",
+    "cartpole-persistent-realistic-s0",
+];
+const EPISODES: usize = 60;
+
+/// One experiment at a time: the comparison needs every advice query answered in time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn body() -> String {
+    format!(
+        "preset = \"paper\"\nepisodes = {EPISODES}\nwarmup_episodes = 2\nseeds = [0]\n\
+         [grid]\nagents = [\"baseline\", \"persistent\"]\nadvisors = [\"realistic\"]\n\
+         [advice]\ndeadline_ms = 5000\n\
+         [checkpoint]\nevery_episodes = 10\n\
+         [supervise]\nmax_restarts = 2\nbackoff_ms = 100\n"
+    )
+}
+
+/// The episodes of a run that was never interrupted, per run (computed once).
+fn clean() -> &'static Vec<String> {
+    static CLEAN: OnceLock<Vec<String>> = OnceLock::new();
+    CLEAN.get_or_init(|| {
+        let out = scratch("restarts-clean");
+        let file = write_experiment(&out, "clean", &body());
+        run_ok(&file, &out, &["--no-progress"]);
+        RUNS.iter()
+            .map(|r| episodes_without_wall(&out.join("clean"), r))
+            .collect()
+    })
+}
+
+fn start(out: &Path, name: &str) -> (PathBuf, Child) {
+    let file = write_experiment(out, name, &body());
+    let child = bpa()
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(out)
+        .arg("--no-progress")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        // Its own process group, so that one test can kill the launcher's whole group.
+        .process_group(0)
+        .spawn()
+        .expect("starting bpa run");
+    (out.join(name), child)
+}
+
+fn rows(dir: &Path, run: &str) -> usize {
+    std::fs::read_to_string(dir.join("runs").join(run).join("episodes.csv"))
+        .map_or(0, |t| t.lines().count().saturating_sub(1))
+}
+
+/// Waits until the persistent run has recorded `n` episodes.
+fn wait_for_rows(dir: &Path, n: usize) {
+    let until = Instant::now() + Duration::from_secs(180);
+    while rows(dir, RUNS[1]) < n {
+        assert!(Instant::now() < until, "the run did not reach {n} episodes");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Pids of the processes whose command line is `bpa <sub> <dir>/plan.json …`.
+fn pids_of(dir: &Path, sub: &str) -> Vec<u32> {
+    let plan = dir.join("plan.json").display().to_string();
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|&b| b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.get(1).map(String::as_str) == Some(sub) && args.get(2) == Some(&plan) {
+            found.push(pid);
+        }
+    }
+    found
+}
+
+/// SIGKILL to process `pid`.
+fn kill9(pid: u32) {
+    // SAFETY: kill(2) with a pid this test found; it touches no memory of ours.
+    let r = unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) };
+    assert_eq!(r, 0, "kill -9 {pid}");
+}
+
+/// SIGKILL to every process of group `pgid` (which must not be 0 or 1: never our own).
+fn kill9_group(pgid: u32) {
+    assert!(pgid > 1);
+    // SAFETY: killpg(2) on the launcher's own group (it was started with process_group(0)).
+    let r = unsafe { libc::killpg(pgid as libc::pid_t, libc::SIGKILL) };
+    assert_eq!(r, 0, "kill -9 -{pgid}");
+}
+
+fn kill_role(dir: &Path, sub: &str) {
+    let pids = pids_of(dir, sub);
+    assert!(!pids.is_empty(), "no {sub} process of {}", dir.display());
+    kill9(pids[0]);
+}
+
+/// Every run has all its episodes, indexed 0.. once each, equal to the clean run's.
+fn assert_complete_and_equal(dir: &Path) {
+    for (run, clean) in RUNS.iter().zip(clean()) {
+        let got = episodes_without_wall(dir, run);
+        let indices: Vec<usize> = got
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(indices, (0..EPISODES).collect::<Vec<_>>(), "{run}");
+        assert_eq!(&got, clean, "{run}: episodes differ from a clean run's");
+    }
+    let reuses: u64 = clean()[1]
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(4).unwrap().parse::<u64>().unwrap())
+        .sum();
+    assert!(reuses > 0, "the persistent run reused advice");
+}
+
+fn finish_ok(child: Child) -> String {
+    let output = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert!(
+        output.status.success(),
+        "bpa failed ({}):\n{err}",
+        output.status
+    );
+    err
+}
+
+/// Kills `sub`'s process mid-run; the launcher restarts everything from the checkpoints.
+fn killed_and_restarted(name: &str, sub: &str, role: &str) {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    clean();
+    let out = scratch(name);
+    let (dir, child) = start(&out, name);
+    wait_for_rows(&dir, 25);
+    kill_role(&dir, sub);
+    let err = finish_ok(child);
+    assert!(
+        err.contains(&format!("the {role} process died")) && err.contains("restart 1 of 2"),
+        "{err}"
+    );
+    assert_complete_and_equal(&dir);
+    let s = summary(&dir);
+    let restarts = s["restarts"].as_array().expect("restarts");
+    assert_eq!(restarts.len(), 1, "{restarts:?}");
+    assert_eq!(restarts[0]["process"], role);
+    // The persistent run rolled back to a checkpoint at a boundary of 10 episodes, not to 0.
+    let at = restarts[0]["resumed_at"][RUNS[1]].as_u64().unwrap_or(0);
+    assert!(at >= 20 && at % 10 == 0, "resumed at {at}");
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(report.contains("## Restarts"), "{report}");
+}
+
+#[test]
+fn a_killed_actor_is_restarted_and_nothing_is_lost_or_doubled() {
+    killed_and_restarted("restart-actor", "actor", "actor-0");
+}
+
+#[test]
+fn a_killed_learner_is_restarted_from_its_checkpoints() {
+    killed_and_restarted("restart-learner", "learner", "learner");
+}
+
+#[test]
+fn a_killed_advisor_comes_back_with_its_ppr_tables() {
+    killed_and_restarted("restart-advisor", "advisor", "advisor");
+}
+
+/// Kills the launcher's whole process group; its children exit once it is gone.
+fn kill_launcher_group(dir: &Path, child: &mut Child) {
+    kill9_group(child.id());
+    let _ = child.wait();
+    let until = Instant::now() + Duration::from_secs(60);
+    while ["learner", "advisor", "actor"]
+        .iter()
+        .any(|s| !pids_of(dir, s).is_empty())
+    {
+        assert!(
+            Instant::now() < until,
+            "children outlived their launcher by a minute"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn resume(dir: &Path) -> String {
+    let output = bpa()
+        .arg("resume")
+        .arg(dir)
+        .arg("--no-progress")
+        .output()
+        .expect("starting bpa resume");
+    let err = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert!(
+        output.status.success(),
+        "bpa resume failed ({}):\n{err}",
+        output.status
+    );
+    err
+}
+
+#[test]
+fn a_dead_launcher_is_taken_up_again_by_bpa_resume() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    clean();
+    let out = scratch("resume-launcher");
+    let (dir, mut child) = start(&out, "resume-launcher");
+    wait_for_rows(&dir, 25);
+    kill_launcher_group(&dir, &mut child);
+    assert!(rows(&dir, RUNS[1]) < EPISODES, "killed before the end");
+    let err = resume(&dir);
+    assert!(err.contains("resuming resume-launcher"), "{err}");
+    assert_complete_and_equal(&dir);
+    let s = summary(&dir);
+    assert_eq!(s["complete"], true);
+    assert_eq!(s["restarts"][0]["process"], "launcher");
+}
+
+#[test]
+fn corrupt_checkpoints_are_refused_by_name_and_the_one_before_is_used() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    clean();
+    let out = scratch("resume-corrupt");
+    let (dir, mut child) = start(&out, "resume-corrupt");
+    wait_for_rows(&dir, 35);
+    kill_launcher_group(&dir, &mut child);
+    let newest = |run: &str, kind: &str| -> PathBuf {
+        let folder = dir.join("checkpoints").join(run);
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&folder)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with(&format!("{kind}-e"))
+            })
+            .collect();
+        files.sort();
+        assert!(
+            files.len() >= 2,
+            "two checkpoints kept in {}",
+            folder.display()
+        );
+        files.pop().unwrap()
+    };
+    // A truncated learner checkpoint of one run, a flipped byte in the other's.
+    let truncated = newest(RUNS[0], "learner");
+    let bytes = std::fs::read(&truncated).unwrap();
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    // The advisor's checkpoint the learner's newest one would be paired with (or the one
+    // before it, when the advisor had not reached that boundary yet).
+    let learner_newest = newest(RUNS[1], "learner");
+    let folder = dir.join("checkpoints").join(RUNS[1]);
+    let mut advisor: Vec<PathBuf> = std::fs::read_dir(&folder)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            name.starts_with("advisor-e")
+                && name.replace("advisor", "learner")
+                    <= learner_newest
+                        .file_name()
+                        .unwrap()
+                        .to_string_lossy()
+                        .into_owned()
+        })
+        .collect();
+    advisor.sort();
+    let flipped = advisor.pop().expect("an advisor checkpoint");
+    let mut bytes = std::fs::read(&flipped).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x40;
+    std::fs::write(&flipped, bytes).unwrap();
+    let err = resume(&dir);
+    for (file, why) in [(&truncated, "truncated"), (&flipped, "checksum")] {
+        let name = file.display().to_string();
+        assert!(
+            err.lines().any(|l| l.contains(&name) && l.contains(why)),
+            "{name} refused ({why}):\n{err}"
+        );
+    }
+    assert_complete_and_equal(&dir);
+}
