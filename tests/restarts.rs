@@ -18,7 +18,7 @@ const RUNS: [&str; 2] = [
     "cartpole-baseline-none-s0",
     "cartpole-persistent-realistic-s0",
 ];
-const EPISODES: usize = 60;
+const EPISODES: usize = 150;
 
 /// One experiment at a time: the comparison needs every advice query answered in time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -159,6 +159,7 @@ fn killed_and_restarted(name: &str, sub: &str, role: &str) {
     let (dir, child) = start(&out, name);
     wait_for_rows(&dir, 25);
     kill_role(&dir, sub);
+    assert!(rows(&dir, RUNS[1]) < EPISODES, "killed before the end");
     let err = finish_ok(child);
     assert!(
         err.contains(&format!("the {role} process died")) && err.contains("restart 1 of 2"),

@@ -70,7 +70,8 @@ pub fn restore_runs(
 pub struct Saving {
     root: PathBuf,
     every: u64,
-    keep: usize,
+    /// Delete all but the newest this many of a run (`None`: the launcher prunes).
+    keep: Option<usize>,
     names: BTreeMap<u32, String>,
     /// Per run: the last boundary saved (or taken up at).
     saved_through: BTreeMap<u32, u64>,
@@ -78,11 +79,12 @@ pub struct Saving {
 }
 
 impl Saving {
-    pub fn new(plan: &Plan, root: PathBuf, resume: &ResumePoints) -> Self {
+    /// `prune`: delete old checkpoints itself (false when the launcher prunes).
+    pub fn new(plan: &Plan, root: PathBuf, resume: &ResumePoints, prune: bool) -> Self {
         Saving {
             root,
             every: plan.config.checkpoint.every_episodes.max(1),
-            keep: plan.config.checkpoint.keep,
+            keep: prune.then_some(plan.config.checkpoint.keep),
             names: plan
                 .runs
                 .iter()
@@ -118,7 +120,9 @@ impl Saving {
         let path = dir.join(checkpoint::file_name(CheckpointKind::Advisor, boundary));
         let payload = postcard::to_allocvec(&run.state())?;
         checkpoint::write(&path, CheckpointKind::Advisor, boundary, &payload)?;
-        checkpoint::prune(&dir, CheckpointKind::Advisor, self.keep)?;
+        if let Some(keep) = self.keep {
+            checkpoint::prune(&dir, CheckpointKind::Advisor, keep)?;
+        }
         *through = boundary;
         self.written += 1;
         Ok(())

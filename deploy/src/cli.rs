@@ -175,6 +175,10 @@ pub struct LearnerArgs {
     /// `bpa resume` before a restart), from the checkpoints.
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Keep every checkpoint (the launcher that started this process prunes them, keeping
+    /// boundaries the learner and the advisor share).
+    #[arg(long)]
+    pub no_prune: bool,
     /// Keep running when the launcher goes away (for a learner started by hand).
     #[arg(long)]
     pub standalone: bool,
@@ -192,6 +196,9 @@ pub struct AdvisorArgs {
     /// --out (the saved cluster model instead of a new fit).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Keep every checkpoint (the launcher that started this process prunes them).
+    #[arg(long)]
+    pub no_prune: bool,
     /// Keep running when the launcher goes away (for an advisor started by hand).
     #[arg(long)]
     pub standalone: bool,
@@ -264,6 +271,7 @@ pub fn main(cli: Cli) -> Result<()> {
             let options = bpa_learner::process::LearnerOptions {
                 checkpoint_dir: a.checkpoints,
                 resume: read_resume(a.resume.as_deref())?,
+                prune: !a.no_prune,
                 follow_launcher: !a.standalone,
             };
             let result = bpa_learner::process::run(&plan, &session, &options);
@@ -337,6 +345,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     &plan,
                     root.clone(),
                     &resume,
+                    !a.no_prune,
                 ));
             }
             let session = a.role.zenoh.over(&plan.config.zenoh).open()?;

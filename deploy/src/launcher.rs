@@ -36,6 +36,8 @@ const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
 /// How long actors may take, after the last episode, for the learner to take in their last
 /// transitions (they wait for it, up to 300 s, then exit and say so).
 const ACTOR_FINISH_GRACE: Duration = Duration::from_secs(330);
+/// How often the launcher deletes checkpoints no restart can need.
+const PRUNE_EVERY: Duration = Duration::from_secs(2);
 /// How long children get to exit after `Stop`.
 const EXIT_GRACE: Duration = Duration::from_secs(30);
 
@@ -296,6 +298,7 @@ fn run_plan(
             options.progress,
             &board,
             &interrupted,
+            options.spawn_learner.then_some(out.as_path()),
         );
         let died = match &result {
             Err(e) => e.downcast_ref::<ChildDied>().cloned(),
@@ -364,6 +367,9 @@ fn run_plan(
         r.bar.finish_and_clear();
     }
     let _ = session.close().wait();
+    if options.spawn_learner {
+        crate::resume::prune_shared(plan, &out);
+    }
 
     let processes = process_reports(&children, rejects, reason);
     let written = write_all(plan, &out, started.elapsed().as_secs_f64(), processes);
@@ -497,7 +503,7 @@ fn start_children(
         .unwrap_or_default();
     if options.spawn_learner {
         let ckpt = out.join("checkpoints").display().to_string();
-        let mut args = vec!["--checkpoints".to_string(), ckpt];
+        let mut args = vec!["--checkpoints".to_string(), ckpt, "--no-prune".to_string()];
         args.extend(resume_args.iter().cloned());
         children.push(spawner.spawn("learner", &args, Vec::new())?);
     }
@@ -507,6 +513,10 @@ fn start_children(
         .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
     if options.spawn_advisor && advised {
         let mut args = vec!["--out".to_string(), out.display().to_string()];
+        // The launcher prunes checkpoints when it runs the learner too (boundaries both share).
+        if options.spawn_learner {
+            args.push("--no-prune".to_string());
+        }
         args.extend(resume_args.iter().cloned());
         children.push(spawner.spawn("advisor", &args, Vec::new())?);
     }
@@ -629,8 +639,10 @@ fn supervise(
     progress: bool,
     board: &crate::dashboard::Shared,
     interrupted: &AtomicBool,
+    prune: Option<&Path>,
 ) -> Result<()> {
     let mut last_check = Instant::now();
+    let mut last_prune = Instant::now();
     while runs.iter().any(|r| !r.done) {
         if interrupted.load(Ordering::SeqCst) {
             bail!("interrupted (Ctrl-C)");
@@ -667,10 +679,11 @@ fn supervise(
                 }
             }
         }
-        if last_check.elapsed() > Duration::from_millis(200) {
-            last_check = Instant::now();
+        // Every turn (a waitpid per child): a death is seen within one stats wait, before the
+        // others get far past the last checkpoint.
+        let checked = check_children(children, runs);
+        if checked.is_err() || last_check.elapsed() > Duration::from_millis(200) {
             board.rejected(rejects.to_map());
-            let checked = check_children(children, runs);
             for c in children.iter() {
                 if let Some((status, _)) = c.exited {
                     let state = if status.success() {
@@ -682,6 +695,15 @@ fn supervise(
                 }
             }
             checked?;
+        }
+        if last_check.elapsed() > Duration::from_millis(200) {
+            last_check = Instant::now();
+            if let Some(out) = prune
+                && last_prune.elapsed() > PRUNE_EVERY
+            {
+                last_prune = Instant::now();
+                crate::resume::prune_shared(plan, out);
+            }
         }
     }
     // A person's last answers travel from the advisor, the last stats from an actor: give the

@@ -143,6 +143,41 @@ pub fn choose(plan: &Plan, out: &Path) -> TakeUp {
     take
 }
 
+/// Deletes every checkpoint of a run older than its `[checkpoint] keep`-th newest boundary that
+/// the learner and (advised runs) the advisor both hold, so that a boundary they share is always
+/// left to roll back to however far one of them ran ahead of the other (say, the learner while
+/// a dead advisor's actors went on without advice). Failures are logged, never fatal.
+pub fn prune_shared(plan: &Plan, out: &Path) {
+    let root = out.join("checkpoints");
+    let total = plan.run_episodes_in_all();
+    for run in &plan.runs {
+        let dir = checkpoint::run_folder(&root, &run.name);
+        let learner = checkpoint::episodes_in(&dir, CheckpointKind::Learner);
+        let advisor = checkpoint::episodes_in(&dir, CheckpointKind::Advisor);
+        let advised = run.agent != AgentKind::Baseline;
+        let shared: Vec<u64> = learner
+            .iter()
+            .copied()
+            .filter(|e| !advised || *e >= total || advisor.contains(e))
+            .collect();
+        let keep = plan.config.checkpoint.keep.max(1);
+        let Some(&oldest_kept) = shared.iter().rev().nth(keep - 1) else {
+            continue;
+        };
+        for (kind, episodes) in [
+            (CheckpointKind::Learner, &learner),
+            (CheckpointKind::Advisor, &advisor),
+        ] {
+            for &e in episodes.iter().filter(|&&e| e < oldest_kept) {
+                let path = dir.join(checkpoint::file_name(kind, e));
+                if let Err(err) = std::fs::remove_file(&path) {
+                    tracing::warn!("pruning {}: {err}", path.display());
+                }
+            }
+        }
+    }
+}
+
 /// Keeps the header and the first `keep` rows of a CSV file (rows failing `keep_row` after
 /// them are dropped too), rewriting it atomically.
 fn cut_csv(path: &Path, keep: impl Fn(usize, &str) -> bool) -> Result<()> {

@@ -54,6 +54,8 @@ pub struct LearnerOptions {
     pub checkpoint_dir: Option<PathBuf>,
     /// Take each run up at its checkpoint of this episode.
     pub resume: ResumePoints,
+    /// Delete all but the newest `[checkpoint] keep` of a run (false: the launcher prunes).
+    pub prune: bool,
     /// Exit when the launcher's liveliness token disappears.
     pub follow_launcher: bool,
 }
@@ -68,10 +70,10 @@ pub fn run(
 ) -> Result<LearnerReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let mut runs = Runs::new(plan, options)?;
-    let mut saver = options
-        .checkpoint_dir
-        .as_ref()
-        .map(|dir| Saver::start(dir.clone(), plan.config.checkpoint.keep));
+    let mut saver = options.checkpoint_dir.as_ref().map(|dir| {
+        let keep = options.prune.then_some(plan.config.checkpoint.keep);
+        Saver::start(dir.clone(), keep)
+    });
     let publishers = plan
         .runs
         .iter()

@@ -34,8 +34,9 @@ pub struct Saver {
 }
 
 impl Saver {
-    /// Writes under `root/<run>/`, keeping the newest `keep` of each run.
-    pub fn start(root: PathBuf, keep: usize) -> Self {
+    /// Writes under `root/<run>/`, keeping the newest `keep` of each run (`None`: prunes
+    /// nothing; the launcher prunes, keeping boundaries the advisor shares).
+    pub fn start(root: PathBuf, keep: Option<usize>) -> Self {
         let (tx, rx) = mpsc::channel::<Job>();
         let error = Arc::new(Mutex::new(None));
         let first_error = error.clone();
@@ -48,7 +49,9 @@ impl Saver {
                 let result =
                     checkpoint::write(&path, CheckpointKind::Learner, job.episode, &job.payload)
                         .and_then(|n| {
-                            checkpoint::prune(&dir, CheckpointKind::Learner, keep)?;
+                            if let Some(keep) = keep {
+                                checkpoint::prune(&dir, CheckpointKind::Learner, keep)?;
+                            }
                             Ok(n)
                         });
                 written.seconds += started.elapsed().as_secs_f64();
