@@ -39,7 +39,8 @@ fn a_full_disk_stops_the_run_at_the_first_failed_write_and_names_the_file() {
         "full-disk",
         "preset = \"paper\"\nepisodes = 5000\nwarmup_episodes = 0\nseeds = [0, 1, 2]\n\
          [grid]\nagents = [\"baseline\"]\nadvisors = [\"none\"]\n\
-         [dqn]\nreplay_capacity = 1000000\nlearning_starts = 1000000\n",
+         [dqn]\nreplay_capacity = 1000000\nlearning_starts = 1000000\n\
+         [checkpoint]\nevery_episodes = 1000000\n",
     );
     let started = Instant::now();
     let output = bpa()

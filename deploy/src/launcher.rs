@@ -4,7 +4,7 @@
 //! writes the results as episodes end. `bpa resume` takes a folder up again the same way.
 
 use std::fs::File;
-use std::os::unix::process::CommandExt;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
@@ -36,6 +36,8 @@ const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
 /// How long actors may take, after the last episode, for the learner to take in their last
 /// transitions (they wait for it, up to 300 s, then exit and say so).
 const ACTOR_FINISH_GRACE: Duration = Duration::from_secs(330);
+/// The exit code of a Rust process that panicked.
+const PANIC_EXIT_CODE: i32 = 101;
 /// How often the launcher deletes checkpoints no restart can need.
 const PRUNE_EVERY: Duration = Duration::from_secs(2);
 /// How long children get to exit after `Stop`.
@@ -300,8 +302,10 @@ fn run_plan(
             &interrupted,
             options.spawn_learner.then_some(out.as_path()),
         );
+        // A crash (a signal, a panic) is restarted; an orderly error exit names its cause (a
+        // full disk, a bad file) and would only fail again.
         let died = match &result {
-            Err(e) => e.downcast_ref::<ChildDied>().cloned(),
+            Err(e) => e.downcast_ref::<ChildDied>().filter(|d| d.crashed).cloned(),
             Ok(()) => None,
         };
         let Some(died) = died.filter(|_| restarts < plan.config.supervise.max_restarts) else {
@@ -793,6 +797,8 @@ struct ChildDied {
     role: String,
     status: String,
     message: String,
+    /// Killed by a signal, or a panic (exit code 101), rather than an error it reported.
+    crashed: bool,
 }
 
 impl std::fmt::Display for ChildDied {
@@ -820,6 +826,7 @@ fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()
             return Err(ChildDied {
                 role: c.role.clone(),
                 status: status.to_string(),
+                crashed: status.signal().is_some() || status.code() == Some(PANIC_EXIT_CODE),
                 message: format!(
                     "the {} process exited ({status}) before the experiment finished; last lines of {}:\n{}",
                     c.role,

@@ -109,8 +109,9 @@ enum StateRef {
     Own(usize),
 }
 
-/// Serialisable whole (a checkpoint carries it, each stored state once, as here).
-#[derive(Debug, Serialize, Deserialize)]
+/// Serialisable (a checkpoint carries it, each stored state once, as here; slots not yet
+/// filled are left out).
+#[derive(Debug)]
 pub struct Replay {
     obs_dim: usize,
     capacity: usize,
@@ -125,6 +126,106 @@ pub struct Replay {
     actions: Vec<u8>,
     rewards: Vec<f32>,
     terminated: Vec<bool>,
+}
+
+/// A replay as it is written: the per-slot vectors cut to the filled slots.
+#[derive(Serialize)]
+struct ReplayOut<'a> {
+    obs_dim: usize,
+    capacity: usize,
+    len: usize,
+    next: usize,
+    next_states: &'a Frames,
+    states: &'a [StateRef],
+    own_states: &'a Frames,
+    free_own: &'a [usize],
+    own_count: usize,
+    actions: &'a [u8],
+    rewards: &'a [f32],
+    terminated: &'a [bool],
+}
+
+/// [`ReplayOut`] read back.
+#[derive(Deserialize)]
+struct ReplayIn {
+    obs_dim: usize,
+    capacity: usize,
+    len: usize,
+    next: usize,
+    next_states: Frames,
+    states: Vec<StateRef>,
+    own_states: Frames,
+    free_own: Vec<usize>,
+    own_count: usize,
+    actions: Vec<u8>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+}
+
+impl Serialize for Replay {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let n = self.len.min(self.capacity);
+        ReplayOut {
+            obs_dim: self.obs_dim,
+            capacity: self.capacity,
+            len: self.len,
+            next: self.next,
+            next_states: &self.next_states,
+            states: &self.states[..n],
+            own_states: &self.own_states,
+            free_own: &self.free_own,
+            own_count: self.own_count,
+            actions: &self.actions[..n],
+            rewards: &self.rewards[..n],
+            terminated: &self.terminated[..n],
+        }
+        .serialize(serializer)
+    }
+}
+
+impl<'de> Deserialize<'de> for Replay {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let r = ReplayIn::deserialize(deserializer)?;
+        // No config allows more: refuse before allocating.
+        if r.capacity > bpa_protocol::plan::MAX_REPLAY_CAPACITY {
+            return Err(serde::de::Error::custom(format!(
+                "a replay of {} slots",
+                r.capacity
+            )));
+        }
+        // Slots not yet filled come back as a fresh replay has them; `fits` checks the rest.
+        let pad = |len: usize| r.capacity.saturating_sub(len);
+        let mut states = r.states;
+        let mut actions = r.actions;
+        let mut rewards = r.rewards;
+        let mut terminated = r.terminated;
+        if [states.len(), actions.len(), rewards.len(), terminated.len()]
+            .iter()
+            .any(|&l| l != r.len.min(r.capacity))
+        {
+            return Err(serde::de::Error::custom(
+                "a replay whose slot vectors differ from its length",
+            ));
+        }
+        states.extend(std::iter::repeat_n(StateRef::Previous, pad(states.len())));
+        actions.extend(std::iter::repeat_n(0, pad(actions.len())));
+        rewards.extend(std::iter::repeat_n(0.0, pad(rewards.len())));
+        terminated.extend(std::iter::repeat_n(false, pad(terminated.len())));
+        Ok(Replay {
+            obs_dim: r.obs_dim,
+            capacity: r.capacity,
+            len: r.len,
+            next: r.next,
+            next_states: r.next_states,
+            states,
+            own_states: r.own_states,
+            free_own: r.free_own,
+            own_count: r.own_count,
+            actions,
+            rewards,
+            terminated,
+        })
+    }
 }
 
 impl Replay {
