@@ -78,6 +78,7 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         next_states: vec![0u8; 32].into(),
         flags: vec![0u8, 2].into(),
         episodes_done: 0,
+        lease: 0,
     };
     let weights = PolicyWeights {
         run: 0,
@@ -86,6 +87,7 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         version: 1_000,
         updates: 0,
         record: vec![7u8; 64].into(),
+        lease: 0,
     };
     let stats = EpisodeStats {
         run: 0,
@@ -98,6 +100,7 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         reuses: 0,
         epsilon: 0.0,
         wall_ms: 0,
+        lease: 0,
     };
     let stop = Control::Stop {
         reason: "an impostor says stop".into(),

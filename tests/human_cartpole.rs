@@ -13,13 +13,16 @@ use fantoccini::key::Key;
 
 const RUN: &str = "cartpole-persistent-human-s0";
 
+/// ε stays 1, so that every step the person leaves alone explores, and reuses the PPR entry
+/// the last advice left, whatever the seed's draws.
 fn experiment_file(dir: &std::path::Path) -> std::path::PathBuf {
     write_experiment(
         dir,
         "human-cartpole",
         "preset = \"paper\"\nepisodes = 12\nwarmup_episodes = 0\nseeds = [0]\n\
          [grid]\nagents = [\"persistent\"]\nadvisors = [\"human\"]\n\
-         [human]\nsteps_per_second = 20\n",
+         [human]\nsteps_per_second = 20\n\
+         [epsilon]\nschedule = \"linear\"\nstart = 1.0\nend = 1.0\nsteps = 1\n",
     )
 }
 

@@ -77,6 +77,15 @@ fn wait_for_rows(dir: &Path, n: usize) {
     }
 }
 
+/// Waits until `run` has recorded `n` episodes.
+fn wait_for_rows_of(dir: &Path, run: &str, n: usize) {
+    let until = Instant::now() + Duration::from_secs(180);
+    while rows(dir, run) < n {
+        assert!(Instant::now() < until, "{run} did not reach {n} episodes");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// Pids of the processes whose command line is `bpa <sub> <dir>/plan.json …`.
 fn pids_of(dir: &Path, sub: &str) -> Vec<u32> {
     let plan = dir.join("plan.json").display().to_string();
@@ -172,7 +181,7 @@ fn killed_and_restarted(name: &str, sub: &str, role: &str) {
     assert_eq!(restarts[0]["process"], role);
     // The persistent run rolled back to a checkpoint at a boundary of 10 episodes, not to 0.
     let at = restarts[0]["resumed_at"][RUNS[1]].as_u64().unwrap_or(0);
-    assert!(at >= 20 && at % 10 == 0, "resumed at {at}");
+    assert!(at >= 20 && at.is_multiple_of(10), "resumed at {at}");
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(report.contains("## Restarts"), "{report}");
 }
@@ -309,4 +318,82 @@ fn corrupt_checkpoints_are_refused_by_name_and_the_one_before_is_used() {
         );
     }
     assert_complete_and_equal(&dir);
+}
+
+/// Starts `bpa actor FILE --connect ENDPOINT --max-runs 1`: an actor of the pool.
+fn pool_actor(file: &Path, endpoint: &str, log: &Path) -> Child {
+    bpa()
+        .arg("actor")
+        .arg(file)
+        .arg("--connect")
+        .arg(endpoint)
+        .arg("--max-runs")
+        .arg("1")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .expect("starting bpa actor")
+}
+
+#[test]
+fn actors_of_the_pool_join_late_and_take_over_a_dead_ones_run() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    clean();
+    let out = scratch("actor-pool");
+    let name = "actor-pool";
+    let file = write_experiment(&out, name, &body());
+    let port = bpa_protocol::session::free_loopback_port().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let launcher = bpa()
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .arg("--local")
+        .arg("learner,advisor")
+        .arg("--listen")
+        .arg(&endpoint)
+        .arg("--no-progress")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting bpa run");
+    let dir = out.join(name);
+    // The first actor takes one run; a second joins later and takes the other.
+    let mut first = pool_actor(&file, &endpoint, &out.join("first.log"));
+    let until = Instant::now() + Duration::from_secs(180);
+    while rows(&dir, RUNS[0]) + rows(&dir, RUNS[1]) < 5 {
+        assert!(Instant::now() < until, "the first actor played nothing");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (mine, other) = if rows(&dir, RUNS[0]) > 0 {
+        (RUNS[0], RUNS[1])
+    } else {
+        (RUNS[1], RUNS[0])
+    };
+    assert_eq!(rows(&dir, other), 0, "one run each (--max-runs 1)");
+    let mut second = pool_actor(&file, &endpoint, &out.join("second.log"));
+    // Killed past its run's second checkpoint; the run goes to the second actor once that one
+    // is done with its own.
+    wait_for_rows_of(&dir, mine, 25);
+    kill9(first.id());
+    let _ = first.wait();
+    assert!(rows(&dir, mine) < EPISODES, "killed before the end");
+    let err = finish_ok(launcher);
+    assert!(err.contains("the pool actor"), "{err}");
+    let status = second.wait().unwrap();
+    assert!(status.success(), "the second actor finished both runs");
+    assert!(rows(&dir, other) == EPISODES);
+    assert_complete_and_equal(&dir);
+    let s = summary(&dir);
+    let restarts = s["restarts"].as_array().expect("restarts");
+    assert_eq!(restarts.len(), 1, "{restarts:?}");
+    assert!(
+        restarts[0]["process"]
+            .as_str()
+            .unwrap()
+            .starts_with("actor p")
+    );
+    let at = restarts[0]["resumed_at"][mine].as_u64().unwrap();
+    assert!(at >= 20 && at.is_multiple_of(10), "{mine} resumed at {at}");
 }

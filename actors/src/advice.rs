@@ -50,6 +50,8 @@ pub struct Want<'s> {
     pub step: u64,
     /// The episode the stream is in.
     pub episode: u64,
+    /// The run's lease the stream plays under.
+    pub lease: u32,
     /// Human runs: what the person is shown.
     pub shown: Option<StepView>,
 }
@@ -171,6 +173,7 @@ impl<'a> AdviceClient<'a> {
                 states: f32_blob(&states),
                 steps: members.iter().map(|&i| wants[i].step).collect(),
                 episodes: members.iter().map(|&i| wants[i].episode).collect(),
+                lease: wants[members[0]].lease,
                 shown: wants[members[0]].shown.clone(),
             };
             let deadline = if self.human_runs.contains(&run) {

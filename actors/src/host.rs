@@ -22,6 +22,8 @@ pub struct RunPolicy {
     pub consumed: Vec<u64>,
     /// Episodes the learner has taken in from each actor of the run.
     pub episodes: Vec<u64>,
+    /// The lease this process holds the run under: weights of another lease are not its own.
+    pub lease: u32,
     device: Device,
     obs_dim: usize,
 }
@@ -43,19 +45,23 @@ impl Host {
     pub fn new(plan: &Plan, assignment: &ActorAssignment) -> Result<Self> {
         let shape = NetShape::of_plan(plan);
         let device = Device::flex();
-        let streams = assignment
+        let mut streams = assignment
             .slots
             .iter()
             .map(|&(run, actor)| Stream::new(plan, run, actor))
             .collect::<Result<Vec<_>, String>>()
             .map_err(anyhow::Error::msg)?;
+        for s in &mut streams {
+            s.lease = assignment.lease_of(s.run);
+        }
         let mut run_ids: Vec<u32> = assignment.slots.iter().map(|s| s.0).collect();
         run_ids.sort_unstable();
         run_ids.dedup();
         let policies = run_ids
             .iter()
-            .map(|_| {
+            .map(|&run| {
                 Ok(RunPolicy {
+                    lease: assignment.lease_of(run),
                     net: QNet::new(&shape, &device)?,
                     version: 0,
                     consumed: vec![0; plan.config.actors.per_run as usize],
@@ -76,14 +82,15 @@ impl Host {
     /// Whether the learner has taken in every transition stream `i` sent.
     pub fn all_taken_in(&self, i: usize) -> bool {
         let s = &self.streams[i];
-        self.slot_of(s.run).is_none_or(|k| {
-            self.policies[k]
-                .consumed
-                .get(s.actor as usize)
-                .copied()
-                .unwrap_or(0)
-                >= s.sent
-        })
+        s.abandoned
+            || self.slot_of(s.run).is_none_or(|k| {
+                self.policies[k]
+                    .consumed
+                    .get(s.actor as usize)
+                    .copied()
+                    .unwrap_or(0)
+                    >= s.sent
+            })
     }
 
     /// Transitions stream `i` sent that the learner has not taken in yet.
@@ -146,6 +153,16 @@ pub fn apply_weights(
             key,
             Reason::RunMismatch,
             &format!("message says run {}", weights.run),
+        );
+        return None;
+    }
+    if weights.lease != policy.lease {
+        // Weights of the run before it was rolled back, or after it was taken from us.
+        rejects.reject(
+            "weights",
+            key,
+            Reason::StaleLease,
+            &format!("lease {} of {}", weights.lease, policy.lease),
         );
         return None;
     }

@@ -10,6 +10,7 @@
 pub mod advice;
 pub mod epsilon;
 pub mod host;
+pub mod pool;
 pub mod process;
 pub mod replica;
 pub mod stream;

@@ -10,8 +10,9 @@ use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
-use bpa_protocol::inbox::poll_stop;
+use bpa_protocol::inbox::{poll_control, poll_stop};
 use bpa_protocol::keys::{Channel, Role};
+use bpa_protocol::messages::Control;
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::{Keys, encode};
@@ -31,6 +32,8 @@ const LEARNER_WAIT: Duration = Duration::from_secs(60);
 /// Async: a stream holds back while this many of its batches are not yet in the learner's
 /// replay (back-pressure: actors never run further ahead of the learner than that).
 const MAX_UNCONSUMED_BATCHES: u64 = 4;
+/// How an actor says its streams are all played (the pool's actors then ask for more).
+pub const EVERY_EPISODE_DONE: &str = "every episode done";
 /// At the end: how long an actor waits for the learner to take in its last transitions.
 const TAKEN_IN_WAIT: Duration = Duration::from_secs(300);
 
@@ -46,6 +49,10 @@ pub struct ActorReport {
     pub produced: std::collections::BTreeMap<String, u64>,
     /// Rounds in which async streams held back for the learner.
     pub held_for_learner: u64,
+    /// The launcher restarts its processes (`Restart`): an actor of the pool asks again.
+    pub restart: bool,
+    /// Runs taken from this process by a roll-back.
+    pub rolled_back: u64,
 }
 
 /// What one round did.
@@ -285,12 +292,32 @@ fn play(
     let mut report = ActorReport::default();
     let mut last_flush = vec![Instant::now(); host.streams.len()];
     loop {
-        if let Some(reason) = poll_stop(&channels.control, rejects, |run| {
-            for s in host.streams.iter_mut().filter(|s| s.run == run) {
-                s.end();
+        let mut restart = false;
+        let mut rolled_back = 0;
+        let stopped = poll_control(&channels.control, rejects, |c| match c {
+            Control::EndRun { run } => {
+                for s in host.streams.iter_mut().filter(|s| s.run == run) {
+                    s.end();
+                }
             }
-        }) {
+            // Another actor takes the run up from its checkpoint: this one lets it go.
+            Control::Rollback { run, lease, .. } => {
+                for s in host
+                    .streams
+                    .iter_mut()
+                    .filter(|s| s.run == run && s.lease != lease && !s.abandoned)
+                {
+                    s.abandon();
+                    rolled_back += 1;
+                }
+            }
+            Control::Restart { .. } => restart = true,
+            Control::Stop { .. } => {}
+        });
+        report.rolled_back += rolled_back;
+        if let Some(reason) = stopped {
             report.stop_reason = reason;
+            report.restart = restart;
             return Ok(report);
         }
         while let Ok(Some(s)) = channels.learner.try_recv() {
@@ -350,7 +377,7 @@ fn wait_until_taken_in(
                 "the learner has not taken in {left} transitions after {TAKEN_IN_WAIT:?}"
             );
             return Ok(format!(
-                "every episode done; {left} transitions not taken in"
+                "{EVERY_EPISODE_DONE}; {left} transitions not taken in"
             ));
         }
         while let Ok(Some(s)) = channels.learner.try_recv() {
@@ -362,7 +389,7 @@ fn wait_until_taken_in(
             on_weights(sample, keys, plan, host, rejects);
         }
     }
-    Ok("every episode done".into())
+    Ok(EVERY_EPISODE_DONE.into())
 }
 
 /// One step of every running stream: one advice round for all of them, the steps, then the
@@ -417,6 +444,7 @@ fn round(
             obs: s.advisor_view(),
             step: s.total_steps(),
             episode: s.episodes_done,
+            lease: s.lease,
             shown,
         });
     }

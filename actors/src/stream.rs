@@ -60,6 +60,10 @@ pub struct Stream {
     pub state: StreamState,
     /// Transitions sent to the learner so far.
     pub sent: u64,
+    /// The run's lease this stream plays under (stamped on what it sends).
+    pub lease: u32,
+    /// The run was rolled back (its previous actor died, or a restart): nothing it sent counts.
+    pub abandoned: bool,
     /// Episodes finished so far (the current episode's index).
     pub episodes_done: u64,
     total_steps: u64,
@@ -101,6 +105,8 @@ impl Stream {
             pending: Pending::default(),
             state: StreamState::Running,
             sent: 0,
+            lease: 0,
+            abandoned: false,
             episodes_done: 0,
             total_steps: 0,
             ep_steps: 0,
@@ -300,6 +306,7 @@ impl Stream {
             reuses: self.ep_reuses,
             epsilon: self.ep_epsilon,
             wall_ms: self.ep_started.elapsed().as_millis() as u64,
+            lease: self.lease,
         };
         self.episodes_done += 1;
         self.state = if self.episodes_done >= self.total_episodes {
@@ -315,6 +322,12 @@ impl Stream {
             self.begin_episode();
         }
         Ok(Some(stats))
+    }
+
+    /// The run was taken from this actor (rolled back): stop, and wait for nothing it sent.
+    pub fn abandon(&mut self) {
+        self.end();
+        self.abandoned = true;
     }
 
     /// The run is over (solved early): stop stepping, drop what was not sent.
@@ -344,6 +357,7 @@ impl Stream {
             next_states: p.next_states.into(),
             flags: p.flags.into(),
             episodes_done: p.episodes_done_at_start,
+            lease: self.lease,
         })
     }
 }

@@ -71,6 +71,7 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
             version: 0,
             updates: 0,
             record: ByteBuf::from(bytes),
+            lease: 0,
         })
         .unwrap()
     };
@@ -112,12 +113,14 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
                 consumed: vec![taken],
                 episodes: vec![1],
                 record: ByteBuf::from(good.clone()),
+                lease: 0,
             };
             let _ = publisher.put(encode(&weights).unwrap()).wait();
         }
     });
     let assignment = ActorAssignment {
         slots: vec![(0, 0)],
+        leases: Default::default(),
     };
     let plan_for_actor = plan.clone();
     let handle = std::thread::spawn(move || {

@@ -9,9 +9,9 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
-use bpa_protocol::inbox::{LauncherWatch, poll_stop};
+use bpa_protocol::inbox::{LauncherWatch, poll_control};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{AdviceQuery, AdviceReply};
+use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control};
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, decode, encode};
@@ -153,6 +153,8 @@ pub struct AdvisorReport {
     pub ppr_updates: u64,
     /// Run checkpoints written.
     pub checkpoints: u64,
+    /// Runs taken back to a checkpoint because their actor died.
+    pub rollbacks: u64,
     pub rejected: BTreeMap<String, u64>,
     pub stop_reason: String,
 }
@@ -165,6 +167,7 @@ pub fn run(
     mut core: AdvisorCore,
     follow_launcher: bool,
     mut saving: Option<crate::saving::Saving>,
+    resume: &bpa_protocol::checkpoint::ResumePoints,
 ) -> Result<AdvisorReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let queries = session
@@ -199,10 +202,42 @@ pub fn run(
     let mut rejects = Rejects::default();
     let mut report = AdvisorReport::default();
     let mut relay = HumanRelay::default();
+    // Per run: the lease whose queries count (a roll-back moves it on).
+    let mut leases: BTreeMap<u32, u32> = plan
+        .runs
+        .iter()
+        .map(|r| (r.index, resume.lease_of(&r.name)))
+        .collect();
+    let mut rollbacks = Vec::new();
     loop {
-        if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
+        if let Some(reason) = poll_control(&control, &mut rejects, |c| {
+            if let Control::Rollback {
+                run,
+                episode,
+                lease,
+            } = c
+            {
+                rollbacks.push((run, episode, lease));
+            }
+        }) {
             report.stop_reason = reason;
             break;
+        }
+        for (run, episode, lease) in rollbacks.drain(..) {
+            match &mut saving {
+                Some(saving) => saving.roll_back(&mut core, plan, run, episode)?,
+                None if episode == 0 => {
+                    if let Some(spec) = plan.runs.iter().find(|r| r.index == run)
+                        && let Some(advisor) = core.run_mut(run)
+                    {
+                        let fresh = advisor.fresh_state(spec.seed);
+                        advisor.restore(fresh).map_err(anyhow::Error::msg)?;
+                    }
+                }
+                None => bail!("rolling run {run} back to episode {episode} needs --out"),
+            }
+            leases.insert(run, lease);
+            report.rollbacks += 1;
         }
         if let Some(reason) = launcher.gone() {
             report.stop_reason = reason;
@@ -259,6 +294,17 @@ pub fn run(
                 &key,
                 Reason::RunMismatch,
                 &format!("message says run {}", q.run),
+            );
+            continue;
+        }
+        let lease = leases.get(&q.run).copied().unwrap_or(0);
+        if q.lease != lease {
+            // From an actor that died; its run was rolled back and is played again.
+            rejects.reject(
+                "advice",
+                &key,
+                Reason::StaleLease,
+                &format!("lease {} of {lease}", q.lease),
             );
             continue;
         }

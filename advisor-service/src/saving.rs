@@ -52,17 +52,36 @@ pub fn restore_runs(
         if at == 0 || at >= total {
             continue;
         }
-        let path = checkpoint::run_folder(root, &run.name)
-            .join(checkpoint::file_name(CheckpointKind::Advisor, at));
-        let (_, payload) = checkpoint::read(&path, CheckpointKind::Advisor)?;
-        let state: RunAdvisorState = postcard::from_bytes(&payload)
-            .map_err(|e| anyhow!("{}: not an advisor checkpoint: {e}", path.display()))?;
-        core.run_mut(run.index)
-            .ok_or_else(|| anyhow!("run {} is not advised here", run.name))?
-            .restore(state)
-            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-        tracing::info!(run = %run.name, episode = at, "taken up from {}", path.display());
+        restore_run(core, root, run, at)?;
     }
+    Ok(())
+}
+
+/// Takes one advised run to its checkpoint at episode `at` (0: afresh).
+fn restore_run(
+    core: &mut AdvisorCore,
+    root: &Path,
+    run: &bpa_protocol::plan::RunSpec,
+    at: u64,
+) -> Result<()> {
+    let advisor = core
+        .run_mut(run.index)
+        .ok_or_else(|| anyhow!("run {} is not advised here", run.name))?;
+    if at == 0 {
+        let fresh = advisor.fresh_state(run.seed);
+        return advisor
+            .restore(fresh)
+            .map_err(|e| anyhow!("{}: {e}", run.name));
+    }
+    let path = checkpoint::run_folder(root, &run.name)
+        .join(checkpoint::file_name(CheckpointKind::Advisor, at));
+    let (_, payload) = checkpoint::read(&path, CheckpointKind::Advisor)?;
+    let state: RunAdvisorState = postcard::from_bytes(&payload)
+        .map_err(|e| anyhow!("{}: not an advisor checkpoint: {e}", path.display()))?;
+    advisor
+        .restore(state)
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    tracing::info!(run = %run.name, episode = at, "taken up from {}", path.display());
     Ok(())
 }
 
@@ -97,6 +116,35 @@ impl Saving {
                 .collect(),
             written: 0,
         }
+    }
+
+    /// The actor of `run` died: the run goes back to its checkpoint at `episode` (0: afresh)
+    /// and saves again from there.
+    pub fn roll_back(
+        &mut self,
+        core: &mut AdvisorCore,
+        plan: &Plan,
+        run: u32,
+        episode: u64,
+    ) -> Result<()> {
+        let spec = plan
+            .runs
+            .iter()
+            .find(|r| r.index == run)
+            .ok_or_else(|| anyhow!("run {run} is not in the plan"))?;
+        if core.run(run).is_none() {
+            return Ok(());
+        }
+        restore_run(core, &self.root, spec, episode)?;
+        self.saved_through.insert(run, episode);
+        // What was saved after it belongs to episodes that are played again.
+        let dir = checkpoint::run_folder(&self.root, &spec.name);
+        for e in checkpoint::episodes_in(&dir, CheckpointKind::Advisor) {
+            if e > episode {
+                std::fs::remove_file(dir.join(checkpoint::file_name(CheckpointKind::Advisor, e)))?;
+            }
+        }
+        Ok(())
     }
 
     /// Before `query` is answered: when its streams have all entered a boundary episode not yet

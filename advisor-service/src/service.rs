@@ -80,6 +80,15 @@ impl RunAdvisor {
         }
     }
 
+    /// The state a new run starts from (its seed's generator, no steps, an empty table).
+    pub fn fresh_state(&self, run_seed: u64) -> RunAdvisorState {
+        RunAdvisorState {
+            rng: Rng::new(derive_seed(run_seed, SeedStream::Advisor, 0)),
+            steps: 0,
+            ppr: self.ppr.as_ref().map(|_| Vec::new()),
+        }
+    }
+
     /// Takes up a checkpoint's state; an error when it is of another kind of run.
     pub fn restore(&mut self, state: RunAdvisorState) -> Result<(), String> {
         match (&mut self.ppr, state.ppr) {
@@ -360,6 +369,7 @@ mod tests {
             states: f32_blob(&[0.0, 0.0, theta, 0.0]),
             steps: vec![0],
             episodes: vec![0],
+            lease: 0,
             shown: None,
         }
     }

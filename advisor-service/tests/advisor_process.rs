@@ -65,7 +65,14 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     .unwrap();
     let thread_plan = plan.clone();
     let handle = std::thread::spawn(move || {
-        let report = bpa_advisor::process::run(&thread_plan, &server, core, false, None);
+        let report = bpa_advisor::process::run(
+            &thread_plan,
+            &server,
+            core,
+            false,
+            None,
+            &Default::default(),
+        );
         let _ = server.close().wait();
         report
     });
@@ -94,6 +101,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
         steps: vec![0],
         episodes: vec![0],
         shown: None,
+        lease: 0,
     };
     let first = ask(&client, &run0, encode(&query(0, 0)).unwrap()).expect("an answer");
     assert_eq!(

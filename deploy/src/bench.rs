@@ -274,6 +274,7 @@ fn synthetic_batches(count: usize, len: usize) -> Vec<Vec<u8>> {
                 next_states: f32_blob(&n),
                 flags: f.into(),
                 episodes_done: 0,
+                lease: 0,
             };
             encode(&batch).unwrap_or_default()
         })
@@ -364,6 +365,7 @@ fn bench_advice() -> Result<serde_json::Value> {
         steps: vec![0; n],
         episodes: vec![0; n],
         shown: None,
+        lease: 0,
     };
     // Baseline: the advisor's work without zenoh.
     let (mut core, _) = bpa_advisor::process::build(&plan, None)?;
@@ -392,7 +394,14 @@ fn bench_advice() -> Result<serde_json::Value> {
     .open()?;
     let thread_plan = plan.clone();
     let handle = std::thread::spawn(move || {
-        let r = bpa_advisor::process::run(&thread_plan, &server, core, false, None);
+        let r = bpa_advisor::process::run(
+            &thread_plan,
+            &server,
+            core,
+            false,
+            None,
+            &Default::default(),
+        );
         let _ = server.close().wait();
         r
     });

@@ -56,6 +56,7 @@ fn full_trainer(
             next_states: next_states.into(),
             flags: flags.into(),
             episodes_done: 0,
+            lease: 0,
         })
         .map_err(anyhow::Error::msg)?;
         pushed += n;

@@ -59,6 +59,7 @@ fn ask(session: &zenoh::Session, key: &str, run: u32, step: u32, human: bool) ->
                 touching: false,
                 frame: Vec::new().into(),
             }),
+            lease: 0,
         };
         let replies = session
             .get(key)
@@ -102,7 +103,14 @@ pub fn bench_human(steps: usize) -> Result<serde_json::Value> {
     let (core, _) = bpa_advisor::process::build(&plan, None)?;
     let advisor_plan = plan.clone();
     let advisor = std::thread::spawn(move || {
-        bpa_advisor::process::run(&advisor_plan, &advisor_session, core, false, None)
+        bpa_advisor::process::run(
+            &advisor_plan,
+            &advisor_session,
+            core,
+            false,
+            None,
+            &Default::default(),
+        )
     });
     let http = ([127, 0, 0, 1], free_port()).into();
     let token = bpa_human::web::new_token()?;

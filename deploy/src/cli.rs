@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use zenoh::Wait;
 
@@ -231,12 +231,17 @@ pub const TOKEN_ENV: &str = "BPA_HUMAN_TOKEN";
 pub struct ActorArgs {
     #[command(flatten)]
     pub role: RoleArgs,
-    /// This process's index among the actor processes.
-    #[arg(long, default_value_t = 0)]
-    pub index: usize,
-    /// How many actor processes share the experiment's runs.
-    #[arg(long, default_value_t = 1)]
-    pub of: u32,
+    /// This process's index among the actor processes (a fixed share of the runs, with --of).
+    /// Without --index/--of the actor joins the pool: it claims runs from the launcher, and a
+    /// run it held goes to another actor when it dies.
+    #[arg(long, requires = "of")]
+    pub index: Option<usize>,
+    /// How many actor processes share the experiment's runs (with --index).
+    #[arg(long, requires = "index")]
+    pub of: Option<u32>,
+    /// A pool actor: the most runs it plays at once.
+    #[arg(long, default_value_t = 1_000_000, conflicts_with = "index")]
+    pub max_runs: u32,
 }
 
 fn write_report(path: Option<&Path>, report: ProcessReport) -> Result<()> {
@@ -298,22 +303,33 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Actor(a) => {
             let plan = load_plan(&a.role.plan)?;
-            let assignments = plan.assignments(a.of);
-            let assignment = assignments.get(a.index).with_context(|| {
-                format!(
-                    "--index {} but only {} actor processes have work",
-                    a.index,
-                    assignments.len()
-                )
-            })?;
             let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
-            let result = bpa_actors::process::run(&plan, assignment, &session);
+            let (role, result) = match (a.index, a.of) {
+                (Some(index), Some(of)) => {
+                    let assignments = plan.assignments(of);
+                    let Some(assignment) = assignments.get(index) else {
+                        let _ = session.close().wait();
+                        bail!(
+                            "--index {index} but only {} actor processes have work",
+                            assignments.len()
+                        );
+                    };
+                    let r = bpa_actors::process::run(&plan, assignment, &session);
+                    (format!("actor-{index}"), r)
+                }
+                _ => {
+                    let id = bpa_actors::pool::actor_id();
+                    eprintln!("joining the actor pool of `{}` as {id}", plan.config.name);
+                    let r = bpa_actors::pool::join(&plan, &session, &id, a.max_runs);
+                    (format!("actor {id}"), r)
+                }
+            };
             let _ = session.close().wait();
             let r = result?;
             write_report(
                 a.role.report.as_deref(),
                 ProcessReport {
-                    role: format!("actor-{}", a.index),
+                    role,
                     rejected: r.rejected,
                     peak_rss_mb: peak_rss_mb(),
                     stop_reason: r.stop_reason,
@@ -349,7 +365,8 @@ pub fn main(cli: Cli) -> Result<()> {
                 ));
             }
             let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
-            let result = bpa_advisor::process::run(&plan, &session, core, !a.standalone, saving);
+            let result =
+                bpa_advisor::process::run(&plan, &session, core, !a.standalone, saving, &resume);
             let _ = session.close().wait();
             let r = result?;
             write_report(

@@ -205,7 +205,7 @@ pub fn resume_experiment(dir: &Path, options: &RunOptions) -> Result<(PathBuf, S
     for why in &take.refused {
         eprintln!("passed over: {why}");
     }
-    crate::resume::roll_back(&plan, dir, &take)?;
+    crate::resume::roll_back(&plan, dir, &take, Default::default())?;
     crate::resume::record_restart(
         dir,
         crate::resume::Restart {
@@ -279,6 +279,9 @@ fn run_plan(
     });
     let mut rejects = Rejects::default();
     let mut restarts = 0u32;
+    // Runs of the actor processes started here are theirs; the others go to the pool.
+    let fixed = vec![options.spawn_actors; plan.runs.len()];
+    let mut pool = crate::pool::Pool::declare(&session, &keys, &fixed)?;
     let (result, children, runs) = loop {
         let mut children = start_children(plan, &out, options, &spawner, resume.as_deref())?;
         for c in &children {
@@ -301,6 +304,10 @@ fn run_plan(
             &board,
             &interrupted,
             options.spawn_learner.then_some(out.as_path()),
+            Pooled {
+                pool: &mut pool,
+                out: &out,
+            },
         );
         // A crash (a signal, a panic) is restarted; an orderly error exit names its cause (a
         // full disk, a bad file) and would only fail again.
@@ -313,11 +320,13 @@ fn run_plan(
         };
         // A process died: stop the others, roll every run back to its checkpoint, start again.
         restarts += 1;
+        // `Restart`: the launcher's processes stop, the pool's actors drop their runs.
         let _ = control
-            .put(encode(&Control::Stop {
+            .put(encode(&Control::Restart {
                 reason: format!("restarting: the {} process died", died.role),
             })?)
             .wait();
+        pool.book.renew_all(&fixed);
         shut_down(&mut children);
         for r in &runs {
             r.bar.finish_and_clear();
@@ -330,7 +339,14 @@ fn run_plan(
         for why in &take.refused {
             eprintln!("passed over: {why}");
         }
-        resume = Some(crate::resume::roll_back(plan, &out, &take)?);
+        let leases = plan
+            .runs
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (r.name.clone(), pool.book.lease(i)))
+            .filter(|(_, l)| *l > 0)
+            .collect();
+        resume = Some(crate::resume::roll_back(plan, &out, &take, leases)?);
         crate::resume::record_restart(
             &out,
             crate::resume::Restart {
@@ -555,48 +571,55 @@ fn start_children(
 
 /// A progress bar and an episode log per run.
 fn run_progress(plan: &Plan, out: &Path, multi: &MultiProgress) -> Result<Vec<RunProgress>> {
+    plan.runs
+        .iter()
+        .map(|spec| run_progress_of(plan, out, spec, multi))
+        .collect()
+}
+
+/// One run's bar and episode log; a log taken up again counts its rows (and their average).
+fn run_progress_of(
+    plan: &Plan,
+    out: &Path,
+    spec: &bpa_protocol::plan::RunSpec,
+    multi: &MultiProgress,
+) -> Result<RunProgress> {
     let style = ProgressStyle::with_template(
         "{prefix:<36} {bar:28.cyan/blue} {pos:>4}/{len} {msg} {elapsed}",
     )
     .unwrap_or_else(|_| ProgressStyle::default_bar());
-    let mut runs = Vec::new();
-    for spec in &plan.runs {
-        let bar = multi.add(ProgressBar::new(plan.config.episodes));
-        bar.set_style(style.clone());
-        bar.set_prefix(spec.name.clone());
-        let log = EpisodeLog::open(out, &spec.name)?;
-        // Taken up again: the rows kept count towards the run (and its running average).
-        let rewards: Vec<f64> = if log.rows > 0 {
-            crate::results::read_episodes(
-                &crate::results::run_dir(out, &spec.name).join("episodes.csv"),
-            )?
-            .iter()
-            .map(|r| r.reward)
-            .collect()
+    let bar = multi.add(ProgressBar::new(plan.config.episodes));
+    bar.set_style(style);
+    bar.set_prefix(spec.name.clone());
+    let log = EpisodeLog::open(out, &spec.name)?;
+    let rewards: Vec<f64> = if log.rows > 0 {
+        crate::results::read_episodes(
+            &crate::results::run_dir(out, &spec.name).join("episodes.csv"),
+        )?
+        .iter()
+        .map(|r| r.reward)
+        .collect()
+    } else {
+        Vec::new()
+    };
+    bar.set_position(log.rows);
+    let window = &rewards[rewards.len().saturating_sub(AVERAGE_WINDOW)..];
+    let average = (!window.is_empty()).then(|| window.iter().sum::<f64>() / window.len() as f64);
+    let solved = plan.config.stop_when_solved
+        && rewards.len() >= AVERAGE_WINDOW
+        && average.is_some_and(|a| a >= plan.config.solved_at);
+    Ok(RunProgress {
+        done: log.rows >= plan.config.episodes || solved,
+        log,
+        advice: if spec.is_human() {
+            Some(AdviceLog::open(out, &spec.name)?)
         } else {
-            Vec::new()
-        };
-        bar.set_position(log.rows);
-        let window = &rewards[rewards.len().saturating_sub(AVERAGE_WINDOW)..];
-        let average =
-            (!window.is_empty()).then(|| window.iter().sum::<f64>() / window.len() as f64);
-        let solved = plan.config.stop_when_solved
-            && rewards.len() >= AVERAGE_WINDOW
-            && average.is_some_and(|a| a >= plan.config.solved_at);
-        runs.push(RunProgress {
-            done: log.rows >= plan.config.episodes || solved,
-            log,
-            advice: if spec.is_human() {
-                Some(AdviceLog::open(out, &spec.name)?)
-            } else {
-                None
-            },
-            rewards,
-            average: None,
-            bar,
-        });
-    }
-    Ok(runs)
+            None
+        },
+        rewards,
+        average: None,
+        bar,
+    })
 }
 
 /// The launcher's own report and each child's, as it wrote it at exit.
@@ -624,6 +647,12 @@ fn process_reports(children: &[ChildProc], rejects: Rejects, reason: String) -> 
 type SampleSubscriber =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
+/// The actor pool and the results folder its roll-backs cut.
+struct Pooled<'a> {
+    pool: &'a mut crate::pool::Pool,
+    out: &'a Path,
+}
+
 /// What the launcher receives: episode stats, and the advice log of human runs.
 struct Inbound<'a> {
     stats: &'a SampleSubscriber,
@@ -644,7 +673,9 @@ fn supervise(
     board: &crate::dashboard::Shared,
     interrupted: &AtomicBool,
     prune: Option<&Path>,
+    pooled: Pooled,
 ) -> Result<()> {
+    let Pooled { pool, out } = pooled;
     let mut last_check = Instant::now();
     let mut last_prune = Instant::now();
     while runs.iter().any(|r| !r.done) {
@@ -661,6 +692,13 @@ fn supervise(
                     .run_of(key)
                     .and_then(|name| plan.runs.iter().position(|r| r.name == name));
                 match by_key {
+                    Some(i) if i == s.run as usize && s.lease != pool.book.lease(i) => rejects
+                        .reject(
+                            "stats",
+                            key,
+                            Reason::StaleLease,
+                            &format!("lease {} of {}", s.lease, pool.book.lease(i)),
+                        ),
                     Some(i) if i == s.run as usize => {
                         let ended = record(plan, &mut runs[i], &s, multi, progress)?;
                         if let Some(avg) = runs[i].average {
@@ -681,6 +719,13 @@ fn supervise(
                         &format!("message says run {}", s.run),
                     ),
                 }
+            }
+        }
+        let done: Vec<bool> = runs.iter().map(|r| r.done).collect();
+        pool.answer(&done, rejects);
+        for id in pool.gone(rejects) {
+            for (i, lease) in pool.book.release(&id, &done) {
+                roll_back_run(plan, out, i, lease, &id, runs, control, multi)?;
             }
         }
         // Every turn (a waitpid per child): a death is seen within one stats wait, before the
@@ -719,6 +764,53 @@ fn supervise(
             _ => break,
         }
     }
+    Ok(())
+}
+
+/// The pool actor `actor` that held run `i` went away: the run goes back to its checkpoint (its
+/// CSVs cut to match) and to the next actor that asks, under `lease`.
+#[allow(clippy::too_many_arguments)]
+fn roll_back_run(
+    plan: &Plan,
+    out: &Path,
+    i: usize,
+    lease: u32,
+    actor: &str,
+    runs: &mut [RunProgress],
+    control: &zenoh::pubsub::Publisher<'_>,
+    multi: &MultiProgress,
+) -> Result<()> {
+    let mut refused = Vec::new();
+    let (episode, keep, had) = crate::resume::choose_run(plan, out, i, &mut refused);
+    for why in &refused {
+        eprintln!("passed over: {why}");
+    }
+    crate::resume::cut_run(plan, out, i, episode, keep)?;
+    runs[i].bar.finish_and_clear();
+    runs[i] = run_progress_of(plan, out, &plan.runs[i], multi)?;
+    control
+        .put(encode(&Control::Rollback {
+            run: i as u32,
+            episode,
+            lease,
+        })?)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("publishing control: {e}"))?;
+    let name = &plan.runs[i].name;
+    crate::resume::record_restart(
+        out,
+        crate::resume::Restart {
+            after_seconds: 0.0,
+            process: format!("actor {actor}"),
+            status: "its liveliness token went".into(),
+            resumed_at: [(name.clone(), episode)].into_iter().collect(),
+            episodes_replayed: had.saturating_sub(keep),
+        },
+    )?;
+    eprintln!(
+        "the pool actor {actor} went away: {name} rolls back to episode {episode} ({} recorded episodes to play again) for the next actor",
+        had.saturating_sub(keep)
+    );
     Ok(())
 }
 

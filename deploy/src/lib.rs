@@ -30,6 +30,7 @@ pub mod eval;
 pub mod experiment;
 pub mod launcher;
 pub mod plot;
+pub mod pool;
 pub mod reference;
 pub mod report;
 pub mod results;

@@ -93,54 +93,60 @@ fn csv_rows(path: &Path) -> u64 {
 
 /// Chooses every run's resume point from the results folder `out`.
 pub fn choose(plan: &Plan, out: &Path) -> TakeUp {
-    let root = out.join("checkpoints");
-    let total = plan.run_episodes_in_all();
-    let warmup = plan.config.warmup_episodes;
     let mut take = TakeUp::default();
-    for run in &plan.runs {
-        let rows = csv_rows(&run_dir(out, &run.name).join("episodes.csv"));
-        let dir = checkpoint::run_folder(&root, &run.name);
-        let advised = run.agent != AgentKind::Baseline;
-        let mut chosen = (0, 0);
-        for e in checkpoint::episodes_in(&dir, CheckpointKind::Learner)
-            .into_iter()
-            .rev()
-        {
-            let path = dir.join(checkpoint::file_name(CheckpointKind::Learner, e));
-            let recorded = match checkpoint::read(&path, CheckpointKind::Learner)
-                .map_err(|err| err.to_string())
-                .and_then(|(_, payload)| {
-                    actors_in_checkpoint(&payload).map_err(|m| format!("{}: {m}", path.display()))
-                }) {
-                Ok(actors) => actors
-                    .iter()
-                    .map(|a| a.episodes.saturating_sub(warmup))
-                    .sum::<u64>(),
-                Err(why) => {
-                    take.refused.push(why);
-                    continue;
-                }
-            };
-            if recorded > rows {
-                continue;
-            }
-            if advised && e < total {
-                let path = dir.join(checkpoint::file_name(CheckpointKind::Advisor, e));
-                if let Err(err) = checkpoint::read(&path, CheckpointKind::Advisor) {
-                    take.refused.push(err.to_string());
-                    continue;
-                }
-            }
-            chosen = (e, recorded);
-            break;
+    for i in 0..plan.runs.len() {
+        let (episode, recorded, rows) = choose_run(plan, out, i, &mut take.refused);
+        if episode > 0 {
+            take.points.runs.insert(plan.runs[i].name.clone(), episode);
         }
-        if chosen.0 > 0 {
-            take.points.runs.insert(run.name.clone(), chosen.0);
-        }
-        take.keep_rows.push(chosen.1);
+        take.keep_rows.push(recorded);
         take.had_rows.push(rows);
     }
     take
+}
+
+/// Run `i`'s resume point: (episode, recorded episodes it keeps, rows its CSV held); what was
+/// passed over is added to `refused`.
+pub fn choose_run(plan: &Plan, out: &Path, i: usize, refused: &mut Vec<String>) -> (u64, u64, u64) {
+    let root = out.join("checkpoints");
+    let total = plan.run_episodes_in_all();
+    let warmup = plan.config.warmup_episodes;
+    let run = &plan.runs[i];
+    let rows = csv_rows(&run_dir(out, &run.name).join("episodes.csv"));
+    let dir = checkpoint::run_folder(&root, &run.name);
+    let advised = run.agent != AgentKind::Baseline;
+    for e in checkpoint::episodes_in(&dir, CheckpointKind::Learner)
+        .into_iter()
+        .rev()
+    {
+        let path = dir.join(checkpoint::file_name(CheckpointKind::Learner, e));
+        let recorded = match checkpoint::read(&path, CheckpointKind::Learner)
+            .map_err(|err| err.to_string())
+            .and_then(|(_, payload)| {
+                actors_in_checkpoint(&payload).map_err(|m| format!("{}: {m}", path.display()))
+            }) {
+            Ok(actors) => actors
+                .iter()
+                .map(|a| a.episodes.saturating_sub(warmup))
+                .sum::<u64>(),
+            Err(why) => {
+                refused.push(why);
+                continue;
+            }
+        };
+        if recorded > rows {
+            continue;
+        }
+        if advised && e < total {
+            let path = dir.join(checkpoint::file_name(CheckpointKind::Advisor, e));
+            if let Err(err) = checkpoint::read(&path, CheckpointKind::Advisor) {
+                refused.push(err.to_string());
+                continue;
+            }
+        }
+        return (e, recorded, rows);
+    }
+    (0, 0, rows)
 }
 
 /// Deletes every checkpoint of a run older than its `[checkpoint] keep`-th newest boundary that
@@ -203,25 +209,46 @@ fn cut_csv(path: &Path, keep: impl Fn(usize, &str) -> bool) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))
 }
 
-/// Cuts every run's CSVs back to its resume point and writes `resume.json`.
-pub fn roll_back(plan: &Plan, out: &Path, take: &TakeUp) -> Result<PathBuf> {
+/// Cuts every run's CSVs back to its resume point and writes `resume.json` (with `leases`,
+/// the pool's lease of each run from now on).
+pub fn roll_back(
+    plan: &Plan,
+    out: &Path,
+    take: &TakeUp,
+    leases: std::collections::BTreeMap<String, u32>,
+) -> Result<PathBuf> {
     for (i, run) in plan.runs.iter().enumerate() {
-        let dir = run_dir(out, &run.name);
-        let keep = take.keep_rows[i] as usize;
-        cut_csv(&dir.join("episodes.csv"), |row, _| row < keep)?;
-        if run.is_human() {
-            let episode = take.points.episode_of(&run.name);
-            cut_csv(&dir.join("advice.csv"), |_, line| {
-                line.split(',')
-                    .next()
-                    .and_then(|e| e.parse::<u64>().ok())
-                    .is_some_and(|e| e < episode)
-            })?;
-        }
+        cut_run(
+            plan,
+            out,
+            i,
+            take.points.episode_of(&run.name),
+            take.keep_rows[i],
+        )?;
     }
     let path = resume_file(out);
-    take.points.write(&path).map_err(anyhow::Error::msg)?;
+    let mut points = take.points.clone();
+    points.leases = leases;
+    points.write(&path).map_err(anyhow::Error::msg)?;
     Ok(path)
+}
+
+/// Cuts run `i`'s `episodes.csv` to `keep` recorded rows and a human run's `advice.csv` to the
+/// steps of episodes before `episode`.
+pub fn cut_run(plan: &Plan, out: &Path, i: usize, episode: u64, keep: u64) -> Result<()> {
+    let run = &plan.runs[i];
+    let dir = run_dir(out, &run.name);
+    let keep = keep as usize;
+    cut_csv(&dir.join("episodes.csv"), |row, _| row < keep)?;
+    if run.is_human() {
+        cut_csv(&dir.join("advice.csv"), |_, line| {
+            line.split(',')
+                .next()
+                .and_then(|e| e.parse::<u64>().ok())
+                .is_some_and(|e| e < episode)
+        })?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

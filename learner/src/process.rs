@@ -10,9 +10,9 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
 use bpa_protocol::checkpoint::{self, CheckpointKind, ResumePoints};
-use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_stop};
+use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_control};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
+use bpa_protocol::messages::{Control, PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::{Plan, Schedule};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
@@ -46,6 +46,8 @@ pub struct LearnerReport {
     pub checkpoint_seconds: f64,
     /// Per run: the episode it was taken up at (restarts), when not 0.
     pub resumed_at: BTreeMap<String, u64>,
+    /// Runs taken back to a checkpoint because their actor died (`Rollback`).
+    pub rollbacks: u64,
 }
 
 pub struct LearnerOptions {
@@ -120,12 +122,43 @@ pub fn run(
     // After a stop, transitions still in flight (an actor sends its last batch before its last
     // stats, on another key) are taken in until none comes for a while.
     let mut stopping: Option<Instant> = None;
+    let mut rollbacks = Vec::new();
     loop {
         if stopping.is_none()
-            && let Some(reason) = poll_stop(&control, &mut rejects, |_| {})
+            && let Some(reason) = poll_control(&control, &mut rejects, |c| {
+                if let Control::Rollback {
+                    run,
+                    episode,
+                    lease,
+                } = c
+                {
+                    rollbacks.push((run, episode, lease));
+                }
+            })
         {
             report.stop_reason = reason;
             stopping = Some(Instant::now());
+        }
+        // The actor of a run died: the run goes back to its checkpoint, under a new lease.
+        for (run, episode, lease) in rollbacks.drain(..) {
+            let Some(i) = runs.roll_back(run, episode, lease, options)? else {
+                rejects.reject(
+                    "control",
+                    "rollback",
+                    Reason::UnknownRun,
+                    &format!("run {run}"),
+                );
+                continue;
+            };
+            report.rollbacks += 1;
+            if let Some(saver) = &mut saver {
+                saver.forget_after(&plan.runs[i].name, episode);
+            }
+            let bytes = runs.weights_message(i)?;
+            publishers[i]
+                .put(bytes)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name))?;
         }
         if stopping.is_some_and(|t| t.elapsed() > STOP_DRAIN_MAX) {
             break;
@@ -201,35 +234,48 @@ struct Runs<'p> {
     last_publish: Vec<(Instant, u64, u64)>,
     index_of: BTreeMap<&'p str, usize>,
     bytes_per_value: usize,
+    /// Per run: the lease whose transitions count (a roll-back moves it on).
+    leases: Vec<u32>,
+}
+
+/// Run `r`'s trainer: afresh, or taken up from its checkpoint at episode `at`.
+fn build_trainer(
+    plan: &Plan,
+    r: &bpa_protocol::plan::RunSpec,
+    at: u64,
+    options: &LearnerOptions,
+) -> Result<RunTrainer> {
+    let shape = NetShape::of_plan(plan);
+    let image = plan.config.env.image_obs();
+    let per_run = plan.config.actors.per_run as usize;
+    let trainer = match (&options.checkpoint_dir, at) {
+        (_, 0) => RunTrainer::new(&shape, &plan.config.dqn, r.seed, image, per_run)
+            .map_err(|e| anyhow::anyhow!("building the networks of {}: {e}", r.name))?,
+        (Some(dir), at) => {
+            let path = checkpoint::run_folder(dir, &r.name)
+                .join(checkpoint::file_name(CheckpointKind::Learner, at));
+            let (_, payload) = checkpoint::read(&path, CheckpointKind::Learner)?;
+            let t = RunTrainer::restore(&shape, &plan.config.dqn, image, &payload)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            tracing::info!(run = %r.name, episode = at, "taken up from {}", path.display());
+            t
+        }
+        (None, _) => anyhow::bail!("resuming {} needs --checkpoints", r.name),
+    };
+    Ok(match &options.checkpoint_dir {
+        Some(_) => trainer.save_at(&plan.config.checkpoint, plan.run_episodes_in_all()),
+        None => trainer,
+    })
 }
 
 impl<'p> Runs<'p> {
     fn new(plan: &'p Plan, options: &LearnerOptions) -> Result<Self> {
-        let shape = NetShape::of_plan(plan);
         let image = plan.config.env.image_obs();
-        let per_run = plan.config.actors.per_run as usize;
-        let mut trainers = Vec::with_capacity(plan.runs.len());
-        for r in &plan.runs {
-            let at = options.resume.episode_of(&r.name);
-            let trainer = match (&options.checkpoint_dir, at) {
-                (_, 0) => RunTrainer::new(&shape, &plan.config.dqn, r.seed, image, per_run)
-                    .map_err(|e| anyhow::anyhow!("building the networks of {}: {e}", r.name))?,
-                (Some(dir), at) => {
-                    let path = checkpoint::run_folder(dir, &r.name)
-                        .join(checkpoint::file_name(CheckpointKind::Learner, at));
-                    let (_, payload) = checkpoint::read(&path, CheckpointKind::Learner)?;
-                    let t = RunTrainer::restore(&shape, &plan.config.dqn, image, &payload)
-                        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-                    tracing::info!(run = %r.name, episode = at, "taken up from {}", path.display());
-                    t
-                }
-                (None, _) => anyhow::bail!("resuming {} needs --checkpoints", r.name),
-            };
-            trainers.push(match &options.checkpoint_dir {
-                Some(_) => trainer.save_at(&plan.config.checkpoint, plan.run_episodes_in_all()),
-                None => trainer,
-            });
-        }
+        let trainers = plan
+            .runs
+            .iter()
+            .map(|r| build_trainer(plan, r, options.resume.episode_of(&r.name), options))
+            .collect::<Result<Vec<_>>>()?;
         let mut records = Vec::with_capacity(trainers.len());
         for t in &trainers {
             records.push((
@@ -250,11 +296,41 @@ impl<'p> Runs<'p> {
                 .map(|(i, r)| (r.name.as_str(), i))
                 .collect(),
             bytes_per_value: if image { 1 } else { 4 },
+            leases: plan
+                .runs
+                .iter()
+                .map(|r| options.resume.lease_of(&r.name))
+                .collect(),
         };
         for i in 0..plan.runs.len() {
             runs.weights_message(i)?;
         }
         Ok(runs)
+    }
+
+    /// Takes run `run` back to its checkpoint at `episode` (0: afresh) under `lease`; its index,
+    /// or `None` for a run that is not in the plan.
+    fn roll_back(
+        &mut self,
+        run: u32,
+        episode: u64,
+        lease: u32,
+        options: &LearnerOptions,
+    ) -> Result<Option<usize>> {
+        let Some(i) = self.plan.runs.iter().position(|r| r.index == run) else {
+            return Ok(None);
+        };
+        self.trainers[i] = build_trainer(self.plan, &self.plan.runs[i], episode, options)?;
+        self.leases[i] = lease;
+        self.records[i] = (
+            self.trainers[i].dqn().updates(),
+            self.trainers[i]
+                .dqn()
+                .policy_bytes()
+                .map_err(anyhow::Error::msg)?,
+        );
+        tracing::info!(run = %self.plan.runs[i].name, episode, lease, "rolled back: its actor died");
+        Ok(Some(i))
     }
 
     /// Answers a weights query with the run's latest weights.
@@ -297,6 +373,16 @@ impl<'p> Runs<'p> {
                 key,
                 Reason::RunMismatch,
                 &format!("message says run {}", batch.run),
+            );
+            return None;
+        }
+        if batch.lease != self.leases[i] {
+            // In flight from an actor that died; its episodes are played again.
+            rejects.reject(
+                "transitions",
+                key,
+                Reason::StaleLease,
+                &format!("lease {} of {}", batch.lease, self.leases[i]),
             );
             return None;
         }
@@ -364,6 +450,7 @@ impl<'p> Runs<'p> {
             updates,
             consumed: t.actors().iter().map(|a| a.transitions).collect(),
             episodes: t.actors().iter().map(|a| a.episodes).collect(),
+            lease: self.leases[i],
             record: self.records[i].1.clone().into(),
         })?;
         match self.latest.get_mut(i) {

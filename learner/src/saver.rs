@@ -24,7 +24,8 @@ pub struct Written {
 struct Job {
     run: String,
     episode: u64,
-    payload: Vec<u8>,
+    /// `None`: delete the run's checkpoints after `episode` (a roll-back left them behind).
+    payload: Option<Vec<u8>>,
 }
 
 pub struct Saver {
@@ -44,10 +45,21 @@ impl Saver {
             let mut written = Written::default();
             for job in rx {
                 let dir = checkpoint::run_folder(&root, &job.run);
+                let Some(payload) = job.payload else {
+                    for e in checkpoint::episodes_in(&dir, CheckpointKind::Learner) {
+                        if e > job.episode {
+                            let path = dir.join(checkpoint::file_name(CheckpointKind::Learner, e));
+                            if let Err(err) = std::fs::remove_file(&path) {
+                                tracing::warn!("removing {}: {err}", path.display());
+                            }
+                        }
+                    }
+                    continue;
+                };
                 let path = dir.join(checkpoint::file_name(CheckpointKind::Learner, job.episode));
                 let started = Instant::now();
                 let result =
-                    checkpoint::write(&path, CheckpointKind::Learner, job.episode, &job.payload)
+                    checkpoint::write(&path, CheckpointKind::Learner, job.episode, &payload)
                         .and_then(|n| {
                             if let Some(keep) = keep {
                                 checkpoint::prune(&dir, CheckpointKind::Learner, keep)?;
@@ -84,7 +96,19 @@ impl Saver {
             let _ = jobs.send(Job {
                 run: run.to_string(),
                 episode,
-                payload,
+                payload: Some(payload),
+            });
+        }
+    }
+
+    /// Deletes run `run`'s checkpoints after `episode`, once what is queued is written: the
+    /// run was rolled back, and they belong to episodes that are played again.
+    pub fn forget_after(&mut self, run: &str, episode: u64) {
+        if let Some(jobs) = &self.jobs {
+            let _ = jobs.send(Job {
+                run: run.to_string(),
+                episode,
+                payload: None,
             });
         }
     }

@@ -321,6 +321,7 @@ mod tests {
             next_states: f32_blob(&vec![0.2; n * 4]),
             flags: flags.into(),
             episodes_done: 0,
+            lease: 0,
         }
     }
 

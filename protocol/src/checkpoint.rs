@@ -231,11 +231,18 @@ pub fn newest_valid(
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ResumePoints {
     pub runs: BTreeMap<String, u64>,
+    /// The lease each run of the actor pool is held under from now on (runs not named: 0).
+    #[serde(default)]
+    pub leases: BTreeMap<String, u32>,
 }
 
 impl ResumePoints {
     pub fn episode_of(&self, run: &str) -> u64 {
         self.runs.get(run).copied().unwrap_or(0)
+    }
+
+    pub fn lease_of(&self, run: &str) -> u32 {
+        self.leases.get(run).copied().unwrap_or(0)
     }
 
     pub fn read(path: &Path) -> Result<Self, String> {

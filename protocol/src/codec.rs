@@ -35,6 +35,8 @@ pub enum MessageKind {
     HumanQuery = 9,
     HumanAnswer = 10,
     AdviceRecord = 11,
+    LeaseRequest = 12,
+    LeaseGrant = 13,
 }
 
 impl MessageKind {
@@ -52,6 +54,8 @@ impl MessageKind {
             HumanQuery,
             HumanAnswer,
             AdviceRecord,
+            LeaseRequest,
+            LeaseGrant,
         ]
         .into_iter()
         .find(|k| *k as u8 == byte)

@@ -36,10 +36,31 @@ pub fn poll_stop(
     rejects: &mut Rejects,
     mut end_run: impl FnMut(u32),
 ) -> Option<String> {
+    poll_control(control, rejects, |c| {
+        if let Control::EndRun { run } = c {
+            end_run(run);
+        }
+    })
+}
+
+/// Drains the control subscriber, handing every message but `Stop` (`EndRun`, `Rollback`,
+/// `Restart`) to `other`; returns the reason of a `Stop` or a `Restart` if one arrived (what
+/// came after it stays queued).
+pub fn poll_control(
+    control: &Subscriber<FifoChannelHandler<Sample>>,
+    rejects: &mut Rejects,
+    mut other: impl FnMut(Control),
+) -> Option<String> {
     while let Ok(Some(sample)) = control.try_recv() {
         match decode_sample::<Control>(&sample, "control", rejects) {
             Some(Control::Stop { reason }) => return Some(reason),
-            Some(Control::EndRun { run }) => end_run(run),
+            Some(Control::Restart { reason }) => {
+                other(Control::Restart {
+                    reason: reason.clone(),
+                });
+                return Some(reason);
+            }
+            Some(c) => other(c),
             None => {}
         }
     }

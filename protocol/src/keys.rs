@@ -132,6 +132,32 @@ impl Keys {
         format!("{ROOT}/{}/alive/{}", self.experiment, role.name())
     }
 
+    /// `bpa/<exp>/leases`: the launcher's queryable that hands runs to joining actors.
+    pub fn leases(&self) -> String {
+        format!("{ROOT}/{}/leases", self.experiment)
+    }
+
+    /// `bpa/<exp>/alive/actor/<id>`: the liveliness token of an actor of the pool; its leases
+    /// end when it goes. An error when `id` is not one key chunk.
+    pub fn alive_actor(&self, id: &str) -> Result<String, String> {
+        check_chunk(id)?;
+        Ok(format!("{ROOT}/{}/alive/actor/{id}", self.experiment))
+    }
+
+    /// `bpa/<exp>/alive/actor/*`: every pool actor's token.
+    pub fn alive_actors(&self) -> String {
+        format!("{ROOT}/{}/alive/actor/*", self.experiment)
+    }
+
+    /// The actor id of a pool actor's token key, if `key` is one.
+    pub fn actor_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        key.strip_prefix(ROOT)?
+            .strip_prefix('/')?
+            .strip_prefix(self.experiment.as_str())?
+            .strip_prefix("/alive/actor/")
+            .filter(|id| !id.contains('/'))
+    }
+
     /// The run chunk of a per-run key of this experiment, if `key` is one.
     pub fn run_of<'k>(&self, key: &'k str) -> Option<&'k str> {
         let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;

@@ -55,6 +55,8 @@ pub struct TransitionBatch {
     pub flags: ByteBuf,
     /// Episodes this actor had finished before the first transition of the batch.
     pub episodes_done: u64,
+    /// The run's lease the sending actor holds (see `LeaseGrant`); 0 for fixed assignments.
+    pub lease: u32,
 }
 
 impl TransitionBatch {
@@ -115,6 +117,9 @@ pub struct PolicyWeights {
     /// Episodes the learner has taken in from each actor of the run: a restarted actor takes
     /// its streams up at these.
     pub episodes: Vec<u64>,
+    /// The run's lease these weights belong to (after a roll-back, a new actor takes only
+    /// weights of its own lease).
+    pub lease: u32,
     /// burn record bytes (burnpack) of the Q-network.
     pub record: ByteBuf,
 }
@@ -144,6 +149,8 @@ pub struct EpisodeStats {
     pub epsilon: f64,
     /// Wall milliseconds the episode took in the actor (waiting for weights included).
     pub wall_ms: u64,
+    /// The run's lease the sending actor holds.
+    pub lease: u32,
 }
 
 impl Message for EpisodeStats {
@@ -158,6 +165,12 @@ pub enum Control {
     Stop { reason: String },
     /// One run is finished (solved early): its actors stop stepping it.
     EndRun { run: u32 },
+    /// The actor holding `run` died: the learner and the advisor take the run back to its
+    /// checkpoint at `episode` (0: afresh), and from now on count only messages of `lease`.
+    Rollback { run: u32, episode: u64, lease: u32 },
+    /// The launcher restarts its processes from the checkpoints: every process stops as on
+    /// `Stop`, except the actors of the pool, which drop their runs and ask for leases again.
+    Restart { reason: String },
 }
 
 impl Message for Control {
@@ -182,6 +195,8 @@ pub struct AdviceQuery {
     /// The episode each asking stream is in (warm-up included): the advisor saves a run's
     /// table at the same episode boundaries as the learner.
     pub episodes: Vec<u64>,
+    /// The run's lease the asking actor holds.
+    pub lease: u32,
     /// Human runs: what the person is shown of the step (one stream per human run).
     pub shown: Option<StepView>,
 }
@@ -334,4 +349,39 @@ pub struct ClusterModel {
 
 impl Message for ClusterModel {
     const KIND: MessageKind = MessageKind::ClusterModel;
+}
+
+// ---- leases: actor <-> launcher (query / reply) -------------------------------------------------
+
+/// An actor without a fixed assignment asks the launcher for runs to play.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LeaseRequest {
+    /// The actor's id: the last chunk of its liveliness token `alive/actor/<id>`; a lease ends
+    /// when that token goes.
+    pub actor: String,
+    /// The most runs it wants at once.
+    pub max_runs: u32,
+}
+
+impl Message for LeaseRequest {
+    const KIND: MessageKind = MessageKind::LeaseRequest;
+}
+
+/// One run granted to an actor, with every stream of the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LeasedRun {
+    pub run: u32,
+    pub lease: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LeaseGrant {
+    pub runs: Vec<LeasedRun>,
+    /// Every run is finished: nothing will be left to claim, ever (the actor exits). With no
+    /// runs and not finished, the others hold the rest: ask again later (a holder may die).
+    pub finished: bool,
+}
+
+impl Message for LeaseGrant {
+    const KIND: MessageKind = MessageKind::LeaseGrant;
 }

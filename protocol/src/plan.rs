@@ -4,6 +4,8 @@
 //! underneath it), so every field is documented once, here, and every default lives in the
 //! preset files of `deploy/experiments/presets/`.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 
 use crate::human_config::{HUMAN_ADVISOR, HumanConfig};
@@ -658,6 +660,16 @@ impl ExperimentConfig {
 pub struct ActorAssignment {
     /// `(run index, actor index within the run)`.
     pub slots: Vec<(u32, u32)>,
+    /// Runs held under a lease of the pool (`LeaseGrant`): run index → lease. Runs not named
+    /// are held under lease 0 (a fixed assignment).
+    #[serde(default)]
+    pub leases: BTreeMap<u32, u32>,
+}
+
+impl ActorAssignment {
+    pub fn lease_of(&self, run: u32) -> u32 {
+        self.leases.get(&run).copied().unwrap_or(0)
+    }
 }
 
 /// Everything every process needs.
@@ -679,7 +691,13 @@ impl Plan {
     /// another run.
     pub fn assignments(&self, processes: u32) -> Vec<ActorAssignment> {
         let n = processes.max(1) as usize;
-        let mut out = vec![ActorAssignment { slots: Vec::new() }; n];
+        let mut out = vec![
+            ActorAssignment {
+                slots: Vec::new(),
+                leases: BTreeMap::new(),
+            };
+            n
+        ];
         let mut next = 0usize;
         for run in self.runs.iter().filter(|r| !r.is_human()) {
             for actor in 0..self.config.actors.per_run {
@@ -693,6 +711,7 @@ impl Plan {
                 slots: (0..self.config.actors.per_run)
                     .map(|actor| (run.index, actor))
                     .collect(),
+                leases: BTreeMap::new(),
             });
         }
         out

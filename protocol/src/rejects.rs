@@ -23,6 +23,8 @@ pub enum Reason {
     Encode,
     /// A query the advisor cannot answer.
     Refused,
+    /// From an actor whose lease of the run ended (it died and the run was rolled back).
+    StaleLease,
 }
 
 impl Reason {
@@ -35,6 +37,7 @@ impl Reason {
             Reason::BadModel => "bad-model",
             Reason::BadShape => "bad-shape",
             Reason::Empty => "empty",
+            Reason::StaleLease => "stale-lease",
             Reason::Encode => "encode",
             Reason::Refused => "refused",
         }

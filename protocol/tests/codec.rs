@@ -15,6 +15,7 @@ fn stats() -> EpisodeStats {
         reuses: 3,
         epsilon: 0.5,
         wall_ms: 12,
+        lease: 2,
     }
 }
 
@@ -31,6 +32,7 @@ fn golden_bytes_of_version_3() {
             0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
             0, 0, 0, 0, 0, 0, 0xE0, 0x3F, // epsilon 0.5
             12,   // wall_ms
+            2,    // lease
         ]
     );
     assert_eq!(
@@ -50,6 +52,7 @@ fn golden_bytes_of_version_3() {
         next_states: f32_blob(&[0.0]),
         flags: vec![FLAG_TERMINATED | FLAG_EPISODE_END].into(),
         episodes_done: 4,
+        lease: 1,
     };
     assert_eq!(
         encode(&batch).unwrap(),
@@ -61,6 +64,7 @@ fn golden_bytes_of_version_3() {
             4, 0, 0, 0, 0, // next_states
             1, 3, // flags
             4, // episodes_done
+            1, // lease
         ]
     );
     let weights = PolicyWeights {
@@ -69,6 +73,7 @@ fn golden_bytes_of_version_3() {
         updates: 80,
         consumed: vec![5],
         episodes: vec![2],
+        lease: 7,
         record: vec![1, 2, 3].into(),
     };
     assert_eq!(
@@ -77,6 +82,7 @@ fn golden_bytes_of_version_3() {
             b'B', b'P', 3, 0, 2, 1, 9, 80, // envelope, run, version, updates
             1, 5, // consumed: [5]
             1, 2, // episodes: [2]
+            7, // lease
             3, 1, 2, 3, // record
         ]
     );
@@ -84,12 +90,40 @@ fn golden_bytes_of_version_3() {
 
 #[test]
 fn every_message_round_trips() {
-    let c = Control::EndRun { run: 3 };
-    assert_eq!(decode::<Control>(&encode(&c).unwrap()).unwrap(), c);
+    for c in [
+        Control::EndRun { run: 3 },
+        Control::Rollback {
+            run: 1,
+            episode: 20,
+            lease: 2,
+        },
+        Control::Restart {
+            reason: "the learner died".into(),
+        },
+    ] {
+        assert_eq!(decode::<Control>(&encode(&c).unwrap()).unwrap(), c);
+    }
+    let request = LeaseRequest {
+        actor: "p12-00ff".into(),
+        max_runs: 2,
+    };
+    assert_eq!(
+        decode::<LeaseRequest>(&encode(&request).unwrap()).unwrap(),
+        request
+    );
+    let grant = LeaseGrant {
+        runs: vec![LeasedRun { run: 1, lease: 2 }],
+        finished: false,
+    };
+    assert_eq!(
+        decode::<LeaseGrant>(&encode(&grant).unwrap()).unwrap(),
+        grant
+    );
     let w = PolicyWeights {
         run: 1,
         consumed: Vec::new(),
         episodes: vec![9],
+        lease: 0,
         version: 9,
         updates: 80,
         record: vec![1, 2, 3].into(),
@@ -107,6 +141,7 @@ fn every_message_round_trips() {
         states: f32_blob(&[0.5, 0.25]),
         steps: vec![10, 11],
         episodes: vec![3, 4],
+        lease: 3,
         shown: None,
     };
     assert_eq!(decode::<AdviceQuery>(&encode(&q).unwrap()).unwrap(), q);
@@ -211,7 +246,7 @@ fn bad_input_gets_typed_errors() {
         decode::<EpisodeStats>(&wrong),
         Err(DecodeError::WrongVersion {
             got: 1,
-            expected: 2
+            expected: 3
         }),
         "a version-1 peer is told apart"
     );
