@@ -1,12 +1,9 @@
 //! `bpa run`: expands an experiment into runs, starts the learner and the actors as child
-//! processes, supervises them (when one dies, every process is stopped, each run rolls back to
+//! processes (`children`), supervises them (when one dies, every process is stopped, each run rolls back to
 //! its checkpoint and they start again, up to `[supervise] max_restarts`), shows progress, and
 //! writes the results as episodes end. `bpa resume` takes a folder up again the same way.
 
-use std::fs::File;
-use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -26,23 +23,17 @@ use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_protocol::{Keys, encode};
 
 use crate::advice_log::AdviceLog;
-use crate::report::{ProcessReport, Summary, write_all};
+use crate::children::{
+    ChildDied, ChildProc, Spawner, check_children, process_reports, shut_down, start_children,
+    wait_for_actors,
+};
+use crate::report::{Summary, write_all};
 use crate::results::{AVERAGE_WINDOW, EpisodeLog};
 
-/// How long a finished actor's last stats may take to arrive.
-const STATS_GRACE: Duration = Duration::from_secs(10);
 /// How long the advice log may trail the last episode's stats.
 const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
-/// How long actors may take, after the last episode, for the learner to take in their last
-/// transitions (they wait for it, up to 300 s, then exit and say so).
-const ACTOR_FINISH_GRACE: Duration = Duration::from_secs(330);
-/// The exit code of a Rust process that panicked.
-const PANIC_EXIT_CODE: i32 = 101;
 /// How often the launcher deletes checkpoints no restart can need.
 const PRUNE_EVERY: Duration = Duration::from_secs(2);
-/// How long children get to exit after `Stop`.
-const EXIT_GRACE: Duration = Duration::from_secs(30);
-
 /// `bpa run` was stopped with Ctrl-C (SIGINT): the children were stopped and the report of what
 /// finished was written into `dir`.
 #[derive(Debug)]
@@ -132,22 +123,6 @@ impl RunOptions {
             progress: false,
         })
     }
-}
-
-struct ChildProc {
-    role: String,
-    child: Child,
-    log: PathBuf,
-    report: PathBuf,
-    /// Runs whose episodes this child produces (actors only).
-    runs: Vec<u32>,
-    exited: Option<(ExitStatus, Instant)>,
-}
-
-fn tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
 }
 
 /// Peak resident memory of this process, from /proc (0 where unavailable).
@@ -432,143 +407,6 @@ fn prepare_results(plan: &Plan, options: &RunOptions) -> Result<PathBuf> {
     Ok(out)
 }
 
-/// Starts roles as child processes of this binary, connected to the launcher's session.
-struct Spawner {
-    exe: PathBuf,
-    plan_path: PathBuf,
-    logs: PathBuf,
-    connect: Vec<String>,
-    config_file: Option<PathBuf>,
-}
-
-impl Spawner {
-    fn new(out: &Path, session: &SessionArgs) -> Result<Self> {
-        Ok(Spawner {
-            exe: std::env::current_exe().context("locating the bpa binary")?,
-            plan_path: out.join("plan.json"),
-            logs: out.join("logs"),
-            connect: session
-                .listen
-                .iter()
-                .map(|l| l.replace("0.0.0.0", "127.0.0.1"))
-                .collect(),
-            config_file: session.config_file.clone(),
-        })
-    }
-
-    /// `role` is the process's name (`learner`, `advisor`, `actor-3`); its first word is the
-    /// subcommand. Logs and the exit report go to `logs/<role>.log` / `.json`.
-    fn spawn(&self, role: &str, extra: &[String], runs: Vec<u32>) -> Result<ChildProc> {
-        self.spawn_with(role, extra, runs, &[])
-    }
-
-    /// [`Spawner::spawn`] with environment variables for the child.
-    fn spawn_with(
-        &self,
-        role: &str,
-        extra: &[String],
-        runs: Vec<u32>,
-        envs: &[(&str, &str)],
-    ) -> Result<ChildProc> {
-        let log = self.logs.join(format!("{role}.log"));
-        let report = self.logs.join(format!("{role}.json"));
-        let mut cmd = Command::new(&self.exe);
-        cmd.arg(role.split('-').next().unwrap_or(role))
-            .arg(&self.plan_path)
-            .args(extra)
-            .arg("--report")
-            .arg(&report);
-        for c in &self.connect {
-            cmd.arg("--connect").arg(c);
-        }
-        if let Some(f) = &self.config_file {
-            cmd.arg("--zenoh-config").arg(f);
-        }
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(File::create(&log).with_context(|| format!("creating {}", log.display()))?)
-            .env(
-                "RUST_LOG",
-                std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
-            )
-            .envs(envs.iter().copied())
-            // Their own process group: a terminal's Ctrl-C reaches the launcher only, which
-            // stops them in order (and a child whose launcher vanished exits by itself).
-            .process_group(0)
-            .spawn()
-            .with_context(|| format!("starting the {role} process"))?;
-        Ok(ChildProc {
-            role: role.to_string(),
-            child,
-            log,
-            report,
-            runs,
-            exited: None,
-        })
-    }
-}
-
-/// The learner, the advisor (when a run takes advice) and the actor processes, as asked.
-fn start_children(
-    plan: &Plan,
-    out: &Path,
-    options: &RunOptions,
-    spawner: &Spawner,
-    resume: Option<&Path>,
-) -> Result<Vec<ChildProc>> {
-    let mut children = Vec::new();
-    let resume_args: Vec<String> = resume
-        .map(|p| vec!["--resume".to_string(), p.display().to_string()])
-        .unwrap_or_default();
-    if options.spawn_learner {
-        let ckpt = out.join("checkpoints").display().to_string();
-        let mut args = vec!["--checkpoints".to_string(), ckpt, "--no-prune".to_string()];
-        args.extend(resume_args.iter().cloned());
-        children.push(spawner.spawn("learner", &args, Vec::new())?);
-    }
-    let advised = plan
-        .runs
-        .iter()
-        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
-    if options.spawn_advisor && advised {
-        let mut args = vec!["--out".to_string(), out.display().to_string()];
-        // The launcher prunes checkpoints when it runs the learner too (boundaries both share).
-        if options.spawn_learner {
-            args.push("--no-prune".to_string());
-        }
-        args.extend(resume_args.iter().cloned());
-        children.push(spawner.spawn("advisor", &args, Vec::new())?);
-    }
-    if options.spawn_human && plan.human_runs().next().is_some() {
-        let mut args = vec!["--http".to_string(), options.human_http.to_string()];
-        if options.allow_remote {
-            args.push("--allow-remote".into());
-        }
-        let token = [(crate::cli::TOKEN_ENV, options.token.as_str())];
-        children.push(spawner.spawn_with("human", &args, Vec::new(), &token)?);
-        eprintln!(
-            "advise the human runs at {}",
-            bpa_human::web::url(options.human_http, &options.token)
-        );
-    }
-    let assignments = plan.assignments(plan.config.actors.processes);
-    if options.spawn_actors {
-        let n = assignments.len();
-        for (i, a) in assignments.iter().enumerate() {
-            let args = [
-                "--index".to_string(),
-                i.to_string(),
-                "--of".to_string(),
-                n.to_string(),
-            ];
-            let runs = a.slots.iter().map(|s| s.0).collect();
-            children.push(spawner.spawn(&format!("actor-{i}"), &args, runs)?);
-        }
-    }
-    Ok(children)
-}
-
 /// A progress bar and an episode log per run.
 fn run_progress(plan: &Plan, out: &Path, multi: &MultiProgress) -> Result<Vec<RunProgress>> {
     plan.runs
@@ -620,28 +458,6 @@ fn run_progress_of(
         average: None,
         bar,
     })
-}
-
-/// The launcher's own report and each child's, as it wrote it at exit.
-fn process_reports(children: &[ChildProc], rejects: Rejects, reason: String) -> Vec<ProcessReport> {
-    let mut processes = vec![ProcessReport {
-        role: "launcher".into(),
-        rejected: rejects.to_map(),
-        peak_rss_mb: peak_rss_mb(),
-        stop_reason: reason,
-        ..Default::default()
-    }];
-    for c in children {
-        let report = std::fs::read_to_string(&c.report)
-            .ok()
-            .and_then(|t| serde_json::from_str::<ProcessReport>(&t).ok());
-        processes.push(report.unwrap_or(ProcessReport {
-            role: c.role.clone(),
-            stop_reason: "no report".into(),
-            ..Default::default()
-        }));
-    }
-    processes
 }
 
 type SampleSubscriber =
@@ -730,7 +546,7 @@ fn supervise(
         }
         // Every turn (a waitpid per child): a death is seen within one stats wait, before the
         // others get far past the last checkpoint.
-        let checked = check_children(children, runs);
+        let checked = check_children(children, &done);
         if checked.is_err() || last_check.elapsed() > Duration::from_millis(200) {
             board.rejected(rejects.to_map());
             for c in children.iter() {
@@ -881,109 +697,4 @@ fn record(
         }
     }
     Ok(run.done && run.log.rows < plan.config.episodes)
-}
-
-/// A child exited before the experiment was over (the supervisor may restart the processes).
-#[derive(Debug, Clone)]
-struct ChildDied {
-    role: String,
-    status: String,
-    message: String,
-    /// Killed by a signal, or a panic (exit code 101), rather than an error it reported.
-    crashed: bool,
-}
-
-impl std::fmt::Display for ChildDied {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.message)
-    }
-}
-
-impl std::error::Error for ChildDied {}
-
-fn check_children(children: &mut [ChildProc], runs: &[RunProgress]) -> Result<()> {
-    for c in children.iter_mut() {
-        if c.exited.is_none()
-            && let Some(status) = c.child.try_wait()?
-        {
-            c.exited = Some((status, Instant::now()));
-        }
-        let Some((status, when)) = c.exited else {
-            continue;
-        };
-        let runs_done = !c.runs.is_empty() && c.runs.iter().all(|&r| runs[r as usize].done);
-        let fine =
-            status.success() && (runs_done || (!c.runs.is_empty() && when.elapsed() < STATS_GRACE));
-        if !fine {
-            return Err(ChildDied {
-                role: c.role.clone(),
-                status: status.to_string(),
-                crashed: status.signal().is_some() || status.code() == Some(PANIC_EXIT_CODE),
-                message: format!(
-                    "the {} process exited ({status}) before the experiment finished; last lines of {}:\n{}",
-                    c.role,
-                    c.log.display(),
-                    tail(&c.log, 15)
-                ),
-            }
-            .into());
-        }
-    }
-    Ok(())
-}
-
-/// Waits until every actor child has exited on its own (its runs done and taken in by the
-/// learner); one that fails, or outstays [`ACTOR_FINISH_GRACE`], is an error.
-fn wait_for_actors(children: &mut [ChildProc]) -> Result<()> {
-    let until = Instant::now() + ACTOR_FINISH_GRACE;
-    for c in children.iter_mut().filter(|c| !c.runs.is_empty()) {
-        while c.exited.is_none() {
-            if let Some(status) = c.child.try_wait()? {
-                c.exited = Some((status, Instant::now()));
-            } else if Instant::now() > until {
-                bail!(
-                    "the {} process did not finish within {ACTOR_FINISH_GRACE:?} of its last episode; last lines of {}:\n{}",
-                    c.role,
-                    c.log.display(),
-                    tail(&c.log, 15)
-                );
-            } else {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-        }
-        if let Some((status, _)) = c.exited
-            && !status.success()
-        {
-            bail!(
-                "the {} process exited ({status}); last lines of {}:\n{}",
-                c.role,
-                c.log.display(),
-                tail(&c.log, 15)
-            );
-        }
-    }
-    Ok(())
-}
-
-fn shut_down(children: &mut [ChildProc]) {
-    let deadline = Instant::now() + EXIT_GRACE;
-    for c in children.iter_mut() {
-        while c.exited.is_none() {
-            match c.child.try_wait() {
-                Ok(Some(status)) => c.exited = Some((status, Instant::now())),
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(20))
-                }
-                _ => {
-                    let _ = c.child.kill();
-                    let _ = c.child.wait();
-                    eprintln!(
-                        "the {} process did not stop within {EXIT_GRACE:?} and was killed",
-                        c.role
-                    );
-                    break;
-                }
-            }
-        }
-    }
 }

@@ -23,6 +23,7 @@ pub mod bench_checkpoint;
 pub mod bench_human;
 pub mod bench_navigation;
 pub mod browser;
+pub mod children;
 pub mod cli;
 pub mod dashboard;
 pub mod elbow;
