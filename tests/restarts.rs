@@ -70,11 +70,7 @@ fn rows(dir: &Path, run: &str) -> usize {
 
 /// Waits until the persistent run has recorded `n` episodes.
 fn wait_for_rows(dir: &Path, n: usize) {
-    let until = Instant::now() + Duration::from_secs(180);
-    while rows(dir, RUNS[1]) < n {
-        assert!(Instant::now() < until, "the run did not reach {n} episodes");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_rows_of(dir, RUNS[1], n);
 }
 
 /// Waits until `run` has recorded `n` episodes.
