@@ -156,8 +156,8 @@ fn finish_ok(child: Child) -> String {
     err
 }
 
-/// Kills `sub`'s process mid-run; the launcher restarts everything from the checkpoints.
-fn killed_and_restarted(name: &str, sub: &str, role: &str) {
+/// Kills `sub`'s process mid-run; the launcher restarts what died from the checkpoints.
+fn killed_and_restarted(name: &str, sub: &str, role: &str) -> serde_json::Value {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     clean();
     let out = scratch(name);
@@ -173,28 +173,46 @@ fn killed_and_restarted(name: &str, sub: &str, role: &str) {
     assert_complete_and_equal(&dir);
     let s = summary(&dir);
     let restarts = s["restarts"].as_array().expect("restarts");
-    assert_eq!(restarts.len(), 1, "{restarts:?}");
-    assert_eq!(restarts[0]["process"], role);
+    assert!(
+        restarts.iter().all(|r| r["process"] == role),
+        "{restarts:?}"
+    );
     // The persistent run rolled back to a checkpoint at a boundary of 10 episodes, not to 0.
-    let at = restarts[0]["resumed_at"][RUNS[1]].as_u64().unwrap_or(0);
+    let at = restarts
+        .iter()
+        .find_map(|r| r["resumed_at"][RUNS[1]].as_u64())
+        .unwrap_or(0);
     assert!(at >= 20 && at.is_multiple_of(10), "resumed at {at}");
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(report.contains("## Restarts"), "{report}");
+    serde_json::json!({ "stderr": err, "restarts": restarts })
 }
 
 #[test]
-fn a_killed_actor_is_restarted_and_nothing_is_lost_or_doubled() {
-    killed_and_restarted("restart-actor", "actor", "actor-0");
+fn a_killed_actor_is_started_again_and_only_its_runs_roll_back() {
+    let got = killed_and_restarted("restart-actor", "actor", "actor-0");
+    let err = got["stderr"].as_str().unwrap();
+    // The learner and the advisor lived on: each run the actor held rolled back alone.
+    assert!(err.contains("actor-0-r1 takes its place"), "{err}");
+    assert!(!err.contains("every run rolls back"), "{err}");
+    assert!(err.contains("rolls back to episode"), "{err}");
+    let restarts = got["restarts"].as_array().unwrap();
+    assert!(
+        (1..=RUNS.len()).contains(&restarts.len()),
+        "one entry per run it held: {restarts:?}"
+    );
 }
 
 #[test]
 fn a_killed_learner_is_restarted_from_its_checkpoints() {
-    killed_and_restarted("restart-learner", "learner", "learner");
+    let got = killed_and_restarted("restart-learner", "learner", "learner");
+    assert_eq!(got["restarts"].as_array().unwrap().len(), 1);
 }
 
 #[test]
 fn a_killed_advisor_comes_back_with_its_ppr_tables() {
-    killed_and_restarted("restart-advisor", "advisor", "advisor");
+    let got = killed_and_restarted("restart-advisor", "advisor", "advisor");
+    assert_eq!(got["restarts"].as_array().unwrap().len(), 1);
 }
 
 /// Kills the launcher's whole process group; its children exit once it is gone.
@@ -388,7 +406,7 @@ fn actors_of_the_pool_join_late_and_take_over_a_dead_ones_run() {
         restarts[0]["process"]
             .as_str()
             .unwrap()
-            .starts_with("actor p")
+            .starts_with("actor-p")
     );
     let at = restarts[0]["resumed_at"][mine].as_u64().unwrap();
     assert!(at >= 20 && at.is_multiple_of(10), "{mine} resumed at {at}");

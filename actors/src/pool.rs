@@ -7,8 +7,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use zenoh::Wait;
 
-use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_control};
-use bpa_protocol::messages::Control;
+use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_end};
 use bpa_protocol::messages::{LeaseGrant, LeaseRequest};
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::Rejects;
@@ -21,7 +20,7 @@ const LAUNCHER_WAIT: Duration = Duration::from_secs(60);
 /// How often an actor with nothing to do asks again.
 const ASK_AGAIN: Duration = Duration::from_millis(300);
 
-/// This process's id in the pool: its pid and a random part, one key chunk.
+/// An id for this process in the pool: `actor-p<pid>-<random>`, one key chunk.
 pub fn actor_id() -> String {
     let mut bytes = [0u8; 4];
     let random = std::fs::File::open("/dev/urandom")
@@ -32,7 +31,7 @@ pub fn actor_id() -> String {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.subsec_nanos())
         });
-    format!("p{}-{random:08x}", std::process::id())
+    format!("actor-p{}-{random:08x}", std::process::id())
 }
 
 /// Joins the pool as `id`, taking at most `max_runs` runs at a time, until every run is done
@@ -134,12 +133,9 @@ impl Idle {
 
     /// Why to stop: a `Stop` (a `Restart` is not one: ask again), or the launcher gone.
     fn over(&mut self, rejects: &mut Rejects) -> Option<String> {
-        let mut restart = false;
-        let stopped = poll_control(&self.control, rejects, |c| {
-            restart |= matches!(c, Control::Restart { .. });
-        });
-        stopped
-            .filter(|_| !restart)
+        poll_end(&self.control, rejects)
+            .filter(|(_, restart)| !restart)
+            .map(|(reason, _)| reason)
             .or_else(|| self.launcher.gone())
     }
 }

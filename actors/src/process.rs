@@ -10,7 +10,7 @@ use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
-use bpa_protocol::inbox::{poll_control, poll_stop};
+use bpa_protocol::inbox::{poll_control, poll_end};
 use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::Control;
 use bpa_protocol::plan::{ActorAssignment, Plan};
@@ -29,6 +29,8 @@ const FLUSH_AFTER: Duration = Duration::from_millis(50);
 const ADVISOR_WAIT: Duration = Duration::from_secs(120);
 /// How long an actor waits for the learner to appear.
 const LEARNER_WAIT: Duration = Duration::from_secs(60);
+/// How long an actor whose learner went away waits for the launcher's `Restart`.
+const RESTART_WAIT: Duration = Duration::from_secs(30);
 /// Async: a stream holds back while this many of its batches are not yet in the learner's
 /// replay (back-pressure: actors never run further ahead of the learner than that).
 const MAX_UNCONSUMED_BATCHES: u64 = 4;
@@ -320,10 +322,9 @@ fn play(
             report.restart = restart;
             return Ok(report);
         }
-        while let Ok(Some(s)) = channels.learner.try_recv() {
-            if s.kind() == SampleKind::Delete {
-                bail!("the learner went away");
-            }
+        if learner_left(channels) {
+            (report.stop_reason, report.restart) = await_restart(channels, rejects)?;
+            return Ok(report);
         }
         while let Ok(sample) = channels.weights_rx.try_recv() {
             on_weights(sample, keys, plan, host, rejects);
@@ -347,7 +348,8 @@ fn play(
             .iter()
             .all(|s| s.state == StreamState::Finished)
         {
-            report.stop_reason = wait_until_taken_in(plan, keys, host, channels, rejects)?;
+            (report.stop_reason, report.restart) =
+                wait_until_taken_in(plan, keys, host, channels, rejects)?;
             return Ok(report);
         }
         if !stepped && let Ok(sample) = channels.weights_rx.recv_timeout(Duration::from_millis(20))
@@ -357,39 +359,62 @@ fn play(
     }
 }
 
+/// Whether the learner's liveliness token went.
+fn learner_left(channels: &Channels) -> bool {
+    let mut left = false;
+    while let Ok(Some(s)) = channels.learner.try_recv() {
+        left |= s.kind() == SampleKind::Delete;
+    }
+    left
+}
+
+/// The learner went away: a launcher that supervises it says `Restart` (the stop reason and
+/// `true`: an actor of the pool asks for runs again) or `Stop`; none within
+/// [`RESTART_WAIT`] is an error.
+fn await_restart(channels: &Channels, rejects: &mut Rejects) -> Result<(String, bool)> {
+    let until = Instant::now() + RESTART_WAIT;
+    while Instant::now() < until {
+        if let Some(end) = poll_end(&channels.control, rejects) {
+            return Ok(end);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    bail!("the learner went away, and no launcher restarted it within {RESTART_WAIT:?}")
+}
+
 /// Every episode is played: waits until the learner has taken in every transition this process
-/// sent (its weights say how many), so that a run ends with nothing left in flight.
+/// sent (its weights say how many), so that a run ends with nothing left in flight. Returns
+/// the stop reason, and whether it is a `Restart`.
 fn wait_until_taken_in(
     plan: &Plan,
     keys: &Keys,
     host: &mut Host,
     channels: &Channels,
     rejects: &mut Rejects,
-) -> Result<String> {
+) -> Result<(String, bool)> {
     let until = Instant::now() + TAKEN_IN_WAIT;
     while (0..host.streams.len()).any(|i| !host.all_taken_in(i)) {
-        if let Some(reason) = poll_stop(&channels.control, rejects, |_| {}) {
-            return Ok(reason);
+        if let Some(end) = poll_end(&channels.control, rejects) {
+            return Ok(end);
         }
         if Instant::now() > until {
             let left: u64 = (0..host.streams.len()).map(|i| host.unconsumed(i)).sum();
             tracing::warn!(
                 "the learner has not taken in {left} transitions after {TAKEN_IN_WAIT:?}"
             );
-            return Ok(format!(
-                "{EVERY_EPISODE_DONE}; {left} transitions not taken in"
+            return Ok((
+                format!("{EVERY_EPISODE_DONE}; {left} transitions not taken in"),
+                false,
             ));
         }
-        while let Ok(Some(s)) = channels.learner.try_recv() {
-            if s.kind() == SampleKind::Delete {
-                bail!("the learner went away");
-            }
+        if learner_left(channels) {
+            return await_restart(channels, rejects);
         }
         if let Ok(sample) = channels.weights_rx.recv_timeout(Duration::from_millis(20)) {
             on_weights(sample, keys, plan, host, rejects);
         }
     }
-    Ok(EVERY_EPISODE_DONE.into())
+    Ok((EVERY_EPISODE_DONE.into(), false))
 }
 
 /// One step of every running stream: one advice round for all of them, the steps, then the

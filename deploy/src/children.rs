@@ -1,6 +1,7 @@
 //! The launcher's child processes: starting each role as this binary (`Spawner`, logs and exit
-//! reports under `logs/`), noticing one that died (`ChildDied`: a crash is restarted, an error
-//! exit is not), waiting for actors to finish, and stopping the rest.
+//! reports under `logs/`), the actors of the pool among them, noticing one that died
+//! (`ChildDied`: a crash is restarted, an error exit is not; a crashed pool actor is started
+//! again alone, `Respawns`), waiting for actors to finish, and stopping the rest.
 
 use std::fs::File;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -32,9 +33,34 @@ pub(crate) struct ChildProc {
     child: Child,
     log: PathBuf,
     report: PathBuf,
-    /// Runs whose episodes this child produces (actors only).
+    /// Runs whose episodes this child produces (actors of a fixed assignment only).
     runs: Vec<u32>,
+    /// An actor of the pool: it leases its runs, and one that crashed is started again alone.
+    pub(crate) pool: bool,
+    /// Crashed, and started again under another name.
+    replaced: bool,
     pub(crate) exited: Option<(ExitStatus, Instant)>,
+}
+
+impl ChildProc {
+    /// An actor (of the pool or of a fixed share): the launcher waits for it to finish.
+    fn is_actor(&self) -> bool {
+        self.pool || !self.runs.is_empty()
+    }
+
+    fn poll(&mut self) -> Result<Option<(ExitStatus, Instant)>> {
+        if self.exited.is_none()
+            && let Some(status) = self.child.try_wait()?
+        {
+            self.exited = Some((status, Instant::now()));
+        }
+        Ok(self.exited)
+    }
+}
+
+/// Killed by a signal, or a panic, rather than an error it reported.
+fn crashed(status: ExitStatus) -> bool {
+    status.signal().is_some() || status.code() == Some(PANIC_EXIT_CODE)
 }
 
 fn tail(path: &Path, lines: usize) -> String {
@@ -115,13 +141,119 @@ impl Spawner {
             log,
             report,
             runs,
+            pool: false,
+            replaced: false,
             exited: None,
         })
     }
+
+    /// An actor of the pool named `role` (also its id), taking at most `max_runs` at once.
+    fn spawn_pool_actor(&self, role: &str, max_runs: u32) -> Result<ChildProc> {
+        let args = [
+            "--id".to_string(),
+            role.to_string(),
+            "--max-runs".to_string(),
+            max_runs.to_string(),
+        ];
+        let mut child = self.spawn(role, &args, Vec::new())?;
+        child.pool = true;
+        Ok(child)
+    }
 }
 
-/// The learner, the advisor (when a run takes advice) and the actor processes, as asked.
-pub(crate) fn start_children(
+/// The actor pool the launcher starts for `processes` actor processes: how many (no more than
+/// there are simulated runs) and how many runs each plays at once. Human runs are not in it.
+pub(crate) fn pool_size(plan: &Plan, processes: u32) -> (u32, u32) {
+    let runs = plan.runs.iter().filter(|r| !r.is_human()).count() as u32;
+    let n = processes.max(1).min(runs);
+    (n, if n == 0 { 0 } else { runs.div_ceil(n) })
+}
+
+/// `fixed[i]`: run i is played by an actor process of a fixed share that this launcher starts
+/// (a human run, paced by its person); the pool never offers it.
+pub(crate) fn fixed_runs(plan: &Plan, options: &RunOptions) -> Vec<bool> {
+    plan.runs
+        .iter()
+        .map(|r| options.spawn_actors && r.is_human())
+        .collect()
+}
+
+/// The actors of the pool, `actor-0` … (`actors.processes` of them, at most one per run).
+pub(crate) fn start_pool(
+    plan: &Plan,
+    options: &RunOptions,
+    spawner: &Spawner,
+) -> Result<Vec<ChildProc>> {
+    if !options.spawn_actors {
+        return Ok(Vec::new());
+    }
+    let (n, max_runs) = pool_size(plan, plan.config.actors.processes);
+    (0..n)
+        .map(|i| spawner.spawn_pool_actor(&format!("actor-{i}"), max_runs))
+        .collect()
+}
+
+/// Pool actors that crashed, started again alone after the supervisor's backoff (a restart
+/// of `[supervise]`); their runs roll back on their own when the dead one's token goes.
+#[derive(Default)]
+pub(crate) struct Respawns {
+    /// The name to start, and when.
+    due: Vec<(String, Instant)>,
+}
+
+impl Respawns {
+    /// Notices pool actors that crashed while `restarts` is below `max_restarts`: each is
+    /// marked replaced and its successor scheduled; returns a line per death.
+    pub(crate) fn notice(
+        &mut self,
+        children: &mut [ChildProc],
+        restarts: &mut u32,
+        supervise: &bpa_protocol::persist_config::SuperviseConfig,
+    ) -> Result<Vec<String>> {
+        let mut lines = Vec::new();
+        for c in children.iter_mut().filter(|c| c.pool && !c.replaced) {
+            let Some((status, _)) = c.poll()? else {
+                continue;
+            };
+            if !crashed(status) || *restarts >= supervise.max_restarts {
+                continue;
+            }
+            *restarts += 1;
+            c.replaced = true;
+            let wait = supervise.backoff(*restarts);
+            let slot = c.role.split("-r").next().unwrap_or(&c.role).to_string();
+            let next = format!("{slot}-r{restarts}");
+            lines.push(format!(
+                "the {} process died ({status}); restart {restarts} of {}: {next} takes its place in {wait:?}, and its runs roll back to their checkpoints",
+                c.role, supervise.max_restarts
+            ));
+            self.due.push((next, Instant::now() + wait));
+        }
+        Ok(lines)
+    }
+
+    /// Starts the successors whose time has come.
+    pub(crate) fn start_due(
+        &mut self,
+        plan: &Plan,
+        children: &mut Vec<ChildProc>,
+        spawner: &Spawner,
+    ) -> Result<Vec<String>> {
+        let now = Instant::now();
+        let (_, max_runs) = pool_size(plan, plan.config.actors.processes);
+        let mut started = Vec::new();
+        for (role, _) in self.due.iter().filter(|(_, at)| *at <= now) {
+            children.push(spawner.spawn_pool_actor(role, max_runs)?);
+            started.push(role.clone());
+        }
+        self.due.retain(|(_, at)| *at > now);
+        Ok(started)
+    }
+}
+
+/// The learner, the advisor (when a run takes advice), the human node and the actor process of
+/// each human run, as asked (the pool's actors outlive a restart: [`start_pool`]).
+pub(crate) fn start_services(
     plan: &Plan,
     out: &Path,
     options: &RunOptions,
@@ -164,17 +296,21 @@ pub(crate) fn start_children(
         );
     }
     let assignments = plan.assignments(plan.config.actors.processes);
+    let fixed = fixed_runs(plan, options);
     if options.spawn_actors {
-        let n = assignments.len();
         for (i, a) in assignments.iter().enumerate() {
+            if !a.slots.iter().any(|s| fixed[s.0 as usize]) {
+                continue;
+            }
             let args = [
                 "--index".to_string(),
                 i.to_string(),
                 "--of".to_string(),
-                n.to_string(),
+                plan.config.actors.processes.to_string(),
             ];
-            let runs = a.slots.iter().map(|s| s.0).collect();
-            children.push(spawner.spawn(&format!("actor-{i}"), &args, runs)?);
+            let runs: Vec<u32> = a.slots.iter().map(|s| s.0).collect();
+            let role = format!("actor-human-{}", runs[0]);
+            children.push(spawner.spawn(&role, &args, runs)?);
         }
     }
     Ok(children)
@@ -224,25 +360,25 @@ impl std::fmt::Display for ChildDied {
 
 impl std::error::Error for ChildDied {}
 
-/// `done[i]`: run i has all its episodes (a finished actor of done runs exits as it should).
+/// `done[i]`: run i has all its episodes (a finished actor of done runs exits as it should; a
+/// pool actor once every run is done).
 pub(crate) fn check_children(children: &mut [ChildProc], done: &[bool]) -> Result<()> {
-    for c in children.iter_mut() {
-        if c.exited.is_none()
-            && let Some(status) = c.child.try_wait()?
-        {
-            c.exited = Some((status, Instant::now()));
-        }
-        let Some((status, when)) = c.exited else {
+    for c in children.iter_mut().filter(|c| !c.replaced) {
+        let Some((status, when)) = c.poll()? else {
             continue;
         };
-        let runs_done = !c.runs.is_empty() && c.runs.iter().all(|&r| done[r as usize]);
+        let runs_done = if c.pool {
+            done.iter().all(|&d| d)
+        } else {
+            !c.runs.is_empty() && c.runs.iter().all(|&r| done[r as usize])
+        };
         let fine =
             status.success() && (runs_done || (!c.runs.is_empty() && when.elapsed() < STATS_GRACE));
         if !fine {
             return Err(ChildDied {
                 role: c.role.clone(),
                 status: status.to_string(),
-                crashed: status.signal().is_some() || status.code() == Some(PANIC_EXIT_CODE),
+                crashed: crashed(status),
                 message: format!(
                     "the {} process exited ({status}) before the experiment finished; last lines of {}:\n{}",
                     c.role,
@@ -257,23 +393,22 @@ pub(crate) fn check_children(children: &mut [ChildProc], done: &[bool]) -> Resul
 }
 
 /// Waits until every actor child has exited on its own (its runs done and taken in by the
-/// learner); one that fails, or outstays [`ACTOR_FINISH_GRACE`], is an error.
-pub(crate) fn wait_for_actors(children: &mut [ChildProc]) -> Result<()> {
+/// learner), calling `turn` between looks (the pool's last requests are answered there); one
+/// that fails, or outstays [`ACTOR_FINISH_GRACE`], is an error.
+pub(crate) fn wait_for_actors(children: &mut [ChildProc], mut turn: impl FnMut()) -> Result<()> {
     let until = Instant::now() + ACTOR_FINISH_GRACE;
-    for c in children.iter_mut().filter(|c| !c.runs.is_empty()) {
-        while c.exited.is_none() {
-            if let Some(status) = c.child.try_wait()? {
-                c.exited = Some((status, Instant::now()));
-            } else if Instant::now() > until {
+    for c in children.iter_mut().filter(|c| c.is_actor() && !c.replaced) {
+        while c.poll()?.is_none() {
+            if Instant::now() > until {
                 bail!(
                     "the {} process did not finish within {ACTOR_FINISH_GRACE:?} of its last episode; last lines of {}:\n{}",
                     c.role,
                     c.log.display(),
                     tail(&c.log, 15)
                 );
-            } else {
-                std::thread::sleep(Duration::from_millis(20));
             }
+            turn();
+            std::thread::sleep(Duration::from_millis(20));
         }
         if let Some((status, _)) = c.exited
             && !status.success()
@@ -289,9 +424,11 @@ pub(crate) fn wait_for_actors(children: &mut [ChildProc]) -> Result<()> {
     Ok(())
 }
 
-pub(crate) fn shut_down(children: &mut [ChildProc]) {
+/// Waits for each child to exit (they were sent `Stop` or `Restart`), killing the ones that
+/// outstay [`EXIT_GRACE`].
+pub(crate) fn shut_down<'a>(children: impl IntoIterator<Item = &'a mut ChildProc>) {
     let deadline = Instant::now() + EXIT_GRACE;
-    for c in children.iter_mut() {
+    for c in children {
         while c.exited.is_none() {
             match c.child.try_wait() {
                 Ok(Some(status)) => c.exited = Some((status, Instant::now())),

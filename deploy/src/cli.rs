@@ -242,6 +242,10 @@ pub struct ActorArgs {
     /// A pool actor: the most runs it plays at once.
     #[arg(long, default_value_t = 1_000_000, conflicts_with = "index")]
     pub max_runs: u32,
+    /// A pool actor: its id, one key chunk, unique in the experiment (the launcher names the
+    /// actors it starts `actor-0`, `actor-1`, …); default `actor-p<pid>-<random>`.
+    #[arg(long, conflicts_with = "index")]
+    pub id: Option<String>,
 }
 
 fn write_report(path: Option<&Path>, report: ProcessReport) -> Result<()> {
@@ -318,10 +322,10 @@ pub fn main(cli: Cli) -> Result<()> {
                     (format!("actor-{index}"), r)
                 }
                 _ => {
-                    let id = bpa_actors::pool::actor_id();
+                    let id = a.id.clone().unwrap_or_else(bpa_actors::pool::actor_id);
                     eprintln!("joining the actor pool of `{}` as {id}", plan.config.name);
                     let r = bpa_actors::pool::join(&plan, &session, &id, a.max_runs);
-                    (format!("actor {id}"), r)
+                    (id, r)
                 }
             };
             let _ = session.close().wait();

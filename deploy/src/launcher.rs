@@ -24,7 +24,7 @@ use bpa_protocol::{Keys, encode};
 
 use crate::advice_log::AdviceLog;
 use crate::children::{
-    ChildDied, ChildProc, Spawner, check_children, process_reports, shut_down, start_children,
+    ChildDied, ChildProc, Spawner, check_children, process_reports, shut_down, start_services,
     wait_for_actors,
 };
 use crate::report::{Summary, write_all};
@@ -254,11 +254,20 @@ fn run_plan(
     });
     let mut rejects = Rejects::default();
     let mut restarts = 0u32;
-    // Runs of the actor processes started here are theirs; the others go to the pool.
-    let fixed = vec![options.spawn_actors; plan.runs.len()];
+    // Human runs are played by actor processes of their own; the others go to the pool (the
+    // launcher's own actors, and any that join).
+    let fixed = crate::children::fixed_runs(plan, options);
     let mut pool = crate::pool::Pool::declare(&session, &keys, &fixed)?;
-    let (result, children, runs) = loop {
-        let mut children = start_children(plan, &out, options, &spawner, resume.as_deref())?;
+    let mut respawns = crate::children::Respawns::default();
+    let mut children = crate::children::start_pool(plan, options, &spawner)?;
+    let (result, runs) = loop {
+        children.extend(start_services(
+            plan,
+            &out,
+            options,
+            &spawner,
+            resume.as_deref(),
+        )?);
         for c in &children {
             board.process(&c.role, "running".into());
         }
@@ -282,6 +291,9 @@ fn run_plan(
             Pooled {
                 pool: &mut pool,
                 out: &out,
+                respawns: &mut respawns,
+                spawner: &spawner,
+                restarts: &mut restarts,
             },
         );
         // A crash (a signal, a panic) is restarted; an orderly error exit names its cause (a
@@ -291,18 +303,20 @@ fn run_plan(
             Ok(()) => None,
         };
         let Some(died) = died.filter(|_| restarts < plan.config.supervise.max_restarts) else {
-            break (result, children, runs);
+            break (result, runs);
         };
         // A process died: stop the others, roll every run back to its checkpoint, start again.
         restarts += 1;
-        // `Restart`: the launcher's processes stop, the pool's actors drop their runs.
+        // `Restart`: the launcher's processes stop, the pool's actors drop their runs and
+        // claim again.
         let _ = control
             .put(encode(&Control::Restart {
                 reason: format!("restarting: the {} process died", died.role),
             })?)
             .wait();
         pool.book.renew_all(&fixed);
-        shut_down(&mut children);
+        shut_down(children.iter_mut().filter(|c| !c.pool));
+        children.retain(|c| c.pool);
         for r in &runs {
             r.bar.finish_and_clear();
         }
@@ -342,9 +356,11 @@ fn run_plan(
         );
         std::thread::sleep(wait);
     };
-    let mut children = children;
-    // Actors finish once the learner has taken in all they sent: wait for them before Stop.
-    let result = result.and_then(|()| wait_for_actors(&mut children));
+    // Actors finish once the learner has taken in all they sent: wait for them before Stop
+    // (the pool's actors ask once more, and hear that every run is done).
+    let all_done = vec![true; plan.runs.len()];
+    let result = result
+        .and_then(|()| wait_for_actors(&mut children, || pool.answer(&all_done, &mut rejects)));
     let reason = match &result {
         Ok(()) => "every run finished".to_string(),
         Err(e) => format!("aborted: {e}"),
@@ -361,6 +377,7 @@ fn run_plan(
     for r in &runs {
         r.bar.finish_and_clear();
     }
+    drop(pool);
     let _ = session.close().wait();
     if options.spawn_learner {
         crate::resume::prune_shared(plan, &out);
@@ -463,10 +480,15 @@ fn run_progress_of(
 type SampleSubscriber =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
-/// The actor pool and the results folder its roll-backs cut.
+/// The actor pool, the results folder its roll-backs cut, and the pool actors of this
+/// launcher that crashed and are started again (restarts of `[supervise]`, counted in
+/// `restarts`).
 struct Pooled<'a> {
     pool: &'a mut crate::pool::Pool,
     out: &'a Path,
+    respawns: &'a mut crate::children::Respawns,
+    spawner: &'a crate::children::Spawner,
+    restarts: &'a mut u32,
 }
 
 /// What the launcher receives: episode stats, and the advice log of human runs.
@@ -482,7 +504,7 @@ fn supervise(
     inbound: Inbound,
     control: &zenoh::pubsub::Publisher<'_>,
     runs: &mut [RunProgress],
-    children: &mut [ChildProc],
+    children: &mut Vec<ChildProc>,
     rejects: &mut Rejects,
     multi: &MultiProgress,
     progress: bool,
@@ -491,7 +513,13 @@ fn supervise(
     prune: Option<&Path>,
     pooled: Pooled,
 ) -> Result<()> {
-    let Pooled { pool, out } = pooled;
+    let Pooled {
+        pool,
+        out,
+        respawns,
+        spawner,
+        restarts,
+    } = pooled;
     let mut last_check = Instant::now();
     let mut last_prune = Instant::now();
     while runs.iter().any(|r| !r.done) {
@@ -545,7 +573,13 @@ fn supervise(
             }
         }
         // Every turn (a waitpid per child): a death is seen within one stats wait, before the
-        // others get far past the last checkpoint.
+        // others get far past the last checkpoint. A crashed pool actor is started again alone.
+        for line in respawns.notice(children, restarts, &plan.config.supervise)? {
+            eprintln!("{line}");
+        }
+        for role in respawns.start_due(plan, children, spawner)? {
+            board.process(&role, "running".into());
+        }
         let checked = check_children(children, &done);
         if checked.is_err() || last_check.elapsed() > Duration::from_millis(200) {
             board.rejected(rejects.to_map());
@@ -617,7 +651,7 @@ fn roll_back_run(
         out,
         crate::resume::Restart {
             after_seconds: 0.0,
-            process: format!("actor {actor}"),
+            process: actor.to_string(),
             status: "its liveliness token went".into(),
             resumed_at: [(name.clone(), episode)].into_iter().collect(),
             episodes_replayed: had.saturating_sub(keep),

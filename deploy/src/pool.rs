@@ -140,23 +140,34 @@ impl LeaseBook {
         self.leases.get(i).copied().unwrap_or(0)
     }
 
-    /// Grants `actor` up to `max_runs` free runs that are not done (`done[i]`).
+    /// Grants `actor` up to `max_runs` runs that are not done (`done[i]`): first those it holds
+    /// already (an actor asks only when it plays nothing, so a grant whose reply it never got is
+    /// granted again), then free ones spread over the grid (neighbours in the grid are alike in
+    /// cost, so that no actor gets all the slow runs).
     pub fn claim(&mut self, actor: &str, max_runs: u32, done: &[bool]) -> LeaseGrant {
-        let mut runs = Vec::new();
-        for (i, holder) in self.holders.iter_mut().enumerate() {
-            if runs.len() >= max_runs.max(1) as usize {
-                break;
-            }
-            if *holder == Holder::Free && !done.get(i).copied().unwrap_or(true) {
-                *holder = Holder::Pool(actor.to_string());
-                runs.push(LeasedRun {
-                    run: i as u32,
-                    lease: self.leases[i],
-                });
-            }
+        let want = max_runs.max(1) as usize;
+        let open = |i: usize| !done.get(i).copied().unwrap_or(true);
+        let mine = Holder::Pool(actor.to_string());
+        let mut runs: Vec<usize> = (0..self.holders.len())
+            .filter(|&i| self.holders[i] == mine && open(i))
+            .take(want)
+            .collect();
+        let free: Vec<usize> = (0..self.holders.len())
+            .filter(|&i| self.holders[i] == Holder::Free && open(i))
+            .collect();
+        let more = want.saturating_sub(runs.len()).min(free.len());
+        runs.extend((0..more).map(|j| free[j * free.len() / more]));
+        for &i in &runs {
+            self.holders[i] = mine.clone();
         }
         LeaseGrant {
-            runs,
+            runs: runs
+                .into_iter()
+                .map(|i| LeasedRun {
+                    run: i as u32,
+                    lease: self.leases[i],
+                })
+                .collect(),
             finished: done.iter().all(|&d| d),
         }
     }
@@ -201,6 +212,11 @@ mod tests {
         let done = [false, false, false];
         let a = book.claim("a", 1, &done);
         assert_eq!(a.runs, vec![LeasedRun { run: 0, lease: 0 }]);
+        assert_eq!(
+            book.claim("a", 1, &done).runs,
+            a.runs,
+            "a grant whose reply was lost is granted again"
+        );
         let b = book.claim("b", 5, &done);
         assert_eq!(
             b.runs,
@@ -218,5 +234,16 @@ mod tests {
             "a done run stays done"
         );
         assert!(book.claim("d", 5, &[true, true, true]).finished);
+    }
+
+    #[test]
+    fn a_share_of_the_runs_is_spread_over_the_grid() {
+        let mut book = LeaseBook::new(&[false; 15]);
+        let done = [false; 15];
+        let runs = |g: LeaseGrant| g.runs.iter().map(|r| r.run).collect::<Vec<_>>();
+        assert_eq!(runs(book.claim("a", 4, &done)), vec![0, 3, 7, 11]);
+        assert_eq!(runs(book.claim("b", 4, &done)), vec![1, 4, 8, 12]);
+        assert_eq!(runs(book.claim("c", 4, &done)), vec![2, 5, 9, 13]);
+        assert_eq!(runs(book.claim("d", 4, &done)), vec![6, 10, 14]);
     }
 }

@@ -29,18 +29,17 @@ pub fn decode_sample<M: Message>(
     }
 }
 
-/// Drains the control subscriber, handing `EndRun` run indices to `end_run`; returns the
-/// reason of a `Stop` if one arrived.
-pub fn poll_stop(
+/// Drains the control subscriber for the end of what a process was doing, dropping the rest:
+/// the reason of a `Stop` or a `Restart`, and whether it is a `Restart`.
+pub fn poll_end(
     control: &Subscriber<FifoChannelHandler<Sample>>,
     rejects: &mut Rejects,
-    mut end_run: impl FnMut(u32),
-) -> Option<String> {
-    poll_control(control, rejects, |c| {
-        if let Control::EndRun { run } = c {
-            end_run(run);
-        }
-    })
+) -> Option<(String, bool)> {
+    let mut restart = false;
+    let reason = poll_control(control, rejects, |c| {
+        restart |= matches!(c, Control::Restart { .. });
+    })?;
+    Some((reason, restart))
 }
 
 /// Drains the control subscriber, handing every message but `Stop` (`EndRun`, `Rollback`,

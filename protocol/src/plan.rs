@@ -162,7 +162,8 @@ pub enum EpsilonConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActorsConfig {
-    /// Actor processes the launcher starts; runs are dealt to them round robin.
+    /// Actors of the pool the launcher starts (each claims ⌈simulated runs / processes⌉ runs;
+    /// more may join); `bpa actor --index/--of` deals runs round robin instead.
     pub processes: u32,
     /// Actors (environment streams) per run; more than 1 needs `schedule = "async"`.
     pub per_run: u32,

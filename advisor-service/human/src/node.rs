@@ -10,7 +10,7 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 
 use bpa_protocol::Keys;
-use bpa_protocol::inbox::{LauncherWatch, poll_stop};
+use bpa_protocol::inbox::{LauncherWatch, poll_end};
 use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::Rejects;
@@ -98,7 +98,7 @@ pub fn run(plan: &Plan, session: &zenoh::Session, options: &NodeOptions) -> Resu
     eprintln!("advise the human runs at {url}");
     let mut rejects = Rejects::default();
     let stop_reason = loop {
-        if let Some(reason) = poll_stop(&control, &mut rejects, |_| {}) {
+        if let Some((reason, _)) = poll_end(&control, &mut rejects) {
             break reason;
         }
         if let Some(reason) = launcher.gone() {
