@@ -1,6 +1,7 @@
-//! The actor's side of advice: one round of queries per step (one query per run, carrying every
-//! stream of that run in this process, all in flight at once, under one deadline), and the PPR
-//! replicas of its persistent runs, fed by the advisor's updates.
+//! The actor's side of advice: one advice round per step (a single query carrying every stream
+//! of every simulated advised run in this process, under one deadline; a human run's query goes
+//! on its own key beside it), and the PPR replicas of its persistent runs, fed by the advisor's
+//! updates.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::mpsc;
@@ -16,7 +17,8 @@ use bpa_protocol::human_config::HUMAN_HOLD_MS;
 use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::{
-    Advice, AdviceQuery, AdviceReply, ClusterModel, PprReuse, PprUpdate, StepView, f32_blob,
+    Advice, AdviceQuery, AdviceReply, AdviceRound, AdviceRoundReply, ClusterModel, PprReuse,
+    PprUpdate, StepView, f32_blob,
 };
 use bpa_protocol::plan::{AgentKind, Plan};
 use bpa_protocol::rejects::{Reason, Rejects};
@@ -63,7 +65,6 @@ pub struct AdviceClient<'a> {
     advice_keys: BTreeMap<u32, String>,
     /// The human-advised runs among them.
     human_runs: BTreeSet<u32>,
-    deadline: Duration,
     obs_dim: usize,
     pub rejects: Rejects,
     /// Advised steps whose query got no valid reply before the deadline.
@@ -75,6 +76,8 @@ pub struct AdviceClient<'a> {
     _ppr_subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     /// An outstanding request for the cluster model.
     model_request: Option<FifoChannelHandler<Reply>>,
+    /// The advisor's advice-round queryable, when this process hosts a simulated advised run.
+    round: Option<zenoh::query::Querier<'a>>,
 }
 
 impl<'a> AdviceClient<'a> {
@@ -97,6 +100,21 @@ impl<'a> AdviceClient<'a> {
             .copied()
             .filter(|&r| spec(r).agent != AgentKind::Baseline && spec(r).is_human())
             .collect();
+        let deadline = Duration::from_millis(plan.config.advice.deadline_ms);
+        let simulated = run_ids
+            .iter()
+            .any(|&r| spec(r).agent != AgentKind::Baseline && !spec(r).is_human());
+        let round = if simulated {
+            Some(
+                session
+                    .declare_querier(keys.advice_round())
+                    .timeout(deadline)
+                    .wait()
+                    .map_err(|e| anyhow!("declaring the advice-round querier: {e}"))?,
+            )
+        } else {
+            None
+        };
         let (tx, ppr_rx) = mpsc::channel();
         let mut replicas = BTreeMap::new();
         let mut subscribers = Vec::new();
@@ -121,7 +139,6 @@ impl<'a> AdviceClient<'a> {
             keys,
             advice_keys,
             human_runs,
-            deadline: Duration::from_millis(plan.config.advice.deadline_ms),
             obs_dim,
             rejects: Rejects::default(),
             missed: 0,
@@ -129,6 +146,7 @@ impl<'a> AdviceClient<'a> {
             ppr_rx,
             _ppr_subscribers: subscribers,
             model_request: None,
+            round,
         })
     }
 
@@ -146,9 +164,10 @@ impl<'a> AdviceClient<'a> {
         self.human_runs.contains(&run)
     }
 
-    /// Asks about every wish at once: one query per run, all in flight together, each waited
-    /// for until the deadline (a human run's: the human node's hold and a margin). Returns
-    /// what came back for each wish, in order.
+    /// Asks about every wish at once: the simulated runs' queries in one advice round, each
+    /// human run's on its own key, all in flight together, each waited for until the deadline
+    /// (a human run's: the human node's hold and a margin). Returns what came back for each
+    /// wish, in order.
     pub fn ask_round(&mut self, wants: &[Want]) -> Vec<Answer> {
         let mut answers = vec![Answer::Missing; wants.len()];
         let mut by_run: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
@@ -157,30 +176,17 @@ impl<'a> AdviceClient<'a> {
                 by_run.entry(w.run).or_default().push(i);
             }
         }
-        let mut in_flight = Vec::with_capacity(by_run.len());
+        let mut round = Vec::new();
+        let mut members_of = BTreeMap::new();
+        let mut human_in_flight = Vec::new();
         for (run, members) in by_run {
+            let query = self.query_of(run, &members, wants);
+            if !self.human_runs.contains(&run) {
+                round.push(query);
+                members_of.insert(run, members);
+                continue;
+            }
             let key = &self.advice_keys[&run];
-            let states: Vec<f32> = members
-                .iter()
-                .flat_map(|&i| wants[i].obs.iter().copied())
-                .collect();
-            let envs: Vec<u32> = members.iter().map(|&i| wants[i].actor).collect();
-            let query = AdviceQuery {
-                run,
-                actor: envs[0],
-                envs,
-                obs_dim: self.obs_dim as u32,
-                states: f32_blob(&states),
-                steps: members.iter().map(|&i| wants[i].step).collect(),
-                episodes: members.iter().map(|&i| wants[i].episode).collect(),
-                lease: wants[members[0]].lease,
-                shown: wants[members[0]].shown.clone(),
-            };
-            let deadline = if self.human_runs.contains(&run) {
-                HUMAN_QUERY_TIMEOUT
-            } else {
-                self.deadline
-            };
             let Ok(payload) = encode(&query) else {
                 continue;
             };
@@ -188,21 +194,73 @@ impl<'a> AdviceClient<'a> {
                 .session
                 .get(key.as_str())
                 .payload(payload)
-                .timeout(deadline)
+                .timeout(HUMAN_QUERY_TIMEOUT)
                 .wait();
             match sent {
-                Ok(replies) => in_flight.push((run, members, query.envs, replies)),
+                Ok(replies) => human_in_flight.push((run, members, replies)),
                 Err(e) => tracing::warn!("asking for advice on {key}: {e}"),
             }
         }
-        for (run, members, envs, replies) in in_flight {
+        let round_in_flight = match (&self.round, round.is_empty()) {
+            (Some(querier), false) => {
+                let sent = encode(&AdviceRound { queries: round })
+                    .map_err(|e| anyhow!("{e}"))
+                    .and_then(|payload| {
+                        querier
+                            .get()
+                            .payload(payload)
+                            .wait()
+                            .map_err(|e| anyhow!("{e}"))
+                    });
+                match sent {
+                    Ok(replies) => Some(replies),
+                    Err(e) => {
+                        tracing::warn!("asking for an advice round: {e}");
+                        None
+                    }
+                }
+            }
+            _ => None,
+        };
+        if let Some(replies) = round_in_flight {
+            let key = self.keys.advice_round();
+            while let Ok(reply) = replies.recv() {
+                let Ok(sample) = reply.result() else { continue };
+                let Some(r) =
+                    decode_sample::<AdviceRoundReply>(sample, "advice", &mut self.rejects)
+                else {
+                    continue;
+                };
+                for reply in r.replies {
+                    let run = reply.run;
+                    match members_of.remove(&run) {
+                        Some(members) => {
+                            if !self.take_reply(&key, &members, wants, reply, &mut answers) {
+                                members_of.insert(run, members);
+                            }
+                        }
+                        None => self.rejects.reject(
+                            "advice",
+                            &key,
+                            Reason::RunMismatch,
+                            &format!("a reply for run {run}, which was not asked"),
+                        ),
+                    }
+                }
+                break;
+            }
+        }
+        for members in members_of.values() {
+            self.missed += members.len() as u64;
+        }
+        for (run, members, replies) in human_in_flight {
+            let key = self.advice_keys[&run].clone();
             let mut answered = false;
             while let Ok(reply) = replies.recv() {
                 let Ok(sample) = reply.result() else { continue };
                 if answered {
                     continue;
                 }
-                let key = &self.advice_keys[&run];
                 match decode_sample::<AdviceReply>(sample, "advice", &mut self.rejects) {
                     Some(r) if r.run == run && r.held => {
                         for &i in &members {
@@ -210,26 +268,14 @@ impl<'a> AdviceClient<'a> {
                         }
                         answered = true;
                     }
-                    Some(r)
-                        if r.run == run
-                            && r.advice.len() == envs.len()
-                            && r.advice.iter().zip(&envs).all(|(a, e)| a.env == *e) =>
-                    {
-                        for (&i, a) in members.iter().zip(r.advice) {
-                            answers[i] = Answer::Given(a);
-                        }
-                        answered = true;
+                    Some(r) if r.run == run => {
+                        answered = self.take_reply(&key, &members, wants, r, &mut answers);
                     }
                     Some(r) => self.rejects.reject(
                         "advice",
-                        key,
+                        &key,
                         Reason::RunMismatch,
-                        &format!(
-                            "reply for run {} with {} answers to {} states",
-                            r.run,
-                            r.advice.len(),
-                            envs.len()
-                        ),
+                        &format!("reply for run {} on the key of run {run}", r.run),
                     ),
                     None => {}
                 }
@@ -239,6 +285,63 @@ impl<'a> AdviceClient<'a> {
             }
         }
         answers
+    }
+
+    /// The query of `run` for the wishes `members` (all of that run).
+    fn query_of(&self, run: u32, members: &[usize], wants: &[Want]) -> AdviceQuery {
+        let states: Vec<f32> = members
+            .iter()
+            .flat_map(|&i| wants[i].obs.iter().copied())
+            .collect();
+        let envs: Vec<u32> = members.iter().map(|&i| wants[i].actor).collect();
+        AdviceQuery {
+            run,
+            actor: envs[0],
+            envs,
+            obs_dim: self.obs_dim as u32,
+            states: f32_blob(&states),
+            steps: members.iter().map(|&i| wants[i].step).collect(),
+            episodes: members.iter().map(|&i| wants[i].episode).collect(),
+            lease: wants[members[0]].lease,
+            shown: wants[members[0]].shown.clone(),
+        }
+    }
+
+    /// Takes a reply for the wishes `members` (one run's) if it answers each of them, in
+    /// order; else counts it as rejected and returns false.
+    fn take_reply(
+        &mut self,
+        key: &str,
+        members: &[usize],
+        wants: &[Want],
+        reply: AdviceReply,
+        answers: &mut [Answer],
+    ) -> bool {
+        let fits = !reply.held
+            && reply.advice.len() == members.len()
+            && reply
+                .advice
+                .iter()
+                .zip(members)
+                .all(|(a, &i)| a.env == wants[i].actor);
+        if !fits {
+            self.rejects.reject(
+                "advice",
+                key,
+                Reason::RunMismatch,
+                &format!(
+                    "reply for run {} with {} answers to {} states",
+                    reply.run,
+                    reply.advice.len(),
+                    members.len()
+                ),
+            );
+            return false;
+        }
+        for (&i, a) in members.iter().zip(reply.advice) {
+            answers[i] = Answer::Given(a);
+        }
+        true
     }
 
     /// What the replica of `run` keeps for `obs`, if the run is persistent and anything is left.

@@ -14,6 +14,7 @@ pub mod kmeans;
 pub mod oracle;
 pub mod planner;
 pub mod ppr;
+pub mod ppr_outbox;
 pub mod process;
 pub mod profile;
 pub mod saving;

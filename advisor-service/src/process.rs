@@ -7,11 +7,11 @@ use std::time::Duration;
 use anyhow::{Result, anyhow, bail};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
-use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
 
 use bpa_protocol::inbox::{LauncherWatch, poll_control};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control};
+use bpa_protocol::messages::{AdviceQuery, AdviceReply, AdviceRound, AdviceRoundReply, Control};
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, decode, encode};
@@ -149,7 +149,7 @@ pub struct AdvisorReport {
     pub queries: u64,
     /// Human runs' steps a person answered (with advice or without).
     pub human_answers: u64,
-    /// PPR updates published (one per answered query that stored advice).
+    /// PPR updates published (each run's changes merged over `PPR_PUBLISH_EVERY`).
     pub ppr_updates: u64,
     /// Run checkpoints written.
     pub checkpoints: u64,
@@ -159,22 +159,45 @@ pub struct AdvisorReport {
     pub stop_reason: String,
 }
 
+/// A query that came in, by the queryable it came on.
+enum Incoming {
+    /// On one run's advice key: a human run's (or any run's, from an older actor).
+    Run(Query),
+    /// An advice round: every simulated advised run of one actor process.
+    Round(Query),
+}
+
+/// How often the PPR changes of each persistent run are published, merged (actors' replicas
+/// are a fallback for steps without a reply, so a few milliseconds' lag costs nothing).
+const PPR_PUBLISH_EVERY: Duration = Duration::from_millis(20);
+
 /// Answers advice queries until `Stop` (or the launcher goes away, with `follow_launcher`),
 /// saving runs at their checkpoint boundaries with `saving`.
 pub fn run(
     plan: &Plan,
     session: &zenoh::Session,
-    mut core: AdvisorCore,
+    core: AdvisorCore,
     follow_launcher: bool,
-    mut saving: Option<crate::saving::Saving>,
+    saving: Option<crate::saving::Saving>,
     resume: &bpa_protocol::checkpoint::ResumePoints,
 ) -> Result<AdvisorReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let queries = session
+    let (tx, incoming) = std::sync::mpsc::sync_channel(1024);
+    let round_tx = tx.clone();
+    let _queries = session
         .declare_queryable(keys.all_runs(Channel::Advice))
-        .with(FifoChannel::new(1024))
+        .callback(move |q| {
+            let _ = tx.send(Incoming::Run(q));
+        })
         .wait()
         .map_err(|e| anyhow!("declaring the advice queryable: {e}"))?;
+    let _rounds = session
+        .declare_queryable(keys.advice_round())
+        .callback(move |q| {
+            let _ = round_tx.send(Incoming::Round(q));
+        })
+        .wait()
+        .map_err(|e| anyhow!("declaring the advice-round queryable: {e}"))?;
     let cluster_queries = session
         .declare_queryable(keys.clusters())
         .with(FifoChannel::new(64))
@@ -188,29 +211,37 @@ pub fn run(
         .map_err(|e| anyhow!("subscribing to control: {e}"))?;
     let mut launcher = LauncherWatch::declare(session, &keys, follow_launcher)
         .map_err(|e| anyhow!("watching the launcher: {e}"))?;
+    let mut desk = Desk {
+        plan,
+        session,
+        keys: keys.clone(),
+        index_of: plan
+            .runs
+            .iter()
+            .map(|r| (r.name.clone(), r.index))
+            .collect(),
+        // Per run: the lease whose queries count (a roll-back moves it on).
+        leases: plan
+            .runs
+            .iter()
+            .map(|r| (r.index, resume.lease_of(&r.name)))
+            .collect(),
+        core,
+        saving,
+        relay: HumanRelay::default(),
+        ppr: crate::ppr_outbox::PprOutbox::declare(session, &keys, plan)?,
+        rejects: Rejects::default(),
+        report: AdvisorReport::default(),
+    };
     let _alive = session
         .liveliness()
         .declare_token(keys.alive(Role::Advisor))
         .wait()
         .map_err(|e| anyhow!("declaring the advisor token: {e}"))?;
     tracing::info!("advisor ready");
-    let index_of: BTreeMap<&str, u32> = plan
-        .runs
-        .iter()
-        .map(|r| (r.name.as_str(), r.index))
-        .collect();
-    let mut rejects = Rejects::default();
-    let mut report = AdvisorReport::default();
-    let mut relay = HumanRelay::default();
-    // Per run: the lease whose queries count (a roll-back moves it on).
-    let mut leases: BTreeMap<u32, u32> = plan
-        .runs
-        .iter()
-        .map(|r| (r.index, resume.lease_of(&r.name)))
-        .collect();
     let mut rollbacks = Vec::new();
     loop {
-        if let Some(reason) = poll_control(&control, &mut rejects, |c| {
+        if let Some(reason) = poll_control(&control, &mut desk.rejects, |c| {
             if let Control::Rollback {
                 run,
                 episode,
@@ -220,27 +251,14 @@ pub fn run(
                 rollbacks.push((run, episode, lease));
             }
         }) {
-            report.stop_reason = reason;
+            desk.report.stop_reason = reason;
             break;
         }
         for (run, episode, lease) in rollbacks.drain(..) {
-            match &mut saving {
-                Some(saving) => saving.roll_back(&mut core, plan, run, episode)?,
-                None if episode == 0 => {
-                    if let Some(spec) = plan.runs.iter().find(|r| r.index == run)
-                        && let Some(advisor) = core.run_mut(run)
-                    {
-                        let fresh = advisor.fresh_state(spec.seed);
-                        advisor.restore(fresh).map_err(anyhow::Error::msg)?;
-                    }
-                }
-                None => bail!("rolling run {run} back to episode {episode} needs --out"),
-            }
-            leases.insert(run, lease);
-            report.rollbacks += 1;
+            desk.roll_back(run, episode, lease)?;
         }
         if let Some(reason) = launcher.gone() {
-            report.stop_reason = reason;
+            desk.report.stop_reason = reason;
             break;
         }
         while let Ok(Some(q)) = cluster_queries.try_recv() {
@@ -248,18 +266,73 @@ pub fn run(
                 tracing::warn!("replying with the cluster model: {e}");
             }
         }
-        for outcome in relay.poll(&mut core, &mut rejects) {
+        desk.poll_human()?;
+        desk.report.ppr_updates += desk.ppr.publish_due(PPR_PUBLISH_EVERY, &mut desk.rejects)?;
+        // Waiting on a person: look at their answers every millisecond.
+        let wait = Duration::from_millis(if desk.relay.is_waiting() { 1 } else { 5 });
+        match incoming.recv_timeout(wait) {
+            Ok(Incoming::Run(query)) => desk.on_run_query(query)?,
+            Ok(Incoming::Round(query)) => desk.on_round(query)?,
+            Err(_) => continue,
+        }
+    }
+    desk.report.ppr_updates += desk.ppr.publish_due(Duration::ZERO, &mut desk.rejects)?;
+    desk.report.rejected = desk.rejects.to_map();
+    Ok(desk.report)
+}
+
+/// The advisor's state while it serves: the runs, their leases and checkpoints, the person's
+/// relay, the PPR changes to publish, and what it counted.
+struct Desk<'a> {
+    plan: &'a Plan,
+    session: &'a zenoh::Session,
+    keys: Keys,
+    index_of: BTreeMap<String, u32>,
+    leases: BTreeMap<u32, u32>,
+    core: AdvisorCore,
+    saving: Option<crate::saving::Saving>,
+    relay: HumanRelay,
+    ppr: crate::ppr_outbox::PprOutbox,
+    rejects: Rejects,
+    report: AdvisorReport,
+}
+
+impl Desk<'_> {
+    /// A pool actor died: run `run` goes back to its checkpoint at `episode`, under `lease`.
+    fn roll_back(&mut self, run: u32, episode: u64, lease: u32) -> Result<()> {
+        match &mut self.saving {
+            Some(saving) => saving.roll_back(&mut self.core, self.plan, run, episode)?,
+            None if episode == 0 => {
+                if let Some(spec) = self.plan.runs.iter().find(|r| r.index == run)
+                    && let Some(advisor) = self.core.run_mut(run)
+                {
+                    let fresh = advisor.fresh_state(spec.seed);
+                    advisor.restore(fresh).map_err(anyhow::Error::msg)?;
+                }
+            }
+            None => bail!("rolling run {run} back to episode {episode} needs --out"),
+        }
+        self.leases.insert(run, lease);
+        self.report.rollbacks += 1;
+        Ok(())
+    }
+
+    /// What people answered (or that they are away): replies to the held queries.
+    fn poll_human(&mut self) -> Result<()> {
+        for outcome in self.relay.poll(&mut self.core, &mut self.rejects) {
             match outcome {
                 Outcome::Settled {
                     query,
                     reply,
                     record,
                 } => {
-                    report.human_answers += 1;
+                    self.report.human_answers += 1;
                     // The record first: it is on its way before the step it describes is taken.
-                    publish_record(session, &keys, plan, &record)?;
-                    send_reply(&query, &reply, &mut rejects);
-                    publish_ppr(session, &keys, plan, &mut core, &mut report, &mut rejects)?;
+                    publish_record(self.session, &self.keys, self.plan, &record)?;
+                    send_reply(&query, &reply, &mut self.rejects);
+                    if let Some(update) = self.core.take_ppr_update() {
+                        self.ppr.add(update);
+                    }
                 }
                 Outcome::Held { query, run } => {
                     let held = AdviceReply {
@@ -267,77 +340,147 @@ pub fn run(
                         advice: Vec::new(),
                         held: true,
                     };
-                    send_reply(&query, &held, &mut rejects);
+                    send_reply(&query, &held, &mut self.rejects);
                 }
             }
         }
-        // Waiting on a person: look at their answers every millisecond.
-        let wait = Duration::from_millis(if relay.is_waiting() { 1 } else { 5 });
-        let Ok(Some(query)) = queries.recv_timeout(wait) else {
-            continue;
-        };
-        let key = query.key_expr().as_str().to_string();
-        let Some(payload) = query.payload() else {
-            rejects.reject("advice", &key, Reason::Empty, &"a query without a payload");
-            continue;
-        };
-        let q = match decode::<AdviceQuery>(&payload.to_bytes()) {
-            Ok(q) => q,
-            Err(e) => {
-                rejects.reject("advice", &key, Reason::Decode(e.label()), &e);
-                continue;
+        Ok(())
+    }
+
+    /// Whether `q` counts: of a run it serves, under the run's lease (else it is counted as
+    /// rejected on `key`). A run at a checkpoint boundary is saved first.
+    fn admit(&mut self, key: &str, q: &AdviceQuery) -> Result<bool> {
+        let lease = self.leases.get(&q.run).copied().unwrap_or(0);
+        if q.lease != lease {
+            // From an actor that died; its run was rolled back and is played again.
+            self.rejects.reject(
+                "advice",
+                key,
+                Reason::StaleLease,
+                &format!("lease {} of {lease}", q.lease),
+            );
+            return Ok(false);
+        }
+        if let Some(saving) = &mut self.saving {
+            // A checkpoint that cannot be written (a full disk) stops the advisor, naming it.
+            saving.before(&self.core, q)?;
+            self.report.checkpoints = saving.written;
+        }
+        Ok(true)
+    }
+
+    /// A simulated run's answer (its PPR changes queued for publishing), or `None` when the
+    /// query is refused (counted on `key`).
+    fn answer(&mut self, key: &str, q: &AdviceQuery) -> Option<AdviceReply> {
+        match self.core.answer(q) {
+            Ok(reply) => {
+                self.report.queries += 1;
+                if let Some(update) = self.core.take_ppr_update() {
+                    self.ppr.add(update);
+                }
+                Some(reply)
             }
+            Err(e) => {
+                self.rejects.reject("advice", key, Reason::Refused, &e);
+                None
+            }
+        }
+    }
+
+    /// A query on one run's key: a human run's goes to its person, a simulated run's is
+    /// answered at once.
+    fn on_run_query(&mut self, query: Query) -> Result<()> {
+        let key = query.key_expr().as_str().to_string();
+        let Some(q) = decode_query::<AdviceQuery>(&query, &key, &mut self.rejects) else {
+            return Ok(());
         };
-        if keys.run_of(&key).and_then(|r| index_of.get(r)) != Some(&q.run) {
-            rejects.reject(
+        if self.keys.run_of(&key).and_then(|r| self.index_of.get(r)) != Some(&q.run) {
+            self.rejects.reject(
                 "advice",
                 &key,
                 Reason::RunMismatch,
                 &format!("message says run {}", q.run),
             );
-            continue;
+            return Ok(());
         }
-        let lease = leases.get(&q.run).copied().unwrap_or(0);
-        if q.lease != lease {
-            // From an actor that died; its run was rolled back and is played again.
-            rejects.reject(
-                "advice",
-                &key,
-                Reason::StaleLease,
-                &format!("lease {} of {lease}", q.lease),
-            );
-            continue;
+        if !self.admit(&key, &q)? {
+            return Ok(());
         }
-        if let Some(saving) = &mut saving {
-            // A checkpoint that cannot be written (a full disk) stops the advisor, naming it.
-            saving.before(&core, &q)?;
-            report.checkpoints = saving.written;
-        }
-        if core.is_human(q.run) {
-            let asked = core
-                .judge(&q)
-                .and_then(|judged| relay.ask(session, &keys, plan, query, &q, judged));
+        if self.core.is_human(q.run) {
+            let asked = self.core.judge(&q).and_then(|judged| {
+                self.relay
+                    .ask(self.session, &self.keys, self.plan, query, &q, judged)
+            });
             match asked {
-                Ok(()) => report.queries += 1,
-                Err(e) => rejects.reject("advice", &key, Reason::Refused, &e),
+                Ok(()) => self.report.queries += 1,
+                Err(e) => self.rejects.reject("advice", &key, Reason::Refused, &e),
             }
-            continue;
+            return Ok(());
         }
-        match core.answer(&q) {
-            Ok(reply) => {
-                report.queries += 1;
-                send_reply(&query, &reply, &mut rejects);
-                publish_ppr(session, &keys, plan, &mut core, &mut report, &mut rejects)?;
+        if let Some(reply) = self.answer(&key, &q) {
+            send_reply(&query, &reply, &mut self.rejects);
+        }
+        Ok(())
+    }
+
+    /// An advice round: every query answered in order, in one reply. A human run's query has
+    /// no place in a round (its person may hold it): refused.
+    fn on_round(&mut self, query: Query) -> Result<()> {
+        let key = query.key_expr().as_str().to_string();
+        let Some(round) = decode_query::<AdviceRound>(&query, &key, &mut self.rejects) else {
+            return Ok(());
+        };
+        let mut replies = Vec::with_capacity(round.queries.len());
+        for q in &round.queries {
+            if self.core.is_human(q.run) {
+                self.rejects.reject(
+                    "advice",
+                    &key,
+                    Reason::Refused,
+                    &format!("run {} is advised by a person: ask on its own key", q.run),
+                );
+                continue;
             }
-            Err(e) => rejects.reject("advice", &key, Reason::Refused, &e),
+            if self.admit(&key, q)?
+                && let Some(reply) = self.answer(&key, q)
+            {
+                replies.push(reply);
+            }
+        }
+        match encode(&AdviceRoundReply { replies }) {
+            Ok(bytes) => {
+                if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
+                    tracing::warn!("replying on {key}: {e}");
+                }
+            }
+            Err(e) => self.rejects.reject("advice", &key, Reason::Encode, &e),
+        }
+        Ok(())
+    }
+}
+
+/// The message a query carries, or `None` (counted on `key`) when it has none or it does not
+/// decode.
+fn decode_query<M: bpa_protocol::Message>(
+    query: &Query,
+    key: &str,
+    rejects: &mut Rejects,
+) -> Option<M> {
+    let Some(payload) = query.payload() else {
+        rejects.reject("advice", key, Reason::Empty, &"a query without a payload");
+        return None;
+    };
+    match decode::<M>(&payload.to_bytes()) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            rejects.reject("advice", key, Reason::Decode(e.label()), &e);
+            None
         }
     }
-    report.rejected = rejects.to_map();
-    Ok(report)
 }
 
 /// Replies to an actor's query; a reply that cannot be encoded is counted.
-fn send_reply(query: &zenoh::query::Query, reply: &AdviceReply, rejects: &mut Rejects) {
+fn send_reply(query: &Query, reply: &AdviceReply, rejects: &mut Rejects) {
     let key = query.key_expr().as_str();
     match encode(reply) {
         Ok(bytes) => {
@@ -347,31 +490,4 @@ fn send_reply(query: &zenoh::query::Query, reply: &AdviceReply, rejects: &mut Re
         }
         Err(e) => rejects.reject("advice", key, Reason::Encode, &e),
     }
-}
-
-/// Publishes the PPR entries the last settled query stored, if any.
-fn publish_ppr(
-    session: &zenoh::Session,
-    keys: &Keys,
-    plan: &Plan,
-    core: &mut AdvisorCore,
-    report: &mut AdvisorReport,
-    rejects: &mut Rejects,
-) -> Result<()> {
-    let Some(update) = core.take_ppr_update() else {
-        return Ok(());
-    };
-    let ppr_key = keys.run_channel(&plan.runs[update.run as usize].name, Channel::Ppr);
-    match encode(&update) {
-        Ok(bytes) => {
-            session
-                .put(ppr_key, bytes)
-                .congestion_control(CongestionControl::Block)
-                .wait()
-                .map_err(|e| anyhow!("publishing a PPR update: {e}"))?;
-            report.ppr_updates += 1;
-        }
-        Err(e) => rejects.reject("ppr", &ppr_key, Reason::Encode, &e),
-    }
-    Ok(())
 }

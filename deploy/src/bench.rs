@@ -31,9 +31,13 @@ use bpa_qnet::{NetShape, QNet, greedy_actions};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// cartpole, transport, learner, advice, navigation, human, checkpoint or all.
+    /// cartpole, transport, learner, advice, navigation, human, checkpoint, all, or floor (the
+    /// compute floor of a finished experiment beside its wall time; needs --results).
     #[arg(default_value = "all")]
     pub what: String,
+    /// `bench floor`: the results folder of a finished `bpa run`.
+    #[arg(long)]
+    pub results: Option<PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -53,6 +57,14 @@ pub struct BenchArgs {
 
 pub fn main(args: &BenchArgs) -> Result<()> {
     let mut report = serde_json::Map::new();
+    if args.what == "floor" {
+        let dir = args.results.as_deref().ok_or_else(|| {
+            anyhow::anyhow!("bench floor needs --results DIR, the folder of a finished `bpa run`")
+        })?;
+        report.insert("floor".into(), crate::bench_floor::bench_floor(dir)?);
+        print_report(&serde_json::Value::Object(report), args.json)?;
+        return Ok(());
+    }
     let all = args.what == "all";
     if !all
         && ![
@@ -67,7 +79,7 @@ pub fn main(args: &BenchArgs) -> Result<()> {
         .contains(&args.what.as_str())
     {
         anyhow::bail!(
-            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, human, checkpoint or all",
+            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, human, checkpoint, all or floor",
             args.what
         );
     }
@@ -101,11 +113,14 @@ pub fn main(args: &BenchArgs) -> Result<()> {
     if all || args.what == "transport" {
         report.insert("transport".into(), bench_transport(args)?);
     }
-    let value = serde_json::Value::Object(report);
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&value)?);
+    print_report(&serde_json::Value::Object(report), args.json)
+}
+
+fn print_report(value: &serde_json::Value, as_json: bool) -> Result<()> {
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(value)?);
     } else {
-        print_text(&value);
+        print_text(value);
     }
     Ok(())
 }

@@ -20,6 +20,7 @@
 pub mod advice_log;
 pub mod bench;
 pub mod bench_checkpoint;
+pub mod bench_floor;
 pub mod bench_human;
 pub mod bench_navigation;
 pub mod browser;

@@ -11,8 +11,10 @@
 
 use serde::{Serialize, de::DeserializeOwned};
 
-/// Bumped whenever the bytes of any message change. Golden-byte tests pin the current version (3: episodes in weights and advice queries, for restarts).
-pub const PROTOCOL_VERSION: u16 = 3;
+/// Bumped whenever the bytes of any message change, or a message is added. Golden-byte tests
+/// pin the current version (3: episodes in weights and advice queries, for restarts; 4: advice
+/// rounds, one query per actor process and step).
+pub const PROTOCOL_VERSION: u16 = 4;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"BP";
 /// Envelope length before the postcard body.
@@ -37,6 +39,8 @@ pub enum MessageKind {
     AdviceRecord = 11,
     LeaseRequest = 12,
     LeaseGrant = 13,
+    AdviceRound = 14,
+    AdviceRoundReply = 15,
 }
 
 impl MessageKind {
@@ -56,6 +60,8 @@ impl MessageKind {
             AdviceRecord,
             LeaseRequest,
             LeaseGrant,
+            AdviceRound,
+            AdviceRoundReply,
         ]
         .into_iter()
         .find(|k| *k as u8 == byte)

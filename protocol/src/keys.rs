@@ -117,6 +117,12 @@ impl Keys {
         format!("{ROOT}/{}/*/{}", self.experiment, channel.name())
     }
 
+    /// `bpa/<exp>/advice-round`: the advisor's queryable for advice rounds (every simulated
+    /// advised run of an actor process in one query).
+    pub fn advice_round(&self) -> String {
+        format!("{ROOT}/{}/advice-round", self.experiment)
+    }
+
     /// `bpa/<exp>/control`
     pub fn control(&self) -> String {
         format!("{ROOT}/{}/control", self.experiment)

@@ -223,6 +223,29 @@ impl Message for AdviceQuery {
     const KIND: MessageKind = MessageKind::AdviceQuery;
 }
 
+/// One step's advice for every simulated advised run an actor process hosts, in one query (one
+/// message each way per step, however many runs the process hosts). Human runs, which may be
+/// held, ask on their run's own key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdviceRound {
+    pub queries: Vec<AdviceQuery>,
+}
+
+impl Message for AdviceRound {
+    const KIND: MessageKind = MessageKind::AdviceRound;
+}
+
+/// The advisor's answers to a round: a reply for each query it accepted (a refused one has
+/// none, and its streams go without advice on that step).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdviceRoundReply {
+    pub replies: Vec<AdviceReply>,
+}
+
+impl Message for AdviceRoundReply {
+    const KIND: MessageKind = MessageKind::AdviceRoundReply;
+}
+
 /// What the advisor said for each environment of a query, in the same order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AdviceReply {

@@ -1,4 +1,4 @@
-//! The wire format, pinned: golden bytes of version 3 and the typed decode errors.
+//! The wire format, pinned: golden bytes of version 4 and the typed decode errors.
 
 use bpa_protocol::messages::*;
 use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
@@ -20,13 +20,13 @@ fn stats() -> EpisodeStats {
 }
 
 #[test]
-fn golden_bytes_of_version_3() {
-    assert_eq!(PROTOCOL_VERSION, 3);
-    // magic "BP", version 3 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
+fn golden_bytes_of_version_4() {
+    assert_eq!(PROTOCOL_VERSION, 4);
+    // magic "BP", version 4 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
     assert_eq!(
         encode(&stats()).unwrap(),
         [
-            b'B', b'P', 3, 0, 3, // envelope
+            b'B', b'P', 4, 0, 3, // envelope
             2, 1, 0xAC, 0x02, 1, // run, actor, episode 300 (varint), recorded
             0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
             0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
@@ -40,7 +40,7 @@ fn golden_bytes_of_version_3() {
             reason: "ok".into()
         })
         .unwrap(),
-        [b'B', b'P', 3, 0, 4, 0, 2, b'o', b'k']
+        [b'B', b'P', 4, 0, 4, 0, 2, b'o', b'k']
     );
     let batch = TransitionBatch {
         run: 0,
@@ -57,7 +57,7 @@ fn golden_bytes_of_version_3() {
     assert_eq!(
         encode(&batch).unwrap(),
         [
-            b'B', b'P', 3, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
+            b'B', b'P', 4, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
             4, 0, 0, 0x80, 0x3F, // states: [1.0] as a 4-byte blob
             1, 1, // actions
             4, 0, 0, 0x80, 0xBF, // rewards: [-1.0]
@@ -79,7 +79,7 @@ fn golden_bytes_of_version_3() {
     assert_eq!(
         encode(&weights).unwrap(),
         [
-            b'B', b'P', 3, 0, 2, 1, 9, 80, // envelope, run, version, updates
+            b'B', b'P', 4, 0, 2, 1, 9, 80, // envelope, run, version, updates
             1, 5, // consumed: [5]
             1, 2, // episodes: [2]
             7, // lease
@@ -293,7 +293,7 @@ fn random_bytes_never_panic() {
         let len = rng.below(64) as usize;
         let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         if len >= 5 && rng.chance(0.5) {
-            bytes[..5].copy_from_slice(&[b'B', b'P', 3, 0, 1 + rng.below(7) as u8]);
+            bytes[..5].copy_from_slice(&[b'B', b'P', 4, 0, 1 + rng.below(7) as u8]);
         }
         let _ = decode::<TransitionBatch>(&bytes);
         let _ = decode::<PolicyWeights>(&bytes);
