@@ -6,7 +6,9 @@ use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control, f32_blob};
+use bpa_protocol::messages::{
+    AdviceQuery, AdviceReply, AdviceRound, AdviceRoundReply, Control, PprUpdate, f32_blob,
+};
 use bpa_protocol::plan::{AgentKind, ExperimentConfig, Plan};
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_protocol::{Keys, decode, encode};
@@ -28,7 +30,11 @@ fn plan() -> Plan {
     Plan { config, runs }
 }
 
-fn ask(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<AdviceReply> {
+fn ask_on<M: bpa_protocol::Message>(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+) -> Option<M> {
     let replies = session
         .get(key)
         .payload(payload)
@@ -38,10 +44,14 @@ fn ask(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<AdviceRe
     let mut out = None;
     while let Ok(reply) = replies.recv() {
         if let Ok(sample) = reply.result() {
-            out = Some(decode::<AdviceReply>(&sample.payload().to_bytes()).unwrap());
+            out = Some(decode::<M>(&sample.payload().to_bytes()).unwrap());
         }
     }
     out
+}
+
+fn ask(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<AdviceReply> {
+    ask_on(session, key, payload)
 }
 
 #[test]
@@ -121,6 +131,54 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     let other = ask(&client, &run1, encode(&query(1, 0)).unwrap()).expect("an answer");
     assert_eq!(other.advice[0].reuse, None, "run 1 has its own table");
 
+    // An advice round: both runs in one query, answered in order in one reply; the PPR
+    // changes of a run come merged on its `ppr` key.
+    let ppr = client
+        .declare_subscriber(keys.run_channel(&plan.runs[1].name, Channel::Ppr))
+        .wait()
+        .unwrap();
+    let round = |queries: Vec<AdviceQuery>| encode(&AdviceRound { queries }).unwrap();
+    let both: AdviceRoundReply = ask_on(
+        &client,
+        &keys.advice_round(),
+        round(vec![query(0, 2), query(1, 1)]),
+    )
+    .expect("a round's reply");
+    assert_eq!(
+        both.replies.iter().map(|r| r.run).collect::<Vec<_>>(),
+        vec![0, 1]
+    );
+    assert!(
+        both.replies[1].advice[0].reuse.is_some(),
+        "run 1's table now"
+    );
+    // A query of a lease that is not the run's has no reply in the round; the others do.
+    let stale = AdviceQuery {
+        lease: 5,
+        ..query(1, 0)
+    };
+    let partial: AdviceRoundReply = ask_on(
+        &client,
+        &keys.advice_round(),
+        round(vec![stale, query(0, 0)]),
+    )
+    .expect("a round's reply");
+    assert_eq!(
+        partial.replies.iter().map(|r| r.run).collect::<Vec<_>>(),
+        vec![0]
+    );
+    assert!(
+        ask_on::<AdviceRoundReply>(&client, &keys.advice_round(), b"garbage".to_vec()).is_none()
+    );
+    let update = ppr
+        .recv_timeout(Duration::from_secs(5))
+        .ok()
+        .flatten()
+        .expect("run 1's PPR changes are published");
+    let update = decode::<PprUpdate>(&update.payload().to_bytes()).unwrap();
+    assert_eq!(update.run, 1);
+    assert!(!update.entries.is_empty());
+
     client
         .put(
             keys.control(),
@@ -132,8 +190,9 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
         .wait()
         .unwrap();
     let report = handle.join().unwrap().unwrap();
-    assert_eq!(report.queries, 3);
-    assert_eq!(report.rejected.get("advice/bad-magic"), Some(&1));
+    assert_eq!(report.queries, 6);
+    assert_eq!(report.rejected.get("advice/bad-magic"), Some(&2));
     assert_eq!(report.rejected.get("advice/run-mismatch"), Some(&1));
+    assert_eq!(report.rejected.get("advice/stale-lease"), Some(&1));
     client.close().wait().unwrap();
 }

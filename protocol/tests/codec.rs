@@ -42,6 +42,15 @@ fn golden_bytes_of_version_4() {
         .unwrap(),
         [b'B', b'P', 4, 0, 4, 0, 2, b'o', b'k']
     );
+    // Advice rounds (new in 4): kinds 14 and 15, then the length of their list.
+    assert_eq!(
+        encode(&AdviceRound { queries: vec![] }).unwrap(),
+        [b'B', b'P', 4, 0, 14, 0]
+    );
+    assert_eq!(
+        encode(&AdviceRoundReply { replies: vec![] }).unwrap(),
+        [b'B', b'P', 4, 0, 15, 0]
+    );
     let batch = TransitionBatch {
         run: 0,
         actor: 0,
@@ -246,7 +255,7 @@ fn bad_input_gets_typed_errors() {
         decode::<EpisodeStats>(&wrong),
         Err(DecodeError::WrongVersion {
             got: 1,
-            expected: 3
+            expected: PROTOCOL_VERSION
         }),
         "a version-1 peer is told apart"
     );
