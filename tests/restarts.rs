@@ -273,17 +273,23 @@ fn corrupt_checkpoints_are_refused_by_name_and_the_one_before_is_used() {
     let (dir, mut child) = start(&out, "resume-corrupt");
     wait_for_rows(&dir, 35);
     kill_launcher_group(&dir, &mut child);
+    // The newest checkpoint of `kind` that resume can use: its recorded episodes (episode less
+    // the 2 warm-up ones) are in `episodes.csv` (the children outlive their launcher by the
+    // token grace, so newer ones exist that the CSV lacks).
     let newest = |run: &str, kind: &str| -> PathBuf {
         let folder = dir.join("checkpoints").join(run);
+        let prefix = format!("{kind}-e");
         let mut files: Vec<PathBuf> = std::fs::read_dir(&folder)
             .unwrap()
             .flatten()
             .map(|e| e.path())
             .filter(|p| {
-                p.file_name()
-                    .unwrap()
-                    .to_string_lossy()
-                    .starts_with(&format!("{kind}-e"))
+                let name = p.file_name().unwrap().to_string_lossy().into_owned();
+                let episode = name
+                    .strip_prefix(&prefix)
+                    .and_then(|n| n.strip_suffix(".ckpt"))
+                    .and_then(|n| n.parse::<usize>().ok());
+                episode.is_some_and(|e| e.saturating_sub(2) <= rows(&dir, run))
             })
             .collect();
         files.sort();

@@ -322,8 +322,10 @@ fn play(
             report.restart = restart;
             return Ok(report);
         }
-        if learner_left(channels) {
-            (report.stop_reason, report.restart) = await_restart(channels, rejects)?;
+        if learner_left(channels)
+            && let Some(end) = await_restart(channels, rejects)?
+        {
+            (report.stop_reason, report.restart) = end;
             return Ok(report);
         }
         while let Ok(sample) = channels.weights_rx.try_recv() {
@@ -359,23 +361,29 @@ fn play(
     }
 }
 
-/// Whether the learner's liveliness token went.
+/// Whether the learner's liveliness token went (and did not come back since).
 fn learner_left(channels: &Channels) -> bool {
     let mut left = false;
     while let Ok(Some(s)) = channels.learner.try_recv() {
-        left |= s.kind() == SampleKind::Delete;
+        left = s.kind() == SampleKind::Delete;
     }
     left
 }
 
-/// The learner went away: a launcher that supervises it says `Restart` (the stop reason and
-/// `true`: an actor of the pool asks for runs again) or `Stop`; none within
+/// The learner's token went: a launcher that supervises it says `Restart` (the stop reason and
+/// `true`: an actor of the pool asks for runs again) or `Stop`; `None`: the token came back
+/// (zenoh re-routed it while peers linked up) and play goes on. Neither within
 /// [`RESTART_WAIT`] is an error.
-fn await_restart(channels: &Channels, rejects: &mut Rejects) -> Result<(String, bool)> {
+fn await_restart(channels: &Channels, rejects: &mut Rejects) -> Result<Option<(String, bool)>> {
     let until = Instant::now() + RESTART_WAIT;
     while Instant::now() < until {
         if let Some(end) = poll_end(&channels.control, rejects) {
-            return Ok(end);
+            return Ok(Some(end));
+        }
+        while let Ok(Some(s)) = channels.learner.try_recv() {
+            if s.kind() == SampleKind::Put {
+                return Ok(None);
+            }
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -407,8 +415,10 @@ fn wait_until_taken_in(
                 false,
             ));
         }
-        if learner_left(channels) {
-            return await_restart(channels, rejects);
+        if learner_left(channels)
+            && let Some(end) = await_restart(channels, rejects)?
+        {
+            return Ok(end);
         }
         if let Ok(sample) = channels.weights_rx.recv_timeout(Duration::from_millis(20)) {
             on_weights(sample, keys, plan, host, rejects);

@@ -9,6 +9,7 @@ use zenoh::Wait;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::sample::{Sample, SampleKind};
 
+use bpa_protocol::inbox::TOKEN_GRACE;
 use bpa_protocol::messages::{LeaseGrant, LeaseRequest, LeasedRun};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
@@ -19,6 +20,8 @@ pub struct Pool {
     keys: Keys,
     requests: zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
     tokens: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    /// Pool actors whose token went, and when (they count as gone after `TOKEN_GRACE`).
+    lost: std::collections::BTreeMap<String, std::time::Instant>,
 }
 
 impl Pool {
@@ -40,6 +43,7 @@ impl Pool {
             keys: keys.clone(),
             requests,
             tokens,
+            lost: Default::default(),
         })
     }
 
@@ -87,22 +91,38 @@ impl Pool {
         }
     }
 
-    /// Ids of pool actors whose liveliness token went since the last call.
+    /// Ids of pool actors whose liveliness token has been gone for [`TOKEN_GRACE`] (one that
+    /// comes back before is not gone), each once.
     pub fn gone(&mut self, rejects: &mut Rejects) -> Vec<String> {
-        let mut gone = Vec::new();
         while let Ok(Some(sample)) = self.tokens.try_recv() {
-            if sample.kind() != SampleKind::Delete {
-                continue;
-            }
-            match self.keys.actor_of(sample.key_expr().as_str()) {
-                Some(id) => gone.push(id.to_string()),
-                None => rejects.reject(
+            let Some(id) = self.keys.actor_of(sample.key_expr().as_str()) else {
+                rejects.reject(
                     "alive",
                     sample.key_expr().as_str(),
                     Reason::UnknownRun,
                     &"not a pool actor's token",
-                ),
+                );
+                continue;
+            };
+            match sample.kind() {
+                SampleKind::Delete => {
+                    self.lost
+                        .entry(id.to_string())
+                        .or_insert_with(std::time::Instant::now);
+                }
+                SampleKind::Put => {
+                    self.lost.remove(id);
+                }
             }
+        }
+        let gone: Vec<String> = self
+            .lost
+            .iter()
+            .filter(|(_, at)| at.elapsed() > TOKEN_GRACE)
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in &gone {
+            self.lost.remove(id);
         }
         gone
     }

@@ -69,12 +69,18 @@ pub fn poll_control(
 /// How long a process that follows the launcher waits for it to appear.
 pub const LAUNCHER_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
 
+/// How long a liveliness token must stay gone before its process counts as gone: in peer mode
+/// zenoh may drop a token and declare it again while peers link up to each other.
+pub const TOKEN_GRACE: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Follows the launcher's liveliness token: a process started by `bpa run` ends with it.
 pub struct LauncherWatch {
     token: Subscriber<FifoChannelHandler<Sample>>,
     follow: bool,
     seen: bool,
     started: std::time::Instant,
+    /// When the token went, while it has not come back.
+    lost_since: Option<std::time::Instant>,
 }
 
 impl LauncherWatch {
@@ -96,21 +102,31 @@ impl LauncherWatch {
             follow,
             seen: false,
             started: std::time::Instant::now(),
+            lost_since: None,
         })
     }
 
-    /// Why to stop, if the launcher went away or never appeared within [`LAUNCHER_WAIT`].
+    /// Why to stop, if the launcher went away (its token gone for [`TOKEN_GRACE`]) or never
+    /// appeared within [`LAUNCHER_WAIT`].
     pub fn gone(&mut self) -> Option<String> {
         while let Ok(Some(sample)) = self.token.try_recv() {
             match sample.kind() {
-                zenoh::sample::SampleKind::Put => self.seen = true,
-                zenoh::sample::SampleKind::Delete if self.follow => {
-                    return Some("the launcher went away".into());
+                zenoh::sample::SampleKind::Put => {
+                    self.seen = true;
+                    self.lost_since = None;
                 }
-                zenoh::sample::SampleKind::Delete => {}
+                zenoh::sample::SampleKind::Delete => {
+                    self.lost_since.get_or_insert_with(std::time::Instant::now);
+                }
             }
         }
-        (self.follow && !self.seen && self.started.elapsed() > LAUNCHER_WAIT)
+        if !self.follow {
+            return None;
+        }
+        if self.lost_since.is_some_and(|t| t.elapsed() > TOKEN_GRACE) {
+            return Some("the launcher went away".into());
+        }
+        (!self.seen && self.started.elapsed() > LAUNCHER_WAIT)
             .then(|| format!("no launcher appeared within {LAUNCHER_WAIT:?}"))
     }
 }
