@@ -9,9 +9,9 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::query::Query;
 
-use bpa_protocol::inbox::{LauncherWatch, poll_control};
+use bpa_protocol::inbox::{LauncherWatch, poll_rollbacks};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{AdviceQuery, AdviceReply, AdviceRound, AdviceRoundReply, Control};
+use bpa_protocol::messages::{AdviceQuery, AdviceReply, AdviceRound, AdviceRoundReply};
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, decode, encode};
@@ -241,16 +241,7 @@ pub fn run(
     tracing::info!("advisor ready");
     let mut rollbacks = Vec::new();
     loop {
-        if let Some(reason) = poll_control(&control, &mut desk.rejects, |c| {
-            if let Control::Rollback {
-                run,
-                episode,
-                lease,
-            } = c
-            {
-                rollbacks.push((run, episode, lease));
-            }
-        }) {
+        if let Some(reason) = poll_rollbacks(&control, &mut desk.rejects, &mut rollbacks) {
             desk.report.stop_reason = reason;
             break;
         }

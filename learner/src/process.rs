@@ -10,9 +10,9 @@ use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
 
 use bpa_protocol::checkpoint::{self, CheckpointKind, ResumePoints};
-use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_control};
+use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_rollbacks};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{Control, PolicyWeights, TransitionBatch};
+use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::{Plan, Schedule};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
@@ -125,16 +125,7 @@ pub fn run(
     let mut rollbacks = Vec::new();
     loop {
         if stopping.is_none()
-            && let Some(reason) = poll_control(&control, &mut rejects, |c| {
-                if let Control::Rollback {
-                    run,
-                    episode,
-                    lease,
-                } = c
-                {
-                    rollbacks.push((run, episode, lease));
-                }
-            })
+            && let Some(reason) = poll_rollbacks(&control, &mut rejects, &mut rollbacks)
         {
             report.stop_reason = reason;
             stopping = Some(Instant::now());

@@ -66,6 +66,26 @@ pub fn poll_control(
     None
 }
 
+/// Drains the control subscriber like [`poll_control`], appending each `Rollback` to
+/// `rollbacks` as (run, episode, lease) and dropping the other messages but `Stop` and
+/// `Restart`, whose reason it returns.
+pub fn poll_rollbacks(
+    control: &Subscriber<FifoChannelHandler<Sample>>,
+    rejects: &mut Rejects,
+    rollbacks: &mut Vec<(u32, u64, u32)>,
+) -> Option<String> {
+    poll_control(control, rejects, |c| {
+        if let Control::Rollback {
+            run,
+            episode,
+            lease,
+        } = c
+        {
+            rollbacks.push((run, episode, lease));
+        }
+    })
+}
+
 /// How long a process that follows the launcher waits for it to appear.
 pub const LAUNCHER_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
 
