@@ -199,13 +199,15 @@ impl Dqn {
 
         // 1. Bootstrap values from the target network: max_a' Q_target(s', a'), or with double
         //    DQN Q_target(s', argmax_a' Q_online(s', a')).
-        let next = Tensor::<2>::from_data(
-            TensorData::new(mb.next_states.clone(), [b, d]),
-            &self.infer_device,
-        );
-        let next_q_target = self.target.forward(next.clone()); // [b, actions]
+        let next_q_target = self
+            .target
+            .forward_states(&mb.next_states, d, &self.infer_device)?; // [b, actions]
         let next_value = if self.config.double_dqn {
-            let best = self.online.valid().forward(next).argmax(1); // [b, 1]
+            let best = self
+                .online
+                .valid()
+                .forward_states(&mb.next_states, d, &self.infer_device)?
+                .argmax(1); // [b, 1]
             next_q_target.gather(1, best) // [b, 1]
         } else {
             next_q_target.max_dim(1) // [b, 1]
@@ -229,15 +231,29 @@ impl Dqn {
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &self.train_device);
 
         // 3. Q(s, a) of the actions taken, and the loss between the two.
-        let states = Tensor::<2>::from_data(
-            TensorData::new(mb.states.clone(), [b, d]),
-            &self.train_device,
-        );
+        // An image network's first block (convolution, ReLU, pool) is ours, outside burn's graph:
+        // its output enters as a leaf, and its weight gradient is computed from that leaf's
+        // gradient below.
+        let block = self.online.first_block(&mb.states, d)?;
+        let first = block.as_ref().map(|f| {
+            Tensor::<4>::from_data(
+                TensorData::new(f.values.clone(), f.dims),
+                &self.train_device,
+            )
+            .require_grad()
+        });
         let actions = Tensor::<2, Int>::from_data(
             TensorData::new(mb.actions.clone(), [b, 1]),
             &self.train_device,
         );
-        let q = self.online.forward(states).gather(1, actions); // [b, 1]
+        let q_all = match &first {
+            Some(first) => self.online.forward_after_first(first.clone()),
+            None => self.online.forward(Tensor::<2>::from_data(
+                TensorData::new(mb.states.clone(), [b, d]),
+                &self.train_device,
+            )),
+        };
+        let q = q_all.gather(1, actions); // [b, 1]
         let loss = match self.config.loss {
             Loss::Mse => MseLoss::new().forward(q, y, Reduction::Mean),
             Loss::Huber => HuberLossConfig::new(1.0)
@@ -254,7 +270,24 @@ impl Dqn {
             .ok_or("an empty loss")?;
 
         // 4. Optimiser step (Adam or Nadam).
-        let grads = GradientsParams::from_grads(loss.backward(), &self.online);
+        let mut gradients = loss.backward();
+        let mut grads = GradientsParams::from_module(&mut gradients, &self.online);
+        if let (Some(first), Some(block)) = (&first, &block) {
+            let dpooled: Vec<f32> = first
+                .grad(&gradients)
+                .ok_or("no gradient reached the first convolution")?
+                .into_data()
+                .try_into_vec()
+                .map_err(|e| format!("reading the first convolution's gradient: {e:?}"))?;
+            self.online.add_first_conv_grads(
+                &mb.states,
+                d,
+                &block.winners,
+                &dpooled,
+                &mut grads,
+                &self.infer_device,
+            )?;
+        }
         let online = self.online.clone();
         let lr = self.learning_rate();
         self.online = self.optimizer.step(lr, online, grads);
@@ -271,20 +304,9 @@ impl Dqn {
 
     /// Q-values of the online network for a batch of states (`[n × obs_dim]`, flat).
     pub fn q_values(&self, states: &[f32], obs_dim: usize) -> Result<Vec<f32>, String> {
-        if obs_dim == 0 || !states.len().is_multiple_of(obs_dim) {
-            return Err(format!(
-                "{} values are not whole {obs_dim}-value states",
-                states.len()
-            ));
-        }
-        let n = states.len() / obs_dim;
-        let input = Tensor::<2>::from_data(
-            TensorData::new(states.to_vec(), [n, obs_dim]),
-            &self.infer_device,
-        );
         self.online
             .valid()
-            .forward(input)
+            .forward_states(states, obs_dim, &self.infer_device)?
             .into_data()
             .try_into_vec()
             .map_err(|e| format!("reading Q-values: {e:?}"))

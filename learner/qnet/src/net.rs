@@ -4,12 +4,14 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{Initializer, Linear, LinearConfig, Relu};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 
 use bpa_protocol::rng::Rng;
 
+use crate::first_conv::{self, ConvGeometry};
 use crate::init::glorot_param;
 use crate::shape::{IMAGE_CHANNELS, NetShape};
 
@@ -74,24 +76,38 @@ impl QNet {
         })
     }
 
-    /// `[batch, obs_dim] → [batch, actions]`
+    /// `[batch, obs_dim] → [batch, actions]`, every layer in burn (the reference path: training
+    /// and acting use [`QNet::forward_states`], whose first convolution is our own).
     pub fn forward(&self, states: Tensor<2>) -> Tensor<2> {
-        let last = self.layers.len() - 1;
-        let mut x = states;
-        if !self.convs.is_empty() {
-            let [batch, dim] = x.dims();
-            let side = ((dim / IMAGE_CHANNELS) as f64).sqrt().round() as usize;
-            // [batch, 3, 64, 64] for the paper's network
-            let mut image: Tensor<4> = x.reshape([batch, IMAGE_CHANNELS, side, side]);
-            // conv 8×8 → [b, 4, 57, 57], pool → 28; conv 4×4 → [b, 8, 25, 25], pool → 12;
-            // conv 2×2 → [b, 16, 11, 11], pool → [b, 16, 5, 5]
-            for conv in &self.convs {
-                image = self
-                    .pool
-                    .forward(self.activation.forward(conv.forward(image)));
-            }
-            x = image.flatten(1, 3); // [batch, 400]
+        let Some(first) = self.convs.first() else {
+            return self.dense(states);
+        };
+        let [batch, dim] = states.dims();
+        let side = ((dim / IMAGE_CHANNELS) as f64).sqrt().round() as usize;
+        // [batch, 3, 64, 64] for the paper's network
+        let image: Tensor<4> = states.reshape([batch, IMAGE_CHANNELS, side, side]);
+        let first = self
+            .pool
+            .forward(self.activation.forward(first.forward(image)));
+        self.forward_after_first(first)
+    }
+
+    /// The rest of the network from the first block's output (convolution, ReLU, pool).
+    /// Paper CNN: conv 8×8 and pool gave [b, 4, 28, 28]; conv 4×4 → [b, 8, 25, 25], pool → 12;
+    /// conv 2×2 → [b, 16, 11, 11], pool → [b, 16, 5, 5], flattened to 400.
+    pub fn forward_after_first(&self, first: Tensor<4>) -> Tensor<2> {
+        let mut image = first;
+        for conv in self.convs.iter().skip(1) {
+            image = self
+                .pool
+                .forward(self.activation.forward(conv.forward(image)));
         }
+        self.dense(image.flatten(1, 3))
+    }
+
+    /// The dense layers, ReLU between them.
+    fn dense(&self, mut x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i < last {
@@ -99,6 +115,124 @@ impl QNet {
             }
         }
         x
+    }
+
+    /// Q-values of `states` (`[n × obs_dim]`, flat) on `device`: the same function as
+    /// [`QNet::forward`], with the first block computed by [`first_conv`].
+    pub fn forward_states(
+        &self,
+        states: &[f32],
+        obs_dim: usize,
+        device: &Device,
+    ) -> Result<Tensor<2>, String> {
+        let n = whole_states(states, obs_dim)?;
+        match self.first_block(states, obs_dim)? {
+            Some(first) => Ok(self.forward_after_first(Tensor::<4>::from_data(
+                TensorData::new(first.values, first.dims),
+                device,
+            ))),
+            None => Ok(self.dense(Tensor::<2>::from_data(
+                TensorData::new(states.to_vec(), [n, obs_dim]),
+                device,
+            ))),
+        }
+    }
+
+    /// The geometry and parameters of the first convolution, for an image network.
+    fn first_conv_parts(&self, obs_dim: usize) -> Result<Option<FirstConv>, String> {
+        let Some(conv) = self.convs.first() else {
+            return Ok(None);
+        };
+        let [out, channels, kernel, _] = conv.weight.dims();
+        let side = ((obs_dim / channels) as f64).sqrt().round() as usize;
+        if channels * side * side != obs_dim || kernel > side {
+            return Err(format!(
+                "{obs_dim} values are not a {channels}-channel square image for a {kernel}×{kernel} convolution"
+            ));
+        }
+        let read = |t: Tensor<1>| {
+            t.into_data()
+                .try_into_vec::<f32>()
+                .map_err(|e| format!("reading the first convolution: {e:?}"))
+        };
+        let weight = read(conv.weight.val().flatten(0, 3))?;
+        let bias = match &conv.bias {
+            Some(b) => read(b.val())?,
+            None => vec![0.0; out],
+        };
+        let geometry = ConvGeometry {
+            in_channels: channels,
+            out_channels: out,
+            kernel,
+            side,
+        };
+        Ok(Some(FirstConv {
+            geometry,
+            weight,
+            bias,
+        }))
+    }
+
+    /// The first block (convolution, ReLU, 2×2 max-pool) of `states`, by our kernels: its values,
+    /// dims and the pool's winners for [`QNet::add_first_conv_grads`] (`None`: an MLP).
+    pub fn first_block(
+        &self,
+        states: &[f32],
+        obs_dim: usize,
+    ) -> Result<Option<FirstBlock>, String> {
+        let n = whole_states(states, obs_dim)?;
+        let Some(f) = self.first_conv_parts(obs_dim)? else {
+            return Ok(None);
+        };
+        let g = f.geometry;
+        let (values, winners) =
+            first_conv::relu_pool(&g, &first_conv::forward(&g, states, &f.weight, &f.bias));
+        let side = first_conv::pooled_side(&g);
+        Ok(Some(FirstBlock {
+            values,
+            dims: [n, g.out_channels, side, side],
+            winners,
+        }))
+    }
+
+    /// Registers the first convolution's weight and bias gradients in `grads`, from `states`, the
+    /// first block's `winners` and the gradient `dpooled` of its output (the first block is
+    /// outside burn's graph).
+    pub fn add_first_conv_grads(
+        &self,
+        states: &[f32],
+        obs_dim: usize,
+        winners: &[u32],
+        dpooled: &[f32],
+        grads: &mut GradientsParams,
+        device: &Device,
+    ) -> Result<(), String> {
+        let n = whole_states(states, obs_dim)?;
+        let (Some(f), Some(conv)) = (self.first_conv_parts(obs_dim)?, self.convs.first()) else {
+            return Ok(());
+        };
+        let g = f.geometry;
+        if dpooled.len() != winners.len() {
+            return Err(format!(
+                "{} gradient values for {} pooled outputs",
+                dpooled.len(),
+                winners.len()
+            ));
+        }
+        let dy = first_conv::unpool(&g, n, dpooled, winners);
+        let (dw, db) = first_conv::weight_grad(&g, states, &dy);
+        let dims = conv.weight.dims();
+        grads.register(
+            conv.weight.id,
+            Tensor::<4>::from_data(TensorData::new(dw, dims), device),
+        );
+        if let Some(b) = &conv.bias {
+            grads.register(
+                b.id,
+                Tensor::<1>::from_data(TensorData::new(db, [g.out_channels]), device),
+            );
+        }
+        Ok(())
     }
 
     /// The weights as bytes (burnpack), for the wire and for checkpoints.
@@ -120,6 +254,32 @@ impl QNet {
     }
 }
 
+/// The first convolution's geometry and parameters, read out of the module.
+struct FirstConv {
+    geometry: ConvGeometry,
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+/// An image network's first block computed by [`QNet::first_block`].
+pub struct FirstBlock {
+    pub values: Vec<f32>,
+    pub dims: [usize; 4],
+    /// Per pooled value: the convolution output it came from (see [`first_conv::relu_pool`]).
+    pub winners: Vec<u32>,
+}
+
+/// The number of `obs_dim`-value states in `states`, or why it is not whole.
+fn whole_states(states: &[f32], obs_dim: usize) -> Result<usize, String> {
+    if obs_dim == 0 || states.is_empty() || !states.len().is_multiple_of(obs_dim) {
+        return Err(format!(
+            "{} values are not a whole number of {obs_dim}-value states",
+            states.len()
+        ));
+    }
+    Ok(states.len() / obs_dim)
+}
+
 /// Greedy actions for a batch of states (`[n × obs_dim]`, flat) on an inference (non-autodiff)
 /// network; the first maximum wins, as numpy's argmax.
 pub fn greedy_actions(
@@ -128,15 +288,8 @@ pub fn greedy_actions(
     obs_dim: usize,
     device: &Device,
 ) -> Result<Vec<usize>, String> {
-    if obs_dim == 0 || states.is_empty() || !states.len().is_multiple_of(obs_dim) {
-        return Err(format!(
-            "{} values are not a whole number of {obs_dim}-value states",
-            states.len()
-        ));
-    }
-    let n = states.len() / obs_dim;
-    let input = Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, obs_dim]), device);
-    let q = net.forward(input); // [n, actions]
+    let n = whole_states(states, obs_dim)?;
+    let q = net.forward_states(states, obs_dim, device)?; // [n, actions]
     let actions = q.dims()[1];
     let values: Vec<f32> = q
         .into_data()
@@ -234,6 +387,84 @@ mod tests {
         assert_eq!(
             greedy_actions(&net, &obs, shape.obs_dim, &device).unwrap(),
             greedy_actions(&again, &obs, shape.obs_dim, &device).unwrap()
+        );
+    }
+
+    #[test]
+    fn our_first_convolution_gives_burns_q_values_and_gradients() {
+        let shape = NetShape::paper_cnn();
+        let device = Device::flex().autodiff();
+        let net = QNet::seeded(&shape, &device, 3).unwrap();
+        let n = 3;
+        let states: Vec<f32> = (0..n * shape.obs_dim)
+            .map(|i| ((i * 7919) % 256) as f32 / 255.0)
+            .collect();
+        let close = |a: &[f32], b: &[f32], what: &str| {
+            let scale = b.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+            for (x, y) in a.iter().zip(b) {
+                assert!((x - y).abs() <= 1e-4 * scale, "{what}: {x} against {y}");
+            }
+        };
+        // burn all the way
+        let x =
+            Tensor::<2>::from_data(TensorData::new(states.clone(), [n, shape.obs_dim]), &device);
+        let q_burn = net.forward(x);
+        let mut g_burn = q_burn.clone().sum().backward();
+        let p_burn = GradientsParams::from_module(&mut g_burn, &net);
+        // ours for the first block
+        let block = net.first_block(&states, shape.obs_dim).unwrap().unwrap();
+        let first = Tensor::<4>::from_data(TensorData::new(block.values, block.dims), &device)
+            .require_grad();
+        let q_ours = net.forward_after_first(first.clone());
+        let mut g_ours = q_ours.clone().sum().backward();
+        let mut p_ours = GradientsParams::from_module(&mut g_ours, &net);
+        let dy: Vec<f32> = first
+            .grad(&g_ours)
+            .unwrap()
+            .into_data()
+            .try_into_vec()
+            .unwrap();
+        net.add_first_conv_grads(
+            &states,
+            shape.obs_dim,
+            &block.winners,
+            &dy,
+            &mut p_ours,
+            &device.clone().inner(),
+        )
+        .unwrap();
+        let vec = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().unwrap();
+        close(&vec(q_ours), &vec(q_burn), "Q-values");
+        let conv = &net.convs[0];
+        let grad = |p: &GradientsParams, id| -> Vec<f32> {
+            p.get::<4>(id).unwrap().into_data().try_into_vec().unwrap()
+        };
+        close(
+            &grad(&p_ours, conv.weight.id),
+            &grad(&p_burn, conv.weight.id),
+            "kernel gradient",
+        );
+        let bias = conv.bias.as_ref().unwrap().id;
+        let bias_grad = |p: &GradientsParams| -> Vec<f32> {
+            p.get::<1>(bias)
+                .unwrap()
+                .into_data()
+                .try_into_vec()
+                .unwrap()
+        };
+        close(&bias_grad(&p_ours), &bias_grad(&p_burn), "bias gradient");
+        let last = net.layers[1].weight.id;
+        let dense = |p: &GradientsParams| -> Vec<f32> {
+            p.get::<2>(last)
+                .unwrap()
+                .into_data()
+                .try_into_vec()
+                .unwrap()
+        };
+        close(
+            &dense(&p_ours),
+            &dense(&p_burn),
+            "the last layer's gradient",
         );
     }
 

@@ -1,0 +1,529 @@
+//! The first convolution of an image network, lowered by hand. Its input is the observation, which
+//! never needs a gradient, so training needs only the forward pass and the weight gradient; both
+//! are direct loops over blocks of 16 output columns that the compiler turns into vector code
+//! (AVX-512 or AVX2 where the CPU has them, chosen at run time). burn's own convolution spends most of the
+//! paper CNN's update here (`bpa bench cnn`).
+//!
+//! Every output value is summed in one fixed order (input channel, kernel row, kernel column; the
+//! weight gradient over fixed chunks of the batch, then 16 lanes), with separate multiply and add,
+//! so results are the same on every x86-64 CPU and with any number of threads.
+
+use rayon::prelude::*;
+
+/// Output columns computed together: one 512-bit or two 256-bit vectors.
+const LANES: usize = 16;
+/// Output channels computed together (each input value loaded once for all of them).
+const CHANNEL_GROUP: usize = 4;
+/// Samples whose weight gradient one task sums; the partial sums are added in chunk order.
+const GRAD_CHUNK: usize = 4;
+
+/// A valid, stride-1 convolution of square `side × side` maps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvGeometry {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub side: usize,
+}
+
+impl ConvGeometry {
+    pub fn out_side(&self) -> usize {
+        self.side + 1 - self.kernel
+    }
+    /// Values of one input sample (`[channels, side, side]`).
+    pub fn input_len(&self) -> usize {
+        self.in_channels * self.side * self.side
+    }
+    /// Values of one output sample (`[out channels, out side, out side]`).
+    pub fn output_len(&self) -> usize {
+        self.out_channels * self.out_side() * self.out_side()
+    }
+    pub fn weight_len(&self) -> usize {
+        self.out_channels * self.in_channels * self.kernel * self.kernel
+    }
+    fn blocks(&self) -> usize {
+        self.out_side().div_ceil(LANES)
+    }
+    /// Row length of the padded input: every block may read `LANES + kernel - 1` values.
+    fn padded_row(&self) -> usize {
+        self.blocks() * LANES + self.kernel - 1
+    }
+    fn groups(&self) -> usize {
+        self.out_channels.div_ceil(CHANNEL_GROUP)
+    }
+}
+
+/// One sample's input rows, zero-padded on the right so that every block reads whole lanes.
+fn pad_sample(g: &ConvGeometry, x: &[f32], out: &mut Vec<f32>) {
+    let row = g.padded_row();
+    out.clear();
+    out.resize(g.in_channels * g.side * row, 0.0);
+    for (src, dst) in x.chunks_exact(g.side).zip(out.chunks_exact_mut(row)) {
+        dst[..g.side].copy_from_slice(src);
+    }
+}
+
+/// `w [out, in, k, k]` as groups of CHANNEL_GROUP output channels, tap-major
+/// (`[group][in][k][k][CHANNEL_GROUP]`), missing channels zero.
+fn group_weights(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
+    let taps = g.in_channels * g.kernel * g.kernel;
+    let mut out = vec![0.0; g.groups() * taps * CHANNEL_GROUP];
+    for o in 0..g.out_channels {
+        let (group, slot) = (o / CHANNEL_GROUP, o % CHANNEL_GROUP);
+        for t in 0..taps {
+            out[(group * taps + t) * CHANNEL_GROUP + slot] = w[o * taps + t];
+        }
+    }
+    out
+}
+
+/// `x [n, in, side, side]`, `w [out, in, k, k]`, `bias [out]` → `[n, out, out_side, out_side]`.
+pub fn forward(g: &ConvGeometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+    let n = x.len() / g.input_len();
+    let grouped = group_weights(g, w);
+    let mut out = vec![0.0f32; n * g.output_len()];
+    let sample = |(xs, ys): (&[f32], &mut [f32])| {
+        let mut padded = Vec::new();
+        pad_sample(g, xs, &mut padded);
+        forward_sample(g, &padded, &grouped, bias, ys);
+    };
+    if n > 1 {
+        x.par_chunks_exact(g.input_len())
+            .zip(out.par_chunks_exact_mut(g.output_len()))
+            .for_each(sample);
+    } else {
+        x.chunks_exact(g.input_len())
+            .zip(out.chunks_exact_mut(g.output_len()))
+            .for_each(sample);
+    }
+    out
+}
+
+fn forward_sample(g: &ConvGeometry, padded: &[f32], grouped: &[f32], bias: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F, checked just above.
+        return unsafe { forward_sample_avx512(g, padded, grouped, bias, y) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { forward_sample_avx2(g, padded, grouped, bias, y) };
+    }
+    forward_sample_body(g, padded, grouped, bias, y)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn forward_sample_avx512(
+    g: &ConvGeometry,
+    padded: &[f32],
+    grouped: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    forward_sample_body(g, padded, grouped, bias, y)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn forward_sample_avx2(
+    g: &ConvGeometry,
+    padded: &[f32],
+    grouped: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    forward_sample_body(g, padded, grouped, bias, y)
+}
+
+#[inline(always)]
+fn forward_sample_body(
+    g: &ConvGeometry,
+    padded: &[f32],
+    grouped: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    let (k, os, row) = (g.kernel, g.out_side(), g.padded_row());
+    let taps = g.in_channels * k * k;
+    for group in 0..g.groups() {
+        let wg = &grouped[group * taps * CHANNEL_GROUP..][..taps * CHANNEL_GROUP];
+        for oh in 0..os {
+            for block in 0..g.blocks() {
+                let mut acc = [[0.0f32; LANES]; CHANNEL_GROUP];
+                let mut tap = 0;
+                for c in 0..g.in_channels {
+                    for kh in 0..k {
+                        let line = &padded[(c * g.side + oh + kh) * row + block * LANES..];
+                        for kw in 0..k {
+                            let xs: &[f32; LANES] = line[kw..kw + LANES].try_into().unwrap();
+                            let ws = &wg[tap * CHANNEL_GROUP..][..CHANNEL_GROUP];
+                            for (a, &wv) in acc.iter_mut().zip(ws) {
+                                for l in 0..LANES {
+                                    a[l] += wv * xs[l];
+                                }
+                            }
+                            tap += 1;
+                        }
+                    }
+                }
+                let first = block * LANES;
+                let width = LANES.min(os - first);
+                for (slot, a) in acc.iter().enumerate() {
+                    let o = group * CHANNEL_GROUP + slot;
+                    if o >= g.out_channels {
+                        break;
+                    }
+                    let dst = &mut y[(o * os + oh) * os + first..][..width];
+                    for (d, v) in dst.iter_mut().zip(a) {
+                        *d = v + bias[o];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Side of the map a 2×2 max-pool of the convolution's output leaves (rounding down).
+pub fn pooled_side(g: &ConvGeometry) -> usize {
+    g.out_side() / 2
+}
+
+/// ReLU then a 2×2 max-pool of [`forward`]'s output `y`: the pooled values, and for each the
+/// index in `y` of the value that won (the first maximum, rows before columns), or `u32::MAX`
+/// where the ReLU gave 0, so that no gradient flows.
+pub fn relu_pool(g: &ConvGeometry, y: &[f32]) -> (Vec<f32>, Vec<u32>) {
+    let (os, ps) = (g.out_side(), pooled_side(g));
+    let planes = y.len() / (os * os);
+    let mut pooled = Vec::with_capacity(planes * ps * ps);
+    let mut winners = Vec::with_capacity(planes * ps * ps);
+    for plane in 0..planes {
+        for ph in 0..ps {
+            for pw in 0..ps {
+                let corner = plane * os * os + 2 * ph * os + 2 * pw;
+                let mut best = corner;
+                for i in [corner + 1, corner + os, corner + os + 1] {
+                    if y[i] > y[best] {
+                        best = i;
+                    }
+                }
+                if y[best] > 0.0 {
+                    pooled.push(y[best]);
+                    winners.push(best as u32);
+                } else {
+                    pooled.push(0.0);
+                    winners.push(u32::MAX);
+                }
+            }
+        }
+    }
+    (pooled, winners)
+}
+
+/// The gradient of the convolution's output from that of [`relu_pool`]'s (`n` samples).
+pub fn unpool(g: &ConvGeometry, n: usize, dpooled: &[f32], winners: &[u32]) -> Vec<f32> {
+    let mut dy = vec![0.0f32; n * g.output_len()];
+    for (&d, &w) in dpooled.iter().zip(winners) {
+        if let Some(v) = dy.get_mut(w as usize) {
+            *v = d;
+        }
+    }
+    dy
+}
+
+/// The gradients of the loss with respect to `w` and `bias`, given the input `x` and the
+/// gradient `dy` of the convolution's output (both as [`forward`] lays them out).
+pub fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let n = x.len() / g.input_len();
+    let chunks: Vec<(Vec<f32>, Vec<f32>)> = (0..n.div_ceil(GRAD_CHUNK))
+        .into_par_iter()
+        .map(|chunk| {
+            let mut lanes = vec![0.0f32; (g.weight_len() + g.out_channels) * LANES];
+            let (mut padded, mut dpad) = (Vec::new(), Vec::new());
+            for s in chunk * GRAD_CHUNK..((chunk + 1) * GRAD_CHUNK).min(n) {
+                pad_sample(g, &x[s * g.input_len()..][..g.input_len()], &mut padded);
+                pad_output(g, &dy[s * g.output_len()..][..g.output_len()], &mut dpad);
+                grad_sample(g, &padded, &dpad, &mut lanes);
+            }
+            reduce_lanes(&lanes, g.weight_len())
+        })
+        .collect();
+    let mut dw = vec![0.0f32; g.weight_len()];
+    let mut db = vec![0.0f32; g.out_channels];
+    for (cw, cb) in chunks {
+        dw.iter_mut().zip(cw).for_each(|(a, v)| *a += v);
+        db.iter_mut().zip(cb).for_each(|(a, v)| *a += v);
+    }
+    (dw, db)
+}
+
+/// One sample's output gradient with each row zero-padded to whole blocks.
+fn pad_output(g: &ConvGeometry, dy: &[f32], out: &mut Vec<f32>) {
+    let (os, row) = (g.out_side(), g.blocks() * LANES);
+    out.clear();
+    out.resize(g.out_channels * os * row, 0.0);
+    for (src, dst) in dy.chunks_exact(os).zip(out.chunks_exact_mut(row)) {
+        dst[..os].copy_from_slice(src);
+    }
+}
+
+/// Sums each weight's (and bias's) lanes in a fixed order.
+fn reduce_lanes(lanes: &[f32], weights: usize) -> (Vec<f32>, Vec<f32>) {
+    let sums: Vec<f32> = lanes
+        .chunks_exact(LANES)
+        .map(|l| {
+            let mut half = [0.0f32; LANES / 2];
+            for i in 0..LANES / 2 {
+                half[i] = l[i] + l[i + LANES / 2];
+            }
+            let mut total = 0.0;
+            for v in half {
+                total += v;
+            }
+            total
+        })
+        .collect();
+    let (w, b) = sums.split_at(weights);
+    (w.to_vec(), b.to_vec())
+}
+
+fn grad_sample(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F, checked just above.
+        return unsafe { grad_sample_avx512(g, padded, dpad, lanes) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { grad_sample_avx2(g, padded, dpad, lanes) };
+    }
+    grad_sample_body(g, padded, dpad, lanes)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn grad_sample_avx512(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
+    grad_sample_body(g, padded, dpad, lanes)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn grad_sample_avx2(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
+    grad_sample_body(g, padded, dpad, lanes)
+}
+
+/// Adds one sample to the per-lane sums: weight `[o][c][kh][kw]`'s lanes, then each bias's.
+#[inline(always)]
+fn grad_sample_body(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
+    let (k, os, row) = (g.kernel, g.out_side(), g.padded_row());
+    let drow = g.blocks() * LANES;
+    let (wlanes, blanes) = lanes.split_at_mut(g.weight_len() * LANES);
+    for o in 0..g.out_channels {
+        for oh in 0..os {
+            let d = &dpad[(o * os + oh) * drow..][..drow];
+            let bl: &mut [f32; LANES] = (&mut blanes[o * LANES..][..LANES]).try_into().unwrap();
+            for block in d.chunks_exact(LANES) {
+                for l in 0..LANES {
+                    bl[l] += block[l];
+                }
+            }
+            for c in 0..g.in_channels {
+                for kh in 0..k {
+                    let line = &padded[(c * g.side + oh + kh) * row..][..row];
+                    let base = ((o * g.in_channels + c) * k + kh) * k;
+                    for kw in 0..k {
+                        let acc: &mut [f32; LANES] = (&mut wlanes[(base + kw) * LANES..][..LANES])
+                            .try_into()
+                            .unwrap();
+                        // summed in registers across the row's blocks, stored once
+                        let mut a = *acc;
+                        for (b, ds) in d.chunks_exact(LANES).enumerate() {
+                            let xs = &line[b * LANES + kw..][..LANES];
+                            for l in 0..LANES {
+                                a[l] += ds[l] * xs[l];
+                            }
+                        }
+                        *acc = a;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The textbook definition, summed in f64.
+    fn naive(g: &ConvGeometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f64> {
+        let (k, os, s) = (g.kernel, g.out_side(), g.side);
+        let n = x.len() / g.input_len();
+        let mut y = vec![0.0; n * g.output_len()];
+        for b in 0..n {
+            for o in 0..g.out_channels {
+                for oh in 0..os {
+                    for ow in 0..os {
+                        let mut v = bias[o] as f64;
+                        for c in 0..g.in_channels {
+                            for kh in 0..k {
+                                for kw in 0..k {
+                                    let xi = ((b * g.in_channels + c) * s + oh + kh) * s + ow + kw;
+                                    let wi = ((o * g.in_channels + c) * k + kh) * k + kw;
+                                    v += x[xi] as f64 * w[wi] as f64;
+                                }
+                            }
+                        }
+                        y[((b * g.out_channels + o) * os + oh) * os + ow] = v;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    fn values(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s % 2000) as f32 / 1000.0 - 1.0
+            })
+            .collect()
+    }
+
+    const SHAPES: [ConvGeometry; 3] = [
+        // the paper's first layer, and two that exercise the channel and column tails
+        ConvGeometry {
+            in_channels: 3,
+            out_channels: 4,
+            kernel: 8,
+            side: 64,
+        },
+        ConvGeometry {
+            in_channels: 2,
+            out_channels: 6,
+            kernel: 3,
+            side: 20,
+        },
+        ConvGeometry {
+            in_channels: 1,
+            out_channels: 1,
+            kernel: 1,
+            side: 5,
+        },
+    ];
+
+    #[test]
+    fn the_forward_pass_is_the_textbook_convolution() {
+        for g in SHAPES {
+            let x = values(3 * g.input_len(), 1);
+            let w = values(g.weight_len(), 2);
+            let bias = values(g.out_channels, 3);
+            let ours = forward(&g, &x, &w, &bias);
+            let want = naive(&g, &x, &w, &bias);
+            assert_eq!(ours.len(), want.len());
+            for (a, b) in ours.iter().zip(&want) {
+                assert!((*a as f64 - b).abs() < 1e-4, "{g:?}: {a} against {b}");
+            }
+            let one = forward(&g, &x[..g.input_len()], &w, &bias);
+            assert_eq!(
+                one[..],
+                ours[..g.output_len()],
+                "alone or in a batch, the same bits"
+            );
+        }
+    }
+
+    #[test]
+    fn the_weight_gradient_is_the_derivative_of_a_weighted_sum() {
+        // L = Σ dy · y, so dL/dw = Σ dy · x over every tap, and dL/db = Σ dy.
+        for g in SHAPES {
+            let n = 5;
+            let x = values(n * g.input_len(), 4);
+            let dy = values(n * g.output_len(), 5);
+            let (dw, db) = weight_grad(&g, &x, &dy);
+            let (k, os, s) = (g.kernel, g.out_side(), g.side);
+            for o in 0..g.out_channels {
+                let mut want_b = 0.0f64;
+                for b in 0..n {
+                    for p in 0..os * os {
+                        want_b += dy[(b * g.out_channels + o) * os * os + p] as f64;
+                    }
+                }
+                assert!((db[o] as f64 - want_b).abs() < 1e-3, "{g:?} bias {o}");
+                for c in 0..g.in_channels {
+                    for kh in 0..k {
+                        for kw in 0..k {
+                            let mut want = 0.0f64;
+                            for b in 0..n {
+                                for oh in 0..os {
+                                    for ow in 0..os {
+                                        let d = dy[((b * g.out_channels + o) * os + oh) * os + ow];
+                                        let xi =
+                                            ((b * g.in_channels + c) * s + oh + kh) * s + ow + kw;
+                                        want += d as f64 * x[xi] as f64;
+                                    }
+                                }
+                            }
+                            let got = dw[((o * g.in_channels + c) * k + kh) * k + kw] as f64;
+                            assert!((got - want).abs() < 1e-3, "{g:?}: {got} against {want}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn relu_and_pool_keep_the_first_positive_maximum_and_route_its_gradient() {
+        let g = ConvGeometry {
+            in_channels: 1,
+            out_channels: 1,
+            kernel: 1,
+            side: 5,
+        };
+        #[rustfmt::skip]
+        let y = [
+            1.0, 3.0, -1.0, -2.0, 9.0,
+            2.0, 3.0, -3.0, -1.0, 9.0,
+            0.5, 0.0, 4.0, 4.0, 9.0,
+            0.0, 0.0, 4.0, 1.0, 9.0,
+            9.0, 9.0, 9.0, 9.0, 9.0,
+        ];
+        let (pooled, winners) = relu_pool(&g, &y);
+        assert_eq!(
+            pooled,
+            [3.0, 0.0, 0.5, 4.0],
+            "the odd last row and column are dropped"
+        );
+        assert_eq!(
+            winners,
+            [1, u32::MAX, 10, 12],
+            "ties go to the first; ReLU cuts the negative"
+        );
+        let dy = unpool(&g, 1, &[1.0, 2.0, 3.0, 4.0], &winners);
+        let mut want = [0.0f32; 25];
+        (want[1], want[10], want[12]) = (1.0, 3.0, 4.0);
+        assert_eq!(dy, want);
+    }
+
+    #[test]
+    fn the_weight_gradient_is_the_same_bits_on_any_number_of_threads() {
+        let g = SHAPES[0];
+        let x = values(9 * g.input_len(), 6);
+        let dy = values(9 * g.output_len(), 7);
+        let pool = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| weight_grad(&g, &x, &dy))
+        };
+        assert_eq!(pool(1), pool(3));
+    }
+}
