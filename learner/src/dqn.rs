@@ -231,13 +231,12 @@ impl Dqn {
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &self.train_device);
 
         // 3. Q(s, a) of the actions taken, and the loss between the two.
-        // An image network's first block (convolution, ReLU, pool) is ours, outside burn's graph:
-        // its output enters as a leaf, and its weight gradient is computed from that leaf's
-        // gradient below.
-        let block = self.online.first_block(&mb.states, d)?;
-        let first = block.as_ref().map(|f| {
+        // An image network's convolutions are ours, outside burn's graph: their output enters
+        // as a leaf, and their gradients are taken back from that leaf's gradient below.
+        let pass = self.online.conv_pass(&mb.states, d)?;
+        let first = pass.as_ref().map(|p| {
             Tensor::<4>::from_data(
-                TensorData::new(f.values.clone(), f.dims),
+                TensorData::new(p.values.clone(), p.dims),
                 &self.train_device,
             )
             .require_grad()
@@ -247,7 +246,7 @@ impl Dqn {
             &self.train_device,
         );
         let q_all = match &first {
-            Some(first) => self.online.forward_after_first(first.clone()),
+            Some(first) => self.online.forward_head(first.clone()),
             None => self.online.forward(Tensor::<2>::from_data(
                 TensorData::new(mb.states.clone(), [b, d]),
                 &self.train_device,
@@ -272,21 +271,15 @@ impl Dqn {
         // 4. Optimiser step (Adam or Nadam).
         let mut gradients = loss.backward();
         let mut grads = GradientsParams::from_module(&mut gradients, &self.online);
-        if let (Some(first), Some(block)) = (&first, &block) {
-            let dpooled: Vec<f32> = first
+        if let (Some(first), Some(pass)) = (&first, &pass) {
+            let dout: Vec<f32> = first
                 .grad(&gradients)
-                .ok_or("no gradient reached the first convolution")?
+                .ok_or("no gradient reached the convolutions' output")?
                 .into_data()
                 .try_into_vec()
-                .map_err(|e| format!("reading the first convolution's gradient: {e:?}"))?;
-            self.online.add_first_conv_grads(
-                &mb.states,
-                d,
-                &block.winners,
-                &dpooled,
-                &mut grads,
-                &self.infer_device,
-            )?;
+                .map_err(|e| format!("reading the convolutions' gradient: {e:?}"))?;
+            self.online
+                .add_conv_grads(pass, &mb.states, &dout, &mut grads, &self.infer_device)?;
         }
         let online = self.online.clone();
         let lr = self.learning_rate();

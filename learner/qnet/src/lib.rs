@@ -2,12 +2,13 @@
 //! consults a trained one as its oracle.
 //!
 //! Owns: [`shape`] (the network an experiment asks for, [`NetShape::of_plan`]), [`net`] (the burn
-//! module, its forward pass, weights to and from bytes, greedy actions), [`first_conv`] (an image
-//! network's first convolution, lowered by hand: forward and weight gradient) and [`init`]
+//! module, its forward pass, weights to and from bytes, greedy actions), [`conv_stack`] (an image
+//! network's convolution blocks run by our own kernels, [`conv_kernels`], outside burn's graph) and [`init`]
 //! (glorot-uniform kernels and zero biases from our seeded generator). Depends on burn, rayon and
 //! the protocol only: no networking, no training.
 
-pub mod first_conv;
+pub mod conv_kernels;
+pub mod conv_stack;
 pub mod init;
 pub mod net;
 pub mod shape;

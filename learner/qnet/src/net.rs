@@ -11,7 +11,7 @@ use burn::tensor::Bytes;
 
 use bpa_protocol::rng::Rng;
 
-use crate::first_conv::{self, ConvGeometry};
+use crate::conv_stack::{self, ConvPass};
 use crate::init::glorot_param;
 use crate::shape::{IMAGE_CHANNELS, NetShape};
 
@@ -77,31 +77,26 @@ impl QNet {
     }
 
     /// `[batch, obs_dim] → [batch, actions]`, every layer in burn (the reference path: training
-    /// and acting use [`QNet::forward_states`], whose first convolution is our own).
+    /// and acting use [`QNet::forward_states`], whose convolutions are our own).
     pub fn forward(&self, states: Tensor<2>) -> Tensor<2> {
-        let Some(first) = self.convs.first() else {
+        if self.convs.is_empty() {
             return self.dense(states);
-        };
+        }
         let [batch, dim] = states.dims();
         let side = ((dim / IMAGE_CHANNELS) as f64).sqrt().round() as usize;
-        // [batch, 3, 64, 64] for the paper's network
-        let image: Tensor<4> = states.reshape([batch, IMAGE_CHANNELS, side, side]);
-        let first = self
-            .pool
-            .forward(self.activation.forward(first.forward(image)));
-        self.forward_after_first(first)
-    }
-
-    /// The rest of the network from the first block's output (convolution, ReLU, pool).
-    /// Paper CNN: conv 8×8 and pool gave [b, 4, 28, 28]; conv 4×4 → [b, 8, 25, 25], pool → 12;
-    /// conv 2×2 → [b, 16, 11, 11], pool → [b, 16, 5, 5], flattened to 400.
-    pub fn forward_after_first(&self, first: Tensor<4>) -> Tensor<2> {
-        let mut image = first;
-        for conv in self.convs.iter().skip(1) {
+        // Paper CNN: [b, 3, 64, 64]; conv 8×8 → [b, 4, 57, 57], pool → 28; conv 4×4 →
+        // [b, 8, 25, 25], pool → 12; conv 2×2 → [b, 16, 11, 11], pool → [b, 16, 5, 5].
+        let mut image: Tensor<4> = states.reshape([batch, IMAGE_CHANNELS, side, side]);
+        for conv in &self.convs {
             image = self
                 .pool
                 .forward(self.activation.forward(conv.forward(image)));
         }
+        self.forward_head(image)
+    }
+
+    /// The dense layers from the convolutions' output (flattened: 400 values in the paper CNN).
+    pub fn forward_head(&self, image: Tensor<4>) -> Tensor<2> {
         self.dense(image.flatten(1, 3))
     }
 
@@ -118,7 +113,7 @@ impl QNet {
     }
 
     /// Q-values of `states` (`[n × obs_dim]`, flat) on `device`: the same function as
-    /// [`QNet::forward`], with the first block computed by [`first_conv`].
+    /// [`QNet::forward`], with the convolutions computed by our kernels ([`conv_stack`]).
     pub fn forward_states(
         &self,
         states: &[f32],
@@ -126,9 +121,9 @@ impl QNet {
         device: &Device,
     ) -> Result<Tensor<2>, String> {
         let n = whole_states(states, obs_dim)?;
-        match self.first_block(states, obs_dim)? {
-            Some(first) => Ok(self.forward_after_first(Tensor::<4>::from_data(
-                TensorData::new(first.values, first.dims),
+        match self.conv_pass(states, obs_dim)? {
+            Some(pass) => Ok(self.forward_head(Tensor::<4>::from_data(
+                TensorData::new(pass.values, pass.dims),
                 device,
             ))),
             None => Ok(self.dense(Tensor::<2>::from_data(
@@ -138,99 +133,39 @@ impl QNet {
         }
     }
 
-    /// The geometry and parameters of the first convolution, for an image network.
-    fn first_conv_parts(&self, obs_dim: usize) -> Result<Option<FirstConv>, String> {
-        let Some(conv) = self.convs.first() else {
-            return Ok(None);
-        };
-        let [out, channels, kernel, _] = conv.weight.dims();
-        let side = ((obs_dim / channels) as f64).sqrt().round() as usize;
-        if channels * side * side != obs_dim || kernel > side {
-            return Err(format!(
-                "{obs_dim} values are not a {channels}-channel square image for a {kernel}×{kernel} convolution"
-            ));
-        }
-        let read = |t: Tensor<1>| {
-            t.into_data()
-                .try_into_vec::<f32>()
-                .map_err(|e| format!("reading the first convolution: {e:?}"))
-        };
-        let weight = read(conv.weight.val().flatten(0, 3))?;
-        let bias = match &conv.bias {
-            Some(b) => read(b.val())?,
-            None => vec![0.0; out],
-        };
-        let geometry = ConvGeometry {
-            in_channels: channels,
-            out_channels: out,
-            kernel,
-            side,
-        };
-        Ok(Some(FirstConv {
-            geometry,
-            weight,
-            bias,
-        }))
-    }
-
-    /// The first block (convolution, ReLU, 2×2 max-pool) of `states`, by our kernels: its values,
-    /// dims and the pool's winners for [`QNet::add_first_conv_grads`] (`None`: an MLP).
-    pub fn first_block(
-        &self,
-        states: &[f32],
-        obs_dim: usize,
-    ) -> Result<Option<FirstBlock>, String> {
+    /// The convolution blocks of an image network run on `states` by our kernels (`None`: an
+    /// MLP); [`QNet::add_conv_grads`] takes a gradient back through it.
+    pub fn conv_pass(&self, states: &[f32], obs_dim: usize) -> Result<Option<ConvPass>, String> {
         let n = whole_states(states, obs_dim)?;
-        let Some(f) = self.first_conv_parts(obs_dim)? else {
+        if self.convs.is_empty() {
             return Ok(None);
-        };
-        let g = f.geometry;
-        let (values, winners) =
-            first_conv::relu_pool(&g, &first_conv::forward(&g, states, &f.weight, &f.bias));
-        let side = first_conv::pooled_side(&g);
-        Ok(Some(FirstBlock {
-            values,
-            dims: [n, g.out_channels, side, side],
-            winners,
-        }))
+        }
+        let layers = conv_stack::layers(&self.convs, obs_dim)?;
+        Ok(Some(conv_stack::forward(layers, states, n)))
     }
 
-    /// Registers the first convolution's weight and bias gradients in `grads`, from `states`, the
-    /// first block's `winners` and the gradient `dpooled` of its output (the first block is
-    /// outside burn's graph).
-    pub fn add_first_conv_grads(
+    /// Registers every convolution's kernel and bias gradient in `grads`, from the `pass` over
+    /// `states` and the gradient `dout` of its output (the convolutions are outside burn's graph).
+    pub fn add_conv_grads(
         &self,
+        pass: &ConvPass,
         states: &[f32],
-        obs_dim: usize,
-        winners: &[u32],
-        dpooled: &[f32],
+        dout: &[f32],
         grads: &mut GradientsParams,
         device: &Device,
     ) -> Result<(), String> {
-        let n = whole_states(states, obs_dim)?;
-        let (Some(f), Some(conv)) = (self.first_conv_parts(obs_dim)?, self.convs.first()) else {
-            return Ok(());
-        };
-        let g = f.geometry;
-        if dpooled.len() != winners.len() {
-            return Err(format!(
-                "{} gradient values for {} pooled outputs",
-                dpooled.len(),
-                winners.len()
-            ));
-        }
-        let dy = first_conv::unpool(&g, n, dpooled, winners);
-        let (dw, db) = first_conv::weight_grad(&g, states, &dy);
-        let dims = conv.weight.dims();
-        grads.register(
-            conv.weight.id,
-            Tensor::<4>::from_data(TensorData::new(dw, dims), device),
-        );
-        if let Some(b) = &conv.bias {
+        for (layer, dw, db) in pass.gradients(states, dout)? {
             grads.register(
-                b.id,
-                Tensor::<1>::from_data(TensorData::new(db, [g.out_channels]), device),
+                layer.weight_id,
+                Tensor::<4>::from_data(TensorData::new(dw, layer.weight_dims), device),
             );
+            if let Some(id) = layer.bias_id {
+                let channels = db.len();
+                grads.register(
+                    id,
+                    Tensor::<1>::from_data(TensorData::new(db, [channels]), device),
+                );
+            }
         }
         Ok(())
     }
@@ -252,21 +187,6 @@ impl QNet {
         self.try_load_record(record)
             .map_err(|e| format!("weights do not fit this network: {e:?}"))
     }
-}
-
-/// The first convolution's geometry and parameters, read out of the module.
-struct FirstConv {
-    geometry: ConvGeometry,
-    weight: Vec<f32>,
-    bias: Vec<f32>,
-}
-
-/// An image network's first block computed by [`QNet::first_block`].
-pub struct FirstBlock {
-    pub values: Vec<f32>,
-    pub dims: [usize; 4],
-    /// Per pooled value: the convolution output it came from (see [`first_conv::relu_pool`]).
-    pub winners: Vec<u32>,
 }
 
 /// The number of `obs_dim`-value states in `states`, or why it is not whole.
@@ -391,7 +311,7 @@ mod tests {
     }
 
     #[test]
-    fn our_first_convolution_gives_burns_q_values_and_gradients() {
+    fn our_convolutions_give_burns_q_values_and_gradients() {
         let shape = NetShape::paper_cnn();
         let device = Device::flex().autodiff();
         let net = QNet::seeded(&shape, &device, 3).unwrap();
@@ -411,48 +331,51 @@ mod tests {
         let q_burn = net.forward(x);
         let mut g_burn = q_burn.clone().sum().backward();
         let p_burn = GradientsParams::from_module(&mut g_burn, &net);
-        // ours for the first block
-        let block = net.first_block(&states, shape.obs_dim).unwrap().unwrap();
-        let first = Tensor::<4>::from_data(TensorData::new(block.values, block.dims), &device)
-            .require_grad();
-        let q_ours = net.forward_after_first(first.clone());
+        // ours for the convolutions
+        let pass = net.conv_pass(&states, shape.obs_dim).unwrap().unwrap();
+        let first =
+            Tensor::<4>::from_data(TensorData::new(pass.values.clone(), pass.dims), &device)
+                .require_grad();
+        let q_ours = net.forward_head(first.clone());
         let mut g_ours = q_ours.clone().sum().backward();
         let mut p_ours = GradientsParams::from_module(&mut g_ours, &net);
-        let dy: Vec<f32> = first
+        let dout: Vec<f32> = first
             .grad(&g_ours)
             .unwrap()
             .into_data()
             .try_into_vec()
             .unwrap();
-        net.add_first_conv_grads(
-            &states,
-            shape.obs_dim,
-            &block.winners,
-            &dy,
-            &mut p_ours,
-            &device.clone().inner(),
-        )
-        .unwrap();
+        net.add_conv_grads(&pass, &states, &dout, &mut p_ours, &device.clone().inner())
+            .unwrap();
         let vec = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().unwrap();
         close(&vec(q_ours), &vec(q_burn), "Q-values");
-        let conv = &net.convs[0];
-        let grad = |p: &GradientsParams, id| -> Vec<f32> {
-            p.get::<4>(id).unwrap().into_data().try_into_vec().unwrap()
-        };
-        close(
-            &grad(&p_ours, conv.weight.id),
-            &grad(&p_burn, conv.weight.id),
-            "kernel gradient",
-        );
-        let bias = conv.bias.as_ref().unwrap().id;
-        let bias_grad = |p: &GradientsParams| -> Vec<f32> {
-            p.get::<1>(bias)
-                .unwrap()
-                .into_data()
-                .try_into_vec()
-                .unwrap()
-        };
-        close(&bias_grad(&p_ours), &bias_grad(&p_burn), "bias gradient");
+        for (i, conv) in net.convs.iter().enumerate() {
+            let grad = |p: &GradientsParams| -> Vec<f32> {
+                p.get::<4>(conv.weight.id)
+                    .unwrap()
+                    .into_data()
+                    .try_into_vec()
+                    .unwrap()
+            };
+            close(
+                &grad(&p_ours),
+                &grad(&p_burn),
+                &format!("kernel gradient {i}"),
+            );
+            let bias = conv.bias.as_ref().unwrap().id;
+            let bias_grad = |p: &GradientsParams| -> Vec<f32> {
+                p.get::<1>(bias)
+                    .unwrap()
+                    .into_data()
+                    .try_into_vec()
+                    .unwrap()
+            };
+            close(
+                &bias_grad(&p_ours),
+                &bias_grad(&p_burn),
+                &format!("bias gradient {i}"),
+            );
+        }
         let last = net.layers[1].weight.id;
         let dense = |p: &GradientsParams| -> Vec<f32> {
             p.get::<2>(last)

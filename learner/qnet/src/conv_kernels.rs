@@ -1,8 +1,9 @@
-//! The first convolution of an image network, lowered by hand. Its input is the observation, which
-//! never needs a gradient, so training needs only the forward pass and the weight gradient; both
-//! are direct loops over blocks of 16 output columns that the compiler turns into vector code
-//! (AVX-512 or AVX2 where the CPU has them, chosen at run time). burn's own convolution spends most of the
-//! paper CNN's update here (`bpa bench cnn`).
+//! Convolution kernels of our own for an image network's convolution blocks (valid, stride-1
+//! convolution, then ReLU and a 2×2 max-pool): the forward pass, the weight and bias gradient, and
+//! the input gradient (a forward pass of the padded output gradient with the flipped kernels).
+//! Each works on blocks of 16 output columns that the compiler turns into vector code (AVX-512 or
+//! AVX2 where the CPU has them, chosen at run time), over the batch on rayon's pool. burn's own
+//! convolution spent most of the paper CNN's update here (docs/ARCHITECTURE.md).
 //!
 //! Every output value is summed in one fixed order (input channel, kernel row, kernel column; the
 //! weight gradient over fixed chunks of the batch, then 16 lanes), with separate multiply and add,
@@ -258,6 +259,43 @@ pub fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f3
     (dw, db)
 }
 
+/// The gradient with respect to the input `x` of a loss whose gradient with respect to the
+/// output is `dy`: the full correlation of `dy` with the flipped kernels, computed as a valid
+/// [`forward`] over `dy` padded by `kernel - 1` on every side.
+pub fn input_grad(g: &ConvGeometry, dy: &[f32], w: &[f32]) -> Vec<f32> {
+    let (k, os) = (g.kernel, g.out_side());
+    let pad = k - 1;
+    let back = ConvGeometry {
+        in_channels: g.out_channels,
+        out_channels: g.in_channels,
+        kernel: k,
+        side: os + 2 * pad,
+    };
+    // w'[c][o][kh][kw] = w[o][c][k-1-kh][k-1-kw]
+    let mut flipped = vec![0.0f32; g.weight_len()];
+    for o in 0..g.out_channels {
+        for c in 0..g.in_channels {
+            for kh in 0..k {
+                for kw in 0..k {
+                    flipped[((c * g.out_channels + o) * k + kh) * k + kw] =
+                        w[((o * g.in_channels + c) * k + k - 1 - kh) * k + k - 1 - kw];
+                }
+            }
+        }
+    }
+    let n = dy.len() / g.output_len();
+    let mut padded = vec![0.0f32; n * back.input_len()];
+    for (plane, dst) in dy
+        .chunks_exact(os * os)
+        .zip(padded.chunks_exact_mut(back.side * back.side))
+    {
+        for (r, src) in plane.chunks_exact(os).enumerate() {
+            dst[(r + pad) * back.side + pad..][..os].copy_from_slice(src);
+        }
+    }
+    forward(&back, &padded, &flipped, &vec![0.0; g.in_channels])
+}
+
 /// One sample's output gradient with each row zero-padded to whole blocks.
 fn pad_output(g: &ConvGeometry, dy: &[f32], out: &mut Vec<f32>) {
     let (os, row) = (g.out_side(), g.blocks() * LANES);
@@ -472,6 +510,48 @@ mod tests {
                             }
                             let got = dw[((o * g.in_channels + c) * k + kh) * k + kw] as f64;
                             assert!((got - want).abs() < 1e-3, "{g:?}: {got} against {want}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_input_gradient_is_the_derivative_of_a_weighted_sum() {
+        // L = Σ dy · y, so dL/dx[c][i][j] = Σ dy[o][i-kh][j-kw] · w[o][c][kh][kw].
+        for g in SHAPES {
+            let n = 2;
+            let w = values(g.weight_len(), 8);
+            let dy = values(n * g.output_len(), 9);
+            let dx = input_grad(&g, &dy, &w);
+            assert_eq!(dx.len(), n * g.input_len());
+            let (k, os, s) = (g.kernel, g.out_side(), g.side);
+            for b in 0..n {
+                for c in 0..g.in_channels {
+                    for i in 0..s {
+                        for j in 0..s {
+                            let mut want = 0.0f64;
+                            for o in 0..g.out_channels {
+                                for kh in 0..k {
+                                    for kw in 0..k {
+                                        let (Some(oh), Some(ow)) =
+                                            (i.checked_sub(kh), j.checked_sub(kw))
+                                        else {
+                                            continue;
+                                        };
+                                        if oh < os && ow < os {
+                                            want += dy
+                                                [((b * g.out_channels + o) * os + oh) * os + ow]
+                                                as f64
+                                                * w[((o * g.in_channels + c) * k + kh) * k + kw]
+                                                    as f64;
+                                        }
+                                    }
+                                }
+                            }
+                            let got = dx[((b * g.in_channels + c) * s + i) * s + j] as f64;
+                            assert!((got - want).abs() < 1e-4, "{g:?}: {got} against {want}");
                         }
                     }
                 }
