@@ -1,4 +1,5 @@
-//! Sync runs are reproducible from their seeds, whatever the placement of runs on actors.
+//! Sync runs are reproducible from their seeds, whatever the placement of runs on actors and on
+//! the learner's workers.
 
 mod common;
 
@@ -11,24 +12,34 @@ const RUNS: [&str; 3] = [
 ];
 
 #[test]
-fn sync_runs_repeat_exactly_on_one_or_three_actor_processes() {
+fn sync_runs_repeat_exactly_on_one_or_three_actor_processes_and_learner_workers() {
     let file = experiment("cartpole-baseline-smoke.toml");
     let (a, b, c) = (scratch("det-a"), scratch("det-b"), scratch("det-c"));
-    run_ok(&file, &a, &["--no-progress"]);
+    run_ok(&file, &a, &["--no-progress", "--learner-workers", "1"]);
     run_ok(&file, &b, &["--no-progress"]);
-    run_ok(&file, &c, &["--no-progress", "--actor-processes", "3"]);
+    run_ok(
+        &file,
+        &c,
+        &[
+            "--no-progress",
+            "--actor-processes",
+            "3",
+            "--learner-workers",
+            "3",
+        ],
+    );
     let name = "cartpole-baseline-smoke";
     for run in RUNS {
         let first = episodes_without_wall(&a.join(name), run);
         assert_eq!(
             first,
             episodes_without_wall(&b.join(name), run),
-            "{run}: two runs differ"
+            "{run}: 1 learner worker vs one per core differ"
         );
         assert_eq!(
             first,
             episodes_without_wall(&c.join(name), run),
-            "{run}: 1 vs 3 actor processes differ"
+            "{run}: 1 vs 3 actor processes and learner workers differ"
         );
     }
     // The seeds really differ (the comparison above is not vacuous).

@@ -17,7 +17,7 @@ fn eval_json(args: &[&str]) -> serde_json::Value {
 
 #[test]
 fn the_planner_reaches_the_goal_in_20_of_20_episodes_without_a_collision_on_every_layout() {
-    for layout in ["rooms", "open", "corridor"] {
+    for layout in ["rooms", "open", "corridor", "flat"] {
         let r = eval_json(&[
             "--env",
             "navigation",
@@ -32,7 +32,7 @@ fn the_planner_reaches_the_goal_in_20_of_20_episodes_without_a_collision_on_ever
         assert_eq!(r["success_rate"], 1.0, "{layout}: {r}");
         assert_eq!(r["collisions"], 0, "{layout}: {r}");
         let steps = r["mean_steps"].as_f64().unwrap();
-        assert!(steps > 20.0 && steps < 200.0, "{layout}: {r}");
+        assert!(steps > 10.0 && steps < 200.0, "{layout}: {r}");
         // Goal +1000, turns -0.1 each: the mean reward says how many turns it took.
         let reward = r["mean_reward"].as_f64().unwrap();
         assert!(

@@ -267,6 +267,9 @@ pub(crate) fn start_services(
     if options.spawn_learner {
         let ckpt = out.join("checkpoints").display().to_string();
         let mut args = vec!["--checkpoints".to_string(), ckpt, "--no-prune".to_string()];
+        if let Some(w) = options.learner_workers {
+            args.extend(["--workers".to_string(), w.to_string()]);
+        }
         args.extend(resume_args.iter().cloned());
         children.push(spawner.spawn("learner", &args, Vec::new())?);
     }

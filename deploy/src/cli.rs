@@ -127,6 +127,9 @@ pub struct LaunchFlags {
     /// Number of actor processes (overrides actors.processes).
     #[arg(long)]
     pub actor_processes: Option<u32>,
+    /// Threads the learner trains runs on [default: one per core, at most one per run].
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub learner_workers: Option<u32>,
     /// Which roles to start here (comma separated); the others are started by hand. `human`
     /// starts only when the grid has human runs.
     #[arg(long, default_value = "learner,actors,advisor,human", value_delimiter = ',', value_parser = ["learner", "actors", "advisor", "human"])]
@@ -182,6 +185,10 @@ pub struct LearnerArgs {
     /// Keep running when the launcher goes away (for a learner started by hand).
     #[arg(long)]
     pub standalone: bool,
+    /// Threads that train runs [default: one per core, at most one per run]. A run's numbers
+    /// do not depend on it.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub workers: Option<u32>,
 }
 
 #[derive(Args)]
@@ -282,6 +289,7 @@ pub fn main(cli: Cli) -> Result<()> {
                 resume: read_resume(a.resume.as_deref())?,
                 prune: !a.no_prune,
                 follow_launcher: !a.standalone,
+                workers: a.workers.map(|w| w as usize),
             };
             let result = bpa_learner::process::run(&plan, &session, &options);
             let _ = session.close().wait();
@@ -455,6 +463,7 @@ fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOp
         },
         allow_remote: a.allow_remote,
         actor_processes: a.actor_processes,
+        learner_workers: a.learner_workers,
         overwrite: false,
         progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
     })

@@ -29,16 +29,17 @@ pub struct PolicyArgs {
     /// The environment (a checkpoint's own plan decides when --policy is a checkpoint).
     #[arg(long, value_enum, default_value = "cartpole")]
     pub env: EnvChoice,
-    /// Navigation layout: a name shipped in actors/envs/layouts/ (rooms, open, corridor) or a file.
-    #[arg(long, default_value = "rooms")]
-    pub layout: String,
+    /// Navigation layout: a name shipped in actors/envs/layouts/ (rooms, open, corridor, flat) or
+    /// a file [default: a checkpoint's own, else rooms].
+    #[arg(long)]
+    pub layout: Option<String>,
     /// `oracle` (the scripted CartPole expert or the navigation planner), or a checkpoint
     /// `results/<exp>/checkpoints/<run>.bpk` (its network comes from `results/<exp>/plan.json`).
     #[arg(long, default_value = "oracle")]
     pub policy: String,
-    /// Step limit of an episode.
-    #[arg(long, default_value_t = 500)]
-    pub max_steps: u32,
+    /// Step limit of an episode [default: a checkpoint's own `env.max_steps`, else 500].
+    #[arg(long)]
+    pub max_steps: Option<u32>,
     /// Seed of the episodes' starts.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -94,22 +95,24 @@ impl EvalEnv {
     }
 }
 
+/// Without --layout and --max-steps, the oracle runs on `rooms` for 500 steps.
+const ORACLE_LAYOUT: &str = "rooms";
+const ORACLE_MAX_STEPS: u32 = 500;
+
 fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
     if args.policy == "oracle" {
+        let max_steps = args.max_steps.unwrap_or(ORACLE_MAX_STEPS);
         return Ok(match args.env {
             EnvChoice::Cartpole => (
-                EvalEnv::Cart(CartPole::new(12.0, args.max_steps)),
+                EvalEnv::Cart(CartPole::new(12.0, max_steps)),
                 Policy::Oracle(None),
             ),
             EnvChoice::Navigation => {
-                let layout = Layout::load(&args.layout).map_err(|e| anyhow!("--layout: {e}"))?;
+                let name = args.layout.as_deref().unwrap_or(ORACLE_LAYOUT);
+                let layout = Layout::load(name).map_err(|e| anyhow!("--layout: {e}"))?;
                 let planner = Planner::new(&layout);
                 (
-                    EvalEnv::Nav(Navigation::new(
-                        layout,
-                        NavObservation::Image,
-                        args.max_steps,
-                    )),
+                    EvalEnv::Nav(Navigation::new(layout, NavObservation::Image, max_steps)),
                     Policy::Oracle(Some(planner)),
                 )
             }
@@ -131,18 +134,20 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
         .and_then(|net| net.load_bytes(&bytes))
         .map_err(|e| anyhow!("--policy {}: {e}", checkpoint.display()))?;
     let env_config = &plan.config.env;
+    let max_steps = args.max_steps.unwrap_or(env_config.max_steps);
     let env = match env_config.kind {
-        EnvKind::Cartpole => EvalEnv::Cart(CartPole::new(
-            env_config.angle_threshold_deg,
-            args.max_steps,
-        )),
+        EnvKind::Cartpole => {
+            EvalEnv::Cart(CartPole::new(env_config.angle_threshold_deg, max_steps))
+        }
         EnvKind::Navigation => {
-            let layout = Layout::load(&args.layout).map_err(|e| anyhow!("--layout: {e}"))?;
+            // the layout the policy learnt on, unless another is asked for
+            let name = args.layout.as_deref().unwrap_or(&env_config.layout);
+            let layout = Layout::load(name).map_err(|e| anyhow!("--layout: {e}"))?;
             let observation = match env_config.observation {
                 NavObservationConfig::Image => NavObservation::Image,
                 NavObservationConfig::Sensors => NavObservation::Sensors,
             };
-            EvalEnv::Nav(Navigation::new(layout, observation, args.max_steps))
+            EvalEnv::Nav(Navigation::new(layout, observation, max_steps))
         }
     };
     let obs_dim = shape.obs_dim;

@@ -97,6 +97,8 @@ pub struct RunOptions {
     pub allow_remote: bool,
     /// Override of `actors.processes`.
     pub actor_processes: Option<u32>,
+    /// The learner's worker threads (`bpa learner --workers`; default: one per core).
+    pub learner_workers: Option<u32>,
     /// Replace an existing results folder.
     pub overwrite: bool,
     /// Draw progress bars (else one line per finished run).
@@ -119,6 +121,7 @@ impl RunOptions {
             token: bpa_human::web::new_token()?,
             allow_remote: false,
             actor_processes: None,
+            learner_workers: None,
             overwrite: false,
             progress: false,
         })

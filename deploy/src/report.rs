@@ -468,39 +468,56 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
     md
 }
 
-/// The paper's Webots interaction table (section 5.2): mean interactions per run and their share
-/// of steps, realistic advisor.
+/// The paper's Webots interaction table (section 5.2), realistic advisor: mean interactions per
+/// run, their share of steps, and the steps per episode they imply (interactions / share / 500).
 const PAPER_NAVIGATION_INTERACTIONS: [(&str, f64, f64); 2] = [
     ("non-persistent", 9077.0, 0.4764),
     ("persistent", 8241.0, 0.4718),
 ];
+/// Episodes of the paper's robot runs (5.2).
+const PAPER_NAVIGATION_EPISODES: f64 = 500.0;
 
-/// Our navigation interactions beside the paper's table (the authors published no robot logs).
+/// Our navigation runs beside the paper's table (the authors published no robot logs).
 fn paper_navigation_section(md: &mut String, s: &Summary) {
     let _ = writeln!(md, "\n## Beside the paper's robot table\n");
     let _ = writeln!(
         md,
-        "The paper's Webots robot against our rapier2d flat: the interaction counts depend on the \
-         episodes' lengths, which differ between the two worlds; the shares should not.\n"
+        "The paper's Webots robot against our rapier2d flat. The paper gives interactions and \
+         their share of steps; the steps per episode follow from them. The calibration of our \
+         flat to those lengths is in deploy/experiments/README.md.\n"
     );
     let _ = writeln!(
         md,
-        "| agent (realistic advisor) | who | interactions per run | share of steps |"
+        "| agent (realistic advisor) | who | steps per episode | interactions per run | share of steps | mean reward |"
     );
-    let _ = writeln!(md, "|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
     for (agent, count, share) in PAPER_NAVIGATION_INTERACTIONS {
         let name = format!("{}-{agent}-realistic", s.env);
         if let Some(c) = s.configurations.iter().find(|c| c.configuration == name) {
+            let runs: Vec<_> = s
+                .runs
+                .iter()
+                .filter(|r| {
+                    r.run
+                        .strip_prefix(name.as_str())
+                        .is_some_and(|t| t.starts_with("-s"))
+                })
+                .collect();
+            let episodes: usize = runs.iter().map(|r| r.episodes).sum();
+            let steps: u64 = runs.iter().map(|r| r.steps).sum();
+            let per_episode = steps as f64 / episodes.max(1) as f64;
             let _ = writeln!(
                 md,
-                "| {agent} | ours | {:.0} | {:.2} % |",
+                "| {agent} | ours | {per_episode:.1} | {:.0} | {:.2} % | {:.1} |",
                 c.interactions_mean,
-                100.0 * c.interaction_share
+                100.0 * c.interaction_share,
+                c.mean_reward
             );
         }
         let _ = writeln!(
             md,
-            "| {agent} | paper | {count:.0} | {:.2} % |",
+            "| {agent} | paper | {:.1} | {count:.0} | {:.2} % | |",
+            count / share / PAPER_NAVIGATION_EPISODES,
             100.0 * share
         );
     }

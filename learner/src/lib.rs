@@ -2,8 +2,9 @@
 //! feeds them from zenoh.
 //!
 //! Owns: the update ([`dqn`]) with its optimisers (burn's Adam, Keras's Nadam in [`nadam`]),
-//! replay ([`replay`]), the per-run training schedule ([`trainer`]) and the process loop
-//! ([`process`]), which checkpoints runs through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
+//! replay ([`replay`]), the per-run training schedule ([`trainer`]), the workers that train the
+//! runs on every core ([`shard`]) and the process loop ([`process`]) that feeds them; runs are
+//! checkpointed through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
 //! the protocol and `bpa-qnet`; never on the environments, the actors, the advisor or the
 //! launcher.
 
@@ -12,4 +13,5 @@ pub mod nadam;
 pub mod process;
 pub mod replay;
 pub mod saver;
+pub mod shard;
 pub mod trainer;

@@ -2,28 +2,30 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::Mutex;
+use std::sync::mpsc::{self, SyncSender};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use zenoh::Wait;
-use zenoh::handlers::FifoChannel;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 
+use bpa_protocol::Keys;
 use bpa_protocol::checkpoint::{self, CheckpointKind, ResumePoints};
-use bpa_protocol::inbox::{LauncherWatch, decode_sample, poll_rollbacks};
+use bpa_protocol::inbox::{LauncherWatch, poll_rollbacks};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
-use bpa_protocol::plan::{Plan, Schedule};
+use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::{Reason, Rejects};
-use bpa_protocol::{Keys, encode};
 
 use bpa_qnet::NetShape;
 
 use crate::saver::Saver;
-use crate::trainer::{Consumed, RunTrainer};
+use crate::shard::{RunState, Shard, ShardReport, Work};
+use crate::trainer::RunTrainer;
 
-/// Async schedule: the most often one run's weights are published.
-const ASYNC_PUBLISH_EVERY: Duration = Duration::from_millis(20);
+/// Work waiting for one learner worker; a full queue holds the process loop back.
+const WORK_QUEUE: usize = 256;
 
 /// After a stop: the longest the learner takes in late transitions, and the quiet that ends it.
 const STOP_DRAIN_MAX: Duration = Duration::from_secs(2);
@@ -60,19 +62,30 @@ pub struct LearnerOptions {
     pub prune: bool,
     /// Exit when the launcher's liveliness token disappears.
     pub follow_launcher: bool,
+    /// Worker threads that train runs (`None`: one per core); never more than the runs.
+    pub workers: Option<usize>,
 }
 
 /// Serves every run of `plan` on `session` until a `Stop` control (or the launcher vanishes):
-/// build each run's trainer, declare the channels, then take in transitions, train, and publish
-/// weights; at the end, write the checkpoints.
+/// build each run's trainer, declare the channels, start the workers (one per core, each owning
+/// some of the runs: [`crate::shard`]), then hand each run's transitions to its worker and answer
+/// weight queries; at the end, write the checkpoints.
 pub fn run(
     plan: &Plan,
     session: &zenoh::Session,
     options: &LearnerOptions,
 ) -> Result<LearnerReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let mut runs = Runs::new(plan, options)?;
-    let mut saver = options.checkpoint_dir.as_ref().map(|dir| {
+    let mut report = LearnerReport::default();
+    let mut states = Vec::with_capacity(plan.runs.len());
+    for r in &plan.runs {
+        let trainer = build_trainer(plan, r, options.resume.episode_of(&r.name), options)?;
+        if trainer.episodes() > 0 {
+            report.resumed_at.insert(r.name.clone(), trainer.episodes());
+        }
+        states.push(RunState::new(trainer, options.resume.lease_of(&r.name))?);
+    }
+    let saver = options.checkpoint_dir.as_ref().map(|dir| {
         let keep = options.prune.then_some(plan.config.checkpoint.keep);
         Saver::start(dir.clone(), keep)
     });
@@ -104,35 +117,166 @@ pub fn run(
         .map_err(|e| anyhow::anyhow!("declaring the weights queryable: {e}"))?;
     let mut launcher = LauncherWatch::declare(session, &keys, options.follow_launcher)
         .map_err(|e| anyhow::anyhow!("watching the launcher: {e}"))?;
+    let index_of: BTreeMap<&str, usize> = plan
+        .runs
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r.name.as_str(), i))
+        .collect();
+    let latest: Vec<Mutex<Vec<u8>>> = plan.runs.iter().map(|_| Mutex::new(Vec::new())).collect();
+    let workers = worker_count(options.workers, plan.runs.len());
+    let mut shards: Vec<BTreeMap<usize, RunState>> =
+        (0..workers).map(|_| BTreeMap::new()).collect();
+    for (i, state) in states.into_iter().enumerate() {
+        shards[i % workers].insert(i, state);
+    }
+
     let _alive = session
         .liveliness()
         .declare_token(keys.alive(Role::Learner))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the learner token: {e}"))?;
-    tracing::info!(runs = plan.runs.len(), "learner ready");
-
     let mut rejects = Rejects::default();
-    let mut report = LearnerReport::default();
-    for (r, t) in plan.runs.iter().zip(&runs.trainers) {
-        if t.episodes() > 0 {
-            report.resumed_at.insert(r.name.clone(), t.episodes());
+    let outcome = std::thread::scope(|scope| -> Result<Vec<ShardReport>> {
+        let mut senders = Vec::with_capacity(workers);
+        let mut handles = Vec::with_capacity(workers);
+        for (w, runs) in shards.into_iter().enumerate() {
+            let (tx, rx) = mpsc::sync_channel::<Work>(WORK_QUEUE);
+            let shard = Shard {
+                plan,
+                options,
+                runs,
+                latest: &latest,
+                publishers: &publishers,
+                saver: saver.as_ref().map(Saver::handle),
+                bytes_per_value: if plan.config.env.image_obs() { 1 } else { 4 },
+            };
+            senders.push(tx);
+            handles.push(
+                std::thread::Builder::new()
+                    .name(format!("learner-{w}"))
+                    .spawn_scoped(scope, move || shard.serve(rx))
+                    .map_err(|e| anyhow::anyhow!("starting learner worker {w}: {e}"))?,
+            );
         }
+        tracing::info!(runs = plan.runs.len(), workers, "learner ready");
+        let fed = feed(
+            Inbound {
+                plan,
+                keys: &keys,
+                index_of: &index_of,
+                latest: &latest,
+                transitions: &transitions,
+                control: &control,
+                queries: &queries,
+            },
+            &senders,
+            &handles,
+            &mut launcher,
+            &mut rejects,
+            &mut report,
+        );
+        drop(senders);
+        let mut shard_reports = Vec::with_capacity(workers);
+        let mut first_error = fed.err();
+        for handle in handles {
+            match handle.join() {
+                Ok(Ok(r)) => shard_reports.push(r),
+                Ok(Err(e)) => {
+                    first_error.get_or_insert(e);
+                }
+                Err(_) => {
+                    first_error.get_or_insert(anyhow::anyhow!("a learner worker panicked"));
+                }
+            }
+        }
+        match first_error {
+            Some(e) => Err(e),
+            None => Ok(shard_reports),
+        }
+    });
+    let shard_reports = outcome?;
+    let mut runs: BTreeMap<usize, RunState> = BTreeMap::new();
+    for r in shard_reports {
+        report.transitions += r.transitions;
+        rejects.absorb(r.rejects);
+        runs.extend(r.runs);
     }
+    let trainers: Vec<RunTrainer> = runs.into_values().map(|s| s.trainer).collect();
+    for (r, t) in plan.runs.iter().zip(&trainers) {
+        report.consumed.insert(
+            r.name.clone(),
+            t.actors().iter().map(|a| a.transitions).sum(),
+        );
+    }
+    if let Some(saver) = saver {
+        let written = saver.finish()?;
+        report.checkpoints = written.files;
+        report.checkpoint_bytes = written.bytes;
+        report.checkpoint_seconds = written.seconds;
+    }
+    finish(plan, &trainers, options, report, rejects)
+}
+
+/// Learner workers: as asked, else one per core; never more than the runs.
+fn worker_count(asked: Option<usize>, runs: usize) -> usize {
+    let cores = || std::thread::available_parallelism().map_or(1, |n| n.get());
+    asked.unwrap_or_else(cores).min(runs).max(1)
+}
+
+/// What the process loop reads from zenoh.
+struct Inbound<'a> {
+    plan: &'a Plan,
+    keys: &'a Keys,
+    index_of: &'a BTreeMap<&'a str, usize>,
+    latest: &'a [Mutex<Vec<u8>>],
+    transitions: &'a zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
+    control: &'a zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
+    queries: &'a zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
+}
+
+/// The process loop: controls, weight queries, and each transitions sample to the worker of its
+/// run, until a stop (and the drain after it), the launcher's departure or a worker's error.
+fn feed(
+    inbound: Inbound<'_>,
+    workers: &[SyncSender<Work>],
+    handles: &[std::thread::ScopedJoinHandle<'_, Result<ShardReport>>],
+    launcher: &mut LauncherWatch,
+    rejects: &mut Rejects,
+    report: &mut LearnerReport,
+) -> Result<()> {
+    let Inbound {
+        plan,
+        keys,
+        index_of,
+        latest,
+        transitions,
+        control,
+        queries,
+    } = inbound;
+    let owner = |i: usize| &workers[i % workers.len()];
+    let hand = |i: usize, work: Work| {
+        // A worker that hung up stopped on an error, which its join reports.
+        owner(i).send(work).is_ok()
+    };
     let mut first_batch: Option<Instant> = None;
     // After a stop, transitions still in flight (an actor sends its last batch before its last
     // stats, on another key) are taken in until none comes for a while.
     let mut stopping: Option<Instant> = None;
     let mut rollbacks = Vec::new();
     loop {
+        if handles.iter().any(|h| h.is_finished()) {
+            return Ok(());
+        }
         if stopping.is_none()
-            && let Some(reason) = poll_rollbacks(&control, &mut rejects, &mut rollbacks)
+            && let Some(reason) = poll_rollbacks(control, rejects, &mut rollbacks)
         {
             report.stop_reason = reason;
             stopping = Some(Instant::now());
         }
         // The actor of a run died: the run goes back to its checkpoint, under a new lease.
         for (run, episode, lease) in rollbacks.drain(..) {
-            let Some(i) = runs.roll_back(run, episode, lease, options)? else {
+            let Some(i) = plan.runs.iter().position(|r| r.index == run) else {
                 rejects.reject(
                     "control",
                     "rollback",
@@ -142,24 +286,26 @@ pub fn run(
                 continue;
             };
             report.rollbacks += 1;
-            if let Some(saver) = &mut saver {
-                saver.forget_after(&plan.runs[i].name, episode);
+            if !hand(
+                i,
+                Work::Rollback {
+                    run: i,
+                    episode,
+                    lease,
+                },
+            ) {
+                return Ok(());
             }
-            let bytes = runs.weights_message(i)?;
-            publishers[i]
-                .put(bytes)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name))?;
         }
         if stopping.is_some_and(|t| t.elapsed() > STOP_DRAIN_MAX) {
-            break;
+            return Ok(());
         }
         if let Some(reason) = launcher.gone() {
             report.stop_reason = reason;
-            break;
+            return Ok(());
         }
         while let Ok(Some(query)) = queries.try_recv() {
-            runs.answer(&query, &keys, &mut rejects);
+            answer(&query, keys, index_of, latest, rejects);
         }
         let wait = if stopping.is_some() {
             STOP_DRAIN_QUIET
@@ -168,69 +314,50 @@ pub fn run(
         };
         let Ok(Some(sample)) = transitions.recv_timeout(wait) else {
             if stopping.is_some() {
-                break;
-            }
-            if plan.config.schedule == Schedule::Async {
-                for i in runs.stale() {
-                    let bytes = runs.weights_message(i)?;
-                    publishers[i].put(bytes).wait().map_err(|e| {
-                        anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name)
-                    })?;
-                }
+                return Ok(());
             }
             continue;
         };
-        let Some((i, consumed)) = runs.take_in(&sample, &keys, &mut rejects) else {
+        let key = sample.key_expr().as_str();
+        let Some(&i) = keys.run_of(key).and_then(|r| index_of.get(r)) else {
+            rejects.reject(
+                "transitions",
+                key,
+                Reason::UnknownRun,
+                &"no such run in this experiment",
+            );
             continue;
         };
-        if let Some(saver) = &mut saver {
-            // A checkpoint that cannot be written (a full disk) stops the learner, naming it.
-            saver.failed()?;
-            for (episode, payload) in runs.trainers[i].take_saved() {
-                saver.save(&plan.runs[i].name, episode, payload);
-            }
-        }
-        report.transitions += consumed.transitions as u64;
         let first = *first_batch.get_or_insert_with(Instant::now);
         report.active_seconds = first.elapsed().as_secs_f64();
-        if runs.publish_due(i, &consumed, plan.config.schedule) {
-            let bytes = runs.weights_message(i)?;
-            publishers[i]
-                .put(bytes)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("publishing weights of {}: {e}", plan.runs[i].name))?;
+        if !hand(i, Work::Batch(i, sample)) {
+            return Ok(());
         }
     }
-    for (i, r) in plan.runs.iter().enumerate() {
-        report.consumed.insert(r.name.clone(), runs.taken_in(i));
-    }
-    if let Some(saver) = saver {
-        let written = saver.finish()?;
-        report.checkpoints = written.files;
-        report.checkpoint_bytes = written.bytes;
-        report.checkpoint_seconds = written.seconds;
-    }
-    finish(plan, &runs.trainers, options, report, rejects)
 }
 
-/// Every run's trainer with what the learner tells actors about it.
-struct Runs<'p> {
-    plan: &'p Plan,
-    trainers: Vec<RunTrainer>,
-    /// The policy record and the number of updates it was taken at.
-    records: Vec<(u64, Vec<u8>)>,
-    /// The latest encoded weights message, which the queryable answers.
-    latest: Vec<Vec<u8>>,
-    /// When, and at how many updates and transitions taken in, weights were last published.
-    last_publish: Vec<(Instant, u64, u64)>,
-    index_of: BTreeMap<&'p str, usize>,
-    bytes_per_value: usize,
-    /// Per run: the lease whose transitions count (a roll-back moves it on).
-    leases: Vec<u32>,
+/// Answers a weights query with the run's latest weights.
+fn answer(
+    query: &zenoh::query::Query,
+    keys: &Keys,
+    index_of: &BTreeMap<&str, usize>,
+    latest: &[Mutex<Vec<u8>>],
+    rejects: &mut Rejects,
+) {
+    let key = query.key_expr().as_str().to_string();
+    match keys.run_of(&key).and_then(|r| index_of.get(r)) {
+        Some(&i) => {
+            let message = latest[i].lock().map(|m| m.clone()).unwrap_or_default();
+            if let Err(e) = query.reply(query.key_expr().clone(), message).wait() {
+                tracing::warn!("replying to a weights query on {key}: {e}");
+            }
+        }
+        None => rejects.reject("weights-query", &key, Reason::UnknownRun, &"no such run"),
+    }
 }
 
 /// Run `r`'s trainer: afresh, or taken up from its checkpoint at episode `at`.
-fn build_trainer(
+pub(crate) fn build_trainer(
     plan: &Plan,
     r: &bpa_protocol::plan::RunSpec,
     at: u64,
@@ -257,199 +384,6 @@ fn build_trainer(
         Some(_) => trainer.save_at(&plan.config.checkpoint, plan.run_episodes_in_all()),
         None => trainer,
     })
-}
-
-impl<'p> Runs<'p> {
-    fn new(plan: &'p Plan, options: &LearnerOptions) -> Result<Self> {
-        let image = plan.config.env.image_obs();
-        let trainers = plan
-            .runs
-            .iter()
-            .map(|r| build_trainer(plan, r, options.resume.episode_of(&r.name), options))
-            .collect::<Result<Vec<_>>>()?;
-        let mut records = Vec::with_capacity(trainers.len());
-        for t in &trainers {
-            records.push((
-                t.dqn().updates(),
-                t.dqn().policy_bytes().map_err(anyhow::Error::msg)?,
-            ));
-        }
-        let mut runs = Runs {
-            plan,
-            last_publish: vec![(Instant::now(), 0, 0); trainers.len()],
-            trainers,
-            records,
-            latest: Vec::new(),
-            index_of: plan
-                .runs
-                .iter()
-                .enumerate()
-                .map(|(i, r)| (r.name.as_str(), i))
-                .collect(),
-            bytes_per_value: if image { 1 } else { 4 },
-            leases: plan
-                .runs
-                .iter()
-                .map(|r| options.resume.lease_of(&r.name))
-                .collect(),
-        };
-        for i in 0..plan.runs.len() {
-            runs.weights_message(i)?;
-        }
-        Ok(runs)
-    }
-
-    /// Takes run `run` back to its checkpoint at `episode` (0: afresh) under `lease`; its index,
-    /// or `None` for a run that is not in the plan.
-    fn roll_back(
-        &mut self,
-        run: u32,
-        episode: u64,
-        lease: u32,
-        options: &LearnerOptions,
-    ) -> Result<Option<usize>> {
-        let Some(i) = self.plan.runs.iter().position(|r| r.index == run) else {
-            return Ok(None);
-        };
-        self.trainers[i] = build_trainer(self.plan, &self.plan.runs[i], episode, options)?;
-        self.leases[i] = lease;
-        self.records[i] = (
-            self.trainers[i].dqn().updates(),
-            self.trainers[i]
-                .dqn()
-                .policy_bytes()
-                .map_err(anyhow::Error::msg)?,
-        );
-        tracing::info!(run = %self.plan.runs[i].name, episode, lease, "rolled back: its actor died");
-        Ok(Some(i))
-    }
-
-    /// Answers a weights query with the run's latest weights.
-    fn answer(&self, query: &zenoh::query::Query, keys: &Keys, rejects: &mut Rejects) {
-        let key = query.key_expr().as_str().to_string();
-        match keys.run_of(&key).and_then(|r| self.index_of.get(r)) {
-            Some(&i) => {
-                if let Err(e) = query
-                    .reply(query.key_expr().clone(), self.latest[i].clone())
-                    .wait()
-                {
-                    tracing::warn!("replying to a weights query on {key}: {e}");
-                }
-            }
-            None => rejects.reject("weights-query", &key, Reason::UnknownRun, &"no such run"),
-        }
-    }
-
-    /// Decodes, checks and trains on one transitions sample; a bad one is counted.
-    fn take_in(
-        &mut self,
-        sample: &zenoh::sample::Sample,
-        keys: &Keys,
-        rejects: &mut Rejects,
-    ) -> Option<(usize, Consumed)> {
-        let key = sample.key_expr().as_str();
-        let batch = decode_sample::<TransitionBatch>(sample, "transitions", rejects)?;
-        let Some(&i) = keys.run_of(key).and_then(|r| self.index_of.get(r)) else {
-            rejects.reject(
-                "transitions",
-                key,
-                Reason::UnknownRun,
-                &"no such run in this experiment",
-            );
-            return None;
-        };
-        if batch.run as usize != i {
-            rejects.reject(
-                "transitions",
-                key,
-                Reason::RunMismatch,
-                &format!("message says run {}", batch.run),
-            );
-            return None;
-        }
-        if batch.lease != self.leases[i] {
-            // In flight from an actor that died; its episodes are played again.
-            rejects.reject(
-                "transitions",
-                key,
-                Reason::StaleLease,
-                &format!("lease {} of {}", batch.lease, self.leases[i]),
-            );
-            return None;
-        }
-        if let Err(e) = batch.check_shapes(self.bytes_per_value) {
-            rejects.reject("transitions", key, Reason::BadShape, &e);
-            return None;
-        }
-        match self.trainers[i].consume(&batch) {
-            Ok(c) => Some((i, c)),
-            Err(e) => {
-                rejects.reject("transitions", key, Reason::BadShape, &e);
-                None
-            }
-        }
-    }
-
-    /// Transitions taken into run `i`'s replay.
-    fn taken_in(&self, i: usize) -> u64 {
-        self.trainers[i]
-            .actors()
-            .iter()
-            .map(|a| a.transitions)
-            .sum()
-    }
-
-    /// Sync: weights go out at every episode end (the actor waits for that version). Async: when
-    /// they or the counts of what was taken in changed, at most every ASYNC_PUBLISH_EVERY.
-    fn publish_due(&self, i: usize, consumed: &Consumed, schedule: Schedule) -> bool {
-        let updates = self.trainers[i].dqn().updates();
-        let (when, published_updates, published_in) = self.last_publish[i];
-        match schedule {
-            Schedule::Sync => consumed.episodes_ended > 0,
-            Schedule::Async => {
-                (consumed.updates > 0
-                    || published_updates != updates
-                    || published_in != self.taken_in(i))
-                    && when.elapsed() >= ASYNC_PUBLISH_EVERY
-            }
-        }
-    }
-
-    /// Async runs whose counts changed since their last weights, to publish once the
-    /// transitions stop coming (so a held-back actor always hears how far the learner got).
-    fn stale(&self) -> Vec<usize> {
-        (0..self.trainers.len())
-            .filter(|&i| {
-                let (when, updates, taken) = self.last_publish[i];
-                (updates != self.trainers[i].dqn().updates() || taken != self.taken_in(i))
-                    && when.elapsed() >= ASYNC_PUBLISH_EVERY
-            })
-            .collect()
-    }
-
-    /// The run's current weights as a message (the record re-taken only when it trained since).
-    fn weights_message(&mut self, i: usize) -> Result<Vec<u8>> {
-        let t = &self.trainers[i];
-        let updates = t.dqn().updates();
-        if self.records[i].0 != updates {
-            self.records[i] = (updates, t.dqn().policy_bytes().map_err(anyhow::Error::msg)?);
-        }
-        self.last_publish[i] = (Instant::now(), updates, self.taken_in(i));
-        let message = encode(&PolicyWeights {
-            run: self.plan.runs[i].index,
-            version: t.episodes(),
-            updates,
-            consumed: t.actors().iter().map(|a| a.transitions).collect(),
-            episodes: t.actors().iter().map(|a| a.episodes).collect(),
-            lease: self.leases[i],
-            record: self.records[i].1.clone().into(),
-        })?;
-        match self.latest.get_mut(i) {
-            Some(latest) => *latest = message.clone(),
-            None => self.latest.push(message.clone()),
-        }
-        Ok(message)
-    }
 }
 
 fn finish(

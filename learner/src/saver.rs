@@ -28,6 +28,44 @@ struct Job {
     payload: Option<Vec<u8>>,
 }
 
+/// A way for another thread to queue checkpoints with a [`Saver`] (the writer stops once the
+/// saver has finished and every handle is gone).
+#[derive(Clone)]
+pub struct SaverHandle {
+    jobs: mpsc::Sender<Job>,
+    error: Arc<Mutex<Option<String>>>,
+}
+
+impl SaverHandle {
+    /// Queues run `run`'s checkpoint at `episode`.
+    pub fn save(&self, run: &str, episode: u64, payload: Vec<u8>) {
+        // A send fails only once the thread stopped on an error, which `failed` reports.
+        let _ = self.jobs.send(Job {
+            run: run.to_string(),
+            episode,
+            payload: Some(payload),
+        });
+    }
+
+    /// Deletes run `run`'s checkpoints after `episode`, once what is queued is written: the
+    /// run was rolled back, and they belong to episodes that are played again.
+    pub fn forget_after(&self, run: &str, episode: u64) {
+        let _ = self.jobs.send(Job {
+            run: run.to_string(),
+            episode,
+            payload: None,
+        });
+    }
+
+    /// The first write that failed, as an error.
+    pub fn failed(&self) -> Result<()> {
+        match self.error.lock().ok().and_then(|e| e.clone()) {
+            Some(e) => anyhow::bail!("{e}"),
+            None => Ok(()),
+        }
+    }
+}
+
 pub struct Saver {
     jobs: Option<mpsc::Sender<Job>>,
     thread: Option<JoinHandle<Written>>,
@@ -89,27 +127,12 @@ impl Saver {
         }
     }
 
-    /// Queues run `run`'s checkpoint at `episode`.
-    pub fn save(&mut self, run: &str, episode: u64, payload: Vec<u8>) {
-        if let Some(jobs) = &self.jobs {
-            // A send fails only once the thread stopped on an error, which `failed` reports.
-            let _ = jobs.send(Job {
-                run: run.to_string(),
-                episode,
-                payload: Some(payload),
-            });
-        }
-    }
-
-    /// Deletes run `run`'s checkpoints after `episode`, once what is queued is written: the
-    /// run was rolled back, and they belong to episodes that are played again.
-    pub fn forget_after(&mut self, run: &str, episode: u64) {
-        if let Some(jobs) = &self.jobs {
-            let _ = jobs.send(Job {
-                run: run.to_string(),
-                episode,
-                payload: None,
-            });
+    /// A handle for another thread (the learner's workers).
+    pub fn handle(&self) -> SaverHandle {
+        let (tx, _) = mpsc::channel();
+        SaverHandle {
+            jobs: self.jobs.clone().unwrap_or(tx),
+            error: self.error.clone(),
         }
     }
 

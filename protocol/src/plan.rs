@@ -396,7 +396,7 @@ impl ExperimentConfig {
         check(
             self.env.kind != EnvKind::Navigation || !self.env.layout.is_empty(),
             "env.layout",
-            "name a layout (rooms, open, corridor) or a layout file",
+            "name a layout (rooms, open, corridor, flat) or a layout file",
         )?;
         check(
             self.dqn.conv_layers.is_empty() || self.env.image_obs(),

@@ -67,6 +67,13 @@ impl Rejects {
         tracing::warn!(channel, key, reason, "rejected message: {detail}");
     }
 
+    /// Adds `other`'s counts to these (another thread's, say).
+    pub fn absorb(&mut self, other: Rejects) {
+        for (key, n) in other.counts {
+            *self.counts.entry(key).or_default() += n;
+        }
+    }
+
     pub fn total(&self) -> u64 {
         self.counts.values().sum()
     }

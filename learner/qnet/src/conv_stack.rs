@@ -66,6 +66,9 @@ pub fn layers(convs: &[Conv2d], obs_dim: usize) -> Result<Vec<ConvLayer>, String
     Ok(out)
 }
 
+/// One block's gradients: its layer, the kernel's and the bias's.
+pub type LayerGradients<'a> = (&'a ConvLayer, Vec<f32>, Vec<f32>);
+
 /// What a forward pass through the stack leaves for its backward pass.
 pub struct ConvPass {
     /// The last block's output, `[n, channels, side, side]`.
@@ -113,7 +116,7 @@ impl ConvPass {
         &self,
         states: &[f32],
         dout: &[f32],
-    ) -> Result<Vec<(&ConvLayer, Vec<f32>, Vec<f32>)>, String> {
+    ) -> Result<Vec<LayerGradients<'_>>, String> {
         if dout.len() != self.values.len() {
             return Err(format!(
                 "{} gradient values for {} outputs of the convolutions",

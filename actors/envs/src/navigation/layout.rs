@@ -7,10 +7,11 @@ use serde::Deserialize;
 pub const WALL_THICKNESS: f32 = 0.2;
 
 /// The layouts shipped with BPA, by name.
-pub const BUILT_IN: [(&str, &str); 3] = [
+pub const BUILT_IN: [(&str, &str); 4] = [
     ("rooms", include_str!("../../layouts/rooms.toml")),
     ("open", include_str!("../../layouts/open.toml")),
     ("corridor", include_str!("../../layouts/corridor.toml")),
+    ("flat", include_str!("../../layouts/flat.toml")),
 ];
 
 /// An axis-aligned box, metres.

@@ -1,0 +1,265 @@
+//! One learner worker: the runs it owns, trained on its own thread. The process loop
+//! ([`crate::process`]) hands each run's transitions to the worker that owns the run, in the order
+//! they arrived, so a run's numbers do not depend on how many workers there are; runs of other
+//! workers train at the same time on other cores.
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow};
+use zenoh::Wait;
+
+use bpa_protocol::encode;
+use bpa_protocol::inbox::decode_sample;
+use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
+use bpa_protocol::plan::{Plan, Schedule};
+use bpa_protocol::rejects::{Reason, Rejects};
+
+use crate::process::{LearnerOptions, build_trainer};
+use crate::saver::SaverHandle;
+use crate::trainer::{Consumed, RunTrainer};
+
+/// Async schedule: the most often one run's weights are published.
+const ASYNC_PUBLISH_EVERY: Duration = Duration::from_millis(20);
+/// How long a worker waits for work before it looks at its async runs.
+const IDLE_WAIT: Duration = Duration::from_millis(5);
+
+/// What the process loop hands a worker.
+pub enum Work {
+    /// A transitions sample of one of the worker's runs (its index in the plan).
+    Batch(usize, zenoh::sample::Sample),
+    /// The run goes back to its checkpoint at `episode` (0: afresh) under `lease`.
+    Rollback {
+        run: usize,
+        episode: u64,
+        lease: u32,
+    },
+}
+
+/// One run as its worker holds it.
+pub struct RunState {
+    pub trainer: RunTrainer,
+    /// The policy record and the number of updates it was taken at.
+    record: (u64, Vec<u8>),
+    /// When, and at how many updates and transitions taken in, weights were last published.
+    last_publish: (Instant, u64, u64),
+    /// The lease whose transitions count (a roll-back moves it on).
+    lease: u32,
+}
+
+impl RunState {
+    pub fn new(trainer: RunTrainer, lease: u32) -> Result<Self> {
+        let record = (
+            trainer.dqn().updates(),
+            trainer.dqn().policy_bytes().map_err(anyhow::Error::msg)?,
+        );
+        Ok(RunState {
+            trainer,
+            record,
+            last_publish: (Instant::now(), 0, 0),
+            lease,
+        })
+    }
+
+    /// Transitions taken into the run's replay.
+    pub fn taken_in(&self) -> u64 {
+        self.trainer.actors().iter().map(|a| a.transitions).sum()
+    }
+}
+
+/// What a worker did, handed back when it stops.
+pub struct ShardReport {
+    pub runs: BTreeMap<usize, RunState>,
+    pub transitions: u64,
+    pub rejects: Rejects,
+}
+
+/// A worker's runs and what it shares with the process loop.
+pub struct Shard<'a> {
+    pub plan: &'a Plan,
+    pub options: &'a LearnerOptions,
+    pub runs: BTreeMap<usize, RunState>,
+    /// Every run's latest encoded weights message (the process loop answers queries from it).
+    pub latest: &'a [Mutex<Vec<u8>>],
+    pub publishers: &'a [zenoh::pubsub::Publisher<'a>],
+    pub saver: Option<SaverHandle>,
+    pub bytes_per_value: usize,
+}
+
+impl Shard<'_> {
+    /// Takes work until the process loop hangs up; an error (a checkpoint that cannot be
+    /// written, weights that cannot be published) stops the worker, and the process with it.
+    pub fn serve(mut self, work: Receiver<Work>) -> Result<ShardReport> {
+        let mut rejects = Rejects::default();
+        let mut transitions = 0u64;
+        for i in self.runs.keys().copied().collect::<Vec<_>>() {
+            self.refresh(i)?;
+        }
+        loop {
+            match work.recv_timeout(IDLE_WAIT) {
+                Ok(Work::Batch(i, sample)) => {
+                    let Some(consumed) = self.take_in(i, &sample, &mut rejects) else {
+                        continue;
+                    };
+                    let saved = self.state(i)?.trainer.take_saved();
+                    if let Some(saver) = &self.saver {
+                        // A checkpoint that cannot be written (a full disk) stops the learner.
+                        saver.failed()?;
+                        for (episode, payload) in saved {
+                            saver.save(&self.plan.runs[i].name, episode, payload);
+                        }
+                    }
+                    transitions += consumed.transitions as u64;
+                    if self.publish_due(i, &consumed)? {
+                        self.publish(i)?;
+                    }
+                }
+                Ok(Work::Rollback {
+                    run,
+                    episode,
+                    lease,
+                }) => {
+                    let r = &self.plan.runs[run];
+                    let trainer = build_trainer(self.plan, r, episode, self.options)?;
+                    self.runs.insert(run, RunState::new(trainer, lease)?);
+                    if let Some(saver) = &self.saver {
+                        saver.forget_after(&r.name, episode);
+                    }
+                    tracing::info!(run = %r.name, episode, lease, "rolled back: its actor died");
+                    self.publish(run)?;
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if self.plan.config.schedule == Schedule::Async {
+                        for i in self.stale() {
+                            self.publish(i)?;
+                        }
+                    }
+                }
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        Ok(ShardReport {
+            runs: self.runs,
+            transitions,
+            rejects,
+        })
+    }
+
+    fn state(&mut self, i: usize) -> Result<&mut RunState> {
+        self.runs
+            .get_mut(&i)
+            .ok_or_else(|| anyhow!("run {i} was handed to a worker that does not own it"))
+    }
+
+    /// Decodes, checks and trains on one transitions sample of run `i`; a bad one is counted.
+    fn take_in(
+        &mut self,
+        i: usize,
+        sample: &zenoh::sample::Sample,
+        rejects: &mut Rejects,
+    ) -> Option<Consumed> {
+        let key = sample.key_expr().as_str();
+        let batch = decode_sample::<TransitionBatch>(sample, "transitions", rejects)?;
+        if batch.run as usize != i {
+            rejects.reject(
+                "transitions",
+                key,
+                Reason::RunMismatch,
+                &format!("message says run {}", batch.run),
+            );
+            return None;
+        }
+        let bytes_per_value = self.bytes_per_value;
+        let state = self.runs.get_mut(&i)?;
+        if batch.lease != state.lease {
+            // In flight from an actor that died; its episodes are played again.
+            rejects.reject(
+                "transitions",
+                key,
+                Reason::StaleLease,
+                &format!("lease {} of {}", batch.lease, state.lease),
+            );
+            return None;
+        }
+        if let Err(e) = batch.check_shapes(bytes_per_value) {
+            rejects.reject("transitions", key, Reason::BadShape, &e);
+            return None;
+        }
+        match state.trainer.consume(&batch) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                rejects.reject("transitions", key, Reason::BadShape, &e);
+                None
+            }
+        }
+    }
+
+    /// Sync: weights go out at every episode end (the actor waits for that version). Async: when
+    /// they or the counts of what was taken in changed, at most every ASYNC_PUBLISH_EVERY.
+    fn publish_due(&mut self, i: usize, consumed: &Consumed) -> Result<bool> {
+        let schedule = self.plan.config.schedule;
+        let state = self.state(i)?;
+        let updates = state.trainer.dqn().updates();
+        let (when, published_updates, published_in) = state.last_publish;
+        Ok(match schedule {
+            Schedule::Sync => consumed.episodes_ended > 0,
+            Schedule::Async => {
+                (consumed.updates > 0
+                    || published_updates != updates
+                    || published_in != state.taken_in())
+                    && when.elapsed() >= ASYNC_PUBLISH_EVERY
+            }
+        })
+    }
+
+    /// Async runs whose counts changed since their last weights, to publish while no
+    /// transitions come (so a held-back actor always hears how far the learner got).
+    fn stale(&self) -> Vec<usize> {
+        self.runs
+            .iter()
+            .filter(|(_, s)| {
+                let (when, updates, taken) = s.last_publish;
+                (updates != s.trainer.dqn().updates() || taken != s.taken_in())
+                    && when.elapsed() >= ASYNC_PUBLISH_EVERY
+            })
+            .map(|(&i, _)| i)
+            .collect()
+    }
+
+    /// Run `i`'s current weights as a message (the record re-taken only when it trained since),
+    /// kept as the answer to weight queries.
+    fn refresh(&mut self, i: usize) -> Result<Vec<u8>> {
+        let plan = self.plan;
+        let state = self.state(i)?;
+        let t = &state.trainer;
+        let updates = t.dqn().updates();
+        if state.record.0 != updates {
+            state.record = (updates, t.dqn().policy_bytes().map_err(anyhow::Error::msg)?);
+        }
+        state.last_publish = (Instant::now(), updates, state.taken_in());
+        let message = encode(&PolicyWeights {
+            run: plan.runs[i].index,
+            version: t.episodes(),
+            updates,
+            consumed: t.actors().iter().map(|a| a.transitions).collect(),
+            episodes: t.actors().iter().map(|a| a.episodes).collect(),
+            lease: state.lease,
+            record: state.record.1.clone().into(),
+        })?;
+        if let Ok(mut latest) = self.latest[i].lock() {
+            latest.clone_from(&message);
+        }
+        Ok(message)
+    }
+
+    /// Publishes run `i`'s current weights.
+    fn publish(&mut self, i: usize) -> Result<()> {
+        let message = self.refresh(i)?;
+        self.publishers[i]
+            .put(message)
+            .wait()
+            .map_err(|e| anyhow!("publishing weights of {}: {e}", self.plan.runs[i].name))
+    }
+}
