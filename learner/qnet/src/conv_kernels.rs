@@ -197,24 +197,31 @@ pub fn pooled_side(g: &ConvGeometry) -> usize {
 pub fn relu_pool(g: &ConvGeometry, y: &[f32]) -> (Vec<f32>, Vec<u32>) {
     let (os, ps) = (g.out_side(), pooled_side(g));
     let planes = y.len() / (os * os);
-    let mut pooled = Vec::with_capacity(planes * ps * ps);
-    let mut winners = Vec::with_capacity(planes * ps * ps);
+    let mut pooled = vec![0.0f32; planes * ps * ps];
+    let mut winners = vec![u32::MAX; planes * ps * ps];
+    let offsets = [0, 1, os, os + 1];
     for plane in 0..planes {
         for ph in 0..ps {
+            let top = plane * os * os + 2 * ph * os;
+            let (upper, lower) = (&y[top..][..os], &y[top + os..][..os]);
+            let at = (plane * ps + ph) * ps;
+            let (values, won) = (&mut pooled[at..][..ps], &mut winners[at..][..ps]);
             for pw in 0..ps {
-                let corner = plane * os * os + 2 * ph * os + 2 * pw;
-                let mut best = corner;
-                for i in [corner + 1, corner + os, corner + os + 1] {
-                    if y[i] > y[best] {
-                        best = i;
+                let window = [
+                    upper[2 * pw],
+                    upper[2 * pw + 1],
+                    lower[2 * pw],
+                    lower[2 * pw + 1],
+                ];
+                let (mut best, mut which) = (window[0], 0);
+                for (k, &v) in window.iter().enumerate().skip(1) {
+                    if v > best {
+                        (best, which) = (v, k);
                     }
                 }
-                if y[best] > 0.0 {
-                    pooled.push(y[best]);
-                    winners.push(best as u32);
-                } else {
-                    pooled.push(0.0);
-                    winners.push(u32::MAX);
+                if best > 0.0 {
+                    values[pw] = best;
+                    won[pw] = (top + 2 * pw + offsets[which]) as u32;
                 }
             }
         }
