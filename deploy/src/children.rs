@@ -178,6 +178,21 @@ pub(crate) fn fixed_runs(plan: &Plan, options: &RunOptions) -> Vec<bool> {
         .collect()
 }
 
+/// The learner's workers when `--learner-workers` is not given: the cores this launcher's other
+/// children leave (one per actor process and one for the advisor), at least one. On a 2-core
+/// machine that is 1: more learner threads there only slowed the actors, which set the pace of
+/// sync runs (docs/ARCHITECTURE.md, *The learner's workers*).
+pub(crate) fn default_learner_workers(plan: &Plan, options: &RunOptions) -> u32 {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
+    let actors = if options.spawn_actors {
+        pool_size(plan, plan.config.actors.processes).0 + plan.human_runs().count() as u32
+    } else {
+        0
+    };
+    let advisor = u32::from(options.spawn_advisor);
+    cores.saturating_sub(actors + advisor).max(1)
+}
+
 /// The actors of the pool, `actor-0` … (`actors.processes` of them, at most one per run).
 pub(crate) fn start_pool(
     plan: &Plan,
@@ -267,9 +282,10 @@ pub(crate) fn start_services(
     if options.spawn_learner {
         let ckpt = out.join("checkpoints").display().to_string();
         let mut args = vec!["--checkpoints".to_string(), ckpt, "--no-prune".to_string()];
-        if let Some(w) = options.learner_workers {
-            args.extend(["--workers".to_string(), w.to_string()]);
-        }
+        let workers = options
+            .learner_workers
+            .unwrap_or_else(|| default_learner_workers(plan, options));
+        args.extend(["--workers".to_string(), workers.to_string()]);
         args.extend(resume_args.iter().cloned());
         children.push(spawner.spawn("learner", &args, Vec::new())?);
     }
