@@ -178,12 +178,16 @@ pub(crate) fn fixed_runs(plan: &Plan, options: &RunOptions) -> Vec<bool> {
         .collect()
 }
 
-/// The learner's workers when `--learner-workers` is not given: the cores this launcher's other
-/// children leave (one per actor process and one for the advisor), at least one. On a 2-core
-/// machine that is 1: more learner threads there only slowed the actors, which set the pace of
-/// sync runs (docs/ARCHITECTURE.md, *The learner's workers*).
+/// The learner's workers when `--learner-workers` is not given. With an image network the
+/// updates are the experiment's cost (a CNN update takes about 40 ms of a core, an MLP's 0.2 ms),
+/// so the learner takes every core. With an MLP, sync runs go at the actors' pace, so it takes
+/// the cores the launcher's other children leave (one per actor process, one for the advisor),
+/// at least 1. Measured on 2 cores (docs/ARCHITECTURE.md, *The learner's workers*).
 pub(crate) fn default_learner_workers(plan: &Plan, options: &RunOptions) -> u32 {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
+    if !plan.config.dqn.conv_layers.is_empty() {
+        return cores;
+    }
     let actors = if options.spawn_actors {
         pool_size(plan, plan.config.actors.processes).0 + plan.human_runs().count() as u32
     } else {

@@ -127,8 +127,9 @@ pub struct LaunchFlags {
     /// Number of actor processes (overrides actors.processes).
     #[arg(long)]
     pub actor_processes: Option<u32>,
-    /// Threads the learner trains runs on [default: the cores the actor processes and the
-    /// advisor started here leave, at least 1; never more than the runs].
+    /// Threads the learner trains runs on [default: every core for an image network; for an MLP,
+    /// the cores the actor processes and the advisor started here leave, at least 1; never more
+    /// than the runs].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub learner_workers: Option<u32>,
     /// Which roles to start here (comma separated); the others are started by hand. `human`
