@@ -193,7 +193,11 @@ pub(crate) fn default_learner_workers(plan: &Plan, options: &RunOptions) -> u32 
     } else {
         0
     };
-    let advisor = u32::from(options.spawn_advisor);
+    let advised = plan
+        .runs
+        .iter()
+        .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
+    let advisor = u32::from(options.spawn_advisor && advised);
     cores.saturating_sub(actors + advisor).max(1)
 }
 
@@ -469,5 +473,47 @@ pub(crate) fn shut_down<'a>(children: impl IntoIterator<Item = &'a mut ChildProc
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(file: &str) -> Plan {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("experiments")
+            .join(file);
+        crate::experiment::load_plan(&path).unwrap()
+    }
+
+    #[test]
+    fn the_learner_takes_every_core_for_a_cnn_and_the_cores_left_for_an_mlp() {
+        let cores = std::thread::available_parallelism().unwrap().get() as u32;
+        let options = RunOptions::everything_here(Path::new("/nowhere")).unwrap();
+        assert_eq!(
+            default_learner_workers(&plan("navigation-smoke.toml"), &options),
+            cores
+        );
+        // one actor process, no advisor (baseline runs only)
+        let baseline = plan("cartpole-baseline-smoke.toml");
+        assert_eq!(baseline.config.actors.processes, 1);
+        assert_eq!(
+            default_learner_workers(&baseline, &options),
+            cores.saturating_sub(1).max(1)
+        );
+        // one actor process and the advisor
+        let advised = plan("cartpole-paper.toml");
+        assert_eq!(advised.config.actors.processes, 1);
+        assert_eq!(
+            default_learner_workers(&advised, &options),
+            cores.saturating_sub(2).max(1)
+        );
+        let elsewhere = RunOptions {
+            spawn_actors: false,
+            spawn_advisor: false,
+            ..RunOptions::everything_here(Path::new("/nowhere")).unwrap()
+        };
+        assert_eq!(default_learner_workers(&advised, &elsewhere), cores);
     }
 }
