@@ -59,10 +59,15 @@ impl SaverHandle {
 
     /// The first write that failed, as an error.
     pub fn failed(&self) -> Result<()> {
-        match self.error.lock().ok().and_then(|e| e.clone()) {
-            Some(e) => anyhow::bail!("{e}"),
-            None => Ok(()),
-        }
+        first_error(&self.error)
+    }
+}
+
+/// The writer's first error, as an error.
+fn first_error(error: &Mutex<Option<String>>) -> Result<()> {
+    match error.lock().ok().and_then(|e| e.clone()) {
+        Some(e) => anyhow::bail!("{e}"),
+        None => Ok(()),
     }
 }
 
@@ -138,10 +143,7 @@ impl Saver {
 
     /// The first write that failed, as an error.
     pub fn failed(&self) -> Result<()> {
-        match self.error.lock().ok().and_then(|e| e.clone()) {
-            Some(e) => anyhow::bail!("{e}"),
-            None => Ok(()),
-        }
+        first_error(&self.error)
     }
 
     /// Writes what is queued, then reports.

@@ -18,6 +18,35 @@ const CHANNEL_GROUP: usize = 4;
 /// Samples whose weight gradient one task sums; the partial sums are added in chunk order.
 const GRAD_CHUNK: usize = 4;
 
+/// `fn $name($args)`: calls `$body` compiled for AVX-512F, else for AVX2, else for the baseline
+/// CPU, whichever this CPU has (the same loops, so the same results).
+macro_rules! dispatch_by_cpu {
+    ($name:ident, $body:ident, ($($arg:ident: $ty:ty),* $(,)?)) => {
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                fn avx512($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F, checked just above.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2, checked just above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+
 /// A valid, stride-1 convolution of square `side × side` maps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvGeometry {
@@ -100,43 +129,11 @@ pub fn forward(g: &ConvGeometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32>
     out
 }
 
-fn forward_sample(g: &ConvGeometry, padded: &[f32], grouped: &[f32], bias: &[f32], y: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU has AVX-512F, checked just above.
-        return unsafe { forward_sample_avx512(g, padded, grouped, bias, y) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
-        return unsafe { forward_sample_avx2(g, padded, grouped, bias, y) };
-    }
-    forward_sample_body(g, padded, grouped, bias, y)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn forward_sample_avx512(
-    g: &ConvGeometry,
-    padded: &[f32],
-    grouped: &[f32],
-    bias: &[f32],
-    y: &mut [f32],
-) {
-    forward_sample_body(g, padded, grouped, bias, y)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn forward_sample_avx2(
-    g: &ConvGeometry,
-    padded: &[f32],
-    grouped: &[f32],
-    bias: &[f32],
-    y: &mut [f32],
-) {
-    forward_sample_body(g, padded, grouped, bias, y)
-}
+dispatch_by_cpu!(
+    forward_sample,
+    forward_sample_body,
+    (g: &ConvGeometry, padded: &[f32], grouped: &[f32], bias: &[f32], y: &mut [f32])
+);
 
 #[inline(always)]
 fn forward_sample_body(
@@ -333,31 +330,11 @@ fn reduce_lanes(lanes: &[f32], weights: usize) -> (Vec<f32>, Vec<f32>) {
     (w.to_vec(), b.to_vec())
 }
 
-fn grad_sample(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU has AVX-512F, checked just above.
-        return unsafe { grad_sample_avx512(g, padded, dpad, lanes) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
-        return unsafe { grad_sample_avx2(g, padded, dpad, lanes) };
-    }
-    grad_sample_body(g, padded, dpad, lanes)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn grad_sample_avx512(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
-    grad_sample_body(g, padded, dpad, lanes)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn grad_sample_avx2(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
-    grad_sample_body(g, padded, dpad, lanes)
-}
+dispatch_by_cpu!(
+    grad_sample,
+    grad_sample_body,
+    (g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32])
+);
 
 /// Adds one sample to the per-lane sums: weight `[o][c][kh][kw]`'s lanes, then each bias's.
 #[inline(always)]
