@@ -152,10 +152,18 @@ pub fn run(
                 bytes_per_value: if plan.config.env.image_obs() { 1 } else { 4 },
             };
             senders.push(tx);
+            // Each worker's parallel loops (our convolutions, flex's matrix products) run on a
+            // pool of its own share of the cores: workers never queue on one shared pool, and
+            // with one core each they run sequentially, with no idle thread spinning.
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads_per_worker(workers))
+                .thread_name(move |t| format!("learner-{w}.{t}"))
+                .build()
+                .map_err(|e| anyhow::anyhow!("starting learner worker {w}'s threads: {e}"))?;
             handles.push(
                 std::thread::Builder::new()
                     .name(format!("learner-{w}"))
-                    .spawn_scoped(scope, move || shard.serve(rx))
+                    .spawn_scoped(scope, move || pool.install(|| shard.serve(rx)))
                     .map_err(|e| anyhow::anyhow!("starting learner worker {w}: {e}"))?,
             );
         }
@@ -218,10 +226,18 @@ pub fn run(
     finish(plan, &trainers, options, report, rejects)
 }
 
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// Learner workers: as asked, else one per core; never more than the runs.
 fn worker_count(asked: Option<usize>, runs: usize) -> usize {
-    let cores = || std::thread::available_parallelism().map_or(1, |n| n.get());
     asked.unwrap_or_else(cores).min(runs).max(1)
+}
+
+/// The threads of each worker's pool: the cores shared out, at least one.
+fn threads_per_worker(workers: usize) -> usize {
+    (cores() / workers.max(1)).max(1)
 }
 
 /// What the process loop reads from zenoh.

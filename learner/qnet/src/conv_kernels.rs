@@ -6,8 +6,9 @@
 //! convolution spent most of the paper CNN's update here (docs/ARCHITECTURE.md).
 //!
 //! Every output value is summed in one fixed order (input channel, kernel row, kernel column; the
-//! weight gradient over fixed chunks of the batch, then 16 lanes), with separate multiply and add,
-//! so results are the same on every x86-64 CPU and with any number of threads.
+//! weight gradient over fixed chunks of the batch, then output rows and blocks, then 16 lanes),
+//! each step a fused multiply-add (`f32::mul_add`: one rounding, whether the CPU does it or libm),
+//! so results are the same bits on every x86-64 CPU and with any number of threads.
 
 use rayon::prelude::*;
 
@@ -18,7 +19,7 @@ const CHANNEL_GROUP: usize = 4;
 /// Samples whose weight gradient one task sums; the partial sums are added in chunk order.
 const GRAD_CHUNK: usize = 4;
 
-/// `fn $name($args)`: calls `$body` compiled for AVX-512F, else for AVX2, else for the baseline
+/// `fn $name($args)`: calls `$body` compiled for AVX-512F, else for AVX2 with FMA, else for the baseline
 /// CPU, whichever this CPU has (the same loops, so the same results).
 macro_rules! dispatch_by_cpu {
     ($name:ident, $body:ident, ($($arg:ident: $ty:ty),* $(,)?)) => {
@@ -29,7 +30,7 @@ macro_rules! dispatch_by_cpu {
                 fn avx512($($arg: $ty),*) {
                     $body($($arg),*)
                 }
-                #[target_feature(enable = "avx2")]
+                #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) {
                     $body($($arg),*)
                 }
@@ -37,8 +38,10 @@ macro_rules! dispatch_by_cpu {
                     // SAFETY: the CPU has AVX-512F, checked just above.
                     return unsafe { avx512($($arg),*) };
                 }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2, checked just above.
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has AVX2 and FMA, checked just above.
                     return unsafe { avx2($($arg),*) };
                 }
             }
@@ -143,44 +146,84 @@ fn forward_sample_body(
     bias: &[f32],
     y: &mut [f32],
 ) {
-    let (k, os, row) = (g.kernel, g.out_side(), g.padded_row());
-    let taps = g.in_channels * k * k;
+    let taps = g.in_channels * g.kernel * g.kernel;
     for group in 0..g.groups() {
         let wg = &grouped[group * taps * CHANNEL_GROUP..][..taps * CHANNEL_GROUP];
-        for oh in 0..os {
-            for block in 0..g.blocks() {
-                let mut acc = [[0.0f32; LANES]; CHANNEL_GROUP];
-                let mut tap = 0;
-                for c in 0..g.in_channels {
-                    for kh in 0..k {
-                        let line = &padded[(c * g.side + oh + kh) * row + block * LANES..];
-                        for kw in 0..k {
-                            let xs: &[f32; LANES] = line[kw..kw + LANES].try_into().unwrap();
-                            let ws = &wg[tap * CHANNEL_GROUP..][..CHANNEL_GROUP];
-                            for (a, &wv) in acc.iter_mut().zip(ws) {
-                                for l in 0..LANES {
-                                    a[l] += wv * xs[l];
-                                }
-                            }
-                            tap += 1;
-                        }
-                    }
-                }
-                let first = block * LANES;
-                let width = LANES.min(os - first);
-                for (slot, a) in acc.iter().enumerate() {
-                    let o = group * CHANNEL_GROUP + slot;
-                    if o >= g.out_channels {
-                        break;
-                    }
-                    let dst = &mut y[(o * os + oh) * os + first..][..width];
-                    for (d, v) in dst.iter_mut().zip(a) {
-                        *d = v + bias[o];
-                    }
-                }
+        for oh in 0..g.out_side() {
+            let at = Block { group, oh };
+            // several blocks at a time: more independent sums keep both FMA units busy, and each
+            // weight is loaded once for all of them
+            let mut block = 0;
+            while block < g.blocks() {
+                block += match g.blocks() - block {
+                    4.. => forward_blocks::<4>(g, padded, wg, bias, at, block, y),
+                    2.. => forward_blocks::<2>(g, padded, wg, bias, at, block, y),
+                    _ => forward_blocks::<1>(g, padded, wg, bias, at, block, y),
+                };
             }
         }
     }
+}
+
+/// Which output channels and row a run of blocks computes.
+#[derive(Clone, Copy)]
+struct Block {
+    group: usize,
+    oh: usize,
+}
+
+/// `B` blocks of output columns from `first_block` on, for one group of output channels in one
+/// output row: every tap's input vector is loaded once for the group's channels. Returns `B`.
+#[inline(always)]
+fn forward_blocks<const B: usize>(
+    g: &ConvGeometry,
+    padded: &[f32],
+    wg: &[f32],
+    bias: &[f32],
+    at: Block,
+    first_block: usize,
+    y: &mut [f32],
+) -> usize {
+    let (k, os, row) = (g.kernel, g.out_side(), g.padded_row());
+    let mut acc = [[[0.0f32; LANES]; CHANNEL_GROUP]; B];
+    let mut tap = 0;
+    for c in 0..g.in_channels {
+        for kh in 0..k {
+            let line = (c * g.side + at.oh + kh) * row + first_block * LANES;
+            // each block's inputs: LANES + k - 1 values (bounds checked once, here)
+            let inputs: [&[f32]; B] =
+                std::array::from_fn(|b| &padded[line + b * LANES..][..LANES + k - 1]);
+            for kw in 0..k {
+                let ws: [f32; CHANNEL_GROUP] = wg[tap * CHANNEL_GROUP..][..CHANNEL_GROUP]
+                    .try_into()
+                    .unwrap();
+                for (sums, input) in acc.iter_mut().zip(&inputs) {
+                    let xs: &[f32; LANES] = input[kw..kw + LANES].try_into().unwrap();
+                    for (a, &wv) in sums.iter_mut().zip(&ws) {
+                        for l in 0..LANES {
+                            a[l] = wv.mul_add(xs[l], a[l]);
+                        }
+                    }
+                }
+                tap += 1;
+            }
+        }
+    }
+    for (b, sums) in acc.iter().enumerate() {
+        let first = (first_block + b) * LANES;
+        let width = LANES.min(os - first);
+        for (slot, a) in sums.iter().enumerate() {
+            let o = at.group * CHANNEL_GROUP + slot;
+            if o >= g.out_channels {
+                break;
+            }
+            let dst = &mut y[(o * os + at.oh) * os + first..][..width];
+            for (d, v) in dst.iter_mut().zip(a) {
+                *d = v + bias[o];
+            }
+        }
+    }
+    B
 }
 
 /// Side of the map a 2×2 max-pool of the convolution's output leaves (rounding down).
@@ -337,42 +380,81 @@ dispatch_by_cpu!(
 );
 
 /// Adds one sample to the per-lane sums: weight `[o][c][kh][kw]`'s lanes, then each bias's.
+/// Each lane sums over output rows, then blocks, in order.
 #[inline(always)]
 fn grad_sample_body(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
-    let (k, os, row) = (g.kernel, g.out_side(), g.padded_row());
+    let (k, os) = (g.kernel, g.out_side());
     let drow = g.blocks() * LANES;
     let (wlanes, blanes) = lanes.split_at_mut(g.weight_len() * LANES);
     for o in 0..g.out_channels {
-        for oh in 0..os {
-            let d = &dpad[(o * os + oh) * drow..][..drow];
-            let bl: &mut [f32; LANES] = (&mut blanes[o * LANES..][..LANES]).try_into().unwrap();
-            for block in d.chunks_exact(LANES) {
-                for l in 0..LANES {
-                    bl[l] += block[l];
-                }
+        let bl: &mut [f32; LANES] = (&mut blanes[o * LANES..][..LANES]).try_into().unwrap();
+        for d in dpad[o * os * drow..][..os * drow].chunks_exact(LANES) {
+            for l in 0..LANES {
+                bl[l] += d[l];
             }
-            for c in 0..g.in_channels {
-                for kh in 0..k {
-                    let line = &padded[(c * g.side + oh + kh) * row..][..row];
-                    let base = ((o * g.in_channels + c) * k + kh) * k;
-                    for kw in 0..k {
-                        let acc: &mut [f32; LANES] = (&mut wlanes[(base + kw) * LANES..][..LANES])
-                            .try_into()
-                            .unwrap();
-                        // summed in registers across the row's blocks, stored once
-                        let mut a = *acc;
-                        for (b, ds) in d.chunks_exact(LANES).enumerate() {
-                            let xs = &line[b * LANES + kw..][..LANES];
-                            for l in 0..LANES {
-                                a[l] += ds[l] * xs[l];
-                            }
-                        }
-                        *acc = a;
-                    }
+        }
+        for c in 0..g.in_channels {
+            for kh in 0..k {
+                let tap = Tap { o, c, kh };
+                // the row's taps in tiles whose sums stay in registers over the whole map
+                let mut kw = 0;
+                while kw < k {
+                    kw += match k - kw {
+                        8.. => grad_tile::<8>(g, padded, dpad, tap, kw, wlanes),
+                        4.. => grad_tile::<4>(g, padded, dpad, tap, kw, wlanes),
+                        2.. => grad_tile::<2>(g, padded, dpad, tap, kw, wlanes),
+                        _ => grad_tile::<1>(g, padded, dpad, tap, kw, wlanes),
+                    };
                 }
             }
         }
     }
+}
+
+/// One kernel row of one output and input channel pair.
+#[derive(Clone, Copy)]
+struct Tap {
+    o: usize,
+    c: usize,
+    kh: usize,
+}
+
+/// Adds the gradient lanes of `T` neighbouring kernel columns from `kw0` on, over the whole
+/// output map. Returns `T`.
+#[inline(always)]
+fn grad_tile<const T: usize>(
+    g: &ConvGeometry,
+    padded: &[f32],
+    dpad: &[f32],
+    tap: Tap,
+    kw0: usize,
+    wlanes: &mut [f32],
+) -> usize {
+    let (k, os, row) = (g.kernel, g.out_side(), g.padded_row());
+    let drow = g.blocks() * LANES;
+    let base = ((tap.o * g.in_channels + tap.c) * k + tap.kh) * k + kw0;
+    let stored = &mut wlanes[base * LANES..][..T * LANES];
+    let mut a = [[0.0f32; LANES]; T];
+    for (sums, lanes) in a.iter_mut().zip(stored.chunks_exact(LANES)) {
+        sums.copy_from_slice(lanes);
+    }
+    for oh in 0..os {
+        let d = &dpad[(tap.o * os + oh) * drow..][..drow];
+        let line = &padded[(tap.c * g.side + oh + tap.kh) * row + kw0..];
+        for (b, ds) in d.chunks_exact(LANES).enumerate() {
+            let ds: &[f32; LANES] = ds.try_into().unwrap();
+            for (t, sums) in a.iter_mut().enumerate() {
+                let xs: &[f32; LANES] = line[b * LANES + t..][..LANES].try_into().unwrap();
+                for l in 0..LANES {
+                    sums[l] = ds[l].mul_add(xs[l], sums[l]);
+                }
+            }
+        }
+    }
+    for (sums, lanes) in a.iter().zip(stored.chunks_exact_mut(LANES)) {
+        lanes.copy_from_slice(sums);
+    }
+    T
 }
 
 #[cfg(test)]
@@ -418,8 +500,8 @@ mod tests {
             .collect()
     }
 
-    const SHAPES: [ConvGeometry; 3] = [
-        // the paper's first layer, and two that exercise the channel and column tails
+    const SHAPES: [ConvGeometry; 4] = [
+        // the paper's first layer, and three that exercise the channel, column and tap tails
         ConvGeometry {
             in_channels: 3,
             out_channels: 4,
@@ -437,6 +519,12 @@ mod tests {
             out_channels: 1,
             kernel: 1,
             side: 5,
+        },
+        ConvGeometry {
+            in_channels: 2,
+            out_channels: 5,
+            kernel: 7,
+            side: 40,
         },
     ];
 
@@ -574,6 +662,34 @@ mod tests {
         let mut want = [0.0f32; 25];
         (want[1], want[10], want[12]) = (1.0, 3.0, 4.0);
         assert_eq!(dy, want);
+    }
+
+    #[test]
+    fn the_vector_code_gives_the_baseline_cpus_bits() {
+        // the bodies called directly are compiled for the baseline x86-64 (libm's fused
+        // multiply-add); through the dispatchers they run as AVX-512 or AVX2 where the CPU can
+        for g in SHAPES {
+            let x = values(g.input_len(), 10);
+            let w = values(g.weight_len(), 11);
+            let bias = values(g.out_channels, 12);
+            let mut padded = Vec::new();
+            pad_sample(&g, &x, &mut padded);
+            let grouped = group_weights(&g, &w);
+            let mut baseline = vec![0.0f32; g.output_len()];
+            forward_sample_body(&g, &padded, &grouped, &bias, &mut baseline);
+            assert_eq!(forward(&g, &x, &w, &bias), baseline, "{g:?} forward");
+
+            let dy = values(g.output_len(), 13);
+            let mut dpad = Vec::new();
+            pad_output(&g, &dy, &mut dpad);
+            let mut lanes = vec![0.0f32; (g.weight_len() + g.out_channels) * LANES];
+            grad_sample_body(&g, &padded, &dpad, &mut lanes);
+            assert_eq!(
+                weight_grad(&g, &x, &dy),
+                reduce_lanes(&lanes, g.weight_len()),
+                "{g:?} weight gradient"
+            );
+        }
     }
 
     #[test]
