@@ -74,8 +74,8 @@ pub(crate) struct Spawner {
     exe: PathBuf,
     plan_path: PathBuf,
     logs: PathBuf,
-    connect: Vec<String>,
-    config_file: Option<PathBuf>,
+    /// The children's zenoh settings ([`SessionArgs::for_children`]).
+    session: SessionArgs,
 }
 
 impl Spawner {
@@ -84,12 +84,7 @@ impl Spawner {
             exe: std::env::current_exe().context("locating the bpa binary")?,
             plan_path: out.join("plan.json"),
             logs: out.join("logs"),
-            connect: session
-                .listen
-                .iter()
-                .map(|l| l.replace("0.0.0.0", "127.0.0.1"))
-                .collect(),
-            config_file: session.config_file.clone(),
+            session: session.for_children(),
         })
     }
 
@@ -115,10 +110,13 @@ impl Spawner {
             .args(extra)
             .arg("--report")
             .arg(&report);
-        for c in &self.connect {
+        if let Some(mode) = &self.session.mode {
+            cmd.arg("--mode").arg(mode);
+        }
+        for c in &self.session.connect {
             cmd.arg("--connect").arg(c);
         }
-        if let Some(f) = &self.config_file {
+        if let Some(f) = &self.session.config_file {
             cmd.arg("--zenoh-config").arg(f);
         }
         let child = cmd

@@ -212,9 +212,13 @@ fn run_plan(
     options: &RunOptions,
     take: Option<crate::resume::TakeUp>,
 ) -> Result<(PathBuf, Summary)> {
-    // Our session: on loopback by default, on a free port the children connect to.
+    // Our session: on loopback by default, on a free port the children connect to; a client
+    // of a router listens nowhere, and its children join the same router.
     let mut session_args = options.session.clone();
-    if session_args.listen.is_empty() && session_args.config_file.is_none() {
+    if session_args.listen.is_empty()
+        && session_args.config_file.is_none()
+        && !session_args.is_client()
+    {
         session_args.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
     }
     let session = session_args.open()?;

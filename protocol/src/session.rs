@@ -50,6 +50,37 @@ impl SessionArgs {
         Ok(())
     }
 
+    /// Whether this session is a client of a router (it neither listens nor serves others).
+    pub fn is_client(&self) -> bool {
+        self.mode.as_deref() == Some("client")
+    }
+
+    /// How the launcher's child processes reach the experiment, given the launcher's own
+    /// settings (its `listen` already resolved to real endpoints):
+    /// - the launcher a client of a router: the children are clients of the same router;
+    /// - the launcher a router: the children are its clients;
+    /// - the launcher a peer: the children are peers that connect to its listeners.
+    ///
+    /// A config file goes to the children as it is; a wildcard address (`0.0.0.0`) becomes
+    /// loopback, since the children run on the launcher's machine.
+    pub fn for_children(&self) -> SessionArgs {
+        let loopback = |l: &String| l.replace("0.0.0.0", "127.0.0.1");
+        let (mode, connect) = match self.mode.as_deref() {
+            Some("client") => (Some("client".into()), self.connect.clone()),
+            Some("router") => (
+                Some("client".into()),
+                self.listen.iter().map(loopback).collect(),
+            ),
+            _ => (None, self.listen.iter().map(loopback).collect()),
+        };
+        SessionArgs {
+            mode,
+            listen: Vec::new(),
+            connect,
+            config_file: self.config_file.clone(),
+        }
+    }
+
     /// The zenoh config these arguments describe.
     pub fn to_config(&self) -> Result<zenoh::Config, SessionError> {
         self.validate().map_err(SessionError::Config)?;
@@ -61,8 +92,10 @@ impl SessionArgs {
                 let mut c = zenoh::Config::default();
                 c.insert_json5("scouting/multicast/enabled", "false")
                     .map_err(cfg_err)?;
-                c.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#)
-                    .map_err(cfg_err)?;
+                if !self.is_client() {
+                    c.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#)
+                        .map_err(cfg_err)?;
+                }
                 c
             }
         };
