@@ -45,10 +45,13 @@ fn wait_rows(csv: &std::path::Path, n: usize) -> Vec<(u64, u64, u64)> {
 }
 
 fn advisor(plan: &std::path::Path, endpoint: &str) -> Child {
+    let results = plan.parent().expect("plan.json lies in the results folder");
     bpa()
         .arg("advisor")
         .arg(plan)
         .args(["--standalone", "--connect", endpoint])
+        .arg("--credentials")
+        .arg(credentials_of(results))
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

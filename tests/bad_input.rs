@@ -1,5 +1,6 @@
-//! Garbage, truncated messages and a wrong protocol version on every channel of a running
-//! experiment: nothing exits, each is counted and logged once, the results are unchanged.
+//! Garbage, truncated messages, a wrong protocol version on every channel of a running
+//! experiment, and messages that decode but carry NaN or infinite values: nothing exits, each is
+//! counted and logged once, the results are unchanged.
 
 mod common;
 
@@ -10,7 +11,7 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
 use bpa_protocol::keys::Channel;
-use bpa_protocol::messages::{Control, EpisodeStats, PolicyWeights, TransitionBatch};
+use bpa_protocol::messages::{Control, EpisodeStats, PolicyWeights, TransitionBatch, f32_blob};
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_protocol::{Keys, encode};
 
@@ -46,25 +47,20 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
 
     let port = free_loopback_port().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut child = bpa()
-        .arg("run")
-        .arg(&file)
-        .arg("--out")
-        .arg(&dirty)
-        .args(["--no-progress", "--listen", &endpoint])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_run_listening(&file, &dirty, &endpoint, &[]);
     let csv = dirty.join("bad-input/runs").join(RUN).join("episodes.csv");
     wait_until("the first episode", Duration::from_secs(60), || {
         std::fs::read_to_string(&csv).is_ok_and(|t| t.lines().count() > 1)
     });
 
+    // A participant gone wrong: it holds the experiment's credentials (an outsider without
+    // them cannot join at all: tests/foreign_session.rs).
     let session = SessionArgs {
         connect: vec![endpoint],
+        credentials: Some(dirty.join("bad-input/security/usrpwd.txt")),
         ..Default::default()
     }
+    .as_user("actor")
     .open()
     .unwrap();
     let keys = Keys::new("bad-input").unwrap();
@@ -141,16 +137,31 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         }
     }
 
-    let deadline = Instant::now() + Duration::from_secs(300);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(Instant::now() < deadline, "the experiment did not finish");
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    // Values that decode but make no sense: a NaN reward in transitions, an infinite one in
+    // an episode's stats.
+    let mut nan_batch = batch.clone();
+    nan_batch.rewards = f32_blob(&[f32::NAN, 0.0]);
+    let mut inf_stats = stats.clone();
+    inf_stats.reward = f64::INFINITY;
+    for (key, bytes) in [
+        (
+            keys.run_channel(RUN, Channel::Transitions),
+            encode(&nan_batch).unwrap(),
+        ),
+        (
+            keys.run_channel(RUN, Channel::Stats),
+            encode(&inf_stats).unwrap(),
+        ),
+    ] {
+        session
+            .put(key, bytes)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .unwrap();
+    }
+
+    assert_finishes(&mut child, Duration::from_secs(300));
     session.close().wait().unwrap();
-    assert!(status.success(), "the experiment failed: {status}");
 
     // Correct results: the same episodes as the clean run (sync mode is deterministic).
     assert_eq!(
@@ -182,17 +193,24 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         m.extend(b.as_object().unwrap().clone());
         serde_json::Value::Object(m)
     };
+    let non_finite = |channel: &str| serde_json::json!({ format!("{channel}/non-finite"): 1 });
     assert_eq!(
         rejected("learner"),
-        merged(expect("control"), expect("transitions"))
+        merged(
+            merged(expect("control"), expect("transitions")),
+            non_finite("transitions")
+        )
     );
     assert_eq!(
         rejected("actor-0"),
         merged(expect("control"), expect("weights"))
     );
-    assert_eq!(rejected("launcher"), expect("stats"));
+    assert_eq!(
+        rejected("launcher"),
+        merged(expect("stats"), non_finite("stats"))
+    );
 
     // Logged once each.
     let log = std::fs::read_to_string(dirty.join("bad-input/logs/learner.log")).unwrap();
-    assert_eq!(log.matches("rejected message").count(), 6, "{log}");
+    assert_eq!(log.matches("rejected message").count(), 7, "{log}");
 }

@@ -41,12 +41,15 @@ async fn wait_for_answers(run: &Launched, at_least: u64) {
 }
 
 /// Puts bytes that are no `HumanQuery` to the human node, as a broken or foreign advisor might.
-fn ask_with_garbage(endpoint: &str, key: &str) {
+/// It holds the experiment's credentials (a participant gone wrong, not an outsider).
+fn ask_with_garbage(endpoint: &str, results: &std::path::Path, key: &str) {
     use zenoh::Wait;
     let session = bpa_protocol::session::SessionArgs {
         connect: vec![endpoint.to_string()],
+        credentials: Some(results.join("security/usrpwd.txt")),
         ..Default::default()
     }
+    .as_user("advisor")
     .open()
     .expect("a zenoh session");
     // A fresh session knows of no queryable yet: wait to see the human node, then for routes.
@@ -114,7 +117,11 @@ async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     }
     assert_eq!(run.answered(RUN), 0);
     // Garbage on the human node's key is counted and changes nothing.
-    ask_with_garbage(&endpoint, &format!("bpa/human-pause/{RUN}/human"));
+    ask_with_garbage(
+        &endpoint,
+        &run.results,
+        &format!("bpa/human-pause/{RUN}/human"),
+    );
     let all = common::browser::get_json(
         run.port,
         &format!("/api/runs?token={}", common::human::TOKEN),

@@ -368,6 +368,10 @@ impl<'a> AdviceClient<'a> {
             let Some(update) = decode_sample::<PprUpdate>(&sample, "ppr", &mut self.rejects) else {
                 continue;
             };
+            if let Some(e) = update.first_bad_probability() {
+                self.rejects.reject("ppr", &key, Reason::NonFinite, &e);
+                continue;
+            }
             if let Err(e) = apply_to_run(&mut self.replicas, key_run, &update) {
                 self.rejects.reject("ppr", &key, Reason::RunMismatch, &e);
             }

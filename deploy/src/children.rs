@@ -119,6 +119,9 @@ impl Spawner {
         if let Some(f) = &self.session.config_file {
             cmd.arg("--zenoh-config").arg(f);
         }
+        if let Some(f) = &self.session.credentials {
+            cmd.arg("--credentials").arg(f);
+        }
         let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::null())

@@ -77,6 +77,10 @@ pub struct ZenohFlags {
     /// A zenoh json5 config file.
     #[arg(long = "zenoh-config")]
     pub config_file: Option<PathBuf>,
+    /// The experiment's credentials (`user:password` lines, one user per role): `bpa run` makes
+    /// them in RESULTS/<exp>/security/usrpwd.txt; copy that file to join from another host.
+    #[arg(long)]
+    pub credentials: Option<PathBuf>,
 }
 
 impl ZenohFlags {
@@ -93,6 +97,9 @@ impl ZenohFlags {
         }
         if self.config_file.is_some() {
             s.config_file.clone_from(&self.config_file);
+        }
+        if self.credentials.is_some() {
+            s.credentials.clone_from(&self.credentials);
         }
         s
     }
@@ -149,6 +156,11 @@ pub struct LaunchFlags {
     /// Let the human page and the dashboard listen on addresses other than loopback.
     #[arg(long)]
     pub allow_remote: bool,
+    /// No authentication: any zenoh session that reaches the experiment's endpoints may join
+    /// (by default `bpa run` makes credentials for each experiment and hands them to its
+    /// processes).
+    #[arg(long)]
+    pub insecure: bool,
     /// No progress bars (one line per finished run instead).
     #[arg(long)]
     pub no_progress: bool,
@@ -285,7 +297,12 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Learner(a) => {
             let plan = load_plan(&a.role.plan)?;
-            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
+            let session = a
+                .role
+                .zenoh
+                .over(&plan.config.zenoh)
+                .as_user("learner")
+                .open()?;
             let options = bpa_learner::process::LearnerOptions {
                 checkpoint_dir: a.checkpoints,
                 resume: read_resume(a.resume.as_deref())?,
@@ -317,7 +334,12 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Actor(a) => {
             let plan = load_plan(&a.role.plan)?;
-            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
+            let session = a
+                .role
+                .zenoh
+                .over(&plan.config.zenoh)
+                .as_user("actor")
+                .open()?;
             let (role, result) = match (a.index, a.of) {
                 (Some(index), Some(of)) => {
                     let assignments = plan.assignments(of);
@@ -378,7 +400,12 @@ pub fn main(cli: Cli) -> Result<()> {
                     !a.no_prune,
                 ));
             }
-            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
+            let session = a
+                .role
+                .zenoh
+                .over(&plan.config.zenoh)
+                .as_user("advisor")
+                .open()?;
             let result =
                 bpa_advisor::process::run(&plan, &session, core, !a.standalone, saving, &resume);
             let _ = session.close().wait();
@@ -402,7 +429,12 @@ pub fn main(cli: Cli) -> Result<()> {
                 Some(t) => t,
                 None => bpa_human::web::new_token()?,
             };
-            let session = a.role.zenoh.over(&plan.config.zenoh).open()?;
+            let session = a
+                .role
+                .zenoh
+                .over(&plan.config.zenoh)
+                .as_user("human")
+                .open()?;
             let options = bpa_human::node::NodeOptions {
                 http: a.http,
                 token,
@@ -464,6 +496,7 @@ fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOp
             None => bpa_human::web::new_token()?,
         },
         allow_remote: a.allow_remote,
+        insecure: a.insecure,
         actor_processes: a.actor_processes,
         learner_workers: a.learner_workers,
         overwrite: false,

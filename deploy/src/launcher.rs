@@ -34,6 +34,8 @@ use crate::results::{AVERAGE_WINDOW, EpisodeLog};
 const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
 /// How often the launcher deletes checkpoints no restart can need.
 const PRUNE_EVERY: Duration = Duration::from_secs(2);
+/// The folder of an experiment's results that keeps its credentials (only its owner may enter).
+pub const SECURITY_DIR: &str = "security";
 /// `bpa run` was stopped with Ctrl-C (SIGINT): the children were stopped and the report of what
 /// finished was written into `dir`.
 #[derive(Debug)]
@@ -95,6 +97,8 @@ pub struct RunOptions {
     pub token: String,
     /// Let them listen on addresses other than loopback.
     pub allow_remote: bool,
+    /// No credentials: any zenoh session that reaches the endpoints may join.
+    pub insecure: bool,
     /// Override of `actors.processes`.
     pub actor_processes: Option<u32>,
     /// The learner's worker threads (`bpa learner --workers`; default: one per core).
@@ -120,6 +124,7 @@ impl RunOptions {
             dashboard: None,
             token: bpa_human::web::new_token()?,
             allow_remote: false,
+            insecure: false,
             actor_processes: None,
             learner_workers: None,
             overwrite: false,
@@ -221,6 +226,13 @@ fn run_plan(
     {
         session_args.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
     }
+    // Only the experiment's own processes may join: fresh credentials, one user per role.
+    if !options.insecure && session_args.credentials.is_none() {
+        let dir = out.join(SECURITY_DIR);
+        session_args.credentials =
+            Some(bpa_protocol::credentials::ensure(&dir).map_err(anyhow::Error::msg)?);
+    }
+    let session_args = session_args.as_user("launcher");
     let session = session_args.open()?;
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let stats = session
@@ -543,6 +555,12 @@ fn supervise(
                     .run_of(key)
                     .and_then(|name| plan.runs.iter().position(|r| r.name == name));
                 match by_key {
+                    _ if !(s.reward.is_finite() && s.epsilon.is_finite()) => rejects.reject(
+                        "stats",
+                        key,
+                        Reason::NonFinite,
+                        &format!("reward {}, epsilon {}", s.reward, s.epsilon),
+                    ),
                     Some(i) if i == s.run as usize && s.lease != pool.book.lease(i) => rejects
                         .reject(
                             "stats",

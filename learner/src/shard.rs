@@ -187,6 +187,10 @@ impl Shard<'_> {
             rejects.reject("transitions", key, Reason::BadShape, &e);
             return None;
         }
+        if let Some(e) = batch.first_non_finite(bytes_per_value) {
+            rejects.reject("transitions", key, Reason::NonFinite, &e);
+            return None;
+        }
         match state.trainer.consume(&batch) {
             Ok(c) => Some(c),
             Err(e) => {

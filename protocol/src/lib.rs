@@ -21,6 +21,7 @@
 
 pub mod checkpoint;
 pub mod codec;
+pub mod credentials;
 pub mod env_facts;
 pub mod human_config;
 pub mod inbox;

@@ -93,6 +93,23 @@ impl TransitionBatch {
         }
         Ok(())
     }
+
+    /// The first reward or (f32) state value that is NaN or infinite, described; `None` when
+    /// every value is finite. Image bytes are always finite.
+    pub fn first_non_finite(&self, bytes_per_value: usize) -> Option<String> {
+        let mut blobs = vec![("rewards", &self.rewards)];
+        if bytes_per_value == 4 {
+            blobs.push(("states", &self.states));
+            blobs.push(("next_states", &self.next_states));
+        }
+        blobs.into_iter().find_map(|(name, blob)| {
+            blob.chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .enumerate()
+                .find(|(_, v)| !v.is_finite())
+                .map(|(i, v)| format!("{name}[{i}] is {v}"))
+        })
+    }
 }
 
 impl Message for TransitionBatch {
@@ -352,6 +369,21 @@ pub struct PprEntry {
     pub action: u8,
     /// Reuse probability at `step`.
     pub probability: f32,
+}
+
+impl PprUpdate {
+    /// The first entry whose probability is not a number in [0, 1], described.
+    pub fn first_bad_probability(&self) -> Option<String> {
+        self.entries
+            .iter()
+            .find(|e| !(0.0..=1.0).contains(&e.probability))
+            .map(|e| {
+                format!(
+                    "cluster {}: probability {} is not in [0, 1]",
+                    e.cluster, e.probability
+                )
+            })
+    }
 }
 
 impl Message for PprUpdate {

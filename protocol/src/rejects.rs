@@ -17,6 +17,9 @@ pub enum Reason {
     BadModel,
     /// Transitions whose shapes or values do not fit the run.
     BadShape,
+    /// A value that decodes but is no number the receiver can use: a NaN or infinite reward,
+    /// state or epsilon, a probability outside [0, 1].
+    NonFinite,
     /// A query without a payload.
     Empty,
     /// A reply or update that could not be encoded.
@@ -36,6 +39,7 @@ impl Reason {
             Reason::BadRecord => "bad-record",
             Reason::BadModel => "bad-model",
             Reason::BadShape => "bad-shape",
+            Reason::NonFinite => "non-finite",
             Reason::Empty => "empty",
             Reason::StaleLease => "stale-lease",
             Reason::Encode => "encode",

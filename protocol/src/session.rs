@@ -25,6 +25,14 @@ pub struct SessionArgs {
     /// A zenoh config file (json5); `mode`, `listen` and `connect` are applied on top of it.
     #[serde(default)]
     pub config_file: Option<PathBuf>,
+    /// An experiment's credentials (`crate::credentials`: `user:password` lines): this process
+    /// authenticates as `user`, and accepts only sessions that present one of them. `bpa run`
+    /// makes fresh ones for each experiment unless told `--insecure`.
+    #[serde(default)]
+    pub credentials: Option<PathBuf>,
+    /// Who this process authenticates as: its role, set by the process itself.
+    #[serde(skip)]
+    pub user: Option<String>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -78,7 +86,15 @@ impl SessionArgs {
             listen: Vec::new(),
             connect,
             config_file: self.config_file.clone(),
+            credentials: self.credentials.clone(),
+            user: None,
         }
+    }
+
+    /// These arguments for a process that authenticates as `user` (its role).
+    pub fn as_user(mut self, user: &str) -> SessionArgs {
+        self.user = Some(user.to_string());
+        self
     }
 
     /// The zenoh config these arguments describe.
@@ -91,6 +107,11 @@ impl SessionArgs {
             None => {
                 let mut c = zenoh::Config::default();
                 c.insert_json5("scouting/multicast/enabled", "false")
+                    .map_err(cfg_err)?;
+                // Of two peers that learn of each other by gossip, only one connects: with
+                // usrpwd, both connecting at once can leave them with no link at all
+                // (eclipse-zenoh/zenoh#2577).
+                c.insert_json5("scouting/gossip/autoconnect_strategy", r#""greater-zid""#)
                     .map_err(cfg_err)?;
                 if !self.is_client() {
                     c.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#)
@@ -110,6 +131,22 @@ impl SessionArgs {
             config
                 .insert_json5("connect/endpoints", &json(&self.connect))
                 .map_err(cfg_err)?;
+        }
+        if let Some(path) = &self.credentials {
+            let user = self.user.as_deref().ok_or_else(|| {
+                SessionError::Config("credentials given, but no user to authenticate as".into())
+            })?;
+            let password =
+                crate::credentials::password(path, user).map_err(SessionError::Config)?;
+            for (key, value) in [
+                ("user", user.to_string()),
+                ("password", password),
+                ("dictionary_file", path.display().to_string()),
+            ] {
+                config
+                    .insert_json5(&format!("transport/auth/usrpwd/{key}"), &json(&value))
+                    .map_err(cfg_err)?;
+            }
         }
         Ok(config)
     }

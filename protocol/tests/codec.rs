@@ -311,3 +311,44 @@ fn random_bytes_never_panic() {
         let _ = decode::<AdviceReply>(&bytes);
     }
 }
+
+#[test]
+fn values_that_decode_but_make_no_sense_are_found() {
+    let mut batch = TransitionBatch {
+        run: 0,
+        actor: 0,
+        obs_dim: 2,
+        states: f32_blob(&[0.0, 1.0]),
+        actions: vec![0u8].into(),
+        rewards: f32_blob(&[1.0]),
+        next_states: f32_blob(&[1.0, 2.0]),
+        flags: vec![0].into(),
+        episodes_done: 0,
+        lease: 0,
+    };
+    assert_eq!(batch.first_non_finite(4), None);
+    batch.next_states = f32_blob(&[1.0, f32::INFINITY]);
+    assert_eq!(
+        batch.first_non_finite(4).as_deref(),
+        Some("next_states[1] is inf")
+    );
+    batch.rewards = f32_blob(&[f32::NAN]);
+    assert_eq!(
+        batch.first_non_finite(4).as_deref(),
+        Some("rewards[0] is NaN")
+    );
+    let mut update = PprUpdate {
+        run: 0,
+        step: 1,
+        entries: vec![PprEntry {
+            cluster: 2,
+            action: 1,
+            probability: 0.8,
+        }],
+    };
+    assert_eq!(update.first_bad_probability(), None);
+    for bad in [f32::NAN, 1.5, -0.1] {
+        update.entries[0].probability = bad;
+        assert!(update.first_bad_probability().is_some(), "{bad}");
+    }
+}

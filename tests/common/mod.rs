@@ -5,7 +5,7 @@ pub use bpa_deploy::browser;
 pub mod human;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output};
 
 pub fn bpa() -> Command {
     Command::new(env!("CARGO_BIN_EXE_bpa"))
@@ -77,4 +77,52 @@ pub fn total_steps(summary: &serde_json::Value) -> u64 {
         .iter()
         .map(|r| r["steps"].as_u64().expect("steps"))
         .sum()
+}
+
+/// The credentials `bpa run` made for the experiment whose results folder is `results`, once
+/// they exist (a process started by hand joins with them).
+pub fn credentials_of(results: &Path) -> PathBuf {
+    let path = results.join("security/usrpwd.txt");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !path.exists() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no credentials at {}",
+            path.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    path
+}
+
+/// Starts `bpa run FILE --out OUT --no-progress --listen ENDPOINT` in the background (its
+/// output dropped), for a test that joins the experiment from outside.
+pub fn spawn_run_listening(file: &Path, out: &Path, endpoint: &str, extra: &[&str]) -> Child {
+    bpa()
+        .arg("run")
+        .arg(file)
+        .arg("--out")
+        .arg(out)
+        .args(["--no-progress", "--listen", endpoint])
+        .args(extra)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("starting bpa run")
+}
+
+/// Waits until `child` exits, at most `limit`, and asserts that it succeeded.
+pub fn assert_finishes(child: &mut Child, limit: std::time::Duration) {
+    let deadline = std::time::Instant::now() + limit;
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waiting for bpa run") {
+            break status;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the experiment did not finish"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert!(status.success(), "the experiment failed: {status}");
 }

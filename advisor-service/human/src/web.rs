@@ -9,12 +9,7 @@ use axum::response::{IntoResponse, Response};
 
 /// A fresh token: 16 bytes from the operating system's generator, in hex.
 pub fn new_token() -> Result<String> {
-    let mut bytes = [0u8; 16];
-    use std::io::Read;
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut bytes))
-        .context("reading /dev/urandom for the page's token")?;
-    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+    bpa_protocol::credentials::random_hex(16).context("reading /dev/urandom for the page's token")
 }
 
 /// Whether `given` is the token, compared in time that does not depend on where they differ.

@@ -1,0 +1,132 @@
+//! An experiment's zenoh credentials: one user per role with a random password, kept in a
+//! `user:password` dictionary that only its owner can read. zenoh's `usrpwd` authentication then
+//! refuses every session that does not present one of them (`SessionArgs::credentials`).
+
+use std::io::{Read, Write};
+use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+
+/// The users of an experiment: one per role (every actor process is `actor`).
+pub const USERS: [&str; 5] = ["launcher", "learner", "advisor", "actor", "human"];
+
+/// The dictionary's name in the folder that keeps it.
+pub const DICTIONARY: &str = "usrpwd.txt";
+
+/// Random bytes from the kernel, as lower-case hex.
+pub fn random_hex(bytes: usize) -> std::io::Result<String> {
+    let mut buf = vec![0u8; bytes];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut buf)?;
+    Ok(buf.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// The dictionary in `dir`: created with a fresh password for every user when missing (the
+/// folder `0700`, the file `0600`), else checked and kept, so that a resumed experiment's
+/// processes share the first launch's credentials.
+pub fn ensure(dir: &Path) -> Result<PathBuf, String> {
+    let path = dir.join(DICTIONARY);
+    if path.exists() {
+        for user in USERS {
+            password(&path, user)?;
+        }
+        return Ok(path);
+    }
+    std::fs::create_dir_all(dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))
+        .map_err(|e| format!("restricting {}: {e}", dir.display()))?;
+    let mut text = String::new();
+    for user in USERS {
+        let pass = random_hex(24).map_err(|e| format!("reading /dev/urandom: {e}"))?;
+        text.push_str(&format!("{user}:{pass}\n"));
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&path)
+        .map_err(|e| format!("creating {}: {e}", path.display()))?;
+    file.write_all(text.as_bytes())
+        .and_then(|()| file.sync_all())
+        .map_err(|e| format!("writing {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// `user`'s password in the dictionary at `path`; an error that names the file when it cannot
+/// be read, is malformed, or has no such user.
+pub fn password(path: &Path, user: &str) -> Result<String, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("credentials {}: {e}", path.display()))?;
+    for (n, line) in text.lines().enumerate() {
+        let Some((u, p)) = line.split_once(':') else {
+            return Err(format!(
+                "credentials {} line {}: not `user:password`",
+                path.display(),
+                n + 1
+            ));
+        };
+        if u == user {
+            if p.is_empty() {
+                return Err(format!(
+                    "credentials {}: an empty password for `{user}`",
+                    path.display()
+                ));
+            }
+            return Ok(p.to_string());
+        }
+    }
+    Err(format!(
+        "credentials {}: no user `{user}` (the file has one line per role: {})",
+        path.display(),
+        USERS.join(", ")
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("bpa-cred-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    #[test]
+    fn a_fresh_dictionary_has_every_role_only_its_owner_reads_it_and_it_is_kept() {
+        let dir = scratch("fresh");
+        let path = ensure(&dir).unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&path), 0o600);
+        assert_eq!(mode(&dir), 0o700);
+        let passwords: Vec<String> = USERS.iter().map(|u| password(&path, u).unwrap()).collect();
+        assert!(passwords.iter().all(|p| p.len() == 48));
+        let mut distinct = passwords.clone();
+        distinct.sort();
+        distinct.dedup();
+        assert_eq!(distinct.len(), USERS.len(), "each role its own password");
+        assert_eq!(ensure(&dir).unwrap(), path);
+        assert_eq!(password(&path, "learner").unwrap(), passwords[1], "kept");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_missing_user_or_a_bad_line_is_an_error_that_names_the_file() {
+        let dir = scratch("bad");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(DICTIONARY);
+        std::fs::write(&path, "learner:abc\nnonsense\n").unwrap();
+        assert_eq!(password(&path, "learner").unwrap(), "abc");
+        let err = password(&path, "actor").unwrap_err();
+        assert!(err.contains("line 2") && err.contains(DICTIONARY), "{err}");
+        std::fs::write(&path, "learner:abc\n").unwrap();
+        assert!(
+            password(&path, "actor")
+                .unwrap_err()
+                .contains("no user `actor`")
+        );
+        assert!(
+            ensure(&dir).is_err(),
+            "an incomplete dictionary is not kept silently"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
