@@ -208,6 +208,11 @@ impl AdvisorCore {
                 query.envs.len()
             ));
         }
+        if let Some((i, v)) = states.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(format!(
+                "states[{i}] is {v}, not a number the oracle can judge"
+            ));
+        }
         if !self.runs.contains_key(&query.run) {
             return Err(format!("run {} is not served here", query.run));
         }
@@ -453,6 +458,8 @@ mod tests {
         q.envs = vec![0, 1];
         assert!(core.answer(&q).is_err());
         assert!(core.answer(&query(9, 0, 0.1)).is_err());
+        let err = core.answer(&query(0, 0, f32::NAN)).unwrap_err();
+        assert!(err.contains("is NaN"), "{err}");
         assert!(core.run(0).unwrap().ppr().unwrap().is_empty());
     }
 }

@@ -170,3 +170,52 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(listener.local_addr()?.port())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn launcher(mode: Option<&str>) -> SessionArgs {
+        SessionArgs {
+            mode: mode.map(str::to_string),
+            listen: vec!["tcp/0.0.0.0:7447".into()],
+            connect: vec!["tcp/10.0.0.9:7447".into()],
+            config_file: None,
+            credentials: Some("security/usrpwd.txt".into()),
+            user: Some("launcher".into()),
+        }
+    }
+
+    #[test]
+    fn children_join_as_the_launcher_does_with_its_credentials_but_their_own_user() {
+        let peer = launcher(None).for_children();
+        assert_eq!(peer.mode, None);
+        assert_eq!(
+            peer.connect,
+            ["tcp/127.0.0.1:7447"],
+            "the launcher's listener"
+        );
+        let client = launcher(Some("client")).for_children();
+        assert_eq!(client.mode.as_deref(), Some("client"));
+        assert_eq!(client.connect, ["tcp/10.0.0.9:7447"], "the same router");
+        let of_router = launcher(Some("router")).for_children();
+        assert_eq!(of_router.mode.as_deref(), Some("client"));
+        assert_eq!(
+            of_router.connect,
+            ["tcp/127.0.0.1:7447"],
+            "the launcher itself"
+        );
+        for child in [peer, client, of_router] {
+            assert!(child.listen.is_empty());
+            assert_eq!(child.credentials, launcher(None).credentials);
+            assert_eq!(child.user, None, "each child names its own role");
+        }
+    }
+
+    #[test]
+    fn credentials_without_a_user_are_a_config_error() {
+        let mut args = launcher(None);
+        args.user = None;
+        assert!(matches!(args.to_config(), Err(SessionError::Config(_))));
+    }
+}
