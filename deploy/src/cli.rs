@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use zenoh::Wait;
 
+use bpa_protocol::keys::Role;
 use bpa_protocol::session::SessionArgs;
 
 use crate::experiment::load_plan;
@@ -180,6 +181,14 @@ pub struct RoleArgs {
     pub zenoh: ZenohFlags,
 }
 
+impl RoleArgs {
+    /// This process's zenoh session: the flags over the experiment's `[zenoh]` table,
+    /// authenticated as `user` when the experiment has credentials.
+    fn open_session(&self, plan: &bpa_protocol::plan::Plan, user: &str) -> Result<zenoh::Session> {
+        Ok(self.zenoh.over(&plan.config.zenoh).as_user(user).open()?)
+    }
+}
+
 #[derive(Args)]
 pub struct LearnerArgs {
     #[command(flatten)]
@@ -297,12 +306,7 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Learner(a) => {
             let plan = load_plan(&a.role.plan)?;
-            let session = a
-                .role
-                .zenoh
-                .over(&plan.config.zenoh)
-                .as_user("learner")
-                .open()?;
+            let session = a.role.open_session(&plan, Role::Learner.name())?;
             let options = bpa_learner::process::LearnerOptions {
                 checkpoint_dir: a.checkpoints,
                 resume: read_resume(a.resume.as_deref())?,
@@ -336,10 +340,7 @@ pub fn main(cli: Cli) -> Result<()> {
             let plan = load_plan(&a.role.plan)?;
             let session = a
                 .role
-                .zenoh
-                .over(&plan.config.zenoh)
-                .as_user("actor")
-                .open()?;
+                .open_session(&plan, bpa_protocol::credentials::ACTOR)?;
             let (role, result) = match (a.index, a.of) {
                 (Some(index), Some(of)) => {
                     let assignments = plan.assignments(of);
@@ -400,12 +401,7 @@ pub fn main(cli: Cli) -> Result<()> {
                     !a.no_prune,
                 ));
             }
-            let session = a
-                .role
-                .zenoh
-                .over(&plan.config.zenoh)
-                .as_user("advisor")
-                .open()?;
+            let session = a.role.open_session(&plan, Role::Advisor.name())?;
             let result =
                 bpa_advisor::process::run(&plan, &session, core, !a.standalone, saving, &resume);
             let _ = session.close().wait();
@@ -429,12 +425,7 @@ pub fn main(cli: Cli) -> Result<()> {
                 Some(t) => t,
                 None => bpa_human::web::new_token()?,
             };
-            let session = a
-                .role
-                .zenoh
-                .over(&plan.config.zenoh)
-                .as_user("human")
-                .open()?;
+            let session = a.role.open_session(&plan, Role::Human.name())?;
             let options = bpa_human::node::NodeOptions {
                 http: a.http,
                 token,

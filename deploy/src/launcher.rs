@@ -232,7 +232,7 @@ fn run_plan(
         session_args.credentials =
             Some(bpa_protocol::credentials::ensure(&dir).map_err(anyhow::Error::msg)?);
     }
-    let session_args = session_args.as_user("launcher");
+    let session_args = session_args.as_user(Role::Launcher.name());
     let session = session_args.open()?;
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let stats = session

@@ -6,8 +6,20 @@ use std::io::{Read, Write};
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
-/// The users of an experiment: one per role (every actor process is `actor`).
-pub const USERS: [&str; 5] = ["launcher", "learner", "advisor", "actor", "human"];
+use crate::keys::Role;
+
+/// The user every actor process authenticates as (actors have no [`Role`]: each pool actor's
+/// token carries its own id).
+pub const ACTOR: &str = "actor";
+
+/// The users of an experiment: one per role, named as the role.
+pub const USERS: [&str; 5] = [
+    Role::Launcher.name(),
+    Role::Learner.name(),
+    Role::Advisor.name(),
+    ACTOR,
+    Role::Human.name(),
+];
 
 /// The dictionary's name in the folder that keeps it.
 pub const DICTIONARY: &str = "usrpwd.txt";

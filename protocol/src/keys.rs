@@ -79,7 +79,7 @@ pub enum Role {
 }
 
 impl Role {
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             Role::Launcher => "launcher",
             Role::Learner => "learner",

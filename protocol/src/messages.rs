@@ -22,11 +22,13 @@ pub fn f32s_of(blob: &[u8]) -> Option<Vec<f32>> {
     if !blob.len().is_multiple_of(4) {
         return None;
     }
-    Some(
-        blob.chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect(),
-    )
+    Some(f32s_in(blob).collect())
+}
+
+/// The f32 values of a blob, read in place (a trailing partial value is ignored).
+fn f32s_in(blob: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    blob.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
 }
 
 // ---- transitions: actor -> learner ------------------------------------------------------------
@@ -103,8 +105,7 @@ impl TransitionBatch {
             blobs.push(("next_states", &self.next_states));
         }
         blobs.into_iter().find_map(|(name, blob)| {
-            blob.chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            f32s_in(blob)
                 .enumerate()
                 .find(|(_, v)| !v.is_finite())
                 .map(|(i, v)| format!("{name}[{i}] is {v}"))
