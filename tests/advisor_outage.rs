@@ -7,7 +7,6 @@ mod common;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use bpa_protocol::session::free_loopback_port;
 use common::*;
 
 const RUN: &str = "cartpole-non-persistent-optimistic-s0";
@@ -50,8 +49,8 @@ fn advisor(plan: &std::path::Path, endpoint: &str) -> Child {
         .arg("advisor")
         .arg(plan)
         .args(["--standalone", "--connect", endpoint])
-        .arg("--credentials")
-        .arg(credentials_of(results))
+        .arg("--secure")
+        .arg(keys_of(results))
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -69,7 +68,7 @@ fn actors_go_on_without_the_advisor_and_take_advice_again_from_a_new_one() {
                 [epsilon]\nschedule = \"linear\"\nstart = 0.5\nend = 0.5\nsteps = 1\n\
                 [advice]\nclusters = 3\nfit_states = 2000\nppr_decay = 0.00001\n";
     let file = write_experiment(&dir, "outage", body);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let endpoint = secure_endpoint();
     let mut run = bpa()
         .arg("run")
         .arg(&file)

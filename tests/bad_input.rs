@@ -12,7 +12,6 @@ use zenoh::qos::CongestionControl;
 
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::{Control, EpisodeStats, PolicyWeights, TransitionBatch, f32_blob};
-use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use bpa_protocol::{Keys, encode};
 
 const RUN: &str = "cartpole-baseline-none-s0";
@@ -45,24 +44,20 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
     let (clean, dirty) = (dir.join("clean"), dir.join("dirty"));
     run_ok(&file, &clean, &["--no-progress"]);
 
-    let port = free_loopback_port().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = secure_endpoint();
     let mut child = spawn_run_listening(&file, &dirty, &endpoint, &[]);
     let csv = dirty.join("bad-input/runs").join(RUN).join("episodes.csv");
     wait_until("the first episode", Duration::from_secs(60), || {
         std::fs::read_to_string(&csv).is_ok_and(|t| t.lines().count() > 1)
     });
 
-    // A participant gone wrong: it holds the experiment's credentials (an outsider without
-    // them cannot join at all: tests/foreign_session.rs).
-    let session = SessionArgs {
-        connect: vec![endpoint],
-        credentials: Some(dirty.join("bad-input/security/usrpwd.txt")),
-        ..Default::default()
-    }
-    .as_user("actor")
-    .open()
-    .unwrap();
+    // Participants gone wrong: each holds the keys of the role whose channel it spoils (an
+    // outsider cannot join at all, and a role cannot put another's traffic:
+    // tests/foreign_session.rs).
+    let keys_dir = keys_of(&dirty.join("bad-input"));
+    let session = participant(&endpoint, &keys_dir, "actor");
+    let as_learner = participant(&endpoint, &keys_dir, "learner");
+    let as_launcher = participant(&endpoint, &keys_dir, "launcher");
     let keys = Keys::new("bad-input").unwrap();
     let batch = TransitionBatch {
         run: 0,
@@ -103,21 +98,24 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
     };
     let channels = [
         (
+            &session,
             keys.run_channel(RUN, Channel::Transitions),
             encode(&batch).unwrap(),
         ),
         (
+            &as_learner,
             keys.run_channel(RUN, Channel::Weights),
             encode(&weights).unwrap(),
         ),
         (
+            &session,
             keys.run_channel(RUN, Channel::Stats),
             encode(&stats).unwrap(),
         ),
-        (keys.control(), encode(&stop).unwrap()),
+        (&as_launcher, keys.control(), encode(&stop).unwrap()),
     ];
-    for (key, valid) in channels {
-        let publisher = session
+    for (from, key, valid) in channels {
+        let publisher = from
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)
             .wait()
@@ -161,7 +159,9 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
     }
 
     assert_finishes(&mut child, Duration::from_secs(300));
-    session.close().wait().unwrap();
+    for s in [session, as_learner, as_launcher] {
+        s.close().wait().unwrap();
+    }
 
     // Correct results: the same episodes as the clean run (sync mode is deterministic).
     assert_eq!(

@@ -41,17 +41,10 @@ async fn wait_for_answers(run: &Launched, at_least: u64) {
 }
 
 /// Puts bytes that are no `HumanQuery` to the human node, as a broken or foreign advisor might.
-/// It holds the experiment's credentials (a participant gone wrong, not an outsider).
+/// It holds the advisor's keys (a participant gone wrong, not an outsider).
 fn ask_with_garbage(endpoint: &str, results: &std::path::Path, key: &str) {
     use zenoh::Wait;
-    let session = bpa_protocol::session::SessionArgs {
-        connect: vec![endpoint.to_string()],
-        credentials: Some(results.join("security/usrpwd.txt")),
-        ..Default::default()
-    }
-    .as_user("advisor")
-    .open()
-    .expect("a zenoh session");
+    let session = common::participant(endpoint, &common::keys_of(results), "advisor");
     // A fresh session knows of no queryable yet: wait to see the human node, then for routes.
     let alive = "bpa/human-pause/alive/human";
     let until = std::time::Instant::now() + Duration::from_secs(20);
@@ -81,7 +74,7 @@ fn ask_with_garbage(endpoint: &str, results: &std::path::Path, key: &str) {
 #[tokio::test(flavor = "multi_thread")]
 async fn without_a_page_the_run_waits_and_a_closed_tab_pauses_it() {
     let out = scratch("human-pause");
-    let endpoint = format!("tcp/127.0.0.1:{}", common::browser::free_port());
+    let endpoint = format!("tls/127.0.0.1:{}", common::browser::free_port());
     let run = Launched::start(
         &experiment_file(&out, "human-pause", "pause", 3),
         &out,

@@ -340,16 +340,16 @@ fn corrupt_checkpoints_are_refused_by_name_and_the_one_before_is_used() {
     assert_complete_and_equal(&dir);
 }
 
-/// Starts `bpa actor FILE --connect ENDPOINT --credentials C --max-runs 1`: an actor of the
+/// Starts `bpa actor FILE --connect ENDPOINT --secure KEYS --max-runs 1`: an actor of the
 /// pool.
-fn pool_actor(file: &Path, endpoint: &str, credentials: &Path, log: &Path) -> Child {
+fn pool_actor(file: &Path, endpoint: &str, keys: &Path, log: &Path) -> Child {
     bpa()
         .arg("actor")
         .arg(file)
         .arg("--connect")
         .arg(endpoint)
-        .arg("--credentials")
-        .arg(credentials)
+        .arg("--secure")
+        .arg(keys)
         .arg("--max-runs")
         .arg("1")
         .stdout(Stdio::null())
@@ -365,8 +365,7 @@ fn actors_of_the_pool_join_late_and_take_over_a_dead_ones_run() {
     let out = scratch("actor-pool");
     let name = "actor-pool";
     let file = write_experiment(&out, name, &body());
-    let port = bpa_protocol::session::free_loopback_port().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = secure_endpoint();
     let launcher = bpa()
         .arg("run")
         .arg(&file)
@@ -383,8 +382,8 @@ fn actors_of_the_pool_join_late_and_take_over_a_dead_ones_run() {
         .expect("starting bpa run");
     let dir = out.join(name);
     // The first actor takes one run; a second joins later and takes the other.
-    let credentials = credentials_of(&dir);
-    let mut first = pool_actor(&file, &endpoint, &credentials, &out.join("first.log"));
+    let keys = keys_of(&dir);
+    let mut first = pool_actor(&file, &endpoint, &keys, &out.join("first.log"));
     let until = Instant::now() + Duration::from_secs(180);
     while rows(&dir, RUNS[0]) + rows(&dir, RUNS[1]) < 5 {
         assert!(Instant::now() < until, "the first actor played nothing");
@@ -396,7 +395,7 @@ fn actors_of_the_pool_join_late_and_take_over_a_dead_ones_run() {
         (RUNS[1], RUNS[0])
     };
     assert_eq!(rows(&dir, other), 0, "one run each (--max-runs 1)");
-    let mut second = pool_actor(&file, &endpoint, &credentials, &out.join("second.log"));
+    let mut second = pool_actor(&file, &endpoint, &keys, &out.join("second.log"));
     // Killed past its run's second checkpoint; the run goes to the second actor once that one
     // is done with its own.
     wait_for_rows_of(&dir, mine, 25);

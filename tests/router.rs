@@ -1,12 +1,14 @@
 //! Every process of an experiment as a client of a zenoh router: a router that is not one of
-//! the experiment's processes (opened here, as `zenohd` would serve), with the experiment's
-//! credentials and, `--insecure`, without; and the launcher itself as the router. Each gives the
-//! episodes of a direct run, advice queries included.
+//! the experiment's processes (opened here from the `zenohd.json5` that `bpa keys init` writes,
+//! as a stock `zenohd` would serve it), with the keys and, `--insecure`, without; and the
+//! launcher itself as the router, with the default security. Each gives the episodes of a direct
+//! run, advice queries included.
 
 mod common;
 
 use bpa_protocol::session::{SessionArgs, free_loopback_port};
 use common::*;
+use zenoh::Wait;
 
 const RUNS: [&str; 2] = [
     "cartpole-baseline-none-s0",
@@ -31,25 +33,28 @@ fn an_experiment_through_a_router_gives_the_direct_runs_episodes() {
     );
     run_ok(&file, &direct, &["--no-progress"]);
 
-    // A router that is none of the experiment's processes, holding the experiment's
-    // credentials: it accepts only sessions that present one of them.
-    let credentials = bpa_protocol::credentials::ensure(&dir.join("security")).unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let router = SessionArgs {
-        mode: Some("router".into()),
-        listen: vec![endpoint.clone()],
-        credentials: Some(credentials.clone()),
-        ..Default::default()
-    }
-    .as_user("launcher")
-    .open()
-    .expect("opening the router");
+    // A router that is none of the experiment's processes: the config `bpa keys init` writes
+    // for zenohd (the router's certificate, every role's password, the access rules).
+    let keys = dir.join("keys");
+    let made = bpa().args(["keys", "init"]).arg(&keys).output().unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let endpoint = secure_endpoint();
+    let mut config =
+        zenoh::Config::from_file(keys.join(bpa_protocol::security::ROUTER_CONFIG)).unwrap();
+    config
+        .insert_json5("listen/endpoints", &format!("[\"{endpoint}\"]"))
+        .unwrap();
+    let router = zenoh::open(config).wait().expect("opening the router");
     let client = ["--no-progress", "--mode", "client", "--connect", &endpoint];
-    let credentials = credentials.display().to_string();
+    let keys = keys.display().to_string();
     run_ok(
         &file,
         &via_router,
-        &[&client[..], &["--credentials", &credentials]].concat(),
+        &[&client[..], &["--secure", &keys]].concat(),
     );
     drop(router);
 
@@ -66,7 +71,7 @@ fn an_experiment_through_a_router_gives_the_direct_runs_episodes() {
     run_ok(&file, &insecure, &[&client[..], &["--insecure"]].concat());
     drop(open_router);
 
-    // The launcher as the router (fresh credentials of its own), its children its clients.
+    // The launcher as the router (fresh keys of its own), its children its clients.
     run_ok(&file, &as_router, &["--no-progress", "--mode", "router"]);
 
     for run in RUNS {

@@ -116,11 +116,17 @@ impl Spawner {
         for c in &self.session.connect {
             cmd.arg("--connect").arg(c);
         }
+        for l in &self.session.listen {
+            cmd.arg("--listen").arg(l);
+        }
         if let Some(f) = &self.session.config_file {
             cmd.arg("--zenoh-config").arg(f);
         }
-        if let Some(f) = &self.session.credentials {
-            cmd.arg("--credentials").arg(f);
+        if let Some(dir) = &self.session.secure {
+            cmd.arg("--secure").arg(dir);
+        }
+        if self.session.insecure {
+            cmd.arg("--insecure");
         }
         let child = cmd
             .stdin(Stdio::null())

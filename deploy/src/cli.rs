@@ -20,9 +20,10 @@ use crate::report::ProcessReport;
     about = "Broad-persistent advising: distributed DQN actors, learner and advisor over zenoh",
     long_about = "Runs the experiments of 'A Broad-persistent Advising Approach for Deep Interactive \
 Reinforcement Learning in Robotic Environments' (Nguyen, Cruz, Dazeley).\n\n\
-`bpa run FILE.toml` starts everything on this machine. On several machines, run `bpa run FILE.toml \
---listen tcp/0.0.0.0:7447 --local learner,advisor` on one and `bpa actor FILE.toml --index I --of N \
---connect tcp/HOST:7447` on the others."
+`bpa run FILE.toml` starts everything on this machine, with fresh keys for the experiment. On \
+several machines: `bpa keys init KEYS`, copy KEYS to every host, then `bpa run FILE.toml --secure KEYS \
+--listen tls/0.0.0.0:7447 --local learner,advisor` on one and `bpa actor FILE.toml --index I --of N \
+--secure KEYS --connect tls/HOST:7447` on the others."
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -61,6 +62,24 @@ pub enum Command {
     Eval(crate::eval::EvalArgs),
     /// Draw one episode of a navigation policy as a PNG strip of the frames the agent sees.
     Render(crate::eval::RenderArgs),
+    /// Make the keys of an experiment that spans several hosts.
+    #[command(subcommand)]
+    Keys(KeysCommand),
+}
+
+#[derive(Subcommand)]
+pub enum KeysCommand {
+    /// Write a security folder: a CA, a certificate and key per role (launcher, learner,
+    /// advisor, actor, human, router), a password per role (usrpwd.txt), and zenohd.json5, a
+    /// router config with the same keys and access rules. Give every process `--secure DIR`
+    /// after copying the folder to its host (a stock router: `zenohd -c DIR/zenohd.json5`; its paths are absolute, so copy the folder to the same path).
+    Init {
+        /// The folder to create (refused when it already holds keys).
+        dir: PathBuf,
+        /// Where zenohd.json5 listens.
+        #[arg(long, default_value = bpa_protocol::security::ROUTER_LISTEN)]
+        router_listen: String,
+    },
 }
 
 /// Zenoh settings; flags override the experiment file's `[zenoh]` table.
@@ -69,19 +88,25 @@ pub struct ZenohFlags {
     /// peer (default), client or router.
     #[arg(long)]
     pub mode: Option<String>,
-    /// Endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
+    /// Endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447 (tcp/… with --insecure).
     #[arg(long)]
     pub listen: Vec<String>,
-    /// Endpoint to connect to (repeatable), e.g. tcp/10.0.0.5:7447.
+    /// Endpoint to connect to (repeatable), e.g. tls/10.0.0.5:7447.
     #[arg(long)]
     pub connect: Vec<String>,
     /// A zenoh json5 config file.
     #[arg(long = "zenoh-config")]
     pub config_file: Option<PathBuf>,
-    /// The experiment's credentials (`user:password` lines, one user per role): `bpa run` makes
-    /// them in RESULTS/<exp>/security/usrpwd.txt; copy that file to join from another host.
-    #[arg(long)]
-    pub credentials: Option<PathBuf>,
+    /// The experiment's security folder (from `bpa keys init DIR`, or the RESULTS/<exp>/security/
+    /// that `bpa run` makes): mutual TLS, a password and access rules per role; endpoints are
+    /// then tls/HOST:PORT. Copy the folder to join from another host.
+    #[arg(long, value_name = "DIR")]
+    pub secure: Option<PathBuf>,
+    /// No authentication, TLS or access rules: any zenoh session that reaches the endpoints may
+    /// join (by default `bpa run` makes a security folder for each experiment). Needed to
+    /// listen beyond loopback without --secure.
+    #[arg(long, conflicts_with = "secure")]
+    pub insecure: bool,
 }
 
 impl ZenohFlags {
@@ -99,8 +124,13 @@ impl ZenohFlags {
         if self.config_file.is_some() {
             s.config_file.clone_from(&self.config_file);
         }
-        if self.credentials.is_some() {
-            s.credentials.clone_from(&self.credentials);
+        if self.secure.is_some() {
+            s.secure.clone_from(&self.secure);
+            s.insecure = false;
+        }
+        if self.insecure {
+            s.insecure = true;
+            s.secure = None;
         }
         s
     }
@@ -157,11 +187,6 @@ pub struct LaunchFlags {
     /// Let the human page and the dashboard listen on addresses other than loopback.
     #[arg(long)]
     pub allow_remote: bool,
-    /// No authentication: any zenoh session that reaches the experiment's endpoints may join
-    /// (by default `bpa run` makes credentials for each experiment and hands them to its
-    /// processes).
-    #[arg(long)]
-    pub insecure: bool,
     /// No progress bars (one line per finished run instead).
     #[arg(long)]
     pub no_progress: bool,
@@ -182,10 +207,14 @@ pub struct RoleArgs {
 }
 
 impl RoleArgs {
-    /// This process's zenoh session: the flags over the experiment's `[zenoh]` table,
-    /// authenticated as `user` when the experiment has credentials.
-    fn open_session(&self, plan: &bpa_protocol::plan::Plan, user: &str) -> Result<zenoh::Session> {
-        Ok(self.zenoh.over(&plan.config.zenoh).as_user(user).open()?)
+    /// This process's zenoh session: the flags over the experiment's `[zenoh]` table, joined
+    /// as identity `who` when the experiment is secure.
+    fn open_session(&self, plan: &bpa_protocol::plan::Plan, who: &str) -> Result<zenoh::Session> {
+        Ok(self
+            .zenoh
+            .over(&plan.config.zenoh)
+            .as_identity(who)
+            .open()?)
     }
 }
 
@@ -338,9 +367,7 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Actor(a) => {
             let plan = load_plan(&a.role.plan)?;
-            let session = a
-                .role
-                .open_session(&plan, bpa_protocol::credentials::ACTOR)?;
+            let session = a.role.open_session(&plan, bpa_protocol::access::ACTOR)?;
             let (role, result) = match (a.index, a.of) {
                 (Some(index), Some(of)) => {
                     let assignments = plan.assignments(of);
@@ -461,7 +488,31 @@ pub fn main(cli: Cli) -> Result<()> {
         Command::Elbow(args) => crate::elbow::main(&args),
         Command::Eval(args) => crate::eval::eval_main(&args),
         Command::Render(args) => crate::eval::render_main(&args),
+        Command::Keys(KeysCommand::Init { dir, router_listen }) => keys_init(&dir, &router_listen),
     }
+}
+
+fn keys_init(dir: &Path, router_listen: &str) -> Result<()> {
+    use bpa_protocol::security;
+    if dir.join(security::CA).exists() {
+        bail!(
+            "{} already holds keys: remove it first, or use it as it is",
+            dir.display()
+        );
+    }
+    let dir = security::ensure(dir).map_err(anyhow::Error::msg)?;
+    let config = security::router_config(&dir, router_listen).map_err(anyhow::Error::msg)?;
+    let config = serde_json::to_string_pretty(&config)?;
+    std::fs::write(dir.join(security::ROUTER_CONFIG), config)
+        .with_context(|| format!("writing {}", dir.join(security::ROUTER_CONFIG).display()))?;
+    println!(
+        "keys for every role in {d} (a CA, a certificate and a password each).\n\
+         copy the folder to every host (scp -rp {d} HOST:{d}), then give each process \
+         --secure {d} and tls/ endpoints; a stock router: zenohd -c {d}/{r}",
+        d = dir.display(),
+        r = security::ROUTER_CONFIG
+    );
+    Ok(())
 }
 
 /// The resume points a restarted learner or advisor was handed (none: everything from zero).
@@ -487,7 +538,6 @@ fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOp
             None => bpa_human::web::new_token()?,
         },
         allow_remote: a.allow_remote,
-        insecure: a.insecure,
         actor_processes: a.actor_processes,
         learner_workers: a.learner_workers,
         overwrite: false,

@@ -34,7 +34,7 @@ use crate::results::{AVERAGE_WINDOW, EpisodeLog};
 const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
 /// How often the launcher deletes checkpoints no restart can need.
 const PRUNE_EVERY: Duration = Duration::from_secs(2);
-/// The folder of an experiment's results that keeps its credentials (only its owner may enter).
+/// The folder of an experiment's results that keeps its keys (only its owner may enter).
 pub const SECURITY_DIR: &str = "security";
 /// `bpa run` was stopped with Ctrl-C (SIGINT): the children were stopped and the report of what
 /// finished was written into `dir`.
@@ -97,8 +97,6 @@ pub struct RunOptions {
     pub token: String,
     /// Let them listen on addresses other than loopback.
     pub allow_remote: bool,
-    /// No credentials: any zenoh session that reaches the endpoints may join.
-    pub insecure: bool,
     /// Override of `actors.processes`.
     pub actor_processes: Option<u32>,
     /// The learner's worker threads (`bpa learner --workers`; default: one per core).
@@ -124,7 +122,6 @@ impl RunOptions {
             dashboard: None,
             token: bpa_human::web::new_token()?,
             allow_remote: false,
-            insecure: false,
             actor_processes: None,
             learner_workers: None,
             overwrite: false,
@@ -217,22 +214,37 @@ fn run_plan(
     options: &RunOptions,
     take: Option<crate::resume::TakeUp>,
 ) -> Result<(PathBuf, Summary)> {
+    // Only the experiment's own processes may join, each only to its own traffic: unless told
+    // otherwise, fresh keys for the experiment (a CA, a certificate and a password per role).
+    let mut session_args = options.session.clone();
+    if !session_args.insecure {
+        let dir = session_args
+            .secure
+            .clone()
+            .unwrap_or_else(|| out.join(SECURITY_DIR));
+        session_args.secure =
+            Some(bpa_protocol::security::ensure(&dir).map_err(anyhow::Error::msg)?);
+    }
     // Our session: on loopback by default, on a free port the children connect to; a client
     // of a router listens nowhere, and its children join the same router.
-    let mut session_args = options.session.clone();
     if session_args.listen.is_empty()
         && session_args.config_file.is_none()
         && !session_args.is_client()
     {
-        session_args.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
+        let scheme = if session_args.secure.is_some() {
+            bpa_protocol::security::SCHEME
+        } else {
+            "tcp"
+        };
+        session_args.listen = vec![format!("{scheme}/127.0.0.1:{}", free_loopback_port()?)];
     }
-    // Only the experiment's own processes may join: fresh credentials, one user per role.
-    if !options.insecure && session_args.credentials.is_none() {
-        let dir = out.join(SECURITY_DIR);
-        session_args.credentials =
-            Some(bpa_protocol::credentials::ensure(&dir).map_err(anyhow::Error::msg)?);
-    }
-    let session_args = session_args.as_user(Role::Launcher.name());
+    // The launcher in router mode forwards the others' traffic: it joins as the router.
+    let who = if session_args.mode.as_deref() == Some("router") {
+        bpa_protocol::access::ROUTER
+    } else {
+        Role::Launcher.name()
+    };
+    let session_args = session_args.as_identity(who);
     let session = session_args.open()?;
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
     let stats = session

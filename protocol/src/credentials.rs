@@ -1,25 +1,14 @@
-//! An experiment's zenoh credentials: one user per role with a random password, kept in a
-//! `user:password` dictionary that only its owner can read. zenoh's `usrpwd` authentication then
-//! refuses every session that does not present one of them (`SessionArgs::credentials`).
+//! An experiment's zenoh passwords: one user per identity with a random password, kept in a
+//! `user:password` dictionary that only its owner can read, in the experiment's security folder
+//! (`crate::security`). zenoh's `usrpwd` authentication then refuses every session that does not
+//! present one of them.
 
 use std::io::{Read, Write};
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
-use crate::keys::Role;
-
-/// The user every actor process authenticates as (actors have no [`Role`]: each pool actor's
-/// token carries its own id).
-pub const ACTOR: &str = "actor";
-
-/// The users of an experiment: one per role, named as the role.
-pub const USERS: [&str; 5] = [
-    Role::Launcher.name(),
-    Role::Learner.name(),
-    Role::Advisor.name(),
-    ACTOR,
-    Role::Human.name(),
-];
+/// The users of an experiment: one per identity, named as the identity.
+pub const USERS: [&str; 6] = crate::access::IDENTITIES;
 
 /// The dictionary's name in the folder that keeps it.
 pub const DICTIONARY: &str = "usrpwd.txt";
@@ -86,7 +75,7 @@ pub fn password(path: &Path, user: &str) -> Result<String, String> {
         }
     }
     Err(format!(
-        "credentials {}: no user `{user}` (the file has one line per role: {})",
+        "credentials {}: no user `{user}` (the file has one line per identity: {})",
         path.display(),
         USERS.join(", ")
     ))

@@ -103,6 +103,18 @@ impl Keys {
         })
     }
 
+    /// The keys of every experiment (`*` in place of its name), for the access rules.
+    pub fn any_experiment() -> Self {
+        Keys {
+            experiment: "*".to_string(),
+        }
+    }
+
+    /// `bpa/**`: every key of every experiment.
+    pub fn everything() -> String {
+        format!("{ROOT}/**")
+    }
+
     pub fn experiment(&self) -> &str {
         &self.experiment
     }

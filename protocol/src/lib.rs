@@ -15,10 +15,14 @@
 //! - [`persist_config`]: the `[checkpoint]` and `[supervise]` tables.
 //! - [`plan`]: the resolved experiment every process reads (runs, hyperparameters, placement).
 //! - [`rng`]: the seedable generator (xoshiro256++ from `rand_xoshiro`) and the seed derivation for runs and actors.
+//! - [`access`]: who may put, answer and announce what (zenoh's access control, generated).
+//! - [`security`]: the security folder (CA, a certificate and a password per identity, router config).
+//! - [`credentials`]: the `user:password` dictionary in it.
 //! - [`session`]: opening a zenoh session from the embedded default or from endpoints / a file.
 //! - [`inbox`]: decoding received samples (rejects counted) and the shared `Stop` check.
 //! - [`rejects`]: counting and logging malformed messages without ever ending a receive loop.
 
+pub mod access;
 pub mod checkpoint;
 pub mod codec;
 pub mod credentials;
@@ -31,6 +35,7 @@ pub mod persist_config;
 pub mod plan;
 pub mod rejects;
 pub mod rng;
+pub mod security;
 pub mod session;
 
 pub use codec::{DecodeError, EncodeError, Message, MessageKind, PROTOCOL_VERSION, decode, encode};

@@ -25,14 +25,19 @@ pub struct SessionArgs {
     /// A zenoh config file (json5); `mode`, `listen` and `connect` are applied on top of it.
     #[serde(default)]
     pub config_file: Option<PathBuf>,
-    /// An experiment's credentials (`crate::credentials`: `user:password` lines): this process
-    /// authenticates as `user`, and accepts only sessions that present one of them. `bpa run`
-    /// makes fresh ones for each experiment unless told `--insecure`.
+    /// A security folder (`crate::security`: a CA, a certificate and a password per identity):
+    /// this process joins with mutual TLS as its identity, authenticates with its password, and
+    /// admits from each peer only that peer's own traffic (`crate::access`). Endpoints are then
+    /// `tls/…`. `bpa run` makes a folder for each experiment unless told `insecure`.
     #[serde(default)]
-    pub credentials: Option<PathBuf>,
-    /// Who this process authenticates as: its role, set by the process itself.
+    pub secure: Option<PathBuf>,
+    /// No authentication, TLS or access rules: any session that reaches the endpoints may
+    /// join. Needed to listen on an address other than loopback without `secure`.
+    #[serde(default)]
+    pub insecure: bool,
+    /// Who this process is (its role, or `actor`): set by the process itself.
     #[serde(skip)]
-    pub user: Option<String>,
+    pub identity: Option<String>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -55,6 +60,36 @@ impl SessionArgs {
                 return Err(format!("endpoint `{e}` must look like tcp/HOST:PORT"));
             }
         }
+        if self.secure.is_some() && self.insecure {
+            return Err("`secure` and `insecure` together: choose one".into());
+        }
+        Ok(())
+    }
+
+    /// Whether these settings keep strangers out: with `secure`, every endpoint is TLS;
+    /// without it, nothing listens beyond loopback unless `insecure` says so.
+    pub fn check_security(&self) -> Result<(), String> {
+        if self.secure.is_some() {
+            if let Some(e) = self
+                .listen
+                .iter()
+                .chain(&self.connect)
+                .find(|e| e.split('/').next() != Some(crate::security::SCHEME))
+            {
+                return Err(format!(
+                    "endpoint `{e}`: a secure experiment's endpoints are tls/HOST:PORT \
+                     (or pass --insecure)"
+                ));
+            }
+        } else if !self.insecure
+            && let Some(e) = self.listen.iter().find(|e| !is_loopback(e))
+        {
+            return Err(format!(
+                "listening on `{e}` without --secure would let anyone who reaches it join: \
+                 give --secure DIR (made by `bpa keys init DIR`), or --insecure on a network \
+                 you trust"
+            ));
+        }
         Ok(())
     }
 
@@ -73,33 +108,46 @@ impl SessionArgs {
     /// loopback, since the children run on the launcher's machine.
     pub fn for_children(&self) -> SessionArgs {
         let loopback = |l: &String| l.replace("0.0.0.0", "127.0.0.1");
-        let (mode, connect) = match self.mode.as_deref() {
-            Some("client") => (Some("client".into()), self.connect.clone()),
+        let (mode, connect, listen) = match self.mode.as_deref() {
+            Some("client") => (Some("client".into()), self.connect.clone(), Vec::new()),
             Some("router") => (
                 Some("client".into()),
                 self.listen.iter().map(loopback).collect(),
+                Vec::new(),
             ),
-            _ => (None, self.listen.iter().map(loopback).collect()),
+            // Peers that other hosts reach as they reach the launcher: on its addresses, on
+            // ports of their own.
+            _ => (
+                None,
+                self.listen.iter().map(loopback).collect(),
+                self.listen
+                    .iter()
+                    .filter(|l| !is_loopback(l))
+                    .map(|l| any_port(l))
+                    .collect(),
+            ),
         };
         SessionArgs {
             mode,
-            listen: Vec::new(),
+            listen,
             connect,
             config_file: self.config_file.clone(),
-            credentials: self.credentials.clone(),
-            user: None,
+            secure: self.secure.clone(),
+            insecure: self.insecure,
+            identity: None,
         }
     }
 
-    /// These arguments for a process that authenticates as `user` (its role).
-    pub fn as_user(mut self, user: &str) -> SessionArgs {
-        self.user = Some(user.to_string());
+    /// These arguments for a process of identity `who` (`crate::access::IDENTITIES`).
+    pub fn as_identity(mut self, who: &str) -> SessionArgs {
+        self.identity = Some(who.to_string());
         self
     }
 
     /// The zenoh config these arguments describe.
     pub fn to_config(&self) -> Result<zenoh::Config, SessionError> {
         self.validate().map_err(SessionError::Config)?;
+        self.check_security().map_err(SessionError::Config)?;
         let cfg_err = |e: zenoh::Error| SessionError::Config(e.to_string());
         let mut config = match &self.config_file {
             Some(path) => zenoh::Config::from_file(path)
@@ -114,8 +162,16 @@ impl SessionArgs {
                 c.insert_json5("scouting/gossip/autoconnect_strategy", r#""greater-zid""#)
                     .map_err(cfg_err)?;
                 if !self.is_client() {
-                    c.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#)
-                        .map_err(cfg_err)?;
+                    let scheme = if self.secure.is_some() {
+                        crate::security::SCHEME
+                    } else {
+                        "tcp"
+                    };
+                    c.insert_json5(
+                        "listen/endpoints",
+                        &json(&[format!("{scheme}/127.0.0.1:0")]),
+                    )
+                    .map_err(cfg_err)?;
                 }
                 c
             }
@@ -132,21 +188,11 @@ impl SessionArgs {
                 .insert_json5("connect/endpoints", &json(&self.connect))
                 .map_err(cfg_err)?;
         }
-        if let Some(path) = &self.credentials {
-            let user = self.user.as_deref().ok_or_else(|| {
-                SessionError::Config("credentials given, but no user to authenticate as".into())
+        if let Some(dir) = &self.secure {
+            let who = self.identity.as_deref().ok_or_else(|| {
+                SessionError::Config("a security folder given, but no identity to join as".into())
             })?;
-            let password =
-                crate::credentials::password(path, user).map_err(SessionError::Config)?;
-            for (key, value) in [
-                ("user", user.to_string()),
-                ("password", password),
-                ("dictionary_file", path.display().to_string()),
-            ] {
-                config
-                    .insert_json5(&format!("transport/auth/usrpwd/{key}"), &json(&value))
-                    .map_err(cfg_err)?;
-            }
+            crate::security::apply(&mut config, dir, who).map_err(SessionError::Config)?;
         }
         Ok(config)
     }
@@ -159,6 +205,26 @@ impl SessionArgs {
             .wait()
             .map_err(|e| SessionError::Open(e.to_string()))
     }
+}
+
+/// The endpoint `proto/HOST:PORT` with port 0 (any free one).
+fn any_port(endpoint: &str) -> String {
+    match endpoint.rsplit_once(':') {
+        Some((head, _)) => format!("{head}:0"),
+        None => endpoint.to_string(),
+    }
+}
+
+/// Whether an endpoint (`proto/HOST:PORT[#…]`) is on loopback.
+pub fn is_loopback(endpoint: &str) -> bool {
+    let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let addr = addr.split(['#', '?']).next().unwrap_or(addr);
+    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h);
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
 }
 
 fn json<T: Serialize + ?Sized>(value: &T) -> String {
@@ -181,13 +247,14 @@ mod tests {
             listen: vec!["tcp/0.0.0.0:7447".into()],
             connect: vec!["tcp/10.0.0.9:7447".into()],
             config_file: None,
-            credentials: Some("security/usrpwd.txt".into()),
-            user: Some("launcher".into()),
+            secure: Some("security".into()),
+            insecure: false,
+            identity: Some("launcher".into()),
         }
     }
 
     #[test]
-    fn children_join_as_the_launcher_does_with_its_credentials_but_their_own_user() {
+    fn children_join_as_the_launcher_does_with_its_keys_but_their_own_identity() {
         let peer = launcher(None).for_children();
         assert_eq!(peer.mode, None);
         assert_eq!(
@@ -205,17 +272,67 @@ mod tests {
             ["tcp/127.0.0.1:7447"],
             "the launcher itself"
         );
-        for child in [peer, client, of_router] {
+        assert_eq!(
+            peer.listen,
+            ["tcp/0.0.0.0:0"],
+            "reachable as the launcher is"
+        );
+        for child in [client, of_router] {
             assert!(child.listen.is_empty());
-            assert_eq!(child.credentials, launcher(None).credentials);
-            assert_eq!(child.user, None, "each child names its own role");
+            assert_eq!(child.secure, launcher(None).secure);
+            assert_eq!(child.identity, None, "each child names its own identity");
         }
+        assert_eq!(peer.secure, launcher(None).secure);
     }
 
     #[test]
-    fn credentials_without_a_user_are_a_config_error() {
+    fn a_security_folder_without_an_identity_is_a_config_error() {
         let mut args = launcher(None);
-        args.user = None;
-        assert!(matches!(args.to_config(), Err(SessionError::Config(_))));
+        args.listen = vec!["tls/0.0.0.0:7447".into()];
+        args.connect = vec![];
+        args.identity = None;
+        let Err(SessionError::Config(e)) = args.to_config() else {
+            panic!("no error")
+        };
+        assert!(e.contains("identity"), "{e}");
+    }
+
+    #[test]
+    fn strangers_are_kept_out_unless_told_insecure() {
+        let open = |listen: &str, secure: bool, insecure: bool| SessionArgs {
+            listen: vec![listen.into()],
+            secure: secure.then(|| "keys".into()),
+            insecure,
+            ..Default::default()
+        };
+        assert!(
+            open("tcp/127.0.0.1:7447", false, false)
+                .check_security()
+                .is_ok()
+        );
+        assert!(
+            open("tcp/[::1]:7447", false, false)
+                .check_security()
+                .is_ok()
+        );
+        let e = open("tcp/0.0.0.0:7447", false, false)
+            .check_security()
+            .unwrap_err();
+        assert!(e.contains("--secure") && e.contains("--insecure"), "{e}");
+        assert!(
+            open("tcp/10.0.0.1:7447", false, true)
+                .check_security()
+                .is_ok()
+        );
+        assert!(
+            open("tls/10.0.0.1:7447", true, false)
+                .check_security()
+                .is_ok()
+        );
+        let e = open("tcp/10.0.0.1:7447", true, false)
+            .check_security()
+            .unwrap_err();
+        assert!(e.contains("tls/"), "{e}");
+        assert!(open("tls/10.0.0.1:7447", true, true).validate().is_err());
     }
 }

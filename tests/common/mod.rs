@@ -79,20 +79,39 @@ pub fn total_steps(summary: &serde_json::Value) -> u64 {
         .sum()
 }
 
-/// The credentials `bpa run` made for the experiment whose results folder is `results`, once
-/// they exist (a process started by hand joins with them).
-pub fn credentials_of(results: &Path) -> PathBuf {
-    let path = results.join("security/usrpwd.txt");
+/// The security folder `bpa run` made for the experiment whose results folder is `results`,
+/// once it is complete (a process started by hand joins with `--secure` and it).
+pub fn keys_of(results: &Path) -> PathBuf {
+    let dir = results.join("security");
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    while !path.exists() {
+    while !dir.join(bpa_protocol::security::ROUTER_CONFIG).exists() {
         assert!(
             std::time::Instant::now() < deadline,
-            "no credentials at {}",
-            path.display()
+            "no keys at {}",
+            dir.display()
         );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    path
+    dir
+}
+
+/// A free endpoint on loopback for a secure experiment (`tls/127.0.0.1:PORT`).
+pub fn secure_endpoint() -> String {
+    let port = bpa_protocol::session::free_loopback_port().expect("a free port");
+    format!("{}/127.0.0.1:{port}", bpa_protocol::security::SCHEME)
+}
+
+/// A session of identity `who` that joins the experiment at `endpoint` with the keys in
+/// `keys`: one of the experiment's own processes gone wrong, not an outsider.
+pub fn participant(endpoint: &str, keys: &Path, who: &str) -> zenoh::Session {
+    bpa_protocol::session::SessionArgs {
+        connect: vec![endpoint.to_string()],
+        secure: Some(keys.to_path_buf()),
+        ..Default::default()
+    }
+    .as_identity(who)
+    .open()
+    .expect("a session with the experiment's keys")
 }
 
 /// Starts `bpa run FILE --out OUT --no-progress --listen ENDPOINT` in the background (its
