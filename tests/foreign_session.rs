@@ -1,6 +1,6 @@
 //! An experiment started with default settings admits only its own processes, each only to its
 //! own traffic:
-//! - a zenoh session without the experiment's keys that reaches its endpoint cannot join;
+//! - a zenoh session that reaches its endpoint with TLS keys of another CA cannot join;
 //! - a session with an actor's keys joins, but its weights, advice, PPR updates and control
 //!   reach nobody (`bpa_protocol::access`).
 //!
@@ -66,15 +66,20 @@ fn assert_untouched(clean: &std::path::Path, dirty: &std::path::Path, who: &str)
 }
 
 #[test]
-fn a_session_without_keys_cannot_join_or_change_a_run() {
+fn a_session_without_the_experiments_keys_cannot_join_or_change_a_run() {
     let (clean, dirty, endpoint, mut child) = clean_and_listening("foreign");
-    // The outsider: the endpoint, the key space, no keys.
+    // The outsider: the endpoint, the key space, and TLS keys of its own (another
+    // experiment's CA), as a well-made stranger would bring.
+    let own_keys = bpa_protocol::security::ensure(&clean.join("../strangers-keys")).unwrap();
     let outsider = SessionArgs {
         connect: vec![endpoint],
+        secure: Some(own_keys),
         ..Default::default()
     }
+    .as_identity("learner")
     .open();
-    if let Ok(session) = outsider {
+    {
+        let session = outsider.expect("a session of its own");
         let seen = session
             .liveliness()
             .get("bpa/foreign/alive/**")

@@ -160,8 +160,22 @@ pub fn run_experiment(path: &Path, options: &RunOptions) -> Result<(PathBuf, Sum
         }
         plan.config.actors.processes = n;
     }
+    check_session(&options.session)?;
     let out = prepare_results(&plan, options)?;
     run_plan(&plan, out, options, None)
+}
+
+/// The zenoh settings judged before anything is written: secure unless `insecure`, with the
+/// keys `run_plan` will make when none are given.
+fn check_session(session: &SessionArgs) -> Result<()> {
+    let mut probe = session.clone();
+    if !probe.insecure && probe.secure.is_none() {
+        probe.secure = Some(PathBuf::from(SECURITY_DIR));
+    }
+    probe
+        .validate()
+        .and_then(|()| probe.check_security())
+        .map_err(|e| anyhow::anyhow!("zenoh config: {e}"))
 }
 
 /// `bpa resume DIR`: takes up the experiment whose results folder is `dir` (its launcher died,

@@ -81,6 +81,16 @@ impl SessionArgs {
                      (or pass --insecure)"
                 ));
             }
+        } else if let Some(e) = self
+            .listen
+            .iter()
+            .chain(&self.connect)
+            .find(|e| e.split('/').next() == Some(crate::security::SCHEME))
+        {
+            return Err(format!(
+                "endpoint `{e}` needs the experiment's keys: give --secure DIR (made by \
+                 `bpa keys init DIR`), or use tcp/ endpoints with --insecure"
+            ));
         } else if !self.insecure
             && let Some(e) = self.listen.iter().find(|e| !is_loopback(e))
         {
@@ -334,5 +344,9 @@ mod tests {
             .unwrap_err();
         assert!(e.contains("tls/"), "{e}");
         assert!(open("tls/10.0.0.1:7447", true, true).validate().is_err());
+        let e = open("tls/10.0.0.1:7447", false, true)
+            .check_security()
+            .unwrap_err();
+        assert!(e.contains("--secure"), "{e}");
     }
 }
