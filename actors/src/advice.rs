@@ -78,6 +78,10 @@ pub struct AdviceClient<'a> {
     model_request: Option<FifoChannelHandler<Reply>>,
     /// The advisor's advice-round queryable, when this process hosts a simulated advised run.
     round: Option<zenoh::query::Querier<'a>>,
+    /// The reuse-first runs among them: their replicas keep what their own replies stored.
+    reuse_first: BTreeSet<u32>,
+    /// Probability of freshly stored advice.
+    ppr_initial: f64,
 }
 
 impl<'a> AdviceClient<'a> {
@@ -118,11 +122,16 @@ impl<'a> AdviceClient<'a> {
         let (tx, ppr_rx) = mpsc::channel();
         let mut replicas = BTreeMap::new();
         let mut subscribers = Vec::new();
-        for &r in run_ids
+        let reuse_first = run_ids
             .iter()
-            .filter(|&&r| spec(r).agent == AgentKind::Persistent)
-        {
-            replicas.insert(r, PprReplica::new(obs_dim, plan.config.advice.ppr_decay));
+            .copied()
+            .filter(|&r| spec(r).agent == AgentKind::ReuseFirst)
+            .collect();
+        for &r in run_ids.iter().filter(|&&r| spec(r).agent.keeps_advice()) {
+            replicas.insert(
+                r,
+                PprReplica::new(obs_dim, spec(r).ppr_decay_of(&plan.config.advice)),
+            );
             let tx = tx.clone();
             // Each sample comes tagged with the run whose key it arrived on.
             let sub = session
@@ -147,6 +156,8 @@ impl<'a> AdviceClient<'a> {
             _ppr_subscribers: subscribers,
             model_request: None,
             round,
+            reuse_first,
+            ppr_initial: plan.config.advice.ppr_initial,
         })
     }
 
@@ -349,6 +360,46 @@ impl<'a> AdviceClient<'a> {
         self.replicas.get(&run)?.reuse_for(obs)
     }
 
+    /// Advice `action` was given to `run`'s stream in a state of `cluster`: a reuse-first run
+    /// keeps it as the advisor did (`ppr_stores = "given"`, validated by the plan).
+    pub fn remember(&mut self, run: u32, cluster: u32, action: u8) {
+        if self.reuse_first.contains(&run)
+            && let Some(r) = self.replicas.get_mut(&run)
+        {
+            r.remember(cluster, action, self.ppr_initial);
+        }
+    }
+
+    /// What a reuse-first stream of `run` in a state `obs` takes instead of asking, if its
+    /// replica keeps an entry of probability `min` or more (always `None` for other runs).
+    pub fn first_reuse(&self, run: u32, obs: &[f32], min: f64) -> Option<PprReuse> {
+        if !self.reuse_first.contains(&run) {
+            return None;
+        }
+        crate::replica::first_reuse(self.replicas.get(&run)?, obs, min)
+    }
+
+    /// Whether any run of this process is a reuse-first run.
+    pub fn has_reuse_first(&self) -> bool {
+        !self.reuse_first.is_empty()
+    }
+
+    /// Waits up to `limit` for the advisor's cluster model (a reuse-first run places states
+    /// with it before asking, so it must have it from its first step to be reproducible).
+    pub fn wait_for_model(&mut self, limit: Duration) -> bool {
+        let until = std::time::Instant::now() + limit;
+        loop {
+            self.poll_updates();
+            if self.replicas.values().all(PprReplica::has_model) {
+                return true;
+            }
+            if std::time::Instant::now() > until {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     /// One step of `run` went by (its replica's entries decay).
     pub fn tick(&mut self, run: u32) {
         if let Some(r) = self.replicas.get_mut(&run) {
@@ -370,6 +421,10 @@ impl<'a> AdviceClient<'a> {
             };
             if let Some(e) = update.first_bad_probability() {
                 self.rejects.reject("ppr", &key, Reason::NonFinite, &e);
+                continue;
+            }
+            // A reuse-first run keeps what its own replies stored, at the steps they came.
+            if self.reuse_first.contains(&key_run) && update.run == key_run {
                 continue;
             }
             if let Err(e) = apply_to_run(&mut self.replicas, key_run, &update) {

@@ -29,6 +29,9 @@ const FLUSH_AFTER: Duration = Duration::from_millis(50);
 const ADVISOR_WAIT: Duration = Duration::from_secs(120);
 /// How long an actor waits for the learner to appear.
 const LEARNER_WAIT: Duration = Duration::from_secs(60);
+/// How long a process with reuse-first runs waits for the advisor's cluster model (the
+/// advisor serves it once its token is up, so it normally comes at once).
+const MODEL_WAIT: Duration = Duration::from_secs(10);
 /// How long an actor whose learner went away waits for the launcher's `Restart`.
 const RESTART_WAIT: Duration = Duration::from_secs(30);
 /// Async: a stream holds back while this many of its batches are not yet in the learner's
@@ -91,6 +94,12 @@ pub fn run(
     let mut advisor = AdviceClient::declare(session, plan, &host.run_ids, view_dim)?;
     if advisor.advises_any() {
         wait_for_advisor(session, &keys)?;
+    }
+    if advisor.has_reuse_first() && !advisor.wait_for_model(MODEL_WAIT) {
+        tracing::warn!(
+            "no cluster model within {MODEL_WAIT:?}: reuse-first runs ask on every step until \
+             one comes"
+        );
     }
     let mut report = play(
         plan,
@@ -454,10 +463,20 @@ fn round(
             return Ok(Round::Held);
         }
     }
+    // A reuse-first stream takes what its run's table keeps for the state, when the entry is
+    // strong enough, instead of asking.
+    let min = plan.config.advice.reuse_first_min_probability;
+    let mut first = vec![None; host.streams.len()];
+    for &i in &running {
+        let s = &host.streams[i];
+        if s.advice_wanted().is_some() {
+            first[i] = advisor.first_reuse(s.run, s.advisor_view(), min);
+        }
+    }
     let asking: Vec<usize> = running
         .iter()
         .copied()
-        .filter(|&i| host.streams[i].advice_wanted().is_some())
+        .filter(|&i| first[i].is_none() && host.streams[i].advice_wanted().is_some())
         .collect();
     let mut wants = Vec::with_capacity(asking.len());
     for &i in &asking {
@@ -504,15 +523,22 @@ fn round(
         let k = host.slot_of(host.streams[i].run).unwrap_or(0);
         let stream = &mut host.streams[i];
         let kept = match advice[i] {
-            None if stream.is_persistent() => advisor.kept(stream.run, stream.advisor_view()),
+            None if stream.keeps_advice() => advisor.kept(stream.run, stream.advisor_view()),
             _ => None,
         };
-        if stream.is_persistent() {
+        if let Some(a) = advice[i]
+            && let Some(action) = a.action
+        {
+            advisor.remember(stream.run, a.cluster, action);
+        }
+        if stream.keeps_advice() {
             advisor.tick(stream.run);
         }
-        let ended = stream
-            .step(&mut host.policies[k], advice[i], kept)
-            .map_err(|e| anyhow::anyhow!("run {}: the policy: {e}", stream.run))?;
+        let ended = match first[i] {
+            Some(reuse) => stream.step_reusing(reuse),
+            None => stream.step(&mut host.policies[k], advice[i], kept),
+        }
+        .map_err(|e| anyhow::anyhow!("run {}: the policy: {e}", stream.run))?;
         // Sync: the learner trains on an episode as soon as it ends, so flush there. Async:
         // full batches, or whatever waited longer than FLUSH_AFTER, or the last episode.
         let flush = stream.pending_len() >= batch_size

@@ -92,6 +92,20 @@ impl PprReplica {
         }
     }
 
+    /// Keeps `action` for `cluster` with `probability`, as of now: what the advisor stored when
+    /// it gave this process's stream that advice (a reuse-first run learns its own entries from
+    /// its replies, in order, so that a sync run is reproducible).
+    pub fn remember(&mut self, cluster: u32, action: u8, probability: f64) {
+        self.entries.insert(
+            cluster,
+            Entry {
+                action,
+                probability,
+                at: self.steps,
+            },
+        );
+    }
+
     /// One step of the run went by.
     pub fn tick(&mut self) {
         self.steps += 1;
@@ -135,6 +149,14 @@ impl PprReplica {
     }
 }
 
+/// What a reuse-first stream takes instead of asking: the entry `replica` keeps for `obs`, when
+/// its probability now is at least `min`.
+pub fn first_reuse(replica: &PprReplica, obs: &[f32], min: f64) -> Option<PprReuse> {
+    replica
+        .reuse_for(obs)
+        .filter(|r| f64::from(r.probability) >= min)
+}
+
 /// Applies a PPR update that arrived on the key of run `key_run` to that run's replica. An update
 /// that names another run is refused (nothing changes), as is one for a run without a replica.
 pub fn apply_to_run(
@@ -169,6 +191,36 @@ mod tests {
         })
         .unwrap();
         r
+    }
+
+    #[test]
+    fn a_remembered_entry_is_taken_first_until_it_decays_below_the_threshold() {
+        let mut r = replica();
+        let (right, left) = ([0.9f32, 0.1], [-0.9f32, 0.0]);
+        assert_eq!(first_reuse(&r, &right, 0.5), None, "no entry: ask");
+        r.remember(1, 1, 0.8);
+        // 0.8 − 0.05 × age ≥ 0.5 for ages 0 to 6 (f32 rounding aside).
+        for age in 0..=5 {
+            let taken = first_reuse(&r, &right, 0.5).expect("strong enough: no query");
+            assert_eq!(taken.action, 1, "age {age}");
+            assert_eq!(first_reuse(&r, &left, 0.5), None, "another cluster: ask");
+            r.tick();
+        }
+        r.tick();
+        r.tick();
+        assert_eq!(first_reuse(&r, &right, 0.5), None, "0.4 < 0.5: ask");
+        assert!(r.reuse_for(&right).is_some(), "still kept for exploration");
+        r.remember(1, 0, 0.8);
+        assert_eq!(
+            first_reuse(&r, &right, 0.5).unwrap().action,
+            0,
+            "new advice"
+        );
+        assert_eq!(
+            first_reuse(&r, &right, 0.9),
+            None,
+            "above the fresh 0.8: ask"
+        );
     }
 
     #[test]

@@ -217,8 +217,29 @@ impl Stream {
         })
     }
 
-    pub fn is_persistent(&self) -> bool {
-        self.agent == AgentKind::Persistent
+    /// Whether the run keeps advice (persistent and reuse-first agents).
+    pub fn keeps_advice(&self) -> bool {
+        self.agent.keeps_advice()
+    }
+
+    pub fn is_reuse_first(&self) -> bool {
+        self.agent == AgentKind::ReuseFirst
+    }
+
+    /// A reuse-first step: the kept `reuse` is taken without asking, and counts as a reuse.
+    pub fn step_reusing(&mut self, reuse: PprReuse) -> Result<Option<EpisodeStats>, String> {
+        if self.state != StreamState::Running {
+            return Ok(None);
+        }
+        let action = usize::from(reuse.action);
+        if action >= self.env.num_actions() {
+            return Err(format!("kept action {action} is out of range"));
+        }
+        if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
+            self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
+        }
+        self.ep_reuses += 1;
+        self.act(action)
     }
 
     /// One step in the order of docs/METHOD.md §1: advice (executed when given); otherwise with
@@ -255,8 +276,7 @@ impl Stream {
             .filter(|r| usize::from(r.action) < n);
             match reuse {
                 Some(r)
-                    if self.agent == AgentKind::Persistent
-                        && self.rng.chance(f64::from(r.probability)) =>
+                    if self.agent.keeps_advice() && self.rng.chance(f64::from(r.probability)) =>
                 {
                     self.ep_reuses += 1;
                     usize::from(r.action)
@@ -266,6 +286,12 @@ impl Stream {
         } else {
             policy.greedy(&self.obs)?
         };
+        self.act(action)
+    }
+
+    /// Plays `action`: the environment steps, the transition is kept, and at an episode's end
+    /// its stats come back.
+    fn act(&mut self, action: usize) -> Result<Option<EpisodeStats>, String> {
         let outcome = self.env.step(action);
         self.env.observe(&mut self.next_obs);
         self.total_steps += 1;

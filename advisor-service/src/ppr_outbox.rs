@@ -13,7 +13,7 @@ use zenoh::qos::CongestionControl;
 
 use bpa_protocol::keys::Channel;
 use bpa_protocol::messages::PprUpdate;
-use bpa_protocol::plan::{AgentKind, Plan};
+use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
 
@@ -27,11 +27,7 @@ impl PprOutbox {
     /// A publisher for each persistent run of `plan`.
     pub fn declare(session: &zenoh::Session, keys: &Keys, plan: &Plan) -> Result<Self> {
         let mut publishers = BTreeMap::new();
-        for run in plan
-            .runs
-            .iter()
-            .filter(|r| r.agent == AgentKind::Persistent)
-        {
+        for run in plan.runs.iter().filter(|r| r.agent.keeps_advice()) {
             let publisher = session
                 .declare_publisher(keys.run_channel(&run.name, Channel::Ppr))
                 .congestion_control(CongestionControl::Block)

@@ -114,8 +114,10 @@ pub fn build(
                     anyhow!("run {}: unknown advisor `{}`", run.name, run.advisor)
                 })?)
             };
-        let ppr =
-            (run.agent == AgentKind::Persistent).then(|| PprTable::new(a.ppr_initial, a.ppr_decay));
+        let ppr = run
+            .agent
+            .keeps_advice()
+            .then(|| PprTable::new(a.ppr_initial, run.ppr_decay_of(a)));
         core.serve(run.index, RunAdvisor::new(profile, ppr, stored, run.seed));
     }
     Ok((
@@ -147,6 +149,8 @@ fn cartpole_oracle(plan: &Plan) -> Result<Oracle> {
 #[derive(Debug, Default, serde::Serialize)]
 pub struct AdvisorReport {
     pub queries: u64,
+    /// States asked about, per run index (every query of an admitted lease).
+    pub asked: BTreeMap<u32, u64>,
     /// Human runs' steps a person answered (with advice or without).
     pub human_answers: u64,
     /// PPR updates published (each run's changes merged over `PPR_PUBLISH_EVERY`).
@@ -366,6 +370,7 @@ impl Desk<'_> {
         match self.core.answer(q) {
             Ok(reply) => {
                 self.report.queries += 1;
+                *self.report.asked.entry(q.run).or_default() += q.envs.len() as u64;
                 if let Some(update) = self.core.take_ppr_update() {
                     self.ppr.add(update);
                 }
@@ -403,7 +408,10 @@ impl Desk<'_> {
                     .ask(self.session, &self.keys, self.plan, query, &q, judged)
             });
             match asked {
-                Ok(()) => self.report.queries += 1,
+                Ok(()) => {
+                    self.report.queries += 1;
+                    *self.report.asked.entry(q.run).or_default() += q.envs.len() as u64;
+                }
                 Err(e) => self.rejects.reject("advice", &key, Reason::Refused, &e),
             }
             return Ok(());

@@ -442,6 +442,13 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.queries,
                     checkpoints: r.checkpoints,
+                    asked: r
+                        .asked
+                        .iter()
+                        .filter_map(|(&run, &n)| {
+                            Some((plan.runs.get(run as usize)?.name.clone(), n))
+                        })
+                        .collect(),
                     ..Default::default()
                 },
             )

@@ -240,6 +240,40 @@ mod tests {
     }
 
     #[test]
+    fn a_decay_axis_multiplies_the_runs_that_keep_advice_and_names_them() {
+        let grid = "name = \"t\"\npreset = \"paper\"\nseeds = [0, 1]\n[grid]\n\
+                    agents = [\"baseline\", \"non-persistent\", \"persistent\", \"reuse-first\"]\n\
+                    advisors = [\"realistic\"]\n";
+        let plain = Plan::new(parse(grid).unwrap()).unwrap();
+        assert_eq!(plain.runs.len(), 8, "omitted: what the file meant before");
+        assert!(plain.runs.iter().all(|r| r.ppr_decay.is_none()));
+        assert_eq!(plain.runs[4].name, "cartpole-persistent-realistic-s0");
+        let axis = Plan::new(parse(&format!("{grid}ppr_decay = [0.05, 0.01]\n")).unwrap()).unwrap();
+        let names: Vec<&str> = axis.runs.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(
+            names.len(),
+            2 + 2 + 2 * 2 * 2,
+            "baseline and non-persistent keep nothing"
+        );
+        assert!(names.contains(&"cartpole-persistent-realistic-d0.01-s1"));
+        assert!(names.contains(&"cartpole-reuse-first-realistic-d0.05-s0"));
+        assert!(names.contains(&"cartpole-non-persistent-realistic-s0"));
+        for r in &axis.runs {
+            bpa_protocol::keys::check_chunk(&r.name).unwrap();
+        }
+        let d = axis
+            .runs
+            .iter()
+            .find(|r| r.name.ends_with("d0.01-s1"))
+            .unwrap();
+        assert_eq!(d.ppr_decay_of(&axis.config.advice), 0.01);
+        let err = parse(&format!("{grid}ppr_decay = [1.5]\n")).unwrap_err();
+        assert!(err.contains("grid.ppr_decay"), "{err}");
+        let err = parse(&format!("{grid}[advice]\nppr_stores = \"oracle\"\n")).unwrap_err();
+        assert!(err.contains("advice.ppr_stores"), "{err}");
+    }
+
+    #[test]
     fn presets_fill_in_every_value() {
         let c = parse("name = \"t\"\npreset = \"paper\"\n").unwrap();
         assert_eq!(c.dqn.hidden, vec![24, 24]);

@@ -47,6 +47,9 @@ pub struct ProcessReport {
     /// Learner: the episode each run was taken up at after a restart (runs not named: 0).
     #[serde(default)]
     pub resumed_at: BTreeMap<String, u64>,
+    /// Advisor: states it was asked about, per run (a reuse-first run asks less).
+    #[serde(default)]
+    pub asked: BTreeMap<String, u64>,
 }
 
 /// One run's transitions from the actors into the learner.

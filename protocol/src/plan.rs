@@ -70,6 +70,10 @@ pub enum AgentKind {
     Baseline,
     NonPersistent,
     Persistent,
+    /// The paper's future work (section 6): a persistent agent that, before asking, takes the
+    /// action its run's PPR table keeps for the state's cluster when the entry's probability is
+    /// at least `advice.reuse_first_min_probability`, without a query.
+    ReuseFirst,
 }
 
 impl AgentKind {
@@ -78,7 +82,13 @@ impl AgentKind {
             AgentKind::Baseline => "baseline",
             AgentKind::NonPersistent => "non-persistent",
             AgentKind::Persistent => "persistent",
+            AgentKind::ReuseFirst => "reuse-first",
         }
+    }
+
+    /// Whether the run keeps advice in a PPR table (persistent and reuse-first agents).
+    pub fn keeps_advice(self) -> bool {
+        matches!(self, AgentKind::Persistent | AgentKind::ReuseFirst)
     }
 }
 
@@ -207,6 +217,15 @@ pub struct AdviceConfig {
     pub fit_states: usize,
     /// Probability of a random action while the oracle visits them.
     pub fit_noise: f64,
+    /// Reuse-first agents: the least probability of a kept entry that is taken instead of
+    /// asking. Ours (the paper leaves it open): 0.5, so that a fresh entry (0.8) is reused first
+    /// for its first 6 steps at the paper's decay of 0.05.
+    #[serde(default = "default_reuse_first_min_probability")]
+    pub reuse_first_min_probability: f64,
+}
+
+fn default_reuse_first_min_probability() -> f64 {
+    0.5
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -215,6 +234,10 @@ pub struct GridConfig {
     pub agents: Vec<AgentKind>,
     /// Advisor profiles; `none` for baseline agents (the advisor service arrives with issue 3).
     pub advisors: Vec<String>,
+    /// PPR decays of the runs that keep advice, one run group per value; empty:
+    /// `advice.ppr_decay` alone, and run names without a `-d…` part.
+    #[serde(default)]
+    pub ppr_decay: Vec<f64>,
 }
 
 /// An experiment file after its preset has been merged underneath it.
@@ -266,6 +289,9 @@ pub struct RunSpec {
     pub agent: AgentKind,
     pub advisor: String,
     pub seed: u64,
+    /// `[grid] ppr_decay`: this run's decay; `None`: `advice.ppr_decay`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ppr_decay: Option<f64>,
 }
 
 /// Configuration of one run group (what `summary.json` aggregates over seeds).
@@ -275,8 +301,18 @@ impl RunSpec {
         self.advisor == HUMAN_ADVISOR
     }
 
+    /// `<env>-<agent>-<advisor>[-d<decay>]`: the run's name without its seed.
     pub fn configuration(&self, env: &str) -> String {
-        format!("{env}-{}-{}", self.agent.name(), self.advisor)
+        let mut name = format!("{env}-{}-{}", self.agent.name(), self.advisor);
+        if let Some(d) = self.ppr_decay {
+            name.push_str(&format!("-d{d}"));
+        }
+        name
+    }
+
+    /// The run's PPR decay per step.
+    pub fn ppr_decay_of(&self, advice: &AdviceConfig) -> f64 {
+        self.ppr_decay.unwrap_or(advice.ppr_decay)
     }
 }
 
@@ -601,6 +637,24 @@ impl ExperimentConfig {
             "advice.fit_noise",
             "must lie in [0, 1]",
         )?;
+        for &d in &self.grid.ppr_decay {
+            check(
+                (0.0..=1.0).contains(&d) && d.is_finite(),
+                "grid.ppr_decay",
+                "every decay must lie in [0, 1]",
+            )?;
+        }
+        check(
+            v.reuse_first_min_probability > 0.0 && v.reuse_first_min_probability <= 1.0,
+            "advice.reuse_first_min_probability",
+            "must lie in (0, 1]",
+        )?;
+        check(
+            !self.grid.agents.contains(&AgentKind::ReuseFirst) || v.ppr_stores == PprStores::Given,
+            "advice.ppr_stores",
+            "reuse-first agents need \"given\": their actor keeps the advice it was given, and \
+             with \"oracle\" it cannot know what the advisor stored",
+        )?;
         let human = self.grid.advisors.iter().any(|a| a == HUMAN_ADVISOR)
             && self.grid.agents.iter().any(|a| *a != AgentKind::Baseline);
         if human {
@@ -635,20 +689,26 @@ impl ExperimentConfig {
                     .cloned()
                     .collect()
             };
+            let decays: Vec<Option<f64>> =
+                if agent.keeps_advice() && !self.grid.ppr_decay.is_empty() {
+                    self.grid.ppr_decay.iter().map(|&d| Some(d)).collect()
+                } else {
+                    vec![None]
+                };
             for advisor in advisors {
-                for &seed in &self.seeds {
-                    let name = format!(
-                        "{}-{}-{advisor}-s{seed}",
-                        self.env.kind.name(),
-                        agent.name()
-                    );
-                    runs.push(RunSpec {
-                        index: runs.len() as u32,
-                        name,
-                        agent,
-                        advisor: advisor.clone(),
-                        seed,
-                    });
+                for &ppr_decay in &decays {
+                    for &seed in &self.seeds {
+                        let mut run = RunSpec {
+                            index: runs.len() as u32,
+                            name: String::new(),
+                            agent,
+                            advisor: advisor.clone(),
+                            seed,
+                            ppr_decay,
+                        };
+                        run.name = format!("{}-s{seed}", run.configuration(self.env.kind.name()));
+                        runs.push(run);
+                    }
                 }
             }
         }
