@@ -74,8 +74,11 @@ pub struct AdviceClient<'a> {
     /// PPR updates, each with the run whose key it arrived on.
     ppr_rx: mpsc::Receiver<(u32, Sample)>,
     _ppr_subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-    /// An outstanding request for the cluster model.
-    model_request: Option<FifoChannelHandler<Reply>>,
+    /// Outstanding requests for cluster models, by the k of a `[grid] clusters` axis (`None`:
+    /// the experiment's own model).
+    model_requests: BTreeMap<Option<u32>, FifoChannelHandler<Reply>>,
+    /// The model each replica's run places states with.
+    model_of: BTreeMap<u32, Option<u32>>,
     /// The advisor's advice-round queryable, when this process hosts a simulated advised run.
     round: Option<zenoh::query::Querier<'a>>,
     /// The reuse-first runs among them: their replicas keep what their own replies stored.
@@ -154,7 +157,8 @@ impl<'a> AdviceClient<'a> {
             replicas,
             ppr_rx,
             _ppr_subscribers: subscribers,
-            model_request: None,
+            model_requests: BTreeMap::new(),
+            model_of: run_ids.iter().map(|&r| (r, spec(r).clusters)).collect(),
             round,
             reuse_first,
             ppr_initial: plan.config.advice.ppr_initial,
@@ -431,39 +435,59 @@ impl<'a> AdviceClient<'a> {
                 self.rejects.reject("ppr", &key, Reason::RunMismatch, &e);
             }
         }
-        if self.replicas.values().all(PprReplica::has_model) {
-            return;
-        }
-        if let Some(request) = &self.model_request {
-            loop {
-                match request.try_recv() {
-                    Ok(Some(reply)) => {
-                        let Ok(sample) = reply.result() else { continue };
-                        let key = self.keys.clusters();
-                        if let Some(model) =
-                            decode_sample::<ClusterModel>(sample, "clusters", &mut self.rejects)
-                        {
-                            for replica in self.replicas.values_mut() {
-                                if let Err(e) = replica.set_model(&model) {
-                                    self.rejects.reject("clusters", &key, Reason::BadModel, &e);
-                                    break;
+        // The models still missing, each asked for until it comes.
+        let missing: BTreeSet<Option<u32>> = self
+            .replicas
+            .iter()
+            .filter(|(_, r)| !r.has_model())
+            .map(|(run, _)| self.model_of.get(run).copied().flatten())
+            .collect();
+        for k in missing {
+            if let Some(request) = self.model_requests.get(&k) {
+                let mut done = false;
+                loop {
+                    match request.try_recv() {
+                        Ok(Some(reply)) => {
+                            let Ok(sample) = reply.result() else { continue };
+                            let key = self.keys.clusters();
+                            if let Some(model) =
+                                decode_sample::<ClusterModel>(sample, "clusters", &mut self.rejects)
+                            {
+                                for (run, replica) in &mut self.replicas {
+                                    if self.model_of.get(run).copied().flatten() != k {
+                                        continue;
+                                    }
+                                    if let Err(e) = replica.set_model(&model) {
+                                        self.rejects.reject("clusters", &key, Reason::BadModel, &e);
+                                        break;
+                                    }
                                 }
                             }
                         }
+                        Ok(None) => break,
+                        Err(_) => {
+                            done = true;
+                            break;
+                        }
                     }
-                    Ok(None) => return,
-                    Err(_) => break,
                 }
+                if !done {
+                    continue;
+                }
+                self.model_requests.remove(&k);
             }
-            self.model_request = None;
-        }
-        if self.replicas.values().any(|r| !r.has_model()) {
-            self.model_request = self
+            let selector = match k {
+                None => self.keys.clusters(),
+                Some(k) => self.keys.clusters_with(k),
+            };
+            if let Ok(request) = self
                 .session
-                .get(self.keys.clusters())
+                .get(selector)
                 .timeout(MODEL_QUERY_TIMEOUT)
                 .wait()
-                .ok();
+            {
+                self.model_requests.insert(k, request);
+            }
         }
     }
 }

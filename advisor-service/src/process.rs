@@ -101,6 +101,18 @@ pub fn build(
     };
     let mut core = AdvisorCore::new(view_dim, c.env.num_actions(), clusters.clone(), oracle)
         .with_features(features.clone());
+    // `[grid] clusters`: one more model per k, fitted on the same states with the same seed.
+    for &k in &c.grid.clusters {
+        let count = if k > 0 {
+            ClusterCount::Fixed(k as usize)
+        } else {
+            ClusterCount::Elbow {
+                k_max: a.elbow_k_max as usize,
+            }
+        };
+        let (model, _) = fit_generalisation(&states, features.len(), count, FIT_SEED)?;
+        core = core.with_model(k, model);
+    }
     let stored = match a.ppr_stores {
         PprStores::Given => Stored::Given,
         PprStores::Oracle => Stored::Oracle,
@@ -118,7 +130,10 @@ pub fn build(
             .agent
             .keeps_advice()
             .then(|| PprTable::new(a.ppr_initial, run.ppr_decay_of(a)));
-        core.serve(run.index, RunAdvisor::new(profile, ppr, stored, run.seed));
+        core.serve(
+            run.index,
+            RunAdvisor::new(profile, ppr, stored, run.seed).on_clusters(run.clusters),
+        );
     }
     Ok((
         core,
@@ -207,7 +222,17 @@ pub fn run(
         .with(FifoChannel::new(64))
         .wait()
         .map_err(|e| anyhow!("declaring the clusters queryable: {e}"))?;
-    let cluster_model = encode(&core.cluster_model())?;
+    // The experiment's model, and one per k of a `[grid] clusters` axis (`?k=`).
+    let mut cluster_models = BTreeMap::new();
+    let own = core
+        .cluster_model(None)
+        .ok_or_else(|| anyhow!("the advisor has no cluster model"))?;
+    cluster_models.insert(None, encode(&own)?);
+    for &k in &plan.config.grid.clusters {
+        if let Some(model) = core.cluster_model(Some(k)) {
+            cluster_models.insert(Some(k), encode(&model)?);
+        }
+    }
     let control = session
         .declare_subscriber(keys.control())
         .with(FifoChannel::new(64))
@@ -257,7 +282,23 @@ pub fn run(
             break;
         }
         while let Ok(Some(q)) = cluster_queries.try_recv() {
-            if let Err(e) = q.reply(q.key_expr().clone(), cluster_model.clone()).wait() {
+            let k = q
+                .parameters()
+                .get(bpa_protocol::keys::CLUSTERS_K)
+                .map(|v| v.parse::<u32>().ok());
+            let Some(model) = k.map_or(cluster_models.get(&None), |k| {
+                k.and_then(|k| cluster_models.get(&Some(k)))
+            }) else {
+                let key = q.key_expr().as_str().to_string();
+                desk.rejects.reject(
+                    "clusters",
+                    &key,
+                    Reason::Refused,
+                    &format!("no model for `{}`", q.parameters()),
+                );
+                continue;
+            };
+            if let Err(e) = q.reply(q.key_expr().clone(), model.clone()).wait() {
                 tracing::warn!("replying with the cluster model: {e}");
             }
         }

@@ -48,6 +48,9 @@ pub struct RunAdvisor {
     rng: Rng,
     /// The run's step counter: one per state it asked about.
     steps: u64,
+    /// `[grid] clusters`: the k of the model this run's states are placed with (`None`: the
+    /// experiment's own, `advice.clusters`).
+    k: Option<u32>,
 }
 
 impl RunAdvisor {
@@ -64,7 +67,14 @@ impl RunAdvisor {
             stored,
             rng: Rng::new(derive_seed(run_seed, SeedStream::Advisor, 0)),
             steps: 0,
+            k: None,
         }
+    }
+
+    /// Places this run's states with the model of `k` clusters (`[grid] clusters`).
+    pub fn on_clusters(mut self, k: Option<u32>) -> Self {
+        self.k = k;
+        self
     }
 
     pub fn ppr(&self) -> Option<&PprTable> {
@@ -117,6 +127,8 @@ pub struct AdvisorCore {
     /// The values of a state k-means works on.
     features: Vec<usize>,
     clusters: Clusters,
+    /// `[grid] clusters`: a model per k (0: the elbow's knee) for the runs that name one.
+    grid_models: BTreeMap<u32, Clusters>,
     oracle: Oracle,
     runs: BTreeMap<u32, RunAdvisor>,
     /// Table changes of the last answered query, for [`AdvisorCore::take_ppr_update`].
@@ -130,10 +142,24 @@ impl AdvisorCore {
             actions,
             features: (0..obs_dim).collect(),
             clusters,
+            grid_models: BTreeMap::new(),
             oracle,
             runs: BTreeMap::new(),
             changes: None,
         }
+    }
+
+    /// The model of `k` clusters, for runs that name it (`RunAdvisor::on_clusters`).
+    pub fn with_model(mut self, k: u32, clusters: Clusters) -> Self {
+        self.grid_models.insert(k, clusters);
+        self
+    }
+
+    /// The model a run's states are placed with.
+    fn model_of(&self, run: &RunAdvisor) -> &Clusters {
+        run.k
+            .and_then(|k| self.grid_models.get(&k))
+            .unwrap_or(&self.clusters)
     }
 
     /// Clusters on these values of a state only (indices below `obs_dim`).
@@ -159,20 +185,24 @@ impl AdvisorCore {
         &self.clusters
     }
 
-    /// The k-means model as actors receive it.
-    pub fn cluster_model(&self) -> ClusterModel {
-        let flat: Vec<f32> = self
-            .clusters
+    /// The k-means model as actors receive it: the experiment's own, or with `k` the grid's
+    /// model of `k` clusters (`None` when there is no such model).
+    pub fn cluster_model(&self, k: Option<u32>) -> Option<ClusterModel> {
+        let clusters = match k {
+            None => &self.clusters,
+            Some(k) => self.grid_models.get(&k)?,
+        };
+        let flat: Vec<f32> = clusters
             .centroids
             .iter()
             .flatten()
             .map(|&v| v as f32)
             .collect();
-        ClusterModel {
+        Some(ClusterModel {
             obs_dim: self.obs_dim as u32,
             features: self.features.iter().map(|&i| i as u32).collect(),
             centroids: f32_blob(&flat),
-        }
+        })
     }
 
     /// The PPR entries the last answered query stored (persistent runs), to publish.
@@ -213,9 +243,10 @@ impl AdvisorCore {
                 "states[{i}] is {v}, not a number the oracle can judge"
             ));
         }
-        if !self.runs.contains_key(&query.run) {
+        let Some(run) = self.runs.get(&query.run) else {
             return Err(format!("run {} is not served here", query.run));
-        }
+        };
+        let model = self.model_of(run);
         states
             .chunks_exact(d.max(1))
             .zip(&query.envs)
@@ -228,7 +259,7 @@ impl AdvisorCore {
                 let projected: Vec<f64> = self.features.iter().map(|&f| state[f]).collect();
                 Ok(Judged {
                     env,
-                    cluster: self.clusters.assign(&projected),
+                    cluster: model.assign(&projected),
                     oracle,
                 })
             })
@@ -380,6 +411,38 @@ mod tests {
     }
 
     #[test]
+    fn a_run_of_a_cluster_axis_places_its_states_with_its_own_model() {
+        // The grid's k = 3: far left, upright, far right.
+        let three = Clusters {
+            dim: 4,
+            centroids: vec![
+                vec![0.0, 0.0, -0.2, 0.0],
+                vec![0.0, 0.0, 0.0, 0.0],
+                vec![0.0, 0.0, 0.2, 0.0],
+            ],
+            sse: 0.0,
+        };
+        let mut core = core().with_model(3, three);
+        let optimistic = Profile::named("optimistic").unwrap();
+        let table = Some(PprTable::new(0.8, 0.05));
+        core.serve(
+            3,
+            RunAdvisor::new(Some(optimistic), table, Stored::Given, 4).on_clusters(Some(3)),
+        );
+        let cluster =
+            |core: &AdvisorCore, run| core.judge(&query(run, 0, 0.19)).unwrap()[0].cluster;
+        assert_eq!(cluster(&core, 0), 1, "the experiment's two clusters");
+        assert_eq!(cluster(&core, 3), 2, "the grid's three");
+        let model = core.cluster_model(Some(3)).unwrap();
+        assert_eq!(f32s_of(&model.centroids).unwrap().len(), 12);
+        assert_eq!(
+            core.cluster_model(None).map(|m| m.centroids.len()),
+            Some(32)
+        );
+        assert!(core.cluster_model(Some(5)).is_none(), "no model of 5");
+    }
+
+    #[test]
     fn advice_given_to_one_actor_is_reused_by_another_of_the_same_run_only() {
         let mut core = core();
         let first = core.answer(&query(0, 0, 0.09)).unwrap().advice[0];
@@ -439,7 +502,7 @@ mod tests {
             None,
             "a non-persistent run has no table"
         );
-        let model = core.cluster_model();
+        let model = core.cluster_model(None).unwrap();
         assert_eq!(model.obs_dim, 4);
         assert_eq!(model.features, vec![0, 1, 2, 3]);
         assert_eq!(

@@ -240,7 +240,7 @@ mod tests {
     }
 
     #[test]
-    fn a_decay_axis_multiplies_the_runs_that_keep_advice_and_names_them() {
+    fn cluster_and_decay_axes_multiply_the_advised_runs_and_name_them() {
         let grid = "name = \"t\"\npreset = \"paper\"\nseeds = [0, 1]\n[grid]\n\
                     agents = [\"baseline\", \"non-persistent\", \"persistent\", \"reuse-first\"]\n\
                     advisors = [\"realistic\"]\n";
@@ -267,6 +267,20 @@ mod tests {
             .find(|r| r.name.ends_with("d0.01-s1"))
             .unwrap();
         assert_eq!(d.ppr_decay_of(&axis.config.advice), 0.01);
+        let k = Plan::new(
+            parse(&format!(
+                "{grid}clusters = [0, 8]\n[advice]\nfit_states = 2000\n"
+            ))
+            .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(k.runs.len(), 2 + 3 * 2 * 2, "every advised agent, by k");
+        let names: Vec<&str> = k.runs.iter().map(|r| r.name.as_str()).collect();
+        assert!(names.contains(&"cartpole-reuse-first-realistic-kelbow-s0"));
+        assert!(names.contains(&"cartpole-non-persistent-realistic-k8-s1"));
+        assert!(names.contains(&"cartpole-baseline-none-s0"));
+        let err = parse(&format!("{grid}clusters = [6000]\n")).unwrap_err();
+        assert!(err.contains("grid.clusters"), "{err}");
         let err = parse(&format!("{grid}ppr_decay = [1.5]\n")).unwrap_err();
         assert!(err.contains("grid.ppr_decay"), "{err}");
         let err = parse(&format!("{grid}[advice]\nppr_stores = \"oracle\"\n")).unwrap_err();

@@ -52,6 +52,9 @@ impl Channel {
 
 const ROOT: &str = "bpa";
 
+/// The parameter of a clusters query that names its k.
+pub const CLUSTERS_K: &str = "k";
+
 /// Checks that `chunk` can stand as one chunk of a key expression and of a file name.
 pub fn check_chunk(chunk: &str) -> Result<(), String> {
     let ok = !chunk.is_empty()
@@ -143,6 +146,12 @@ impl Keys {
     /// `bpa/<exp>/clusters`: the advisor's k-means model (a queryable).
     pub fn clusters(&self) -> String {
         format!("{ROOT}/{}/clusters", self.experiment)
+    }
+
+    /// `bpa/<exp>/clusters?k=<k>`: the selector of the model for runs of `k` clusters (0: the
+    /// elbow's knee), for an experiment whose grid has a `clusters` axis.
+    pub fn clusters_with(&self, k: u32) -> String {
+        format!("{}?{CLUSTERS_K}={k}", self.clusters())
     }
 
     /// `bpa/<exp>/alive/<role>`: the liveliness token of one process.

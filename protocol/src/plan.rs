@@ -219,7 +219,7 @@ pub struct AdviceConfig {
     pub fit_noise: f64,
     /// Reuse-first agents: the least probability of a kept entry that is taken instead of
     /// asking. Ours (the paper leaves it open): 0.5, so that a fresh entry (0.8) is reused first
-    /// for its first 6 steps at the paper's decay of 0.05.
+    /// for 7 steps at the paper's decay of 0.05 (ages 0 to 6).
     #[serde(default = "default_reuse_first_min_probability")]
     pub reuse_first_min_probability: f64,
 }
@@ -234,6 +234,10 @@ pub struct GridConfig {
     pub agents: Vec<AgentKind>,
     /// Advisor profiles; `none` for baseline agents (the advisor service arrives with issue 3).
     pub advisors: Vec<String>,
+    /// k-means clusters of the advised runs, one run group per value (0: the elbow's knee);
+    /// empty: `advice.clusters` alone, and run names without a `-k…` part.
+    #[serde(default)]
+    pub clusters: Vec<u32>,
     /// PPR decays of the runs that keep advice, one run group per value; empty:
     /// `advice.ppr_decay` alone, and run names without a `-d…` part.
     #[serde(default)]
@@ -289,6 +293,9 @@ pub struct RunSpec {
     pub agent: AgentKind,
     pub advisor: String,
     pub seed: u64,
+    /// `[grid] clusters`: this run's k (0: the elbow's knee); `None`: `advice.clusters`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clusters: Option<u32>,
     /// `[grid] ppr_decay`: this run's decay; `None`: `advice.ppr_decay`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ppr_decay: Option<f64>,
@@ -301,13 +308,23 @@ impl RunSpec {
         self.advisor == HUMAN_ADVISOR
     }
 
-    /// `<env>-<agent>-<advisor>[-d<decay>]`: the run's name without its seed.
+    /// `<env>-<agent>-<advisor>[-k<K>|-kelbow][-d<decay>]`: the run's name without its seed.
     pub fn configuration(&self, env: &str) -> String {
         let mut name = format!("{env}-{}-{}", self.agent.name(), self.advisor);
+        match self.clusters {
+            Some(0) => name.push_str("-kelbow"),
+            Some(k) => name.push_str(&format!("-k{k}")),
+            None => {}
+        }
         if let Some(d) = self.ppr_decay {
             name.push_str(&format!("-d{d}"));
         }
         name
+    }
+
+    /// The run's k-means clusters (0: the elbow's knee).
+    pub fn clusters_of(&self, advice: &AdviceConfig) -> u32 {
+        self.clusters.unwrap_or(advice.clusters)
     }
 
     /// The run's PPR decay per step.
@@ -644,6 +661,17 @@ impl ExperimentConfig {
                 "every decay must lie in [0, 1]",
             )?;
         }
+        let most = self.grid.clusters.iter().copied().max().unwrap_or(0);
+        check(
+            v.fit_states >= 10 * most as usize,
+            "grid.clusters",
+            "advice.fit_states must be at least 10 states per cluster of the largest k",
+        )?;
+        check(
+            !self.grid.clusters.contains(&0) || v.elbow_k_max > 0,
+            "grid.clusters",
+            "0 (the elbow's knee) needs advice.elbow_k_max of at least 1",
+        )?;
         check(
             v.reuse_first_min_probability > 0.0 && v.reuse_first_min_probability <= 1.0,
             "advice.reuse_first_min_probability",
@@ -689,6 +717,12 @@ impl ExperimentConfig {
                     .cloned()
                     .collect()
             };
+            let ks: Vec<Option<u32>> =
+                if agent != AgentKind::Baseline && !self.grid.clusters.is_empty() {
+                    self.grid.clusters.iter().map(|&k| Some(k)).collect()
+                } else {
+                    vec![None]
+                };
             let decays: Vec<Option<f64>> =
                 if agent.keeps_advice() && !self.grid.ppr_decay.is_empty() {
                     self.grid.ppr_decay.iter().map(|&d| Some(d)).collect()
@@ -696,18 +730,22 @@ impl ExperimentConfig {
                     vec![None]
                 };
             for advisor in advisors {
-                for &ppr_decay in &decays {
-                    for &seed in &self.seeds {
-                        let mut run = RunSpec {
-                            index: runs.len() as u32,
-                            name: String::new(),
-                            agent,
-                            advisor: advisor.clone(),
-                            seed,
-                            ppr_decay,
-                        };
-                        run.name = format!("{}-s{seed}", run.configuration(self.env.kind.name()));
-                        runs.push(run);
+                for &clusters in &ks {
+                    for &ppr_decay in &decays {
+                        for &seed in &self.seeds {
+                            let mut run = RunSpec {
+                                index: runs.len() as u32,
+                                name: String::new(),
+                                agent,
+                                advisor: advisor.clone(),
+                                seed,
+                                clusters,
+                                ppr_decay,
+                            };
+                            run.name =
+                                format!("{}-s{seed}", run.configuration(self.env.kind.name()));
+                            runs.push(run);
+                        }
                     }
                 }
             }
