@@ -92,6 +92,8 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         epsilon: 0.0,
         wall_ms: 0,
         lease: 0,
+        reused_views: Vec::new().into(),
+        reused_actions: Vec::new().into(),
     };
     let stop = Control::Stop {
         reason: "an impostor says stop".into(),

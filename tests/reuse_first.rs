@@ -70,6 +70,23 @@ fn a_reuse_first_agent_asks_only_when_its_table_keeps_too_little() {
     );
     // With entries that never decayed it would ask once per cluster (3).
     assert!(interactions > 3, "asked again once entries decayed");
+    // Every reuse is recorded with its state, and judged by the oracle in the report.
+    let csv =
+        std::fs::read_to_string(results.join("runs").join(REUSE_FIRST).join("reuses.csv")).unwrap();
+    assert_eq!(csv.lines().count() as u64 - 1, reuses);
+    assert!(
+        csv.starts_with("episode,action,x,x_dot,theta,theta_dot\n"),
+        "{csv:.80}"
+    );
+    let run = summary(&results)["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["run"] == REUSE_FIRST)
+        .unwrap()
+        .clone();
+    let accuracy = run["ppr_accuracy"].as_f64().expect("an accuracy");
+    assert!((0.0..=1.0).contains(&accuracy), "{accuracy}");
 
     run_ok(&file, &b, &["--no-progress"]);
     assert_eq!(

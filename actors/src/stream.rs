@@ -41,6 +41,10 @@ pub struct Stream {
     agent: AgentKind,
     ep_interactions: u32,
     ep_reuses: u32,
+    /// The advisor's view of each state of this episode whose action was reused, and the
+    /// action (the stats carry them: `bpa report` judges them with the oracle).
+    ep_reused_views: Vec<f32>,
+    ep_reused_actions: Vec<u8>,
     env: Box<dyn Environment>,
     /// This stream's seed; episode e's generator is derived from it and e.
     seed: u64,
@@ -90,6 +94,8 @@ impl Stream {
             agent: spec.agent,
             ep_interactions: 0,
             ep_reuses: 0,
+            ep_reused_views: Vec::new(),
+            ep_reused_actions: Vec::new(),
             env,
             seed: derive_seed(spec.seed, SeedStream::Actor, u64::from(actor)),
             rng: Rng::new(0),
@@ -151,6 +157,8 @@ impl Stream {
         self.ep_reward = 0.0;
         self.ep_interactions = 0;
         self.ep_reuses = 0;
+        self.ep_reused_views.clear();
+        self.ep_reused_actions.clear();
         self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
         self.ep_started = Instant::now();
     }
@@ -238,7 +246,7 @@ impl Stream {
         if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
             self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
         }
-        self.ep_reuses += 1;
+        self.count_reuse(reuse.action);
         self.act(action)
     }
 
@@ -278,7 +286,7 @@ impl Stream {
                 Some(r)
                     if self.agent.keeps_advice() && self.rng.chance(f64::from(r.probability)) =>
                 {
-                    self.ep_reuses += 1;
+                    self.count_reuse(r.action);
                     usize::from(r.action)
                 }
                 _ => self.rng.below(n as u64) as usize,
@@ -287,6 +295,13 @@ impl Stream {
             policy.greedy(&self.obs)?
         };
         self.act(action)
+    }
+
+    /// A reuse of `action` in the current state.
+    fn count_reuse(&mut self, action: u8) {
+        self.ep_reuses += 1;
+        self.ep_reused_views.extend_from_slice(&self.view);
+        self.ep_reused_actions.push(action);
     }
 
     /// Plays `action`: the environment steps, the transition is kept, and at an episode's end
@@ -333,6 +348,8 @@ impl Stream {
             epsilon: self.ep_epsilon,
             wall_ms: self.ep_started.elapsed().as_millis() as u64,
             lease: self.lease,
+            reused_views: f32_blob(&self.ep_reused_views),
+            reused_actions: self.ep_reused_actions.clone().into(),
         };
         self.episodes_done += 1;
         self.state = if self.episodes_done >= self.total_episodes {

@@ -44,6 +44,23 @@ pub struct Fitted {
     pub feature_names: Vec<String>,
 }
 
+/// The oracle the advisor of `plan` judges states with: the scripted CartPole expert or a
+/// checkpoint policy, the navigation planner. `bpa report` asks it about the states of PPR
+/// reuses (the PPR accuracy), long after the runs.
+pub fn oracle_of(plan: &Plan) -> Result<Oracle> {
+    let c = &plan.config;
+    match c.env.kind {
+        EnvKind::Cartpole => cartpole_oracle(plan),
+        EnvKind::Navigation => {
+            if c.advice.oracle != "expert" {
+                bail!("advice.oracle: navigation's oracle is the planner (`expert`)");
+            }
+            let layout = Layout::load(&c.env.layout).map_err(|e| anyhow!("env.layout: {e}"))?;
+            Ok(Oracle::Planner(Planner::new(&layout)))
+        }
+    }
+}
+
 /// Builds the advisor for every advised run of `plan`: the fitted clusters and one
 /// [`RunAdvisor`] per run. With `fitted`, a model saved by an earlier advisor of the experiment
 /// (a restart), that model is taken instead of a new fit.

@@ -491,7 +491,7 @@ fn run_progress_of(
     let bar = multi.add(ProgressBar::new(plan.config.episodes));
     bar.set_style(style);
     bar.set_prefix(spec.name.clone());
-    let log = EpisodeLog::open(out, &spec.name)?;
+    let log = EpisodeLog::open(out, &spec.name, plan.config.env.advisor_view_names())?;
     let rewards: Vec<f64> = if log.rows > 0 {
         crate::results::read_episodes(
             &crate::results::run_dir(out, &spec.name).join("episodes.csv"),
@@ -576,6 +576,7 @@ fn supervise(
         }
         if let Ok(Some(sample)) = inbound.stats.recv_timeout(Duration::from_millis(50)) {
             let key = sample.key_expr().as_str();
+            let view_dim = plan.config.env.advisor_view_names().len();
             if let Some(s) = decode_sample::<EpisodeStats>(&sample, "stats", rejects) {
                 let by_key = keys
                     .run_of(key)
@@ -586,6 +587,12 @@ fn supervise(
                         key,
                         Reason::NonFinite,
                         &format!("reward {}, epsilon {}", s.reward, s.epsilon),
+                    ),
+                    _ if s.reuse_shape_error(view_dim).is_some() => rejects.reject(
+                        "stats",
+                        key,
+                        Reason::BadShape,
+                        &s.reuse_shape_error(view_dim).unwrap_or_default(),
                     ),
                     Some(i) if i == s.run as usize && s.lease != pool.book.lease(i) => rejects
                         .reject(

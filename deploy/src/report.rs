@@ -343,14 +343,18 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
     let _ = writeln!(md, "## Per configuration\n");
     let _ = writeln!(
         md,
-        "| configuration | seeds | mean reward | final avg-100 (mean ± std) | first episode with avg-100 ≥ {} | interactions per run | share of steps |",
+        "| configuration | seeds | mean reward | final avg-100 (mean ± std) | first episode with avg-100 ≥ {} | interactions per run | share of steps | reuses per run | PPR accuracy |",
         c.solved_at
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     for k in &s.configurations {
+        let accuracy = match (k.ppr_accuracy_mean, k.ppr_accuracy_std) {
+            (Some(m), Some(sd)) => format!("{:.1} ± {:.1} %", 100.0 * m, 100.0 * sd),
+            _ => "–".to_string(),
+        };
         let _ = writeln!(
             md,
-            "| {} | {} | {:.1} | {:.1} ± {:.1} | {} | {:.0} | {:.2} % |",
+            "| {} | {} | {:.1} | {:.1} ± {:.1} | {} | {:.0} | {:.2} % | {:.0} | {accuracy} |",
             k.configuration,
             k.seeds.len(),
             k.mean_reward,
@@ -358,9 +362,15 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
             k.final_average_100_std,
             fmt_solved(&k.episodes_to_solve),
             k.interactions_mean,
-            100.0 * k.interaction_share
+            100.0 * k.interaction_share,
+            k.reuses_mean
         );
     }
+    let _ = writeln!(
+        md,
+        "\nPPR accuracy: the share of a run's reused actions that the oracle would have taken in \
+         the same state (`runs/<run>/reuses.csv`, judged when the report is written)."
+    );
     let _ = writeln!(md, "\n## Per run\n");
     let _ = writeln!(
         md,

@@ -20,11 +20,21 @@ pub fn run_dir(out: &Path, run: &str) -> PathBuf {
     out.join("runs").join(run)
 }
 
-/// One run's `episodes.csv`, opened for appending; every row is written through at once.
+/// `runs/<run>/reuses.csv`: one row per PPR reuse, the episode's row in `episodes.csv`, the
+/// action, and the advisor's view of the state (`bpa report` judges them with the oracle).
+pub const REUSES: &str = "reuses.csv";
+
+/// One run's `episodes.csv`, opened for appending; every row is written through at once. Its
+/// `reuses.csv` is opened at the first reuse.
 pub struct EpisodeLog {
     file: File,
     path: PathBuf,
     pub rows: u64,
+    out: PathBuf,
+    run: String,
+    /// `episode,action,<view names>`.
+    reuses_header: String,
+    reuses: Option<File>,
 }
 
 /// Opens `runs/<run>/<name>` for appending: a new file gets its header line; an existing one
@@ -54,18 +64,53 @@ pub fn open_run_csv(out: &Path, run: &str, name: &str, header: &str) -> Result<(
 }
 
 impl EpisodeLog {
-    /// Opens the run's log, new or (taken up again) as far as it goes.
-    pub fn open(out: &Path, run: &str) -> Result<Self> {
+    /// Opens the run's log, new or (taken up again) as far as it goes; `view` names the values
+    /// of the advisor's view of a state.
+    pub fn open(out: &Path, run: &str, view: &[&str]) -> Result<Self> {
         let (file, rows) = open_run_csv(out, run, "episodes.csv", EPISODES_HEADER)?;
         Ok(EpisodeLog {
             file,
             path: run_dir(out, run).join("episodes.csv"),
             rows,
+            out: out.to_path_buf(),
+            run: run.to_string(),
+            reuses_header: format!("episode,action,{}", view.join(",")),
+            reuses: None,
         })
     }
 
-    /// Appends a recorded episode as row number `self.rows`.
+    /// Appends the episode's reuses (checked by `EpisodeStats::reuse_shape_error`) as rows of
+    /// episode `self.rows`.
+    fn append_reuses(&mut self, s: &EpisodeStats) -> Result<()> {
+        let views = bpa_protocol::messages::f32s_of(&s.reused_views).unwrap_or_default();
+        let n = s.reused_actions.len();
+        if n == 0 || !views.len().is_multiple_of(n) {
+            return Ok(());
+        }
+        if self.reuses.is_none() {
+            let (file, _) = open_run_csv(&self.out, &self.run, REUSES, &self.reuses_header)?;
+            self.reuses = Some(file);
+        }
+        let dim = views.len() / n;
+        let mut text = String::new();
+        for (action, view) in s.reused_actions.iter().zip(views.chunks_exact(dim.max(1))) {
+            let values: Vec<String> = view.iter().map(f32::to_string).collect();
+            text.push_str(&format!("{},{action},{}\n", self.rows, values.join(",")));
+        }
+        if let Some(file) = &mut self.reuses {
+            file.write_all(text.as_bytes()).with_context(|| {
+                format!(
+                    "appending to {}",
+                    run_dir(&self.out, &self.run).join(REUSES).display()
+                )
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Appends a recorded episode as row number `self.rows` (its reuses first).
     pub fn append(&mut self, s: &EpisodeStats) -> Result<()> {
+        self.append_reuses(s)?;
         // One write per row, so a reader never sees half a line.
         let line = format!(
             "{},{},{},{},{},{},{}\n",
@@ -155,6 +200,9 @@ pub struct RunSummary {
     pub steps: u64,
     pub interactions: u64,
     pub reuses: u64,
+    /// The share of its PPR reuses whose action the oracle would have chosen in the same state
+    /// (`reuses.csv`, judged afterwards); `None` without reuses.
+    pub ppr_accuracy: Option<f64>,
     /// Average-100 after each episode (for plots; not serialised).
     #[serde(skip)]
     pub average_100: Vec<f64>,
@@ -175,6 +223,9 @@ pub struct ConfigurationSummary {
     pub interactions_mean: f64,
     pub interaction_share: f64,
     pub reuses_mean: f64,
+    /// Mean and spread over its seeds of the runs' PPR accuracy (runs that reused anything).
+    pub ppr_accuracy_mean: Option<f64>,
+    pub ppr_accuracy_std: Option<f64>,
 }
 
 pub fn mean_std(values: &[f64]) -> (f64, f64) {
@@ -202,8 +253,41 @@ pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary
         steps: rows.iter().map(|r| r.steps).sum(),
         interactions: rows.iter().map(|r| r.interactions).sum(),
         reuses: rows.iter().map(|r| r.reuses).sum(),
+        ppr_accuracy: ppr_accuracy(plan, &run_dir(out, &spec.name).join(REUSES))?,
         average_100,
     })
+}
+
+/// The share of the reuses in `path` (a run's `reuses.csv`) whose action the experiment's
+/// oracle takes in the recorded state; `None` when the run has none.
+pub fn ppr_accuracy(plan: &Plan, path: &Path) -> Result<Option<f64>> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(None);
+    };
+    let oracle = bpa_advisor::process::oracle_of(plan)?;
+    let (mut agree, mut total) = (0u64, 0u64);
+    for (n, line) in text.lines().enumerate().skip(1) {
+        let bad = || {
+            anyhow::anyhow!(
+                "{} line {}: not episode,action,view…",
+                path.display(),
+                n + 1
+            )
+        };
+        let mut fields = line.split(',');
+        fields.next().ok_or_else(bad)?;
+        let action: usize = fields.next().and_then(|a| a.parse().ok()).ok_or_else(bad)?;
+        let view: Vec<f64> = fields
+            .map(|v| v.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?;
+        let best = oracle
+            .action(&view)
+            .map_err(|e| anyhow::anyhow!("{} line {}: the oracle: {e}", path.display(), n + 1))?;
+        agree += u64::from(best == action);
+        total += 1;
+    }
+    Ok((total > 0).then(|| agree as f64 / total as f64))
 }
 
 /// Groups runs by configuration, in the plan's order.
@@ -227,6 +311,8 @@ pub fn summarise(plan: &Plan, runs: &[RunSummary]) -> Vec<ConfigurationSummary> 
                 interactions_mean: 0.0,
                 interaction_share: 0.0,
                 reuses_mean: 0.0,
+                ppr_accuracy_mean: None,
+                ppr_accuracy_std: None,
             });
         }
         let c = out
@@ -247,6 +333,11 @@ pub fn summarise(plan: &Plan, runs: &[RunSummary]) -> Vec<ConfigurationSummary> 
             .filter(|(s, _)| s.configuration(env) == c.configuration)
             .map(|(_, r)| r)
             .collect();
+        let accuracy: Vec<f64> = members.iter().filter_map(|r| r.ppr_accuracy).collect();
+        if !accuracy.is_empty() {
+            let (m, s) = mean_std(&accuracy);
+            (c.ppr_accuracy_mean, c.ppr_accuracy_std) = (Some(m), Some(s));
+        }
         let finals: Vec<f64> = members.iter().map(|r| r.final_average_100).collect();
         (c.final_average_100_mean, c.final_average_100_std) = mean_std(&finals);
         c.mean_reward = mean_std(&members.iter().map(|r| r.mean_reward).collect::<Vec<_>>()).0;
@@ -267,6 +358,43 @@ pub fn summarise(plan: &Plan, runs: &[RunSummary]) -> Vec<ConfigurationSummary> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ppr_accuracy_is_the_share_of_reuses_the_oracle_agrees_with() {
+        let config = crate::experiment::parse_experiment(
+            Path::new("t.toml"),
+            "name = \"t\"\npreset = \"paper\"\n",
+        )
+        .unwrap();
+        let plan = Plan::new(config).unwrap();
+        let dir = std::env::temp_dir().join(format!("bpa-accuracy-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(REUSES);
+        assert_eq!(ppr_accuracy(&plan, &path).unwrap(), None, "no reuses");
+        let oracle = bpa_advisor::process::oracle_of(&plan).unwrap();
+        let states = [
+            [0.0, 0.0, 0.1, 0.5],
+            [0.0, 0.0, -0.1, -0.5],
+            [0.1, 0.2, 0.0, 0.0],
+        ];
+        let mut text = "episode,action,x,x_dot,theta,theta_dot\n".to_string();
+        for (i, s) in states.iter().enumerate() {
+            let best = oracle.action(s).unwrap();
+            // The first two agree with the oracle, the third does not.
+            let action = if i < 2 { best } else { 1 - best };
+            text.push_str(&format!(
+                "{i},{action},{},{},{},{}\n",
+                s[0], s[1], s[2], s[3]
+            ));
+        }
+        std::fs::write(&path, &text).unwrap();
+        let share = ppr_accuracy(&plan, &path).unwrap().unwrap();
+        assert!((share - 2.0 / 3.0).abs() < 1e-12, "{share}");
+        std::fs::write(&path, format!("{text}3,1,0.1\n")).unwrap();
+        let e = ppr_accuracy(&plan, &path).unwrap_err().to_string();
+        assert!(e.contains(REUSES) && e.contains("line 5"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn running_average_uses_the_last_hundred() {

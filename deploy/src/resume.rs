@@ -240,6 +240,16 @@ pub fn cut_run(plan: &Plan, out: &Path, i: usize, episode: u64, keep: u64) -> Re
     let dir = run_dir(out, &run.name);
     let keep = keep as usize;
     cut_csv(&dir.join("episodes.csv"), |row, _| row < keep)?;
+    // PPR reuses of the episodes kept (the first column is the episode's row).
+    let reuses = dir.join(crate::results::REUSES);
+    if reuses.exists() {
+        cut_csv(&reuses, |_, line| {
+            line.split(',')
+                .next()
+                .and_then(|e| e.parse::<usize>().ok())
+                .is_some_and(|e| e < keep)
+        })?;
+    }
     if run.is_human() {
         cut_csv(&dir.join("advice.csv"), |_, line| {
             line.split(',')

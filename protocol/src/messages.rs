@@ -169,6 +169,35 @@ pub struct EpisodeStats {
     pub wall_ms: u64,
     /// The run's lease the sending actor holds.
     pub lease: u32,
+    /// The advisor's view of each state whose action was a PPR reuse, in step order
+    /// (`reuses × view values` f32): `bpa report` asks the oracle about them afterwards (the
+    /// PPR accuracy), so that no actor ever consults it.
+    pub reused_views: ByteBuf,
+    /// The action reused in each of those states.
+    pub reused_actions: ByteBuf,
+}
+
+impl EpisodeStats {
+    /// Why the reused states do not fit `reuses` and a view of `view_dim` values, if they do
+    /// not.
+    pub fn reuse_shape_error(&self, view_dim: usize) -> Option<String> {
+        let Some(views) = f32s_of(&self.reused_views) else {
+            return Some("reused_views is not f32s".into());
+        };
+        let n = self.reused_actions.len();
+        if n != self.reuses as usize || views.len() != n * view_dim {
+            return Some(format!(
+                "{} reused actions and {} view values for {} reuses of {view_dim} values",
+                n,
+                views.len(),
+                self.reuses
+            ));
+        }
+        views
+            .iter()
+            .find(|v| !v.is_finite())
+            .map(|v| format!("a reused state holds {v}"))
+    }
 }
 
 impl Message for EpisodeStats {

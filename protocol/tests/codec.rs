@@ -1,4 +1,4 @@
-//! The wire format, pinned: golden bytes of version 4 and the typed decode errors.
+//! The wire format, pinned: golden bytes of version 5 and the typed decode errors.
 
 use bpa_protocol::messages::*;
 use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
@@ -16,23 +16,29 @@ fn stats() -> EpisodeStats {
         epsilon: 0.5,
         wall_ms: 12,
         lease: 2,
+        reused_views: f32_blob(&[0.5, 0.0, 0.0, 0.0, -0.5, 0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0]),
+        reused_actions: vec![1u8, 0, 1].into(),
     }
 }
 
 #[test]
-fn golden_bytes_of_version_4() {
-    assert_eq!(PROTOCOL_VERSION, 4);
-    // magic "BP", version 4 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
+fn golden_bytes_of_version_5() {
+    assert_eq!(PROTOCOL_VERSION, 5);
+    // magic "BP", version 5 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
     assert_eq!(
         encode(&stats()).unwrap(),
         [
-            b'B', b'P', 4, 0, 3, // envelope
+            b'B', b'P', 5, 0, 3, // envelope
             2, 1, 0xAC, 0x02, 1, // run, actor, episode 300 (varint), recorded
             0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
             0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
             0, 0, 0, 0, 0, 0, 0xE0, 0x3F, // epsilon 0.5
             12,   // wall_ms
             2,    // lease
+            48, 0, 0, 0, 0x3F, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, // reused_views: 12 f32 …
+            0, 0, 0, 0xBF, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, // … 0.5 | -0.5 | 0.25, zeros
+            0, 0, 0x80, 0x3E, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, //
+            3, 1, 0, 1, // reused_actions
         ]
     );
     assert_eq!(
@@ -40,16 +46,16 @@ fn golden_bytes_of_version_4() {
             reason: "ok".into()
         })
         .unwrap(),
-        [b'B', b'P', 4, 0, 4, 0, 2, b'o', b'k']
+        [b'B', b'P', 5, 0, 4, 0, 2, b'o', b'k']
     );
     // Advice rounds (new in 4): kinds 14 and 15, then the length of their list.
     assert_eq!(
         encode(&AdviceRound { queries: vec![] }).unwrap(),
-        [b'B', b'P', 4, 0, 14, 0]
+        [b'B', b'P', 5, 0, 14, 0]
     );
     assert_eq!(
         encode(&AdviceRoundReply { replies: vec![] }).unwrap(),
-        [b'B', b'P', 4, 0, 15, 0]
+        [b'B', b'P', 5, 0, 15, 0]
     );
     let batch = TransitionBatch {
         run: 0,
@@ -66,7 +72,7 @@ fn golden_bytes_of_version_4() {
     assert_eq!(
         encode(&batch).unwrap(),
         [
-            b'B', b'P', 4, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
+            b'B', b'P', 5, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
             4, 0, 0, 0x80, 0x3F, // states: [1.0] as a 4-byte blob
             1, 1, // actions
             4, 0, 0, 0x80, 0xBF, // rewards: [-1.0]
@@ -88,7 +94,7 @@ fn golden_bytes_of_version_4() {
     assert_eq!(
         encode(&weights).unwrap(),
         [
-            b'B', b'P', 4, 0, 2, 1, 9, 80, // envelope, run, version, updates
+            b'B', b'P', 5, 0, 2, 1, 9, 80, // envelope, run, version, updates
             1, 5, // consumed: [5]
             1, 2, // episodes: [2]
             7, // lease
@@ -302,7 +308,7 @@ fn random_bytes_never_panic() {
         let len = rng.below(64) as usize;
         let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         if len >= 5 && rng.chance(0.5) {
-            bytes[..5].copy_from_slice(&[b'B', b'P', 4, 0, 1 + rng.below(7) as u8]);
+            bytes[..5].copy_from_slice(&[b'B', b'P', 5, 0, 1 + rng.below(7) as u8]);
         }
         let _ = decode::<TransitionBatch>(&bytes);
         let _ = decode::<PolicyWeights>(&bytes);

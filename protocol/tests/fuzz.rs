@@ -178,6 +178,8 @@ fn millions_of_mutated_messages_decode_or_fail_without_a_panic() {
         epsilon: 0.5,
         wall_ms: 12,
         lease: 2,
+        reused_views: f32_blob(&[0.1; 12]),
+        reused_actions: vec![1u8, 0, 1].into(),
     };
     let results = [
         fuzz("TransitionBatch", &batch, 1),
