@@ -88,6 +88,37 @@ fn a_reuse_first_agent_asks_only_when_its_table_keeps_too_little() {
     let accuracy = run["ppr_accuracy"].as_f64().expect("an accuracy");
     assert!((0.0..=1.0).contains(&accuracy), "{accuracy}");
 
+    // `bpa report` writes the future-work section again from the folder alone.
+    for f in ["report.md", "questions.png", "accuracy.png", "summary.json"] {
+        std::fs::remove_file(results.join(f)).unwrap();
+    }
+    let report = bpa().arg("report").arg(&results).output().unwrap();
+    assert!(
+        report.status.success(),
+        "{}",
+        String::from_utf8_lossy(&report.stderr)
+    );
+    let md = std::fs::read_to_string(results.join("report.md")).unwrap();
+    assert!(md.contains("## The paper's future work"), "{md}");
+    assert!(md.contains("fewer"), "the questions saved: {md}");
+    for png in ["questions.png", "accuracy.png"] {
+        assert!(
+            std::fs::metadata(results.join(png)).unwrap().len() > 1000,
+            "{png}"
+        );
+    }
+    assert_eq!(
+        summary(&results)["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["run"] == REUSE_FIRST)
+            .unwrap()["ppr_accuracy"]
+            .as_f64(),
+        Some(accuracy),
+        "the same accuracy from the folder alone"
+    );
+
     run_ok(&file, &b, &["--no-progress"]);
     assert_eq!(
         episodes_without_wall(&results, REUSE_FIRST),

@@ -8,7 +8,9 @@
 //! - [`results`]: `episodes.csv` and the per-run / per-configuration figures.
 //! - [`advice_log`]: a human run's `advice.csv` and the person measured as an advisor.
 //! - [`report`]: `summary.json` and `report.md`.
-//! - [`plot`]: `rewards.png`, `elbow.png`, `clusters.png`.
+//! - [`plot`]: `rewards.png`, `elbow.png`, `clusters.png`; [`plot_points`]: `questions.png`,
+//!   `accuracy.png`.
+//! - [`future_work`]: the report's section on reuse-first agents and the number of clusters.
 //! - [`reference`]: the authors' CartPole logs, summarised like ours.
 //! - [`bench`]: `bpa bench` ([`bench_human`]: key-to-actor latency through [`browser`], headless
 //!   Chromium over WebDriver, which the browser tests use too).
@@ -30,8 +32,10 @@ pub mod dashboard;
 pub mod elbow;
 pub mod eval;
 pub mod experiment;
+pub mod future_work;
 pub mod launcher;
 pub mod plot;
+pub mod plot_points;
 pub mod pool;
 pub mod reference;
 pub mod report;

@@ -217,7 +217,11 @@ pub fn write_all(
         "average-100 reward",
         Some(plan.config.solved_at),
     )?;
-    std::fs::write(out.join("report.md"), markdown(plan, &summary)).context("writing report.md")?;
+    let mut md = markdown(plan, &summary);
+    if crate::future_work::applies(plan) {
+        crate::future_work::write(plan, out, &summary, &mut md)?;
+    }
+    std::fs::write(out.join("report.md"), md).context("writing report.md")?;
     Ok(summary)
 }
 

@@ -1,0 +1,139 @@
+//! The future-work figures: `questions.png` (interactions per run against mean reward, one point
+//! per configuration, error bars of one standard deviation over its seeds) and `accuracy.png`
+//! (PPR accuracy against k on a log scale, one line per agent and decay).
+
+use std::path::Path;
+
+use anyhow::{Result, anyhow};
+use plotters::prelude::*;
+
+use crate::plot::{COLOURS, register_font};
+
+/// One configuration: `x` and `y` as (mean, standard deviation) over its seeds.
+pub struct Point {
+    pub label: String,
+    /// Points of one group share a colour and a legend entry.
+    pub group: String,
+    pub x: (f64, f64),
+    pub y: (f64, f64),
+}
+
+fn range(values: impl Iterator<Item = (f64, f64)>) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (m, sd)| {
+        (lo.min(m - sd), hi.max(m + sd))
+    });
+    if !lo.is_finite() || !hi.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-9);
+    (lo - pad, hi + pad)
+}
+
+pub fn plot_questions(path: &Path, points: &[Point]) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(path, (900, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let (x0, x1) = range(points.iter().map(|p| p.x));
+    let (y0, y1) = range(points.iter().map(|p| p.y));
+    let mut chart = ChartBuilder::on(&root)
+        .caption("questions against reward", ("sans-serif", 20))
+        .margin(14)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x0.max(0.0)..x1, y0.max(0.0)..y1)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("interactions per run (questions answered with advice)")
+        .y_desc("mean reward per episode")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    let mut groups: Vec<&str> = Vec::new();
+    for p in points {
+        if !groups.contains(&p.group.as_str()) {
+            groups.push(&p.group);
+        }
+    }
+    for (g, group) in groups.iter().enumerate() {
+        let colour = COLOURS[g % COLOURS.len()];
+        let members: Vec<&Point> = points.iter().filter(|p| p.group == *group).collect();
+        let vertical = members
+            .iter()
+            .map(|p| ErrorBar::new_vertical(p.x.0, p.y.0 - p.y.1, p.y.0, p.y.0 + p.y.1, colour, 6));
+        chart.draw_series(vertical).map_err(|e| anyhow!("{e}"))?;
+        let horizontal = members.iter().map(|p| {
+            ErrorBar::new_horizontal(p.y.0, p.x.0 - p.x.1, p.x.0, p.x.0 + p.x.1, colour, 6)
+        });
+        chart.draw_series(horizontal).map_err(|e| anyhow!("{e}"))?;
+        chart
+            .draw_series(
+                members
+                    .iter()
+                    .map(|p| Circle::new((p.x.0, p.y.0), 5, colour.filled())),
+            )
+            .map_err(|e| anyhow!("{e}"))?
+            .label(*group)
+            .legend(move |(x, y)| Circle::new((x + 8, y), 5, colour.filled()));
+        chart
+            .draw_series(members.iter().map(|p| {
+                EmptyElement::at((p.x.0, p.y.0))
+                    + Text::new(
+                        p.label.trim_start_matches(group).trim().to_string(),
+                        (8, -14),
+                        ("sans-serif", 12).into_font().color(&colour),
+                    )
+            }))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    crate::plot::legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))
+}
+
+/// A line of `accuracy.png`: its label, and points of (k, mean, standard deviation).
+pub type AccuracyLine = (String, Vec<(f64, f64, f64)>);
+
+pub fn plot_accuracy(path: &Path, lines: &[AccuracyLine]) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(path, (760, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let ks = lines.iter().flat_map(|(_, p)| p.iter().map(|q| q.0));
+    let (k0, k1) = ks.fold((f64::INFINITY, 1.0f64), |(lo, hi), k| {
+        (lo.min(k), hi.max(k))
+    });
+    let k0 = if k0.is_finite() { k0 } else { 1.0 };
+    let mut chart = ChartBuilder::on(&root)
+        .caption("PPR accuracy against k", ("sans-serif", 20))
+        .margin(14)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d((k0.log2() - 0.3)..(k1.log2() + 0.3), 0f64..1.0)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("k (clusters, log scale)")
+        .x_label_formatter(&|v| format!("{:.0}", v.exp2()))
+        .y_desc("reused actions the oracle agrees with")
+        .y_label_formatter(&|v| format!("{:.0} %", 100.0 * v))
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    for (i, (label, pts)) in lines.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let xy: Vec<(f64, f64)> = pts.iter().map(|&(k, m, _)| (k.log2(), m)).collect();
+        chart
+            .draw_series(LineSeries::new(xy.clone(), colour.stroke_width(2)))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour));
+        chart
+            .draw_series(pts.iter().map(|&(k, m, sd)| {
+                ErrorBar::new_vertical(k.log2(), m - sd, m, m + sd, colour.filled(), 6)
+            }))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    crate::plot::legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))
+}
