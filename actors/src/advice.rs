@@ -383,6 +383,11 @@ impl<'a> AdviceClient<'a> {
         crate::replica::first_reuse(self.replicas.get(&run)?, obs, min)
     }
 
+    /// The k of the model `run` places states with (`None`: the experiment's own).
+    fn model_k(&self, run: u32) -> Option<u32> {
+        self.model_of.get(&run).copied().flatten()
+    }
+
     /// Whether any run of this process is a reuse-first run.
     pub fn has_reuse_first(&self) -> bool {
         !self.reuse_first.is_empty()
@@ -440,7 +445,7 @@ impl<'a> AdviceClient<'a> {
             .replicas
             .iter()
             .filter(|(_, r)| !r.has_model())
-            .map(|(run, _)| self.model_of.get(run).copied().flatten())
+            .map(|(&run, _)| self.model_k(run))
             .collect();
         for k in missing {
             if let Some(request) = self.model_requests.get(&k) {
@@ -455,7 +460,7 @@ impl<'a> AdviceClient<'a> {
                             {
                                 for (run, replica) in &mut self.replicas {
                                     if self.model_of.get(run).copied().flatten() != k {
-                                        continue;
+                                        continue; // another k's model
                                     }
                                     if let Err(e) = replica.set_model(&model) {
                                         self.rejects.reject("clusters", &key, Reason::BadModel, &e);

@@ -230,10 +230,6 @@ impl Stream {
         self.agent.keeps_advice()
     }
 
-    pub fn is_reuse_first(&self) -> bool {
-        self.agent == AgentKind::ReuseFirst
-    }
-
     /// A reuse-first step: the kept `reuse` is taken without asking, and counts as a reuse.
     pub fn step_reusing(&mut self, reuse: PprReuse) -> Result<Option<EpisodeStats>, String> {
         if self.state != StreamState::Running {
@@ -243,9 +239,7 @@ impl Stream {
         if action >= self.env.num_actions() {
             return Err(format!("kept action {action} is out of range"));
         }
-        if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
-            self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
-        }
+        self.refresh_epsilon();
         self.count_reuse(reuse.action);
         self.act(action)
     }
@@ -265,9 +259,7 @@ impl Stream {
         if self.state != StreamState::Running {
             return Ok(None);
         }
-        if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
-            self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
-        }
+        self.refresh_epsilon();
         let advice = advice.filter(|_| self.agent != AgentKind::Baseline);
         let n = self.env.num_actions();
         let action = if let Some(a) = advice
@@ -295,6 +287,13 @@ impl Stream {
             policy.greedy(&self.obs)?
         };
         self.act(action)
+    }
+
+    /// A linear ε schedule moves with every step (the paper's, with every episode).
+    fn refresh_epsilon(&mut self) {
+        if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
+            self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
+        }
     }
 
     /// A reuse of `action` in the current state.

@@ -581,6 +581,7 @@ fn supervise(
                 let by_key = keys
                     .run_of(key)
                     .and_then(|name| plan.runs.iter().position(|r| r.name == name));
+                let bad_reuses = s.reuse_shape_error(view_dim);
                 match by_key {
                     _ if !(s.reward.is_finite() && s.epsilon.is_finite()) => rejects.reject(
                         "stats",
@@ -588,12 +589,9 @@ fn supervise(
                         Reason::NonFinite,
                         &format!("reward {}, epsilon {}", s.reward, s.epsilon),
                     ),
-                    _ if s.reuse_shape_error(view_dim).is_some() => rejects.reject(
-                        "stats",
-                        key,
-                        Reason::BadShape,
-                        &s.reuse_shape_error(view_dim).unwrap_or_default(),
-                    ),
+                    _ if let Some(e) = &bad_reuses => {
+                        rejects.reject("stats", key, Reason::BadShape, e)
+                    }
                     Some(i) if i == s.run as usize && s.lease != pool.book.lease(i) => rejects
                         .reject(
                             "stats",
