@@ -90,6 +90,8 @@ pub fn join(plan: &Plan, session: &zenoh::Session, id: &str, max_runs: u32) -> R
         total.transitions += r.transitions;
         total.advice_missed += r.advice_missed;
         total.rolled_back += r.rolled_back;
+        total.rounds += r.rounds;
+        total.advice_wait_seconds += r.advice_wait_seconds;
         for (k, v) in r.produced {
             *total.produced.entry(k).or_default() += v;
         }

@@ -58,6 +58,10 @@ pub struct ActorReport {
     pub restart: bool,
     /// Runs taken from this process by a roll-back.
     pub rolled_back: u64,
+    /// Rounds played (each steps every running stream once).
+    pub rounds: u64,
+    /// Seconds the rounds spent waiting for the advisor's replies.
+    pub advice_wait_seconds: f64,
 }
 
 /// What one round did.
@@ -349,6 +353,11 @@ fn play(
             STEPS_PER_TURN
         };
         for _ in 0..turn {
+            // Sync: a stream at an episode's end steps again as soon as its weights come,
+            // not at the next turn.
+            while let Ok(sample) = channels.weights_rx.try_recv() {
+                on_weights(sample, keys, plan, host, rejects);
+            }
             match round(plan, host, channels, advisor, &mut last_flush, &mut report)? {
                 Round::Stepped => stepped = true,
                 Round::Idle | Round::Held => break,
@@ -502,7 +511,9 @@ fn round(
             shown,
         });
     }
+    let asked_at = Instant::now();
     let answers = advisor.ask_round(&wants);
+    report.advice_wait_seconds += asked_at.elapsed().as_secs_f64();
     drop(wants);
     let mut advice = vec![None; host.streams.len()];
     let mut held = vec![false; host.streams.len()];
@@ -516,6 +527,7 @@ fn round(
     if running.iter().all(|&i| held[i]) {
         return Ok(Round::Held);
     }
+    report.rounds += 1;
     for i in running {
         if held[i] {
             continue;

@@ -11,7 +11,12 @@ use serde::{Deserialize, Serialize};
 
 /// Restarts of k-means per k (scikit-learn's `n_init = 10`).
 pub const N_RUNS: usize = 10;
-const TOLERANCE: f64 = 1e-4;
+/// scikit-learn's `tol`: it stops when the centroids' summed squared shift falls below `tol`
+/// times the mean variance of the features. linfa stops when the shift's length falls below
+/// its tolerance, so [`fit`] hands it `sqrt(tol × mean variance)`: the same rule. (Handing it
+/// 1e-4 as it is asks for a shift 10^4 times smaller on CartPole's states, and more
+/// iterations than scikit-learn makes.)
+const SKLEARN_TOL: f64 = 1e-4;
 const MAX_ITERATIONS: u64 = 300;
 
 #[derive(Debug, thiserror::Error)]
@@ -62,10 +67,11 @@ pub fn fit(states: &[f64], dim: usize, k: usize, seed: u64) -> Result<Clusters, 
     }
     let records = Array2::from_shape_vec((n, dim), states.to_vec())
         .map_err(|e| KMeansError::Fit(e.to_string()))?;
+    let tolerance = (SKLEARN_TOL * mean_variance(states, dim)).sqrt();
     let dataset = DatasetBase::from(records);
     let model = KMeans::params_with_rng(k, Xoshiro256Plus::seed_from_u64(seed))
         .n_runs(N_RUNS)
-        .tolerance(TOLERANCE)
+        .tolerance(tolerance.max(f64::MIN_POSITIVE))
         .max_n_iterations(MAX_ITERATIONS)
         .fit(&dataset)
         .map_err(|e| KMeansError::Fit(e.to_string()))?;
@@ -81,6 +87,18 @@ pub fn fit(states: &[f64], dim: usize, k: usize, seed: u64) -> Result<Clusters, 
         centroids,
         sse: model.inertia() * n as f64,
     })
+}
+
+/// The mean over the `dim` features of their variance (population variance, as numpy's).
+fn mean_variance(states: &[f64], dim: usize) -> f64 {
+    let n = (states.len() / dim) as f64;
+    let mut total = 0.0;
+    for j in 0..dim {
+        let column = states.iter().skip(j).step_by(dim);
+        let mean = column.clone().sum::<f64>() / n;
+        total += column.map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+    }
+    total / dim as f64
 }
 
 /// The elbow curve for k = 1..=k_max and its knee.

@@ -399,6 +399,8 @@ pub fn main(cli: Cli) -> Result<()> {
                     stop_reason: r.stop_reason,
                     transitions: r.transitions,
                     advice_missed: r.advice_missed,
+                    rounds: r.rounds,
+                    advice_wait_seconds: r.advice_wait_seconds,
                     produced: r.produced,
                     ..Default::default()
                 },

@@ -29,6 +29,12 @@ pub struct ProcessReport {
     /// Actors: advised steps that went without advice because no reply came in time.
     #[serde(default)]
     pub advice_missed: u64,
+    /// Actors: rounds played (each steps every running stream once), and the seconds they
+    /// spent waiting for the advisor's replies.
+    #[serde(default)]
+    pub rounds: u64,
+    #[serde(default)]
+    pub advice_wait_seconds: f64,
     /// Actors: transitions sent, per run.
     #[serde(default)]
     pub produced: BTreeMap<String, u64>,

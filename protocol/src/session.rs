@@ -9,6 +9,30 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+/// The environment variable zenoh reads its runtime's threads from, once, at its first use.
+pub const ZENOH_RUNTIME_ENV: &str = "ZENOH_RUNTIME";
+
+/// Our processes' zenoh runtime: one worker thread that receives, sends, accepts and runs
+/// timers, where zenoh's default has five pools of six threads. A process of ours holds one
+/// session whose messages go in request-reply turns (an advice round, then its reply), so each
+/// hand-over between zenoh's threads is a wake-up on the critical path. Measured on
+/// `cartpole-paper.toml` (2 cores): 61 s with zenoh's default, 57 s with one receiving thread,
+/// 48 s with this; ARCHITECTURE gives the figures.
+pub const ZENOH_RUNTIME: &str = "(rx: (handover: tx), acc: (handover: tx), net: (handover: tx), \
+                                  app: (handover: tx), tx: (worker_threads: 1))";
+
+/// Gives zenoh [`ZENOH_RUNTIME`] unless the environment already names a runtime (a user's
+/// `ZENOH_RUNTIME=...` wins). Children started by the launcher inherit the variable.
+///
+/// # Safety
+/// It sets an environment variable: call it first thing in `main`, before any thread starts.
+pub unsafe fn default_zenoh_runtime() {
+    if std::env::var_os(ZENOH_RUNTIME_ENV).is_none() {
+        // SAFETY: the caller promises no other thread exists yet.
+        unsafe { std::env::set_var(ZENOH_RUNTIME_ENV, ZENOH_RUNTIME) };
+    }
+}
+
 /// How to reach the other processes. Serves the experiment file's `[zenoh]` table and the flags.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
