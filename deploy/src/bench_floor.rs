@@ -24,16 +24,28 @@ const STEPS: u32 = 20_000;
 const ANSWERS: u32 = 20_000;
 const UPDATES: u32 = 500;
 
-/// Seconds per call of `f`, after a tenth as many calls of warm-up.
+/// Blocks each piece's calls are timed in; the floor takes the median block, so that a moment
+/// of another tenant's load on this shared machine moves it little (one block of all the calls
+/// moved the CartPole floor between 15 and 24 s in three runs in a row).
+const BLOCKS: u32 = 9;
+
+/// Seconds per call of `f`: after a tenth as many calls of warm-up, `n` calls in [`BLOCKS`]
+/// blocks, the median block's time per call.
 fn seconds_per(n: u32, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     for _ in 0..(n / 10).max(1) {
         f()?;
     }
-    let start = Instant::now();
-    for _ in 0..n {
-        f()?;
+    let per_block = (n / BLOCKS).max(1);
+    let mut blocks = Vec::with_capacity(BLOCKS as usize);
+    for _ in 0..BLOCKS {
+        let start = Instant::now();
+        for _ in 0..per_block {
+            f()?;
+        }
+        blocks.push(start.elapsed().as_secs_f64() / f64::from(per_block));
     }
-    Ok(start.elapsed().as_secs_f64() / f64::from(n))
+    blocks.sort_by(f64::total_cmp);
+    Ok(blocks[blocks.len() / 2])
 }
 
 /// The experiment's counts: recorded steps, steps of advised runs, DQN updates, wall seconds.
