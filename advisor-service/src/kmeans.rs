@@ -153,6 +153,13 @@ mod tests {
     use super::*;
 
     #[test]
+    fn mean_variance_is_numpys_population_variance_averaged_over_features() {
+        // Columns [1, 2, 3, 4] (variance 1.25) and [10, 10, 10, 10] (variance 0).
+        let rows = [1.0, 10.0, 2.0, 10.0, 3.0, 10.0, 4.0, 10.0];
+        assert!((mean_variance(&rows, 2) - 0.625).abs() < 1e-12);
+    }
+
+    #[test]
     fn kneedle_finds_the_bend() {
         let k: Vec<usize> = (1..=9).collect();
         // scikit-learn's SSE on the CartPole fixture: the knee is 3.

@@ -24,9 +24,10 @@ const STEPS: u32 = 20_000;
 const ANSWERS: u32 = 20_000;
 const UPDATES: u32 = 500;
 
-/// Blocks each piece's calls are timed in; the floor takes the median block, so that a moment
-/// of another tenant's load on this shared machine moves it little (one block of all the calls
-/// moved the CartPole floor between 15 and 24 s in three runs in a row).
+/// Blocks each piece's calls are timed in; the floor takes the median block, so that a short
+/// burst of another tenant's load on a shared machine moves it little. Slower drifts it cannot
+/// remove: on the 2-core machine of docs/ARCHITECTURE.md the CartPole floor still moved between
+/// 14.4 and 23.9 s within an hour; measure it beside the run it is set against.
 const BLOCKS: u32 = 9;
 
 /// Seconds per call of `f`: after a tenth as many calls of warm-up, `n` calls in [`BLOCKS`]
