@@ -7,7 +7,7 @@ mod common;
 use std::time::Duration;
 
 use common::browser::{Browser, epoch_ms};
-use common::human::{Launched, csv_rows};
+use common::human::{EpisodeTotals, Launched, csv_rows, episode_totals};
 use common::*;
 use fantoccini::key::Key;
 
@@ -62,9 +62,11 @@ async fn a_person_in_the_browser_advises_a_persistent_cartpole_run() {
     let episodes = csv_rows(&results.join(format!("runs/{RUN}/episodes.csv")));
     assert_eq!(episodes.len(), 12);
     let col = |row: &Vec<String>, i: usize| row[i].parse::<u64>().unwrap();
-    let steps: u64 = episodes.iter().map(|r| col(r, 2)).sum();
-    let interactions: u64 = episodes.iter().map(|r| col(r, 3)).sum();
-    let reuses: u64 = episodes.iter().map(|r| col(r, 4)).sum();
+    let EpisodeTotals {
+        steps,
+        interactions,
+        reuses,
+    } = episode_totals(&episodes);
     assert!(interactions > 0, "the person's advice was taken");
     assert!(
         reuses > 0,

@@ -7,7 +7,7 @@ mod common;
 use std::time::Duration;
 
 use common::browser::Browser;
-use common::human::{Launched, csv_rows};
+use common::human::{EpisodeTotals, Launched, csv_rows, episode_totals};
 use common::*;
 use fantoccini::key::Key;
 
@@ -34,10 +34,11 @@ async fn a_reuse_first_run_spares_the_person_questions() {
 
     let episodes = csv_rows(&results.join(format!("runs/{RUN}/episodes.csv")));
     assert_eq!(episodes.len(), 8);
-    let col = |row: &Vec<String>, i: usize| row[i].parse::<u64>().unwrap();
-    let steps: u64 = episodes.iter().map(|r| col(r, 2)).sum();
-    let interactions: u64 = episodes.iter().map(|r| col(r, 3)).sum();
-    let reuses: u64 = episodes.iter().map(|r| col(r, 4)).sum();
+    let EpisodeTotals {
+        steps,
+        interactions,
+        reuses,
+    } = episode_totals(&episodes);
     let asked = csv_rows(&results.join(format!("runs/{RUN}/advice.csv"))).len() as u64;
     eprintln!("{asked} questions, {steps} steps, {interactions} interactions, {reuses} reuses");
     assert!(interactions > 0, "the person's advice was taken");

@@ -448,38 +448,8 @@ impl<'a> AdviceClient<'a> {
             .map(|(&run, _)| self.model_k(run))
             .collect();
         for k in missing {
-            if let Some(request) = self.model_requests.get(&k) {
-                let mut done = false;
-                loop {
-                    match request.try_recv() {
-                        Ok(Some(reply)) => {
-                            let Ok(sample) = reply.result() else { continue };
-                            let key = self.keys.clusters();
-                            if let Some(model) =
-                                decode_sample::<ClusterModel>(sample, "clusters", &mut self.rejects)
-                            {
-                                for (run, replica) in &mut self.replicas {
-                                    if self.model_of.get(run).copied().flatten() != k {
-                                        continue; // another k's model
-                                    }
-                                    if let Err(e) = replica.set_model(&model) {
-                                        self.rejects.reject("clusters", &key, Reason::BadModel, &e);
-                                        break;
-                                    }
-                                }
-                            }
-                        }
-                        Ok(None) => break,
-                        Err(_) => {
-                            done = true;
-                            break;
-                        }
-                    }
-                }
-                if !done {
-                    continue;
-                }
-                self.model_requests.remove(&k);
+            if !self.take_model_replies(k) {
+                continue; // its request is still in flight
             }
             let selector = match k {
                 None => self.keys.clusters(),
@@ -492,6 +462,46 @@ impl<'a> AdviceClient<'a> {
                 .wait()
             {
                 self.model_requests.insert(k, request);
+            }
+        }
+    }
+
+    /// Takes in what came for the model request of `k` (the experiment's model: `None`), handing
+    /// each model to its replicas. True when there is no request in flight for `k` (none was
+    /// made, or the last one is over); false while one still is.
+    fn take_model_replies(&mut self, k: Option<u32>) -> bool {
+        loop {
+            let Some(request) = self.model_requests.get(&k) else {
+                return true;
+            };
+            match request.try_recv() {
+                Ok(Some(reply)) => {
+                    let Ok(sample) = reply.result() else { continue };
+                    if let Some(model) =
+                        decode_sample::<ClusterModel>(sample, "clusters", &mut self.rejects)
+                    {
+                        self.hand_model(k, &model);
+                    }
+                }
+                Ok(None) => return false,
+                Err(_) => {
+                    self.model_requests.remove(&k);
+                    return true;
+                }
+            }
+        }
+    }
+
+    /// Gives the model of `k` to every replica whose run is placed with it.
+    fn hand_model(&mut self, k: Option<u32>, model: &ClusterModel) {
+        let key = self.keys.clusters();
+        for (run, replica) in &mut self.replicas {
+            if self.model_of.get(run).copied().flatten() != k {
+                continue; // another k's model
+            }
+            if let Err(e) = replica.set_model(model) {
+                self.rejects.reject("clusters", &key, Reason::BadModel, &e);
+                break;
             }
         }
     }

@@ -144,3 +144,19 @@ pub fn csv_rows(path: &Path) -> Vec<Vec<String>> {
         .map(|l| l.split(',').map(str::to_string).collect())
         .collect()
 }
+
+/// What `episodes.csv` rows add up to: steps, interactions and reuses.
+pub struct EpisodeTotals {
+    pub steps: u64,
+    pub interactions: u64,
+    pub reuses: u64,
+}
+
+pub fn episode_totals(rows: &[Vec<String>]) -> EpisodeTotals {
+    let sum = |i: usize| -> u64 { rows.iter().map(|r| r[i].parse::<u64>().unwrap()).sum() };
+    EpisodeTotals {
+        steps: sum(2),
+        interactions: sum(3),
+        reuses: sum(4),
+    }
+}
