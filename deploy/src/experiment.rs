@@ -194,7 +194,7 @@ mod tests {
             .unwrap_err();
         assert!(err.contains("dqn.learning_starts"), "{err}");
         // 15 navigation runs of 10 000 images are 3.7 GB: allowed; 50 seeds × 10⁶ are not.
-        let nav = "name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n[dqn]\nconv_layers = [[4, 8], [8, 4], [16, 2]]\nhidden = [256]\n";
+        let nav = "name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n[dqn]\nconv_layers = [[4, 8], [8, 4], [16, 2]]\nhidden = [256]\nstored_reward = \"env\"\n";
         assert!(parse(&format!("{nav}replay_capacity = 10000\n")).is_ok());
         let err = parse(&format!(
             "seeds = [{}]\n{nav}replay_capacity = 1000000\n",
@@ -223,6 +223,7 @@ mod tests {
         assert!(write(&good).is_ok());
         let mut bad = good.clone();
         bad.config.env.kind = bpa_protocol::plan::EnvKind::Navigation;
+        bad.config.dqn.stored_reward = bpa_protocol::plan::StoredReward::Env;
         bad.config.env.layout = "no-such-layout".into();
         assert!(write(&bad).unwrap_err().contains("env.layout"));
         let mut bad = good.clone();
@@ -336,13 +337,19 @@ mod tests {
 
     #[test]
     fn navigation_errors_name_the_field() {
-        let nav = "name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n";
-        let e = parse(&format!("{nav}layout = \"attic\"\n")).unwrap_err();
+        // A navigation file: `env` lines, then the `[dqn]` table and what follows it.
+        let nav = |env: &str, rest: &str| {
+            format!(
+                "name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n{env}\
+                 [dqn]\nstored_reward = \"env\"\n{rest}"
+            )
+        };
+        let e = parse(&nav("layout = \"attic\"\n", "")).unwrap_err();
         assert!(
             e.contains("field `env.layout`") && e.contains("rooms"),
             "{e}"
         );
-        let e = parse(&format!("{nav}[dqn]\nconv_layers = [[4, 80]]\n")).unwrap_err();
+        let e = parse(&nav("", "conv_layers = [[4, 80]]\n")).unwrap_err();
         assert!(e.contains("field `dqn.conv_layers`"), "{e}");
         let e =
             parse("name = \"t\"\npreset = \"paper\"\n[dqn]\nconv_layers = [[4, 8]]\n").unwrap_err();
@@ -350,12 +357,19 @@ mod tests {
             e.contains("field `dqn.conv_layers`") && e.contains("image"),
             "{e}"
         );
-        let e = parse(&format!("{nav}[advice]\ncluster_features = [7]\n")).unwrap_err();
+        let e = parse(&nav("", "[advice]\ncluster_features = [7]\n")).unwrap_err();
         assert!(
             e.contains("field `advice.cluster_features`") && e.contains("left_sensor"),
             "{e}"
         );
-        assert!(parse(&format!("{nav}observation = \"sensors\"\n")).is_ok());
+        assert!(parse(&nav("observation = \"sensors\"\n", "")).is_ok());
+        // The preset's CartPole reward rewrite has no meaning in navigation.
+        let e =
+            parse("name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n").unwrap_err();
+        assert!(
+            e.contains("field `dqn.stored_reward`") && e.contains("\"env\""),
+            "{e}"
+        );
     }
 
     #[test]

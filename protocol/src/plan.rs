@@ -115,8 +115,8 @@ pub enum OptimizerKind {
 pub enum StoredReward {
     /// The environment's reward.
     Env,
-    /// The authors' code: -1 on the step where the pole falls, +2 on reaching the step limit,
-    /// the environment's reward otherwise.
+    /// The authors' CartPole code: -1 on the step where the pole falls, +2 on reaching the step
+    /// limit, the environment's reward otherwise. CartPole only (`validate` refuses it elsewhere).
     Paper,
 }
 
@@ -718,6 +718,12 @@ impl ExperimentConfig {
             .check()
             .map_err(|(f, m)| field_error(f, &m))?;
         self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
+        check(
+            self.env.kind == EnvKind::Cartpole || self.dqn.stored_reward == StoredReward::Env,
+            "dqn.stored_reward",
+            "\"paper\" is the authors' CartPole rewrite (-1 when the pole falls, +2 at the step \
+             limit); navigation stores its own rewards: set \"env\"",
+        )?;
         Ok(())
     }
 

@@ -2,7 +2,7 @@
 
 use bpa_envs::env::Environment;
 use bpa_envs::navigation::layout::{BUILT_IN, Obstacle};
-use bpa_envs::navigation::render::{self, IMAGE_SIDE, NOSE, ROBOT};
+use bpa_envs::navigation::render::{self, IMAGE_SIDE, POINTER, ROBOT};
 use bpa_envs::navigation::*;
 use bpa_protocol::rng::Rng;
 
@@ -165,34 +165,65 @@ fn the_image_shows_the_robot_where_the_physics_has_it() {
         let p = nav.pose();
         nav.observe(&mut obs);
         let rgb = |i: usize| [0, 1, 2].map(|c| (obs[c * plane + i] * 255.0).round() as u8);
-        let (mut sum, mut nose, mut n, mut m) = ((0.0, 0.0), (0.0, 0.0), 0.0, 0.0);
+        let (mut sum, mut pointer, mut n, mut m) = ((0.0, 0.0), (0.0, 0.0), 0.0, 0.0);
         for i in 0..plane {
             let (col, row) = ((i % IMAGE_SIDE) as f32 + 0.5, (i / IMAGE_SIDE) as f32 + 0.5);
             let c = rgb(i);
-            if c == ROBOT || c == NOSE {
+            if c == ROBOT {
                 sum = (sum.0 + col, sum.1 + row);
                 n += 1.0;
             }
-            if c == NOSE {
-                nose = (nose.0 + col, nose.1 + row);
+            if c == POINTER {
+                pointer = (pointer.0 + col, pointer.1 + row);
                 m += 1.0;
             }
         }
-        assert!(n > 0.0 && m > 0.0, "robot and nose drawn at {p:?}");
+        assert!(n > 0.0 && m > 0.0, "robot and pointer drawn at {p:?}");
         let (cx, cy) = (sum.0 / n, sum.1 / n);
         let (ex, ey) = render::to_pixel(nav.layout(), p.x, p.y);
         assert!(
             (cx - ex).abs() <= 1.0 && (cy - ey).abs() <= 1.0,
             "robot drawn at ({cx}, {cy}), physics says ({ex}, {ey})"
         );
-        // The nose lies ahead: the heading shows.
-        let (nx, ny) = (nose.0 / m - cx, -(nose.1 / m - cy));
+        // The pointer lies ahead: the heading shows.
+        let (nx, ny) = (pointer.0 / m - cx, -(pointer.1 / m - cy));
         let drawn = ny.atan2(nx);
         assert!(
-            wrap_angle(drawn - p.heading).abs() < 0.6,
-            "nose at {drawn} rad, heading {}",
+            wrap_angle(drawn - p.heading).abs() < 0.3,
+            "pointer at {drawn} rad, heading {}",
             p.heading
         );
+    }
+}
+
+/// The agent sees only the image: a start that is off by 8° (the start's jitter is ±10°) must look
+/// different from one that is not, or no image policy can tell which start needs a turn.
+#[test]
+fn a_small_turn_changes_the_image() {
+    for name in ["flat", "rooms"] {
+        let layout = Layout::load(name).unwrap();
+        let heading = layout.start_heading_deg.to_radians();
+        let at = |degrees: f32| {
+            let pose = Pose2 {
+                x: layout.start[0],
+                y: layout.start[1],
+                heading: heading + degrees.to_radians(),
+            };
+            render::render_rgb(&layout, pose)
+        };
+        let straight = at(0.0);
+        for degrees in [-8.0, 8.0] {
+            let turned = at(degrees);
+            let changed = straight
+                .chunks_exact(3)
+                .zip(turned.chunks_exact(3))
+                .filter(|(a, b)| a != b)
+                .count();
+            assert!(
+                changed >= 6,
+                "{name}: turning the start by {degrees}° changes {changed} pixels"
+            );
+        }
     }
 }
 

@@ -1,5 +1,6 @@
 //! The top-down 64×64 RGB image the agent sees (paper 4.2), drawn in software: floor, boundary,
-//! boxes, goal, and the robot as a red disk with a yellow nose that shows its heading.
+//! boxes, goal, and the robot as a red disk with a yellow pointer from its centre that shows
+//! its heading.
 
 use super::{Pose2, ROBOT_RADIUS};
 use crate::navigation::layout::Layout;
@@ -11,9 +12,16 @@ pub const FLOOR: [u8; 3] = [24, 24, 24];
 pub const WALL: [u8; 3] = [140, 140, 140];
 pub const GOAL: [u8; 3] = [0, 200, 60];
 pub const ROBOT: [u8; 3] = [230, 40, 40];
-pub const NOSE: [u8; 3] = [255, 230, 0];
-/// The robot is drawn at least this large so that its heading shows, pixels.
+pub const POINTER: [u8; 3] = [255, 230, 0];
+/// The robot is drawn at least this large, pixels (ours: it stays a disk in the 10 m flats).
 const MIN_ROBOT_RADIUS_PX: f32 = 2.2;
+/// The heading pointer, drawn from the robot's centre, reaches this far beyond its disk, pixels (ours). The paper's
+/// camera sees a Webots robot's shape; a round robot drawn 5 px wide shows no heading of its own,
+/// and a nose inside the disk moved 1 pixel for 8° (the start's jitter is ±10°). A pointer this
+/// long moves 9–14 pixels for 8° (`a_small_turn_changes_the_image`).
+const POINTER_PX: f32 = 5.0;
+/// Half the pointer's width, pixels (ours: one pixel wide).
+const POINTER_HALF_WIDTH_PX: f32 = 0.6;
 
 /// Pixel coordinates (column, row; fractional, row 0 at the top) of a point of the flat.
 pub fn to_pixel(layout: &Layout, x: f32, y: f32) -> (f32, f32) {
@@ -32,10 +40,8 @@ pub fn render_rgb(layout: &Layout, robot: Pose2) -> Vec<u8> {
     let px_m = w / n as f32; // metres per pixel across
     let (rx, ry) = to_pixel(layout, robot.x, robot.y);
     let r_px = (ROBOT_RADIUS / px_m).max(MIN_ROBOT_RADIUS_PX);
-    let nose = (
-        rx + (r_px - 0.7) * robot.heading.cos(),
-        ry - (r_px - 0.7) * robot.heading.sin(),
-    );
+    // The heading as a unit vector in pixel coordinates (rows grow downwards).
+    let (hx, hy) = (robot.heading.cos(), -robot.heading.sin());
     let (gx, gy) = to_pixel(layout, layout.goal[0], layout.goal[1]);
     let g_px = layout.goal_radius / px_m;
     for row in 0..n {
@@ -45,15 +51,21 @@ pub fn render_rgb(layout: &Layout, robot: Pose2) -> Vec<u8> {
             let (x, y) = (cx / n as f32 * w, h - cy / n as f32 * h);
             let border = row == 0 || col == 0 || row == n - 1 || col == n - 1;
             let d2 = |(ax, ay): (f32, f32)| (cx - ax).powi(2) + (cy - ay).powi(2);
-            let colour = if d2((rx, ry)) <= r_px * r_px {
-                if d2(nose) <= 0.8 { NOSE } else { ROBOT }
-            } else if border || layout.obstacles.iter().any(|o| o.contains(x, y)) {
-                WALL
-            } else if d2((gx, gy)) <= g_px * g_px {
-                GOAL
-            } else {
-                FLOOR
-            };
+            // Along and across the heading from the robot's centre.
+            let along = (cx - rx) * hx + (cy - ry) * hy;
+            let across = ((cx - rx) * hy - (cy - ry) * hx).abs();
+            let colour =
+                if along > 0.0 && along <= r_px + POINTER_PX && across <= POINTER_HALF_WIDTH_PX {
+                    POINTER
+                } else if d2((rx, ry)) <= r_px * r_px {
+                    ROBOT
+                } else if border || layout.obstacles.iter().any(|o| o.contains(x, y)) {
+                    WALL
+                } else if d2((gx, gy)) <= g_px * g_px {
+                    GOAL
+                } else {
+                    FLOOR
+                };
             img[(row * n + col) * 3..][..3].copy_from_slice(&colour);
         }
     }
