@@ -100,4 +100,22 @@ fn the_navigation_smoke_experiment_runs_every_agent_kind_on_images() {
         report.contains("navigation on layout `rooms` with 64×64 image observations"),
         "{report}"
     );
+    // Each run's greedy count is what `bpa eval` of its final policy says.
+    for run in summary["runs"].as_array().unwrap() {
+        let name = run["run"].as_str().unwrap();
+        let policy = dir.join(format!("checkpoints/{name}.bpk"));
+        let out = bpa()
+            .args(["eval", "--json", "--policy"])
+            .arg(&policy)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "bpa eval {name}");
+        let eval: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(run["greedy_successes"], eval["successes"], "{name}: {eval}");
+        assert!(run["greedy_successes"].as_u64().unwrap() <= 20, "{run}");
+    }
+    assert!(
+        report.contains("greedy: goal reached, per seed (of 20)"),
+        "{report}"
+    );
 }

@@ -295,7 +295,7 @@ pub(crate) fn start_services(
         .map(|p| vec!["--resume".to_string(), p.display().to_string()])
         .unwrap_or_default();
     if options.spawn_learner {
-        let ckpt = out.join("checkpoints").display().to_string();
+        let ckpt = crate::results::checkpoints_dir(out).display().to_string();
         let mut args = vec!["--checkpoints".to_string(), ckpt, "--no-prune".to_string()];
         let workers = options
             .learner_workers

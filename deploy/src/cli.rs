@@ -409,7 +409,7 @@ pub fn main(cli: Cli) -> Result<()> {
         Command::Advisor(a) => {
             let plan = load_plan(&a.role.plan)?;
             let resume = read_resume(a.resume.as_deref())?;
-            let root = a.out.as_ref().map(|d| d.join("checkpoints"));
+            let root = a.out.as_ref().map(|d| crate::results::checkpoints_dir(d));
             let saved = match (&root, a.resume.is_some()) {
                 (Some(root), true) => Some(bpa_advisor::saving::load_clusters(root)?),
                 _ => None,

@@ -186,6 +186,8 @@ impl Policy {
 #[derive(Debug, serde::Serialize)]
 pub struct EvalReport {
     pub episodes: u32,
+    /// Episodes that reached the goal (navigation) or the step limit (CartPole).
+    pub successes: u32,
     /// Share of episodes that reached the goal (navigation) or the step limit (CartPole).
     pub success_rate: f64,
     /// Collisions over all episodes (navigation; 0 for CartPole).
@@ -231,11 +233,25 @@ fn run_episodes(
     let n = f64::from(episodes.max(1));
     Ok(EvalReport {
         episodes,
+        successes,
         success_rate: f64::from(successes) / n,
         collisions,
         mean_steps: steps as f64 / n,
         mean_reward: reward / n,
     })
+}
+
+/// Plays `episodes` greedy episodes of the policy `checkpoint` (a `<run>.bpk` in a results
+/// folder) from `bpa eval`'s starts (seed 0), in the environment it learnt in.
+pub fn evaluate(checkpoint: &Path, episodes: u32) -> Result<EvalReport> {
+    let args = PolicyArgs {
+        env: EnvChoice::Navigation,
+        layout: None,
+        policy: checkpoint.display().to_string(),
+        max_steps: None,
+        seed: 0,
+    };
+    run_episodes(&args, episodes, |_, _| {})
 }
 
 pub fn eval_main(args: &EvalArgs) -> Result<()> {

@@ -11,7 +11,7 @@ use bpa_protocol::human_config::HUMAN_ADVISOR;
 use bpa_protocol::plan::{NO_ADVISOR, Plan};
 
 use crate::plot::{Panel, Series, plot_rewards};
-use crate::results::{ConfigurationSummary, RunSummary, summarise, summarise_run};
+use crate::results::{ConfigurationSummary, GREEDY_EPISODES, RunSummary, summarise, summarise_run};
 
 /// What one child process said about itself at exit.
 #[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
@@ -507,13 +507,14 @@ fn paper_navigation_section(md: &mut String, s: &Summary) {
         md,
         "The paper's Webots robot against our rapier2d flat. The paper gives interactions and \
          their share of steps; the steps per episode follow from them. The calibration of our \
-         flat to those lengths is in deploy/experiments/README.md.\n"
+         flat to those lengths is in deploy/experiments/README.md. Greedy: each run's final \
+         policy played without exploration or advice from `bpa eval`'s starts.\n"
     );
     let _ = writeln!(
         md,
-        "| agent (realistic advisor) | who | steps per episode | interactions per run | share of steps | mean reward |"
+        "| agent (realistic advisor) | who | steps per episode | interactions per run | share of steps | mean reward | greedy: goal reached, per seed (of {GREEDY_EPISODES}) |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
     for (agent, count, share) in PAPER_NAVIGATION_INTERACTIONS {
         let name = format!("{}-{agent}-realistic", s.env);
         if let Some(c) = s.configurations.iter().find(|c| c.configuration == name) {
@@ -529,17 +530,22 @@ fn paper_navigation_section(md: &mut String, s: &Summary) {
             let episodes: usize = runs.iter().map(|r| r.episodes).sum();
             let steps: u64 = runs.iter().map(|r| r.steps).sum();
             let per_episode = steps as f64 / episodes.max(1) as f64;
+            let greedy: Vec<String> = runs
+                .iter()
+                .map(|r| r.greedy_successes.map_or("–".into(), |n| n.to_string()))
+                .collect();
             let _ = writeln!(
                 md,
-                "| {agent} | ours | {per_episode:.1} | {:.0} | {:.2} % | {:.1} |",
+                "| {agent} | ours | {per_episode:.1} | {:.0} | {:.2} % | {:.1} | {} |",
                 c.interactions_mean,
                 100.0 * c.interaction_share,
-                c.mean_reward
+                c.mean_reward,
+                greedy.join(", ")
             );
         }
         let _ = writeln!(
             md,
-            "| {agent} | paper | {:.1} | {count:.0} | {:.2} % | |",
+            "| {agent} | paper | {:.1} | {count:.0} | {:.2} % | | |",
             count / share / PAPER_NAVIGATION_EPISODES,
             100.0 * share
         );

@@ -20,6 +20,11 @@ pub fn run_dir(out: &Path, run: &str) -> PathBuf {
     out.join("runs").join(run)
 }
 
+/// Where an experiment's checkpoints and final policies (`<run>.bpk`) are written.
+pub fn checkpoints_dir(out: &Path) -> PathBuf {
+    out.join("checkpoints")
+}
+
 /// `runs/<run>/reuses.csv`: one row per PPR reuse, the episode's row in `episodes.csv`, the
 /// action, and the advisor's view of the state (`bpa report` judges them with the oracle).
 pub const REUSES: &str = "reuses.csv";
@@ -203,6 +208,9 @@ pub struct RunSummary {
     /// The share of its PPR reuses whose action the oracle would have chosen in the same state
     /// (`reuses.csv`, judged afterwards); `None` without reuses.
     pub ppr_accuracy: Option<f64>,
+    /// Navigation: of `GREEDY_EPISODES` greedy episodes of the run's final policy (`bpa eval`'s
+    /// starts, seed 0), how many reached the goal; `None` elsewhere or without its `.bpk`.
+    pub greedy_successes: Option<u32>,
     /// Average-100 after each episode (for plots; not serialised).
     #[serde(skip)]
     pub average_100: Vec<f64>,
@@ -254,8 +262,25 @@ pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary
         interactions: rows.iter().map(|r| r.interactions).sum(),
         reuses: rows.iter().map(|r| r.reuses).sum(),
         ppr_accuracy: ppr_accuracy(plan, &run_dir(out, &spec.name).join(REUSES))?,
+        greedy_successes: greedy_successes(plan, out, &spec.name)?,
         average_100,
     })
+}
+
+/// Greedy episodes the report plays with each navigation run's final policy (`bpa eval`'s
+/// default).
+pub const GREEDY_EPISODES: u32 = 20;
+
+/// How many of `GREEDY_EPISODES` greedy episodes of a navigation run's final policy reach the
+/// goal; `None` for CartPole or when the run left no policy.
+fn greedy_successes(plan: &Plan, out: &Path, run: &str) -> Result<Option<u32>> {
+    let policy = checkpoints_dir(out).join(format!("{run}.bpk"));
+    if plan.config.env.kind != bpa_protocol::plan::EnvKind::Navigation || !policy.exists() {
+        return Ok(None);
+    }
+    let report = crate::eval::evaluate(&policy, GREEDY_EPISODES)
+        .with_context(|| format!("playing {} greedily", policy.display()))?;
+    Ok(Some(report.successes))
 }
 
 /// The share of the reuses in `path` (a run's `reuses.csv`) whose action the experiment's

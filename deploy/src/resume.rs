@@ -108,7 +108,7 @@ pub fn choose(plan: &Plan, out: &Path) -> TakeUp {
 /// Run `i`'s resume point: (episode, recorded episodes it keeps, rows its CSV held); what was
 /// passed over is added to `refused`.
 pub fn choose_run(plan: &Plan, out: &Path, i: usize, refused: &mut Vec<String>) -> (u64, u64, u64) {
-    let root = out.join("checkpoints");
+    let root = crate::results::checkpoints_dir(out);
     let total = plan.run_episodes_in_all();
     let warmup = plan.config.warmup_episodes;
     let run = &plan.runs[i];
@@ -154,7 +154,7 @@ pub fn choose_run(plan: &Plan, out: &Path, i: usize, refused: &mut Vec<String>) 
 /// left to roll back to however far one of them ran ahead of the other (say, the learner while
 /// a dead advisor's actors went on without advice). Failures are logged, never fatal.
 pub fn prune_shared(plan: &Plan, out: &Path) {
-    let root = out.join("checkpoints");
+    let root = crate::results::checkpoints_dir(out);
     let total = plan.run_episodes_in_all();
     for run in &plan.runs {
         let dir = checkpoint::run_folder(&root, &run.name);
