@@ -66,6 +66,8 @@ pub struct Pose2 {
 
 pub struct Navigation {
     layout: Layout,
+    /// The layout drawn once, for the image observations.
+    scene: render::Scene,
     observation: NavObservation,
     max_steps: u32,
     world: PhysicsWorld,
@@ -88,6 +90,7 @@ impl Navigation {
         };
         let (world, robot, robot_collider) = build_world(&layout, start);
         Navigation {
+            scene: render::Scene::new(&layout),
             layout,
             observation,
             max_steps,
@@ -255,7 +258,7 @@ impl Environment for Navigation {
 
     fn observe(&self, out: &mut [f32]) {
         match self.observation {
-            NavObservation::Image => render::render(&self.layout, self.pose(), out),
+            NavObservation::Image => self.scene.render(self.pose(), out),
             NavObservation::Sensors => {
                 let [l, r] = self.sensors();
                 out[0] = l / SENSOR_RANGE;
@@ -271,7 +274,7 @@ impl Environment for Navigation {
     }
 
     fn shown(&self) -> (bool, Vec<u8>) {
-        (self.touching, render::render_rgb(&self.layout, self.pose()))
+        (self.touching, self.scene.render_rgb(self.pose()))
     }
 
     fn step(&mut self, action: usize) -> StepOutcome {
