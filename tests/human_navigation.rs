@@ -6,7 +6,7 @@ mod common;
 use std::time::Duration;
 
 use bpa_envs::navigation::Layout;
-use bpa_envs::navigation::render::{ROBOT, to_pixel};
+use bpa_envs::navigation::render::{POINTER, ROBOT, to_pixel};
 use common::browser::{Browser, epoch_ms};
 use common::human::{Launched, csv_rows};
 use common::*;
@@ -84,10 +84,10 @@ async fn a_person_in_the_browser_advises_a_navigation_run_and_sees_the_robot_whe
         .iter()
         .map(|v| v.as_u64().unwrap() as u8)
         .collect();
-    assert_eq!(
-        rgb,
-        ROBOT.to_vec(),
-        "the robot's colour at ({x}, {y}) → pixel ({px}, {py})"
+    // The robot's centre: its disk, or the heading pointer drawn from the centre.
+    assert!(
+        rgb == ROBOT.to_vec() || rgb == POINTER.to_vec(),
+        "the robot's colours at ({x}, {y}) → pixel ({px}, {py}): {rgb:?}"
     );
     browser
         .client
