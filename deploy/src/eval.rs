@@ -45,12 +45,16 @@ pub struct PolicyArgs {
     pub seed: u64,
 }
 
+/// Episodes `bpa eval` plays unless told otherwise (the report plays as many with each
+/// navigation run's final policy).
+pub const EVAL_EPISODES: u32 = 20;
+
 #[derive(clap::Args)]
 pub struct EvalArgs {
     #[command(flatten)]
     pub run: PolicyArgs,
     /// Episodes to run.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = EVAL_EPISODES)]
     pub episodes: u32,
     /// Print {"success_rate", "collisions", "mean_steps", "mean_reward", …} instead of text.
     #[arg(long)]

@@ -10,8 +10,9 @@ use serde::Serialize;
 use bpa_protocol::human_config::HUMAN_ADVISOR;
 use bpa_protocol::plan::{NO_ADVISOR, Plan};
 
+use crate::eval::EVAL_EPISODES;
 use crate::plot::{Panel, Series, plot_rewards};
-use crate::results::{ConfigurationSummary, GREEDY_EPISODES, RunSummary, summarise, summarise_run};
+use crate::results::{ConfigurationSummary, RunSummary, summarise, summarise_run};
 
 /// What one child process said about itself at exit.
 #[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
@@ -512,7 +513,7 @@ fn paper_navigation_section(md: &mut String, s: &Summary) {
     );
     let _ = writeln!(
         md,
-        "| agent (realistic advisor) | who | steps per episode | interactions per run | share of steps | mean reward | greedy: goal reached, per seed (of {GREEDY_EPISODES}) |"
+        "| agent (realistic advisor) | who | steps per episode | interactions per run | share of steps | mean reward | greedy: goal reached, per seed (of {EVAL_EPISODES}) |"
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|");
     for (agent, count, share) in PAPER_NAVIGATION_INTERACTIONS {

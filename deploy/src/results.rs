@@ -12,6 +12,8 @@ use serde::Serialize;
 use bpa_protocol::messages::EpisodeStats;
 use bpa_protocol::plan::Plan;
 
+use crate::eval::EVAL_EPISODES;
+
 pub const EPISODES_HEADER: &str = "episode,reward,steps,interactions,reuses,epsilon,wall_ms";
 /// The window of the running average the paper reports.
 pub const AVERAGE_WINDOW: usize = 100;
@@ -208,7 +210,7 @@ pub struct RunSummary {
     /// The share of its PPR reuses whose action the oracle would have chosen in the same state
     /// (`reuses.csv`, judged afterwards); `None` without reuses.
     pub ppr_accuracy: Option<f64>,
-    /// Navigation: of `GREEDY_EPISODES` greedy episodes of the run's final policy (`bpa eval`'s
+    /// Navigation: of `EVAL_EPISODES` greedy episodes of the run's final policy (`bpa eval`'s
     /// starts, seed 0), how many reached the goal; `None` elsewhere or without its `.bpk`.
     pub greedy_successes: Option<u32>,
     /// Average-100 after each episode (for plots; not serialised).
@@ -262,25 +264,26 @@ pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary
         interactions: rows.iter().map(|r| r.interactions).sum(),
         reuses: rows.iter().map(|r| r.reuses).sum(),
         ppr_accuracy: ppr_accuracy(plan, &run_dir(out, &spec.name).join(REUSES))?,
-        greedy_successes: greedy_successes(plan, out, &spec.name)?,
+        greedy_successes: greedy_successes(plan, out, &spec.name),
         average_100,
     })
 }
 
-/// Greedy episodes the report plays with each navigation run's final policy (`bpa eval`'s
-/// default).
-pub const GREEDY_EPISODES: u32 = 20;
-
-/// How many of `GREEDY_EPISODES` greedy episodes of a navigation run's final policy reach the
-/// goal; `None` for CartPole or when the run left no policy.
-fn greedy_successes(plan: &Plan, out: &Path, run: &str) -> Result<Option<u32>> {
+/// How many of `EVAL_EPISODES` greedy episodes of a navigation run's final policy reach the
+/// goal; `None` for CartPole, or when the run left no policy or one that does not load (that
+/// is logged: the rest of the report is still written).
+fn greedy_successes(plan: &Plan, out: &Path, run: &str) -> Option<u32> {
     let policy = checkpoints_dir(out).join(format!("{run}.bpk"));
     if plan.config.env.kind != bpa_protocol::plan::EnvKind::Navigation || !policy.exists() {
-        return Ok(None);
+        return None;
     }
-    let report = crate::eval::evaluate(&policy, GREEDY_EPISODES)
-        .with_context(|| format!("playing {} greedily", policy.display()))?;
-    Ok(Some(report.successes))
+    match crate::eval::evaluate(&policy, EVAL_EPISODES) {
+        Ok(report) => Some(report.successes),
+        Err(e) => {
+            tracing::warn!("playing {} greedily: {e:#}", policy.display());
+            None
+        }
+    }
 }
 
 /// The share of the reuses in `path` (a run's `reuses.csv`) whose action the experiment's
@@ -383,6 +386,31 @@ pub fn summarise(plan: &Plan, runs: &[RunSummary]) -> Vec<ConfigurationSummary> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_policy_that_does_not_load_leaves_the_greedy_count_out_and_the_summary_whole() {
+        let text = "name = \"t\"\npreset = \"paper\"\n[env]\nkind = \"navigation\"\n\
+                    layout = \"flat\"\nmax_steps = 50\n[dqn]\nstored_reward = \"env\"\n";
+        let config = crate::experiment::parse_experiment(Path::new("t.toml"), text).unwrap();
+        let plan = Plan::new(config).unwrap();
+        let dir = std::env::temp_dir().join(format!("bpa-greedy-{}", std::process::id()));
+        let run = &plan.runs[0].name;
+        std::fs::create_dir_all(run_dir(&dir, run)).unwrap();
+        std::fs::create_dir_all(checkpoints_dir(&dir)).unwrap();
+        std::fs::write(
+            run_dir(&dir, run).join("episodes.csv"),
+            format!("{EPISODES_HEADER}\n0,-5,50,0,0,1,10\n"),
+        )
+        .unwrap();
+        std::fs::write(dir.join("plan.json"), serde_json::to_string(&plan).unwrap()).unwrap();
+        let summary = summarise_run(&plan, &dir, 0).unwrap();
+        assert_eq!(summary.greedy_successes, None, "no policy yet");
+        std::fs::write(checkpoints_dir(&dir).join(format!("{run}.bpk")), b"torn").unwrap();
+        let summary = summarise_run(&plan, &dir, 0).unwrap();
+        assert_eq!(summary.greedy_successes, None, "a torn policy");
+        assert_eq!((summary.episodes, summary.steps), (1, 50));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn ppr_accuracy_is_the_share_of_reuses_the_oracle_agrees_with() {
