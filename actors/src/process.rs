@@ -264,10 +264,9 @@ fn fetch_first_weights(
                     "taking the stream up where the learner's checkpoint left it"
                 );
             }
+            let version = p.version;
             host.streams[i].take_up(episodes, steps);
-            let version = host.policies[k].version;
-            let consumed = host.policies[k].consumed_of(host.streams[i].actor);
-            host.streams[i].weights_arrived(version, consumed);
+            host.streams[i].weights_arrived(version, steps);
         }
     }
     Ok(())

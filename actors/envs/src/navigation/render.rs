@@ -37,7 +37,10 @@ pub fn to_pixel(layout: &Layout, x: f32, y: f32) -> (f32, f32) {
 #[derive(Debug, Clone)]
 pub struct Scene {
     layout: Layout,
+    /// `[row][column][channel]` bytes.
     background: Vec<u8>,
+    /// The same as the observation's channel-first values.
+    background_planes: Vec<f32>,
 }
 
 impl Scene {
@@ -64,17 +67,46 @@ impl Scene {
                 background[(row * n + col) * 3..][..3].copy_from_slice(&colour);
             }
         }
+        let plane = n * n;
+        let mut background_planes = vec![0.0; 3 * plane];
+        for (pixel, rgb) in background.chunks_exact(3).enumerate() {
+            for (c, &v) in rgb.iter().enumerate() {
+                background_planes[c * plane + pixel] = channel_value(v);
+            }
+        }
         Scene {
             layout: layout.clone(),
             background,
+            background_planes,
         }
     }
 
     /// The frame with the robot at `robot`, as `[row][column][channel]` bytes: the background,
     /// then the robot's disk and its heading pointer over it.
     pub fn render_rgb(&self, robot: Pose2) -> Vec<u8> {
-        let n = IMAGE_SIDE;
         let mut img = self.background.clone();
+        self.robot_pixels(robot, |pixel, colour| {
+            img[pixel * 3..][..3].copy_from_slice(&colour);
+        });
+        img
+    }
+
+    /// The observation: the frame as `3 × 64 × 64` values in [0, 1], channel-first, written
+    /// straight from the background's values and the robot's pixels.
+    pub fn render(&self, robot: Pose2, out: &mut [f32]) {
+        let plane = IMAGE_SIDE * IMAGE_SIDE;
+        out[..3 * plane].copy_from_slice(&self.background_planes);
+        self.robot_pixels(robot, |pixel, colour| {
+            for (c, &v) in colour.iter().enumerate() {
+                out[c * plane + pixel] = channel_value(v);
+            }
+        });
+    }
+
+    /// Calls `paint(pixel, colour)` for each pixel (row-major index) that shows the robot at
+    /// `robot`: its heading pointer over its disk.
+    fn robot_pixels(&self, robot: Pose2, mut paint: impl FnMut(usize, [u8; 3])) {
+        let n = IMAGE_SIDE;
         let px_m = self.layout.size[0] / n as f32;
         let (rx, ry) = to_pixel(&self.layout, robot.x, robot.y);
         let r_px = (ROBOT_RADIUS / px_m).max(MIN_ROBOT_RADIUS_PX);
@@ -93,31 +125,19 @@ impl Scene {
                 // Along and across the heading from the robot's centre.
                 let along = (cx - rx) * hx + (cy - ry) * hy;
                 let across = ((cx - rx) * hy - (cy - ry) * hx).abs();
-                let colour =
-                    if along > 0.0 && along <= r_px + POINTER_PX && across <= POINTER_HALF_WIDTH_PX
-                    {
-                        POINTER
-                    } else if (cx - rx).powi(2) + (cy - ry).powi(2) <= r_px * r_px {
-                        ROBOT
-                    } else {
-                        continue;
-                    };
-                img[(row * n + col) * 3..][..3].copy_from_slice(&colour);
+                if along > 0.0 && along <= r_px + POINTER_PX && across <= POINTER_HALF_WIDTH_PX {
+                    paint(row * n + col, POINTER);
+                } else if (cx - rx).powi(2) + (cy - ry).powi(2) <= r_px * r_px {
+                    paint(row * n + col, ROBOT);
+                }
             }
         }
-        img
     }
+}
 
-    /// The observation: the frame as `3 × 64 × 64` values in [0, 1], channel-first.
-    pub fn render(&self, robot: Pose2, out: &mut [f32]) {
-        let rgb = self.render_rgb(robot);
-        let plane = IMAGE_SIDE * IMAGE_SIDE;
-        for (i, px) in rgb.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                out[c * plane + i] = f32::from(px[c]) / 255.0;
-            }
-        }
-    }
+/// A colour channel as the network sees it.
+fn channel_value(v: u8) -> f32 {
+    f32::from(v) / 255.0
 }
 
 /// Draws the scene as `[row][column][channel]` bytes (for a frame now and then; a stream of
@@ -184,10 +204,17 @@ mod tests {
                     y: rng.uniform(-0.3, f64::from(layout.size[1]) + 0.3) as f32,
                     heading: rng.uniform(-3.2, 3.2) as f32,
                 };
-                assert!(
-                    scene.render_rgb(robot) == per_pixel(&layout, robot),
-                    "{name} at {robot:?}"
-                );
+                let want = per_pixel(&layout, robot);
+                assert!(scene.render_rgb(robot) == want, "{name} at {robot:?}");
+                // The observation: the same pixels, channel-first, each channel over 255.
+                let plane = IMAGE_SIDE * IMAGE_SIDE;
+                let mut values = vec![0.0; IMAGE_LEN];
+                scene.render(robot, &mut values);
+                for (i, rgb) in want.chunks_exact(3).enumerate() {
+                    for c in 0..3 {
+                        assert_eq!(values[c * plane + i], f32::from(rgb[c]) / 255.0);
+                    }
+                }
             }
         }
     }
