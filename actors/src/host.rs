@@ -10,13 +10,13 @@ use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::{Reason, Rejects};
-use bpa_qnet::{NetShape, QNet, greedy_action};
+use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
 use crate::stream::{Greedy, Stream};
 
 /// A run's policy as this process knows it.
 pub struct RunPolicy {
-    net: QNet,
+    policy: GreedyPolicy,
     pub version: u64,
     /// Transitions the learner has taken in from each actor of the run, as it last said.
     pub consumed: Vec<u64>,
@@ -24,8 +24,6 @@ pub struct RunPolicy {
     pub episodes: Vec<u64>,
     /// The lease this process holds the run under: weights of another lease are not its own.
     pub lease: u32,
-    device: Device,
-    obs_dim: usize,
 }
 
 impl RunPolicy {
@@ -37,7 +35,7 @@ impl RunPolicy {
 
 impl Greedy for RunPolicy {
     fn greedy(&mut self, obs: &[f32]) -> Result<usize, String> {
-        greedy_action(&self.net, obs, self.obs_dim, &self.device)
+        self.policy.greedy(obs)
     }
 }
 /// The streams this process hosts and the policy of each run they belong to.
@@ -69,12 +67,14 @@ impl Host {
             .map(|&run| {
                 Ok(RunPolicy {
                     lease: assignment.lease_of(run),
-                    net: QNet::new(&shape, &device)?,
+                    policy: GreedyPolicy::new(
+                        QNet::new(&shape, &device)?,
+                        shape.obs_dim,
+                        device.clone(),
+                    )?,
                     version: 0,
                     consumed: vec![0; plan.config.actors.per_run as usize],
                     episodes: vec![0; plan.config.actors.per_run as usize],
-                    device: device.clone(),
-                    obs_dim: shape.obs_dim,
                 })
             })
             .collect::<Result<Vec<_>, String>>()
@@ -177,9 +177,8 @@ pub fn apply_weights(
     if weights.version < policy.version {
         return Some(policy.version);
     }
-    match policy.net.clone().load_bytes(&weights.record) {
-        Ok(net) => {
-            policy.net = net;
+    match policy.policy.load_bytes(&weights.record) {
+        Ok(()) => {
             policy.version = weights.version;
             Some(weights.version)
         }

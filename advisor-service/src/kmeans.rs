@@ -109,14 +109,58 @@ pub struct Elbow {
     pub knee: usize,
 }
 
+/// The elbow curve of k-means fits for k = 1..=k_max and its knee, with every fit. The fits are
+/// independent (each from `seed`), so they run on the machine's cores side by side: the same
+/// models, bit for bit, as one after another, in a fraction of the time.
 pub fn elbow(
     states: &[f64],
     dim: usize,
     k_max: usize,
     seed: u64,
 ) -> Result<(Elbow, Vec<Clusters>), KMeansError> {
-    let fits = (1..=k_max)
-        .map(|k| fit(states, dim, k, seed))
+    let threads = std::thread::available_parallelism()
+        .map_or(1, usize::from)
+        .clamp(1, k_max.max(1));
+    // Each thread takes the largest k not yet taken (the larger k take longer), until none is left.
+    let next = std::sync::atomic::AtomicUsize::new(k_max);
+    let take = || {
+        next.fetch_update(
+            std::sync::atomic::Ordering::Relaxed,
+            std::sync::atomic::Ordering::Relaxed,
+            |k| k.checked_sub(1),
+        )
+        .ok()
+        .filter(|&k| k > 0)
+    };
+    let mut fits: Vec<Option<Result<Clusters, KMeansError>>> = (0..k_max).map(|_| None).collect();
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    std::iter::from_fn(take)
+                        .map(|k| (k, fit(states, dim, k, seed)))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        // A worker that panicked leaves its k as `None`, an error below.
+        for done in workers.into_iter().filter_map(|w| w.join().ok()) {
+            for (k, result) in done {
+                fits[k - 1] = Some(result);
+            }
+        }
+    });
+    let fits = fits
+        .into_iter()
+        .enumerate()
+        .map(|(i, f)| {
+            f.unwrap_or_else(|| {
+                Err(KMeansError::Fit(format!(
+                    "the fit of k = {} panicked",
+                    i + 1
+                )))
+            })
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let k: Vec<usize> = (1..=k_max).collect();
     let sse: Vec<f64> = fits.iter().map(|f| f.sse).collect();
@@ -157,6 +201,32 @@ mod tests {
         // Columns [1, 2, 3, 4] (variance 1.25) and [10, 10, 10, 10] (variance 0).
         let rows = [1.0, 10.0, 2.0, 10.0, 3.0, 10.0, 4.0, 10.0];
         assert!((mean_variance(&rows, 2) - 0.625).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_elbow_fits_side_by_side_what_one_by_one_fits() {
+        // Three blobs in 2-D, from a fixed generator.
+        let mut rng = bpa_protocol::rng::Rng::new(9);
+        let states: Vec<f64> = (0..600)
+            .flat_map(|i| {
+                let centre = [[0.0, 0.0], [3.0, 1.0], [1.0, 4.0]][i % 3];
+                [
+                    centre[0] + rng.uniform(-0.5, 0.5),
+                    centre[1] + rng.uniform(-0.5, 0.5),
+                ]
+            })
+            .collect();
+        let (curve, fits) = elbow(&states, 2, 6, 4).unwrap();
+        assert_eq!(fits.len(), 6);
+        for (i, model) in fits.iter().enumerate() {
+            assert_eq!(model, &fit(&states, 2, i + 1, 4).unwrap(), "k = {}", i + 1);
+            assert_eq!(curve.sse[i], model.sse);
+        }
+        assert_eq!(curve.knee, 3);
+        assert!(
+            elbow(&states[..4], 2, 6, 4).is_err(),
+            "k above the number of states"
+        );
     }
 
     #[test]

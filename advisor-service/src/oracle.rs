@@ -7,7 +7,7 @@ use std::path::Path;
 
 use burn::prelude::Device;
 
-use bpa_qnet::{NetShape, QNet, greedy_action};
+use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
 /// Gains on `[x, x_dot, theta, theta_dot]`: keep the pole up first, the cart centred second.
 pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
@@ -25,11 +25,7 @@ pub enum Oracle {
     /// The navigation planner, on the advisor's view `[x, y, heading, …]`.
     Planner(crate::planner::Planner),
     /// The greedy action of a trained Q-network.
-    Policy {
-        net: QNet,
-        device: Device,
-        obs_dim: usize,
-    },
+    Policy(GreedyPolicy),
 }
 
 impl Oracle {
@@ -40,11 +36,9 @@ impl Oracle {
         let net = QNet::new(shape, &device)
             .and_then(|net| net.load_bytes(&bytes))
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        Ok(Oracle::Policy {
-            net,
-            device,
-            obs_dim: shape.obs_dim,
-        })
+        GreedyPolicy::new(net, shape.obs_dim, device)
+            .map(Oracle::Policy)
+            .map_err(|e| format!("{}: {e}", path.display()))
     }
 
     /// The oracle's action in a state (the advisor's view of it); an error when the state does
@@ -69,13 +63,9 @@ impl Oracle {
                     state.len()
                 )),
             },
-            Oracle::Policy {
-                net,
-                device,
-                obs_dim,
-            } => {
+            Oracle::Policy(policy) => {
                 let s: Vec<f32> = state.iter().map(|&v| v as f32).collect();
-                greedy_action(net, &s, *obs_dim, device)
+                policy.greedy(&s)
             }
         }
     }
@@ -84,6 +74,7 @@ impl Oracle {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use bpa_qnet::greedy_action;
     use burn::module::Module;
 
     #[test]

@@ -72,6 +72,7 @@ pub fn build(
     let a = &c.advice;
     let view_names = c.env.advisor_view_names();
     let view_dim = view_names.len();
+    let started = std::time::Instant::now();
     let (views, oracle) = match c.env.kind {
         EnvKind::Cartpole => (
             cartpole_oracle_states(
@@ -98,6 +99,7 @@ pub fn build(
             (views, Oracle::Planner(Planner::new(&layout)))
         }
     };
+    let visited = started.elapsed();
     let features = c.cluster_features();
     let states = project(&views, view_dim, &features);
     let count = if a.clusters > 0 {
@@ -116,6 +118,13 @@ pub fn build(
         ),
         None => fit_generalisation(&states, features.len(), count, FIT_SEED)?,
     };
+    tracing::info!(
+        states = states.len() / features.len().max(1),
+        k = clusters.k(),
+        oracle_seconds = visited.as_secs_f64(),
+        fit_seconds = (started.elapsed() - visited).as_secs_f64(),
+        "k-means model ready"
+    );
     let mut core = AdvisorCore::new(view_dim, c.env.num_actions(), clusters.clone(), oracle)
         .with_features(features.clone());
     // `[grid] clusters`: one more model per k, fitted on the same states with the same seed.

@@ -7,7 +7,8 @@
 //!   decoding and inserting the same batches in one process without zenoh.
 //! - `learner`: DQN updates per second (batch 128) for the paper's 24-24 MLP and wider ones,
 //!   the `tuned` preset's own update (its network, batch, Double DQN and soft target), and
-//!   single-state inference, each against the 24-24 update.
+//!   single-state inference, each against the 24-24 update; inference as actors run it (the
+//!   dense layers copied out of burn) also against the same network through burn's tensors.
 //! - `checkpoint` (`bench_checkpoint`): a run checkpoint's size, encode and write times against
 //!   DQN updates, for CartPole and navigation replays.
 //! - `navigation` (`bench_navigation`): navigation steps with and without rendering, the paper's
@@ -28,7 +29,7 @@ use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch,
 use bpa_protocol::plan::{DqnConfig, OptimizerKind};
 use bpa_protocol::rng::Rng;
 use bpa_protocol::{decode, encode};
-use bpa_qnet::{NetShape, QNet, greedy_actions};
+use bpa_qnet::{GreedyPolicy, NetShape, QNet, greedy_actions};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
@@ -273,10 +274,26 @@ fn bench_learner() -> Result<serde_json::Value> {
     for _ in 0..n {
         let _ = std::hint::black_box(greedy_actions(&net, &state, 4, &device));
     }
+    let through_burn = n as f64 / start.elapsed().as_secs_f64();
+    // What actors run: the dense layers copied out of burn (bpa_qnet::dense).
+    let policy = GreedyPolicy::new(net, 4, device).map_err(anyhow::Error::msg)?;
+    let n = 200_000;
+    let start = Instant::now();
+    for _ in 0..n {
+        let _ = std::hint::black_box(policy.greedy(std::hint::black_box(&state)));
+    }
     let inference = n as f64 / start.elapsed().as_secs_f64();
     out.insert(
         "single_state_inferences_per_second_mlp_24-24".into(),
         json!(inference.round()),
+    );
+    out.insert(
+        "single_state_inferences_per_second_mlp_24-24_through_burn".into(),
+        json!(through_burn.round()),
+    );
+    out.insert(
+        "ratio_inference_copy_vs_burn_mlp_24-24".into(),
+        json!((inference / through_burn * 10.0).round() / 10.0),
     );
     out.insert(
         "ratio_inference_vs_update_mlp_24-24".into(),

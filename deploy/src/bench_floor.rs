@@ -17,7 +17,7 @@ use bpa_learner::replay::{Obs, Replay};
 use bpa_protocol::messages::{AdviceQuery, f32_blob};
 use bpa_protocol::plan::{AgentKind, Plan};
 use bpa_protocol::rng::Rng;
-use bpa_qnet::{NetShape, QNet, greedy_action};
+use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
 /// Timed repetitions of each piece.
 const STEPS: u32 = 20_000;
@@ -81,13 +81,14 @@ fn step_seconds(plan: &Plan, views: &mut Vec<Vec<f32>>) -> Result<f64> {
     let shape = NetShape::of_plan(plan);
     let device = burn::prelude::Device::flex();
     let net = QNet::new(&shape, &device).map_err(anyhow::Error::msg)?;
+    let policy = GreedyPolicy::new(net, shape.obs_dim, device).map_err(anyhow::Error::msg)?;
     let mut rng = Rng::new(11);
     let mut obs = vec![0f32; env.obs_dim()];
     let mut view = Vec::new();
     env.reset(&mut rng);
     seconds_per(STEPS, || {
         env.observe(&mut obs);
-        let greedy = greedy_action(&net, &obs, obs.len(), &device).map_err(anyhow::Error::msg)?;
+        let greedy = policy.greedy(&obs).map_err(anyhow::Error::msg)?;
         // Explore as the paper's agents mostly do late on: greedy, with a random action now and
         // then so that episodes differ.
         let action = if rng.chance(0.1) {

@@ -13,7 +13,7 @@ use bpa_envs::env::Environment;
 use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
 use bpa_protocol::plan::{EnvKind, NavObservationConfig, Plan};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
-use bpa_qnet::{NetShape, QNet, greedy_action};
+use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
 use crate::experiment::load_plan;
 
@@ -75,11 +75,7 @@ pub struct RenderArgs {
 
 enum Policy {
     Oracle(Option<Planner>),
-    Network {
-        net: QNet,
-        device: Device,
-        obs_dim: usize,
-    },
+    Network(GreedyPolicy),
 }
 
 /// An environment to evaluate in, with what the oracle needs of it (one per command: its size
@@ -157,11 +153,7 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
     let obs_dim = shape.obs_dim;
     Ok((
         env,
-        Policy::Network {
-            net,
-            device,
-            obs_dim,
-        },
+        Policy::Network(GreedyPolicy::new(net, obs_dim, device).map_err(anyhow::Error::msg)?),
     ))
 }
 
@@ -171,17 +163,10 @@ impl Policy {
             (Policy::Oracle(_), EvalEnv::Cart(c)) => Ok(cartpole_expert(&c.state())),
             (Policy::Oracle(Some(planner)), EvalEnv::Nav(n)) => Ok(planner.action(n.pose())),
             (Policy::Oracle(None), EvalEnv::Nav(_)) => Ok(0),
-            (
-                Policy::Network {
-                    net,
-                    device,
-                    obs_dim,
-                },
-                e,
-            ) => {
-                obs.resize(*obs_dim, 0.0);
+            (Policy::Network(policy), e) => {
+                obs.resize(e.env().obs_dim(), 0.0);
                 e.env().observe(obs);
-                greedy_action(net, obs, *obs_dim, device).map_err(|e| anyhow!("the policy: {e}"))
+                policy.greedy(obs).map_err(|e| anyhow!("the policy: {e}"))
             }
         }
     }

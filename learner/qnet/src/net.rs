@@ -12,6 +12,7 @@ use burn::tensor::Bytes;
 use bpa_protocol::rng::Rng;
 
 use crate::conv_stack::{self, ConvPass};
+use crate::dense::first_max;
 use crate::init::glorot_param;
 use crate::shape::{IMAGE_CHANNELS, NetShape};
 
@@ -93,6 +94,16 @@ impl QNet {
                 .forward(self.activation.forward(conv.forward(image)));
         }
         self.forward_head(image)
+    }
+
+    /// Whether the network starts with convolutions (an image network) or is an MLP.
+    pub fn has_convolutions(&self) -> bool {
+        !self.convs.is_empty()
+    }
+
+    /// The dense layers, first to last (ReLU between them, none after the last).
+    pub fn dense_layers(&self) -> &[Linear] {
+        &self.layers
     }
 
     /// The dense layers from the convolutions' output (flattened: 400 values in the paper CNN).
@@ -218,18 +229,7 @@ pub fn greedy_actions(
     if actions == 0 || values.len() != n * actions {
         return Err(format!("{} Q-values for {n} states", values.len()));
     }
-    Ok(values
-        .chunks(actions)
-        .map(|row| {
-            let mut best = 0;
-            for (i, v) in row.iter().enumerate() {
-                if *v > row[best] {
-                    best = i;
-                }
-            }
-            best
-        })
-        .collect())
+    Ok(values.chunks(actions).map(first_max).collect())
 }
 
 /// The greedy action of one state of `obs_dim` values.

@@ -1,0 +1,130 @@
+//! A network that acts: greedy actions one state at a time, by the quickest path its shape has.
+
+use burn::prelude::Device;
+
+use crate::dense::DenseLayers;
+use crate::net::{QNet, greedy_actions};
+
+/// A network to act with. An MLP acts through a plain copy of its layers ([`DenseLayers`]); an
+/// image network through [`QNet::forward_states`] (our convolution kernels, burn's dense head).
+#[derive(Debug, Clone)]
+pub struct GreedyPolicy {
+    net: QNet,
+    /// The MLP's layers as plain arrays, copied whenever the weights change; `None` for an
+    /// image network.
+    dense: Option<DenseLayers>,
+    obs_dim: usize,
+    device: Device,
+}
+
+impl GreedyPolicy {
+    /// Acts with `net` (on an inference device) on states of `obs_dim` values.
+    pub fn new(net: QNet, obs_dim: usize, device: Device) -> Result<Self, String> {
+        let dense = dense_of(&net)?;
+        Ok(GreedyPolicy {
+            net,
+            dense,
+            obs_dim,
+            device,
+        })
+    }
+
+    pub fn net(&self) -> &QNet {
+        &self.net
+    }
+
+    /// Loads weights produced by [`QNet::to_bytes`]; on an error the policy is left as it was.
+    pub fn load_bytes(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let net = self.net.clone().load_bytes(bytes)?;
+        self.dense = dense_of(&net)?;
+        self.net = net;
+        Ok(())
+    }
+
+    /// The greedy action of one state of `obs_dim` values (the first maximum wins).
+    pub fn greedy(&self, obs: &[f32]) -> Result<usize, String> {
+        if obs.len() != self.obs_dim {
+            return Err(format!(
+                "a state of {} values, not {}",
+                obs.len(),
+                self.obs_dim
+            ));
+        }
+        match &self.dense {
+            Some(dense) => dense.greedy(obs),
+            None => Ok(greedy_actions(&self.net, obs, self.obs_dim, &self.device)?[0]),
+        }
+    }
+}
+
+fn dense_of(net: &QNet) -> Result<Option<DenseLayers>, String> {
+    if net.has_convolutions() {
+        Ok(None)
+    } else {
+        DenseLayers::of(net).map(Some)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shape::NetShape;
+
+    #[test]
+    fn an_mlp_policy_acts_as_burn_and_follows_new_weights() {
+        let device = Device::flex();
+        let shape = NetShape::mlp(4, vec![24, 24], 2);
+        let a = QNet::seeded(&shape, &device, 1).unwrap();
+        let b = QNet::seeded(&shape, &device, 2).unwrap();
+        let mut policy = GreedyPolicy::new(a.clone(), 4, device.clone()).unwrap();
+        let mut rng = bpa_protocol::rng::Rng::new(5);
+        let states: Vec<[f32; 4]> = (0..300)
+            .map(|_| std::array::from_fn(|_| rng.uniform(-2.0, 2.0) as f32))
+            .collect();
+        let burn_of = |net: &QNet| -> Vec<usize> {
+            states
+                .iter()
+                .map(|s| greedy_actions(net, s, 4, &device).unwrap()[0])
+                .collect()
+        };
+        let mine = |p: &GreedyPolicy| -> Vec<usize> {
+            states.iter().map(|s| p.greedy(s).unwrap()).collect()
+        };
+        assert_eq!(mine(&policy), burn_of(&a));
+        assert_ne!(
+            burn_of(&a),
+            burn_of(&b),
+            "the two networks must act differently"
+        );
+        policy.load_bytes(&b.to_bytes().unwrap()).unwrap();
+        assert_eq!(mine(&policy), burn_of(&b));
+        assert!(policy.load_bytes(b"not a record").is_err());
+        assert_eq!(
+            mine(&policy),
+            burn_of(&b),
+            "a bad record leaves the policy as it was"
+        );
+        assert!(policy.greedy(&[0.0; 3]).is_err());
+    }
+
+    #[test]
+    fn an_image_policy_acts_through_the_network() {
+        let device = Device::flex();
+        let shape = NetShape {
+            obs_dim: 3 * 16 * 16,
+            conv: vec![[2, 3]],
+            hidden: vec![8],
+            actions: 3,
+        };
+        let net = QNet::seeded(&shape, &device, 4).unwrap();
+        let policy = GreedyPolicy::new(net.clone(), shape.obs_dim, device.clone()).unwrap();
+        let mut rng = bpa_protocol::rng::Rng::new(6);
+        for _ in 0..5 {
+            let s: Vec<f32> = (0..shape.obs_dim)
+                .map(|_| rng.uniform(0.0, 1.0) as f32)
+                .collect();
+            let want = greedy_actions(&net, &s, shape.obs_dim, &device).unwrap()[0];
+            assert_eq!(policy.greedy(&s).unwrap(), want);
+        }
+    }
+}
