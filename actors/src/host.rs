@@ -67,11 +67,7 @@ impl Host {
             .map(|&run| {
                 Ok(RunPolicy {
                     lease: assignment.lease_of(run),
-                    policy: GreedyPolicy::new(
-                        QNet::new(&shape, &device)?,
-                        shape.obs_dim,
-                        device.clone(),
-                    )?,
+                    policy: GreedyPolicy::new(QNet::new(&shape, &device)?, shape.obs_dim)?,
                     version: 0,
                     consumed: vec![0; plan.config.actors.per_run as usize],
                     episodes: vec![0; plan.config.actors.per_run as usize],

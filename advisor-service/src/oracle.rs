@@ -36,7 +36,7 @@ impl Oracle {
         let net = QNet::new(shape, &device)
             .and_then(|net| net.load_bytes(&bytes))
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        GreedyPolicy::new(net, shape.obs_dim, device)
+        GreedyPolicy::new(net, shape.obs_dim)
             .map(Oracle::Policy)
             .map_err(|e| format!("{}: {e}", path.display()))
     }

@@ -276,7 +276,7 @@ fn bench_learner() -> Result<serde_json::Value> {
     }
     let through_burn = n as f64 / start.elapsed().as_secs_f64();
     // What actors run: the dense layers copied out of burn (bpa_qnet::dense).
-    let policy = GreedyPolicy::new(net, 4, device).map_err(anyhow::Error::msg)?;
+    let policy = GreedyPolicy::new(net, 4).map_err(anyhow::Error::msg)?;
     let n = 200_000;
     let start = Instant::now();
     for _ in 0..n {

@@ -81,7 +81,7 @@ fn step_seconds(plan: &Plan, views: &mut Vec<Vec<f32>>) -> Result<f64> {
     let shape = NetShape::of_plan(plan);
     let device = burn::prelude::Device::flex();
     let net = QNet::new(&shape, &device).map_err(anyhow::Error::msg)?;
-    let policy = GreedyPolicy::new(net, shape.obs_dim, device).map_err(anyhow::Error::msg)?;
+    let policy = GreedyPolicy::new(net, shape.obs_dim).map_err(anyhow::Error::msg)?;
     let mut rng = Rng::new(11);
     let mut obs = vec![0f32; env.obs_dim()];
     let mut view = Vec::new();

@@ -1,6 +1,7 @@
 //! `bpa bench navigation`: the navigation domain's costs beside CartPole's, measured in the same
 //! run: environment steps per second with and without rendering the 64×64 image, and the paper's
-//! CNN's inference and training step against the paper's CartPole MLP.
+//! CNN's inference (as actors act, and with its dense layers in burn) and training step against
+//! the paper's CartPole MLP.
 
 use std::time::Instant;
 
@@ -13,7 +14,7 @@ use bpa_envs::navigation::{Layout, NavObservation, Navigation};
 use bpa_learner::dqn::{Dqn, plain_config};
 use bpa_learner::replay::{Obs, Replay};
 use bpa_protocol::rng::Rng;
-use bpa_qnet::{NetShape, QNet, greedy_actions};
+use bpa_qnet::{GreedyPolicy, NetShape, QNet, greedy_actions};
 
 /// Steps per second of `env` under random actions (observing after every step), resets included.
 fn steps_per_second(env: &mut dyn Environment, steps: u64) -> f64 {
@@ -90,10 +91,18 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
     let cnn = QNet::new(&cnn_shape, &device).map_err(anyhow::Error::msg)?;
     let state = [0.01f32, 0.02, 0.03, 0.04];
     let frame = vec![0.5f32; cnn_shape.obs_dim];
-    let mlp_infer = seconds_per(5_000, || {
-        let _ = std::hint::black_box(greedy_actions(&mlp, &state, 4, &device));
+    // As actors act (`GreedyPolicy`: the dense layers copied out of burn) ...
+    let mlp_policy = GreedyPolicy::new(mlp, 4).map_err(anyhow::Error::msg)?;
+    let cnn_policy =
+        GreedyPolicy::new(cnn.clone(), cnn_shape.obs_dim).map_err(anyhow::Error::msg)?;
+    let mlp_infer = seconds_per(50_000, || {
+        let _ = std::hint::black_box(mlp_policy.greedy(std::hint::black_box(&state)));
     });
     let cnn_infer = seconds_per(300, || {
+        let _ = std::hint::black_box(cnn_policy.greedy(&frame));
+    });
+    // ... and, as the baseline, with the dense layers in burn.
+    let cnn_infer_burn = seconds_per(300, || {
         let _ = std::hint::black_box(greedy_actions(&cnn, &frame, cnn_shape.obs_dim, &device));
     });
     let mlp_update = update_seconds(&mlp_shape, false, 500)?;
@@ -111,8 +120,10 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
         "ratio_navigation_sensors_vs_cartpole": ratio(nav_sensors, cartpole),
         "ratio_navigation_image_vs_cartpole": ratio(nav_image, cartpole),
         "ratio_navigation_image_vs_sensors": ratio(nav_image, nav_sensors),
-        "inference_ms_mlp_24-24": (mlp_infer * 1e6).round() / 1e3,
+        "inference_ms_mlp_24-24": (mlp_infer * 1e9).round() / 1e6,
         "inference_ms_cnn_paper": (cnn_infer * 1e6).round() / 1e3,
+        "inference_ms_cnn_paper_dense_in_burn": (cnn_infer_burn * 1e6).round() / 1e3,
+        "ratio_cnn_inference_burn_vs_copy": ratio(cnn_infer_burn, cnn_infer),
         "ratio_cnn_vs_mlp_inference_time": ratio(cnn_infer, mlp_infer),
         "train_step_ms_mlp_24-24_batch_32": (mlp_update * 1e6).round() / 1e3,
         "train_step_ms_cnn_paper_batch_32": (cnn_update * 1e6).round() / 1e3,

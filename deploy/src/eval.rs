@@ -153,7 +153,7 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
     let obs_dim = shape.obs_dim;
     Ok((
         env,
-        Policy::Network(GreedyPolicy::new(net, obs_dim, device).map_err(anyhow::Error::msg)?),
+        Policy::Network(GreedyPolicy::new(net, obs_dim).map_err(anyhow::Error::msg)?),
     ))
 }
 

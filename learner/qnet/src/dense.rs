@@ -2,10 +2,11 @@
 //!
 //! An actor asks its policy for one state's greedy action at every step. For the paper's
 //! CartPole MLP (4-24-24-2, about 700 multiply-adds) burn's tensors cost far more than the
-//! arithmetic: each layer allocates, dispatches and synchronises a tensor, about 4 µs a state in
-//! all. Here the same function is three loops over copied weights, refreshed whenever new weights
-//! load. Only the order of the additions differs from burn's matrix product, so a Q-value can
-//! differ from burn's in its last bits (the unit tests hold them within 1e-5 of each other).
+//! arithmetic: each layer allocates, dispatches and reads back a tensor. Here the same function
+//! is one loop per layer over copied weights, refreshed whenever new weights load; an image
+//! network's head (after our convolution kernels) goes the same way. Only the order of the
+//! additions differs from burn's matrix product, so a Q-value can differ from burn's in its last
+//! bits (the unit tests hold them within 1e-5 of each other).
 
 use burn::nn::Linear;
 use burn::prelude::*;

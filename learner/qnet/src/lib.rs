@@ -4,7 +4,7 @@
 //! Owns: [`shape`] (the network an experiment asks for, [`NetShape::of_plan`]), [`net`] (the burn
 //! module, its forward pass, weights to and from bytes, greedy actions), [`conv_stack`] (an image
 //! network's convolution blocks run by our own kernels, [`conv_kernels`], outside burn's graph), [`init`]
-//! (glorot-uniform kernels and zero biases from our seeded generator), [`dense`] (an MLP's layers
+//! (glorot-uniform kernels and zero biases from our seeded generator), [`dense`] (the dense layers
 //! copied into plain arrays, for acting one state at a time) and [`policy`] (a network that acts:
 //! [`GreedyPolicy`]). Depends on burn, rayon and the protocol only: no networking, no training.
 

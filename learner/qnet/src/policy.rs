@@ -1,42 +1,33 @@
-//! A network that acts: greedy actions one state at a time, by the quickest path its shape has.
-
-use burn::prelude::Device;
+//! A network that acts: greedy actions one state at a time, its dense layers as plain arrays.
 
 use crate::dense::DenseLayers;
-use crate::net::{QNet, greedy_actions};
+use crate::net::QNet;
 
-/// A network to act with. An MLP acts through a plain copy of its layers ([`DenseLayers`]); an
-/// image network through [`QNet::forward_states`] (our convolution kernels, burn's dense head).
+/// A network to act with: an image network's convolutions by our kernels ([`QNet::conv_pass`]),
+/// then the dense layers through a plain copy of them ([`DenseLayers`]).
 #[derive(Debug, Clone)]
 pub struct GreedyPolicy {
     net: QNet,
-    /// The MLP's layers as plain arrays, copied whenever the weights change; `None` for an
-    /// image network.
-    dense: Option<DenseLayers>,
+    /// The dense layers as plain arrays, copied whenever the weights change.
+    dense: DenseLayers,
     obs_dim: usize,
-    device: Device,
 }
 
 impl GreedyPolicy {
     /// Acts with `net` (on an inference device) on states of `obs_dim` values.
-    pub fn new(net: QNet, obs_dim: usize, device: Device) -> Result<Self, String> {
-        let dense = dense_of(&net)?;
+    pub fn new(net: QNet, obs_dim: usize) -> Result<Self, String> {
+        let dense = DenseLayers::of(&net)?;
         Ok(GreedyPolicy {
             net,
             dense,
             obs_dim,
-            device,
         })
-    }
-
-    pub fn net(&self) -> &QNet {
-        &self.net
     }
 
     /// Loads weights produced by [`QNet::to_bytes`]; on an error the policy is left as it was.
     pub fn load_bytes(&mut self, bytes: &[u8]) -> Result<(), String> {
         let net = self.net.clone().load_bytes(bytes)?;
-        self.dense = dense_of(&net)?;
+        self.dense = DenseLayers::of(&net)?;
         self.net = net;
         Ok(())
     }
@@ -50,25 +41,19 @@ impl GreedyPolicy {
                 self.obs_dim
             ));
         }
-        match &self.dense {
-            Some(dense) => dense.greedy(obs),
-            None => Ok(greedy_actions(&self.net, obs, self.obs_dim, &self.device)?[0]),
+        match self.net.conv_pass(obs, self.obs_dim)? {
+            Some(pass) => self.dense.greedy(&pass.values),
+            None => self.dense.greedy(obs),
         }
-    }
-}
-
-fn dense_of(net: &QNet) -> Result<Option<DenseLayers>, String> {
-    if net.has_convolutions() {
-        Ok(None)
-    } else {
-        DenseLayers::of(net).map(Some)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::net::greedy_actions;
     use crate::shape::NetShape;
+    use burn::prelude::Device;
 
     #[test]
     fn an_mlp_policy_acts_as_burn_and_follows_new_weights() {
@@ -76,7 +61,7 @@ mod tests {
         let shape = NetShape::mlp(4, vec![24, 24], 2);
         let a = QNet::seeded(&shape, &device, 1).unwrap();
         let b = QNet::seeded(&shape, &device, 2).unwrap();
-        let mut policy = GreedyPolicy::new(a.clone(), 4, device.clone()).unwrap();
+        let mut policy = GreedyPolicy::new(a.clone(), 4).unwrap();
         let mut rng = bpa_protocol::rng::Rng::new(5);
         let states: Vec<[f32; 4]> = (0..300)
             .map(|_| std::array::from_fn(|_| rng.uniform(-2.0, 2.0) as f32))
@@ -108,7 +93,7 @@ mod tests {
     }
 
     #[test]
-    fn an_image_policy_acts_through_the_network() {
+    fn an_image_policy_acts_as_burn() {
         let device = Device::flex();
         let shape = NetShape {
             obs_dim: 3 * 16 * 16,
@@ -117,9 +102,9 @@ mod tests {
             actions: 3,
         };
         let net = QNet::seeded(&shape, &device, 4).unwrap();
-        let policy = GreedyPolicy::new(net.clone(), shape.obs_dim, device.clone()).unwrap();
+        let policy = GreedyPolicy::new(net.clone(), shape.obs_dim).unwrap();
         let mut rng = bpa_protocol::rng::Rng::new(6);
-        for _ in 0..5 {
+        for _ in 0..40 {
             let s: Vec<f32> = (0..shape.obs_dim)
                 .map(|_| rng.uniform(0.0, 1.0) as f32)
                 .collect();
