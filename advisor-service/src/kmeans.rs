@@ -129,11 +129,9 @@ pub fn elbow(
             std::sync::atomic::Ordering::Relaxed,
             |k| k.checked_sub(1),
         )
-        .ok()
-        .filter(|&k| k > 0)
+        .ok() // the k taken, never 0
     };
-    let mut fits: Vec<Option<Result<Clusters, KMeansError>>> = (0..k_max).map(|_| None).collect();
-    std::thread::scope(|scope| {
+    let mut done: Vec<(usize, Result<Clusters, KMeansError>)> = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..threads)
             .map(|_| {
                 scope.spawn(|| {
@@ -143,24 +141,20 @@ pub fn elbow(
                 })
             })
             .collect();
-        // A worker that panicked leaves its k as `None`, an error below.
-        for done in workers.into_iter().filter_map(|w| w.join().ok()) {
-            for (k, result) in done {
-                fits[k - 1] = Some(result);
-            }
-        }
+        // A worker that panicked gives nothing: the count below tells.
+        workers
+            .into_iter()
+            .filter_map(|w| w.join().ok())
+            .flatten()
+            .collect()
     });
-    let fits = fits
+    if done.len() != k_max {
+        return Err(KMeansError::Fit("a k-means fit panicked".into()));
+    }
+    done.sort_by_key(|(k, _)| *k);
+    let fits = done
         .into_iter()
-        .enumerate()
-        .map(|(i, f)| {
-            f.unwrap_or_else(|| {
-                Err(KMeansError::Fit(format!(
-                    "the fit of k = {} panicked",
-                    i + 1
-                )))
-            })
-        })
+        .map(|(_, fitted)| fitted)
         .collect::<Result<Vec<_>, _>>()?;
     let k: Vec<usize> = (1..=k_max).collect();
     let sse: Vec<f64> = fits.iter().map(|f| f.sse).collect();

@@ -74,7 +74,7 @@ impl Oracle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bpa_qnet::greedy_action;
+    use bpa_qnet::greedy_actions;
     use burn::module::Module;
 
     #[test]
@@ -89,7 +89,7 @@ mod tests {
         let oracle = Oracle::from_checkpoint(&path, &shape).unwrap();
         for k in 0..20 {
             let s = [k as f64 * 0.01, -0.02, (k as f64 - 10.0) * 0.01, 0.05];
-            let want = greedy_action(&net, &s.map(|v| v as f32), 4, &device).unwrap();
+            let want = greedy_actions(&net, &s.map(|v| v as f32), 4, &device).unwrap()[0];
             assert_eq!(oracle.action(&s), Ok(want));
         }
         assert!(

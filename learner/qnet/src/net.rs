@@ -96,11 +96,6 @@ impl QNet {
         self.forward_head(image)
     }
 
-    /// Whether the network starts with convolutions (an image network) or is an MLP.
-    pub fn has_convolutions(&self) -> bool {
-        !self.convs.is_empty()
-    }
-
     /// The dense layers, first to last (ReLU between them, none after the last).
     pub fn dense_layers(&self) -> &[Linear] {
         &self.layers
@@ -230,19 +225,6 @@ pub fn greedy_actions(
         return Err(format!("{} Q-values for {n} states", values.len()));
     }
     Ok(values.chunks(actions).map(first_max).collect())
-}
-
-/// The greedy action of one state of `obs_dim` values.
-pub fn greedy_action(
-    net: &QNet,
-    obs: &[f32],
-    obs_dim: usize,
-    device: &Device,
-) -> Result<usize, String> {
-    if obs.len() != obs_dim {
-        return Err(format!("a state of {} values, not {obs_dim}", obs.len()));
-    }
-    Ok(greedy_actions(net, obs, obs_dim, device)?[0])
 }
 
 #[cfg(test)]
