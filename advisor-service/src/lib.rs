@@ -4,10 +4,12 @@
 //! fitting it on oracle-visited states ([`fit`]); the oracles ([`oracle`]: the scripted CartPole
 //! expert or a trained checkpoint; [`planner`]: shortest paths on the navigation layout); the
 //! simulated advisors ([`profile`]); the per-run PPR table ([`ppr`]); the per-query work and the
-//! PPR updates it publishes ([`service`]); relaying human runs' queries to the human node
+//! PPR updates it publishes ([`service`]); the state answering needs, shared with zenoh's thread,
+//! which answers advice rounds ([`desk`]); relaying human runs' queries to the human node
 //! ([`human_relay`]). The advisor process ([`process`]) serves them over
 //! zenoh. Uses the actors' environments to visit states; must not depend on the launcher.
 
+pub mod desk;
 pub mod fit;
 pub mod human_relay;
 pub mod kmeans;

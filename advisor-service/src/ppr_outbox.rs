@@ -1,8 +1,12 @@
 //! The PPR changes the advisor has yet to publish: each persistent run's stored entries, merged
-//! (a cluster stored twice keeps its newer entry) and published together every few
-//! milliseconds on the run's `ppr` key, through a publisher declared once per run. Actors'
-//! replicas are a fallback for steps that get no reply, so the lag costs nothing, and the
-//! advisor sends one message per run and interval instead of one per query.
+//! (a cluster stored twice keeps its newer entry, [`PprQueue`]) and published together every few
+//! milliseconds on the run's `ppr` key, through a publisher declared once per run
+//! ([`PprOutbox`]). Actors' replicas are a fallback for steps that get no reply, so the lag costs
+//! nothing, and the advisor sends one message per run and interval instead of one per query.
+//!
+//! The queue lives with the answers (they fill it, on zenoh's thread); the publishers stay with
+//! the advisor's own thread, which takes what is due and puts it outside the answers' lock, so a
+//! put that waits for room never holds up an answer.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -17,10 +21,46 @@ use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
 
-pub struct PprOutbox {
-    publishers: BTreeMap<u32, zenoh::pubsub::Publisher<'static>>,
+/// The entries stored since the last publication, merged per run.
+pub struct PprQueue {
     pending: BTreeMap<u32, PprUpdate>,
     last: Instant,
+}
+
+impl Default for PprQueue {
+    fn default() -> Self {
+        PprQueue {
+            pending: BTreeMap::new(),
+            last: Instant::now(),
+        }
+    }
+}
+
+impl PprQueue {
+    /// Queues the entries one answer stored.
+    pub fn add(&mut self, update: PprUpdate) {
+        match self.pending.get_mut(&update.run) {
+            None => {
+                self.pending.insert(update.run, update);
+            }
+            Some(queued) => merge(queued, update),
+        }
+    }
+
+    /// What is queued, once `every` has passed since the last time (at once for
+    /// `Duration::ZERO`); nothing otherwise.
+    pub fn take_due(&mut self, every: Duration) -> BTreeMap<u32, PprUpdate> {
+        if self.pending.is_empty() || self.last.elapsed() < every {
+            return BTreeMap::new();
+        }
+        self.last = Instant::now();
+        std::mem::take(&mut self.pending)
+    }
+}
+
+/// A publisher per persistent run.
+pub struct PprOutbox {
+    publishers: BTreeMap<u32, zenoh::pubsub::Publisher<'static>>,
 }
 
 impl PprOutbox {
@@ -35,32 +75,13 @@ impl PprOutbox {
                 .map_err(|e| anyhow!("declaring the PPR publisher of {}: {e}", run.name))?;
             publishers.insert(run.index, publisher);
         }
-        Ok(PprOutbox {
-            publishers,
-            pending: BTreeMap::new(),
-            last: Instant::now(),
-        })
+        Ok(PprOutbox { publishers })
     }
 
-    /// Queues the entries one answer stored.
-    pub fn add(&mut self, update: PprUpdate) {
-        match self.pending.get_mut(&update.run) {
-            None => {
-                self.pending.insert(update.run, update);
-            }
-            Some(queued) => merge(queued, update),
-        }
-    }
-
-    /// Publishes what is queued once `every` has passed since the last time (at once for
-    /// `Duration::ZERO`); returns how many updates went out.
-    pub fn publish_due(&mut self, every: Duration, rejects: &mut Rejects) -> Result<u64> {
-        if self.pending.is_empty() || self.last.elapsed() < every {
-            return Ok(0);
-        }
-        self.last = Instant::now();
+    /// Publishes `updates` (from [`PprQueue::take_due`]); returns how many went out.
+    pub fn publish(&self, updates: BTreeMap<u32, PprUpdate>, rejects: &mut Rejects) -> Result<u64> {
         let mut sent = 0;
-        for (run, update) in std::mem::take(&mut self.pending) {
+        for (run, update) in updates {
             let Some(publisher) = self.publishers.get(&run) else {
                 continue;
             };

@@ -2,6 +2,7 @@
 //! every advised run of the plan from a zenoh queryable.
 
 use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Result, anyhow, bail};
@@ -11,22 +12,22 @@ use zenoh::query::Query;
 
 use bpa_protocol::inbox::{LauncherWatch, poll_rollbacks};
 use bpa_protocol::keys::{Channel, Role};
-use bpa_protocol::messages::{AdviceQuery, AdviceReply, AdviceRound, AdviceRoundReply};
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::{Reason, Rejects};
-use bpa_protocol::{Keys, decode, encode};
+use bpa_protocol::{Keys, encode};
 
 use bpa_envs::navigation::Layout;
 use bpa_protocol::plan::EnvKind;
 
+use crate::desk::{Desk, SharedDesk, lock};
 use crate::fit::{
     ClusterCount, cartpole_oracle_states, fit_generalisation, navigation_oracle_views, project,
 };
-use crate::human_relay::{HumanRelay, Outcome, publish_record};
 use crate::kmeans::Elbow;
 use crate::oracle::Oracle;
 use crate::planner::Planner;
 use crate::ppr::PprTable;
+use crate::ppr_outbox::PprOutbox;
 use crate::profile::Profile;
 use crate::service::{AdvisorCore, RunAdvisor, Stored};
 
@@ -204,20 +205,14 @@ pub struct AdvisorReport {
     pub stop_reason: String,
 }
 
-/// A query that came in, by the queryable it came on.
-enum Incoming {
-    /// On one run's advice key: a human run's (or any run's, from an older actor).
-    Run(Query),
-    /// An advice round: every simulated advised run of one actor process.
-    Round(Query),
-}
-
 /// How often the PPR changes of each persistent run are published, merged (actors' replicas
 /// are a fallback for steps without a reply, so a few milliseconds' lag costs nothing).
 const PPR_PUBLISH_EVERY: Duration = Duration::from_millis(20);
 
 /// Answers advice queries until `Stop` (or the launcher goes away, with `follow_launcher`),
-/// saving runs at their checkpoint boundaries with `saving`.
+/// saving runs at their checkpoint boundaries with `saving`. Advice rounds are answered on
+/// zenoh's thread (`crate::desk`); this thread takes queries on one run's key (human runs),
+/// control, the cluster model's queries, and publishes the PPR changes.
 pub fn run(
     plan: &Plan,
     session: &zenoh::Session,
@@ -227,27 +222,6 @@ pub fn run(
     resume: &bpa_protocol::checkpoint::ResumePoints,
 ) -> Result<AdvisorReport> {
     let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let (tx, incoming) = std::sync::mpsc::sync_channel(1024);
-    let round_tx = tx.clone();
-    let _queries = session
-        .declare_queryable(keys.all_runs(Channel::Advice))
-        .callback(move |q| {
-            let _ = tx.send(Incoming::Run(q));
-        })
-        .wait()
-        .map_err(|e| anyhow!("declaring the advice queryable: {e}"))?;
-    let _rounds = session
-        .declare_queryable(keys.advice_round())
-        .callback(move |q| {
-            let _ = round_tx.send(Incoming::Round(q));
-        })
-        .wait()
-        .map_err(|e| anyhow!("declaring the advice-round queryable: {e}"))?;
-    let cluster_queries = session
-        .declare_queryable(keys.clusters())
-        .with(FifoChannel::new(64))
-        .wait()
-        .map_err(|e| anyhow!("declaring the clusters queryable: {e}"))?;
     // The experiment's model, and one per k of a `[grid] clusters` axis (`?k=`).
     let mut cluster_models = BTreeMap::new();
     let own = core
@@ -259,6 +233,34 @@ pub fn run(
             cluster_models.insert(Some(k), encode(&model)?);
         }
     }
+    let ppr = PprOutbox::declare(session, &keys, plan)?;
+    let desk: SharedDesk = Arc::new(Mutex::new(Desk::new(
+        plan,
+        session,
+        keys.clone(),
+        core,
+        saving,
+        resume,
+    )));
+    let (tx, incoming) = std::sync::mpsc::sync_channel(1024);
+    let _queries = session
+        .declare_queryable(keys.all_runs(Channel::Advice))
+        .callback(move |q| {
+            let _ = tx.send(q);
+        })
+        .wait()
+        .map_err(|e| anyhow!("declaring the advice queryable: {e}"))?;
+    let round_desk = desk.clone();
+    let rounds = session
+        .declare_queryable(keys.advice_round())
+        .callback(move |q| crate::desk::serve_round(&round_desk, q))
+        .wait()
+        .map_err(|e| anyhow!("declaring the advice-round queryable: {e}"))?;
+    let cluster_queries = session
+        .declare_queryable(keys.clusters())
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(|e| anyhow!("declaring the clusters queryable: {e}"))?;
     let control = session
         .declare_subscriber(keys.control())
         .with(FifoChannel::new(64))
@@ -266,294 +268,78 @@ pub fn run(
         .map_err(|e| anyhow!("subscribing to control: {e}"))?;
     let mut launcher = LauncherWatch::declare(session, &keys, follow_launcher)
         .map_err(|e| anyhow!("watching the launcher: {e}"))?;
-    let mut desk = Desk {
-        plan,
-        session,
-        keys: keys.clone(),
-        index_of: plan
-            .runs
-            .iter()
-            .map(|r| (r.name.clone(), r.index))
-            .collect(),
-        // Per run: the lease whose queries count (a roll-back moves it on).
-        leases: plan
-            .runs
-            .iter()
-            .map(|r| (r.index, resume.lease_of(&r.name)))
-            .collect(),
-        core,
-        saving,
-        relay: HumanRelay::default(),
-        ppr: crate::ppr_outbox::PprOutbox::declare(session, &keys, plan)?,
-        rejects: Rejects::default(),
-        report: AdvisorReport::default(),
-    };
     let _alive = session
         .liveliness()
         .declare_token(keys.alive(Role::Advisor))
         .wait()
         .map_err(|e| anyhow!("declaring the advisor token: {e}"))?;
     tracing::info!("advisor ready");
+    // What this thread refused (cluster queries, control, PPR updates that did not encode).
+    let mut rejects = Rejects::default();
     let mut rollbacks = Vec::new();
-    loop {
-        if let Some(reason) = poll_rollbacks(&control, &mut desk.rejects, &mut rollbacks) {
-            desk.report.stop_reason = reason;
-            break;
+    let mut ppr_updates = 0;
+    let stop_reason = loop {
+        if let Some(reason) = poll_rollbacks(&control, &mut rejects, &mut rollbacks) {
+            break reason;
         }
-        for (run, episode, lease) in rollbacks.drain(..) {
-            desk.roll_back(run, episode, lease)?;
-        }
+        let (due, wait) = {
+            let mut desk = lock(&desk);
+            if let Some(e) = desk.failed.take() {
+                return Err(e);
+            }
+            for (run, episode, lease) in rollbacks.drain(..) {
+                desk.roll_back(run, episode, lease)?;
+            }
+            desk.poll_human()?;
+            // Waiting on a person: look at their answers every millisecond.
+            let wait = Duration::from_millis(if desk.waits_on_a_person() { 1 } else { 5 });
+            (desk.ppr.take_due(PPR_PUBLISH_EVERY), wait)
+        };
+        ppr_updates += ppr.publish(due, &mut rejects)?;
         if let Some(reason) = launcher.gone() {
-            desk.report.stop_reason = reason;
-            break;
+            break reason;
         }
         while let Ok(Some(q)) = cluster_queries.try_recv() {
-            let k = q
-                .parameters()
-                .get(bpa_protocol::keys::CLUSTERS_K)
-                .map(|v| v.parse::<u32>().ok());
-            let Some(model) = k.map_or(cluster_models.get(&None), |k| {
-                k.and_then(|k| cluster_models.get(&Some(k)))
-            }) else {
-                let key = q.key_expr().as_str().to_string();
-                desk.rejects.reject(
-                    "clusters",
-                    &key,
-                    Reason::Refused,
-                    &format!("no model for `{}`", q.parameters()),
-                );
-                continue;
-            };
-            if let Err(e) = q.reply(q.key_expr().clone(), model.clone()).wait() {
-                tracing::warn!("replying with the cluster model: {e}");
-            }
+            answer_clusters(&q, &cluster_models, &mut rejects);
         }
-        desk.poll_human()?;
-        desk.report.ppr_updates += desk.ppr.publish_due(PPR_PUBLISH_EVERY, &mut desk.rejects)?;
-        // Waiting on a person: look at their answers every millisecond.
-        let wait = Duration::from_millis(if desk.relay.is_waiting() { 1 } else { 5 });
         match incoming.recv_timeout(wait) {
-            Ok(Incoming::Run(query)) => desk.on_run_query(query)?,
-            Ok(Incoming::Round(query)) => desk.on_round(query)?,
+            Ok(query) => lock(&desk).on_run_query(query)?,
             Err(_) => continue,
         }
-    }
-    desk.report.ppr_updates += desk.ppr.publish_due(Duration::ZERO, &mut desk.rejects)?;
-    desk.report.rejected = desk.rejects.to_map();
-    Ok(desk.report)
-}
-
-/// The advisor's state while it serves: the runs, their leases and checkpoints, the person's
-/// relay, the PPR changes to publish, and what it counted.
-struct Desk<'a> {
-    plan: &'a Plan,
-    session: &'a zenoh::Session,
-    keys: Keys,
-    index_of: BTreeMap<String, u32>,
-    leases: BTreeMap<u32, u32>,
-    core: AdvisorCore,
-    saving: Option<crate::saving::Saving>,
-    relay: HumanRelay,
-    ppr: crate::ppr_outbox::PprOutbox,
-    rejects: Rejects,
-    report: AdvisorReport,
-}
-
-impl Desk<'_> {
-    /// A pool actor died: run `run` goes back to its checkpoint at `episode`, under `lease`.
-    fn roll_back(&mut self, run: u32, episode: u64, lease: u32) -> Result<()> {
-        match &mut self.saving {
-            Some(saving) => saving.roll_back(&mut self.core, self.plan, run, episode)?,
-            None if episode == 0 => {
-                if let Some(spec) = self.plan.runs.iter().find(|r| r.index == run)
-                    && let Some(advisor) = self.core.run_mut(run)
-                {
-                    let fresh = advisor.fresh_state(spec.seed);
-                    advisor.restore(fresh).map_err(anyhow::Error::msg)?;
-                }
-            }
-            None => bail!("rolling run {run} back to episode {episode} needs --out"),
-        }
-        self.leases.insert(run, lease);
-        self.report.rollbacks += 1;
-        Ok(())
-    }
-
-    /// What people answered (or that they are away): replies to the held queries.
-    fn poll_human(&mut self) -> Result<()> {
-        for outcome in self.relay.poll(&mut self.core, &mut self.rejects) {
-            match outcome {
-                Outcome::Settled {
-                    query,
-                    reply,
-                    record,
-                } => {
-                    self.report.human_answers += 1;
-                    // The record first: it is on its way before the step it describes is taken.
-                    publish_record(self.session, &self.keys, self.plan, &record)?;
-                    send_reply(&query, &reply, &mut self.rejects);
-                    if let Some(update) = self.core.take_ppr_update() {
-                        self.ppr.add(update);
-                    }
-                }
-                Outcome::Held { query, run } => {
-                    let held = AdviceReply {
-                        run,
-                        advice: Vec::new(),
-                        held: true,
-                    };
-                    send_reply(&query, &held, &mut self.rejects);
-                }
-            }
-        }
-        Ok(())
-    }
-
-    /// Whether `q` counts: of a run it serves, under the run's lease (else it is counted as
-    /// rejected on `key`). A run at a checkpoint boundary is saved first.
-    fn admit(&mut self, key: &str, q: &AdviceQuery) -> Result<bool> {
-        let lease = self.leases.get(&q.run).copied().unwrap_or(0);
-        if q.lease != lease {
-            // From an actor that died; its run was rolled back and is played again.
-            self.rejects.reject(
-                "advice",
-                key,
-                Reason::StaleLease,
-                &format!("lease {} of {lease}", q.lease),
-            );
-            return Ok(false);
-        }
-        if let Some(saving) = &mut self.saving {
-            // A checkpoint that cannot be written (a full disk) stops the advisor, naming it.
-            saving.before(&self.core, q)?;
-            self.report.checkpoints = saving.written;
-        }
-        Ok(true)
-    }
-
-    /// A simulated run's answer (its PPR changes queued for publishing), or `None` when the
-    /// query is refused (counted on `key`).
-    fn answer(&mut self, key: &str, q: &AdviceQuery) -> Option<AdviceReply> {
-        match self.core.answer(q) {
-            Ok(reply) => {
-                self.report.queries += 1;
-                *self.report.asked.entry(q.run).or_default() += q.envs.len() as u64;
-                if let Some(update) = self.core.take_ppr_update() {
-                    self.ppr.add(update);
-                }
-                Some(reply)
-            }
-            Err(e) => {
-                self.rejects.reject("advice", key, Reason::Refused, &e);
-                None
-            }
-        }
-    }
-
-    /// A query on one run's key: a human run's goes to its person, a simulated run's is
-    /// answered at once.
-    fn on_run_query(&mut self, query: Query) -> Result<()> {
-        let key = query.key_expr().as_str().to_string();
-        let Some(q) = decode_query::<AdviceQuery>(&query, &key, &mut self.rejects) else {
-            return Ok(());
-        };
-        if self.keys.run_of(&key).and_then(|r| self.index_of.get(r)) != Some(&q.run) {
-            self.rejects.reject(
-                "advice",
-                &key,
-                Reason::RunMismatch,
-                &format!("message says run {}", q.run),
-            );
-            return Ok(());
-        }
-        if !self.admit(&key, &q)? {
-            return Ok(());
-        }
-        if self.core.is_human(q.run) {
-            let asked = self.core.judge(&q).and_then(|judged| {
-                self.relay
-                    .ask(self.session, &self.keys, self.plan, query, &q, judged)
-            });
-            match asked {
-                Ok(()) => {
-                    self.report.queries += 1;
-                    *self.report.asked.entry(q.run).or_default() += q.envs.len() as u64;
-                }
-                Err(e) => self.rejects.reject("advice", &key, Reason::Refused, &e),
-            }
-            return Ok(());
-        }
-        if let Some(reply) = self.answer(&key, &q) {
-            send_reply(&query, &reply, &mut self.rejects);
-        }
-        Ok(())
-    }
-
-    /// An advice round: every query answered in order, in one reply. A human run's query has
-    /// no place in a round (its person may hold it): refused.
-    fn on_round(&mut self, query: Query) -> Result<()> {
-        let key = query.key_expr().as_str().to_string();
-        let Some(round) = decode_query::<AdviceRound>(&query, &key, &mut self.rejects) else {
-            return Ok(());
-        };
-        let mut replies = Vec::with_capacity(round.queries.len());
-        for q in &round.queries {
-            if self.core.is_human(q.run) {
-                self.rejects.reject(
-                    "advice",
-                    &key,
-                    Reason::Refused,
-                    &format!("run {} is advised by a person: ask on its own key", q.run),
-                );
-                continue;
-            }
-            if self.admit(&key, q)?
-                && let Some(reply) = self.answer(&key, q)
-            {
-                replies.push(reply);
-            }
-        }
-        match encode(&AdviceRoundReply { replies }) {
-            Ok(bytes) => {
-                if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
-                    tracing::warn!("replying on {key}: {e}");
-                }
-            }
-            Err(e) => self.rejects.reject("advice", &key, Reason::Encode, &e),
-        }
-        Ok(())
-    }
-}
-
-/// The message a query carries, or `None` (counted on `key`) when it has none or it does not
-/// decode.
-fn decode_query<M: bpa_protocol::Message>(
-    query: &Query,
-    key: &str,
-    rejects: &mut Rejects,
-) -> Option<M> {
-    let Some(payload) = query.payload() else {
-        rejects.reject("advice", key, Reason::Empty, &"a query without a payload");
-        return None;
     };
-    match decode::<M>(&payload.to_bytes()) {
-        Ok(m) => Some(m),
-        Err(e) => {
-            rejects.reject("advice", key, Reason::Decode(e.label()), &e);
-            None
-        }
+    // No round is answered after this: what the desk queued is all there is.
+    drop(rounds);
+    let mut desk = lock(&desk);
+    if let Some(e) = desk.failed.take() {
+        return Err(e);
     }
+    let due = desk.ppr.take_due(Duration::ZERO);
+    ppr_updates += ppr.publish(due, &mut rejects)?;
+    let mut report = std::mem::take(&mut desk.report);
+    rejects.absorb(std::mem::take(&mut desk.rejects));
+    report.ppr_updates += ppr_updates;
+    report.rejected = rejects.to_map();
+    report.stop_reason = stop_reason;
+    Ok(report)
 }
 
-/// Replies to an actor's query; a reply that cannot be encoded is counted.
-fn send_reply(query: &Query, reply: &AdviceReply, rejects: &mut Rejects) {
-    let key = query.key_expr().as_str();
-    match encode(reply) {
-        Ok(bytes) => {
-            if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
-                tracing::warn!("replying on {key}: {e}");
-            }
-        }
-        Err(e) => rejects.reject("advice", key, Reason::Encode, &e),
+/// Answers a query for the cluster model (`?k=` names a `[grid] clusters` model).
+fn answer_clusters(q: &Query, models: &BTreeMap<Option<u32>, Vec<u8>>, rejects: &mut Rejects) {
+    let k = q
+        .parameters()
+        .get(bpa_protocol::keys::CLUSTERS_K)
+        .map(|v| v.parse::<u32>().ok());
+    let Some(model) = k.map_or(models.get(&None), |k| k.and_then(|k| models.get(&Some(k)))) else {
+        let key = q.key_expr().as_str().to_string();
+        rejects.reject(
+            "clusters",
+            &key,
+            Reason::Refused,
+            &format!("no model for `{}`", q.parameters()),
+        );
+        return;
+    };
+    if let Err(e) = q.reply(q.key_expr().clone(), model.clone()).wait() {
+        tracing::warn!("replying with the cluster model: {e}");
     }
 }
