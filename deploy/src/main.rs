@@ -2,6 +2,13 @@
 
 use clap::Parser;
 
+/// mimalloc instead of glibc's allocator: the actors' rounds, the advisor's answers and burn's
+/// updates allocate small buffers by the million, and glibc's spent a quarter of those threads'
+/// time (`perf`). `cartpole-paper.toml` 58.9/60.5 -> 51.9/54.8 s with the same episodes;
+/// docs/ARCHITECTURE.md, "Advice", has the figures.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     // SAFETY: the first line of main: no other thread exists yet.
     unsafe { bpa_protocol::session::default_zenoh_runtime() };
