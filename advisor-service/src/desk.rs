@@ -51,7 +51,7 @@ pub fn serve_round(desk: &SharedDesk, query: Query) {
 /// The advisor's state while it serves: the runs, their leases and checkpoints, the person's
 /// relay, the PPR changes to publish, and what it counted.
 pub struct Desk {
-    plan: Arc<Plan>,
+    plan: Plan,
     session: zenoh::Session,
     keys: Keys,
     index_of: BTreeMap<String, u32>,
@@ -76,7 +76,7 @@ impl Desk {
         resume: &ResumePoints,
     ) -> Desk {
         Desk {
-            plan: Arc::new(plan.clone()),
+            plan: plan.clone(),
             session: session.clone(),
             keys,
             index_of: plan
