@@ -30,7 +30,8 @@ use crate::service::AdvisorCore;
 /// The desk as the advisor's thread and zenoh's callback share it.
 pub type SharedDesk = Arc<Mutex<Desk>>;
 
-/// The desk, whatever a panic elsewhere left it as (its counts are all that could be torn).
+/// The desk. A lock poisoned by a panic on another thread is taken all the same, so that the
+/// advisor can still report and stop.
 pub fn lock(desk: &SharedDesk) -> MutexGuard<'_, Desk> {
     desk.lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -258,14 +259,7 @@ impl Desk {
                 replies.push(reply);
             }
         }
-        match encode(&AdviceRoundReply { replies }) {
-            Ok(bytes) => {
-                if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
-                    tracing::warn!("replying on {key}: {e}");
-                }
-            }
-            Err(e) => self.rejects.reject("advice", &key, Reason::Encode, &e),
-        }
+        send_reply(&query, &AdviceRoundReply { replies }, &mut self.rejects);
         Ok(())
     }
 }
@@ -290,8 +284,9 @@ fn decode_query<M: bpa_protocol::Message>(
     }
 }
 
-/// Replies to an actor's query; a reply that cannot be encoded is counted.
-fn send_reply(query: &Query, reply: &AdviceReply, rejects: &mut Rejects) {
+/// Replies to an actor's query (one run's reply, or a round's); a reply that cannot be encoded
+/// is counted.
+fn send_reply<M: bpa_protocol::Message>(query: &Query, reply: &M, rejects: &mut Rejects) {
     let key = query.key_expr().as_str();
     match encode(reply) {
         Ok(bytes) => {
