@@ -23,7 +23,7 @@ fn experiment_file(dir: &std::path::Path) -> std::path::PathBuf {
          [env]\nkind = \"navigation\"\nlayout = \"rooms\"\nobservation = \"image\"\nmax_steps = 60\n\
          [grid]\nagents = [\"persistent\"]\nadvisors = [\"human\"]\n\
          [dqn]\nconv_layers = [[4, 8], [8, 4], [16, 2]]\nhidden = [256]\nstored_reward = \"env\"\nreplay_capacity = 2000\n\
-         batch_size = 32\nlearning_starts = 64\nupdates_per_train = 2\n\
+         batch_size = 32\nlearning_starts = 64\nfit_sample = 64\n\
          [advice]\nfit_states = 3000\n\
          [human]\nsteps_per_second = 20\n",
     )

@@ -175,13 +175,14 @@ fn updates_per_second(
 ) -> Result<f64> {
     let mut dqn = Dqn::new(shape, config, 1).map_err(anyhow::Error::msg)?;
     for _ in 0..50 {
-        dqn.update(replay, rng).map_err(anyhow::Error::msg)?;
+        dqn.train(replay, rng).map_err(anyhow::Error::msg)?;
     }
-    let start = Instant::now();
-    for _ in 0..n {
-        dqn.update(replay, rng).map_err(anyhow::Error::msg)?;
+    // Training events under the config's rule, counted in the gradient steps they make.
+    let (start, mut steps) = (Instant::now(), 0u64);
+    while steps < u64::from(n) {
+        steps += dqn.train(replay, rng).map_err(anyhow::Error::msg)?.1;
     }
-    Ok(f64::from(n) / start.elapsed().as_secs_f64())
+    Ok(steps as f64 / start.elapsed().as_secs_f64())
 }
 
 fn bench_learner() -> Result<serde_json::Value> {
@@ -265,6 +266,35 @@ fn bench_learner() -> Result<serde_json::Value> {
     out.insert(
         "ratio_nadam_vs_adam".into(),
         json!((per_optimizer[1] / per_optimizer[0] * 1000.0).round() / 1000.0),
+    );
+    // The paper preset's training call (the legacy Nadam, Keras's fit of 128 in slices of 32)
+    // against what it ran before issue 27 (Keras 2.15's Nadam, four independent draws of 32),
+    // in gradient steps per second.
+    let before = DqnConfig {
+        optimizer: OptimizerKind::Nadam,
+        updates_per_train: 4,
+        ..bpa_learner::dqn::plain_config(vec![24, 24], 32, 10_000)
+    };
+    let keras_fit = DqnConfig {
+        optimizer: OptimizerKind::NadamLegacy,
+        update: bpa_protocol::plan::UpdateRule::KerasFit,
+        fit_sample: 128,
+        updates_per_train: 1,
+        ..before.clone()
+    };
+    let before_rate = updates_per_second(&shape, &before, &replay, &mut rng, 2000)?;
+    let fit_rate = updates_per_second(&shape, &keras_fit, &replay, &mut rng, 2000)?;
+    out.insert(
+        "steps_per_second_paper_keras_fit_nadam_legacy".into(),
+        json!(fit_rate.round()),
+    );
+    out.insert(
+        "steps_per_second_independent_minibatches_nadam".into(),
+        json!(before_rate.round()),
+    );
+    out.insert(
+        "ratio_keras_fit_vs_independent_minibatches".into(),
+        json!((fit_rate / before_rate * 1000.0).round() / 1000.0),
     );
     let device = burn::prelude::Device::flex();
     let net = QNet::new(&shape, &device).map_err(anyhow::Error::msg)?;

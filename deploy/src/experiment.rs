@@ -211,6 +211,46 @@ mod tests {
     }
 
     #[test]
+    fn the_training_rule_and_optimiser_are_checked_naming_the_field_and_the_choices() {
+        let paper = "name = \"t\"\npreset = \"paper\"\n[dqn]\n";
+        let err = parse(&format!("{paper}optimizer = \"sgd\"\n")).unwrap_err();
+        assert!(
+            err.contains("dqn.optimizer")
+                && ["adam", "nadam", "nadam-legacy"]
+                    .iter()
+                    .all(|k| err.contains(k)),
+            "{err}"
+        );
+        let err = parse(&format!("{paper}update = \"fit\"\n")).unwrap_err();
+        assert!(
+            err.contains("dqn.update")
+                && err.contains("independent-minibatches")
+                && err.contains("keras-fit"),
+            "{err}"
+        );
+        let err = parse(&format!("{paper}fit_sample = 60000\n")).unwrap_err();
+        assert!(
+            err.contains("dqn.fit_sample") && err.contains("replay_capacity"),
+            "{err}"
+        );
+        let err = parse(&format!("{paper}fit_sample = 256\n")).unwrap_err();
+        assert!(err.contains("dqn.learning_starts"), "{err}");
+        let err = parse(&format!("{paper}updates_per_train = 4\n")).unwrap_err();
+        assert!(err.contains("dqn.updates_per_train"), "{err}");
+        let plan = parse(paper).unwrap();
+        assert_eq!(
+            (plan.dqn.update, plan.dqn.fit_sample, plan.dqn.optimizer),
+            (
+                bpa_protocol::plan::UpdateRule::KerasFit,
+                128,
+                bpa_protocol::plan::OptimizerKind::NadamLegacy
+            ),
+            "the paper preset trains as the authors' code"
+        );
+        assert_eq!(plan.dqn.steps_per_train(), 4);
+    }
+
+    #[test]
     fn a_plan_json_gets_every_check_an_experiment_file_gets() {
         let dir = std::env::temp_dir().join(format!("bpa-plan-check-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

@@ -12,6 +12,7 @@
 //!   `accuracy.png`.
 //! - [`future_work`]: the report's section on reuse-first agents and the number of clusters.
 //! - [`reference`]: the authors' CartPole logs, summarised like ours.
+//! - [`seed_stats`]: collapsed and never-learnt runs, logs of one run twice, bootstrap intervals.
 //! - [`bench`]: `bpa bench` ([`bench_human`]: key-to-actor latency through [`browser`], headless
 //!   Chromium over WebDriver, which the browser tests use too).
 //! - [`elbow`]: `bpa elbow`.
@@ -41,6 +42,7 @@ pub mod reference;
 pub mod report;
 pub mod results;
 pub mod resume;
+pub mod seed_stats;
 pub mod strip;
 
 #[cfg(test)]

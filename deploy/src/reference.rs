@@ -12,6 +12,7 @@ use bpa_advisor::profile::NAMED;
 use bpa_protocol::plan::NO_ADVISOR;
 
 use crate::results::{first_solved, mean_std, running_average};
+use crate::seed_stats;
 
 /// CartPole-v0's solved threshold, which the authors' table uses.
 pub const AUTHORS_SOLVED_AT: f64 = 195.0;
@@ -74,6 +75,16 @@ pub struct ReferenceConfiguration {
     pub mean_reward: f64,
     pub final_average_100: f64,
     pub first_solved_episode: Vec<Option<usize>>,
+    /// Episodes per log (the longest).
+    pub episodes: usize,
+    /// Runs that are not another log of an earlier one (`seed_stats::distinct_runs`).
+    pub distinct_runs: usize,
+    /// The most episodes in which two of its logs agree.
+    pub most_equal_episodes: usize,
+    /// Runs whose final average-100 lies more than `seed_stats::COLLAPSE_DROP` below their best.
+    pub collapsed_runs: usize,
+    /// Runs whose mean reward is under `seed_stats::NEVER_LEARNT_BELOW`.
+    pub never_learnt_runs: usize,
 }
 
 /// The authors' table: from the folder `BPA_REFERENCE_DIR` names, else from the embedded logs.
@@ -167,15 +178,19 @@ fn summarise(logs: impl Iterator<Item = (String, String)>) -> Result<Vec<Referen
         }
         let (mut means, mut finals, mut firsts, mut steps, mut advised) =
             (Vec::new(), Vec::new(), Vec::new(), 0.0, 0.0);
+        let (mut logs, mut collapsed_runs) = (Vec::new(), 0);
         for (name, text) in files {
             let (rewards, feedback) = parse_log(name, text)?;
             let avg = running_average(&rewards);
-            means.push(mean_std(&rewards).0);
+            collapsed_runs += usize::from(seed_stats::collapsed(&avg));
             finals.push(avg.last().copied().unwrap_or(f64::NAN));
             firsts.push(first_solved(&avg, AUTHORS_SOLVED_AT));
             steps += rewards.iter().sum::<f64>();
             advised += feedback.iter().sum::<f64>();
+            means.push(mean_std(&rewards).0);
+            logs.push(rewards);
         }
+        let (distinct_runs, most_equal_episodes) = seed_stats::distinct_runs(&logs);
         out.push(ReferenceConfiguration {
             agent,
             advisor,
@@ -184,6 +199,14 @@ fn summarise(logs: impl Iterator<Item = (String, String)>) -> Result<Vec<Referen
             mean_reward: mean_std(&means).0,
             final_average_100: mean_std(&finals).0,
             first_solved_episode: firsts,
+            episodes: logs.iter().map(Vec::len).max().unwrap_or(0),
+            distinct_runs,
+            most_equal_episodes,
+            collapsed_runs,
+            never_learnt_runs: means
+                .iter()
+                .filter(|&&m| seed_stats::never_learnt(m))
+                .count(),
         });
     }
     Ok(out)
@@ -217,6 +240,18 @@ mod tests {
             "{b:?}"
         );
         assert_eq!(b.first_solved_episode, vec![None, None]);
+        // rewardsRL0.csv and rewardsRL1.csv: one run, logged twice.
+        assert_eq!((b.distinct_runs, b.most_equal_episodes), (1, 489), "{b:?}");
+        assert!(
+            table
+                .iter()
+                .all(|c| c.collapsed_runs == 0 && c.never_learnt_runs == 0)
+        );
+        assert_eq!(
+            table.iter().map(|c| c.distinct_runs).sum::<usize>(),
+            31,
+            "only the baseline's logs repeat"
+        );
         let o = find("persistent", "optimistic");
         assert!((o.interaction_share - 1.0).abs() < 1e-9);
         assert_eq!(o.first_solved_episode, vec![Some(99); 5]);

@@ -13,6 +13,7 @@ use bpa_protocol::plan::{NO_ADVISOR, Plan};
 use crate::eval::EVAL_EPISODES;
 use crate::plot::{Panel, Series, plot_rewards};
 use crate::results::{ConfigurationSummary, RunSummary, summarise, summarise_run};
+use crate::seed_stats;
 
 /// What one child process said about itself at exit.
 #[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
@@ -564,9 +565,9 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
     );
     let _ = writeln!(
         md,
-        "| configuration | who | runs | interaction share | mean reward | final avg-100 | first ≥ {AUTHORS_SOLVED_AT} |"
+        "| configuration | who | runs | interaction share | mean reward | final avg-100 | first ≥ {AUTHORS_SOLVED_AT} | collapsed | never learnt |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     let mut gaps = Vec::new();
     for r in &s.authors_reference {
         let name = format!("{}-{}-{}", s.env, r.agent, r.advisor);
@@ -584,15 +585,18 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
                 .map(|run| crate::results::first_solved(&run.average_100, AUTHORS_SOLVED_AT))
                 .collect();
             let means: Vec<f64> = runs.iter().map(|run| run.mean_reward).collect();
-            gaps.push((
-                name.clone(),
-                c.mean_reward,
-                crate::results::mean_std(&means).1,
-                r.mean_reward,
-            ));
+            let collapsed = runs
+                .iter()
+                .filter(|run| seed_stats::collapsed(&run.average_100))
+                .count();
+            let never = means
+                .iter()
+                .filter(|&&m| seed_stats::never_learnt(m))
+                .count();
+            gaps.push((name.clone(), c.mean_reward, means, r));
             let _ = writeln!(
                 md,
-                "| {name} | ours | {} | {:.2} % | {:.1} | {:.1} | {} |",
+                "| {name} | ours | {} | {:.2} % | {:.1} | {:.1} | {} | {collapsed} | {never} |",
                 runs.len(),
                 100.0 * c.interaction_share,
                 c.mean_reward,
@@ -600,30 +604,62 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
                 fmt_solved(&firsts)
             );
         }
-        let _ = writeln!(
-            md,
-            "| {name} | authors | {} | {:.2} % | {:.1} | {:.1} | {} |",
-            r.runs,
-            100.0 * r.interaction_share,
-            r.mean_reward,
-            r.final_average_100,
-            fmt_solved(&r.first_solved_episode)
-        );
-    }
-    let _ = writeln!(md);
-    for (name, ours, spread, theirs) in &gaps {
-        let gap = ours - theirs;
-        // A gap under 1 % of their figure counts as none (identical seeds have no spread).
-        let verdict = if gap.abs() <= spread.max(0.01 * theirs.abs()) {
-            "within the spread of our seeds"
-        } else if gap < 0.0 {
-            "below, beyond the spread of our seeds"
+        let runs = if r.distinct_runs < r.runs {
+            format!("{} logs, {} run", r.runs, r.distinct_runs)
         } else {
-            "above, beyond the spread of our seeds"
+            r.runs.to_string()
         };
         let _ = writeln!(
             md,
-            "- {name}: mean reward {ours:.1} against {theirs:.1} ({gap:+.1}; our seeds' std {spread:.1}): {verdict}."
+            "| {name} | authors | {runs} | {:.2} % | {:.1} | {:.1} | {} | {} | {} |",
+            100.0 * r.interaction_share,
+            r.mean_reward,
+            r.final_average_100,
+            fmt_solved(&r.first_solved_episode),
+            r.collapsed_runs,
+            r.never_learnt_runs
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nCollapsed: the final average-100 more than {} below the run's best. Never learnt: a \
+         mean reward under {}. The difference of means carries a 95 % bootstrap interval over our \
+         seeds (the authors' mean taken as given): where it holds 0, the gap is within what our \
+         seeds alone would give.\n",
+        seed_stats::COLLAPSE_DROP,
+        seed_stats::NEVER_LEARNT_BELOW
+    );
+    for (name, ours, means, r) in &gaps {
+        let theirs = r.mean_reward;
+        let gap = ours - theirs;
+        let interval = match seed_stats::mean_interval(means) {
+            Some((lo, hi)) => {
+                let (lo, hi) = (lo - theirs, hi - theirs);
+                let verdict = if lo <= 0.0 && 0.0 <= hi {
+                    "within seed noise"
+                } else if hi < 0.0 {
+                    "below, beyond seed noise"
+                } else {
+                    "above, beyond seed noise"
+                };
+                format!(
+                    "95 % interval [{lo:+.1}, {hi:+.1}] over our {} seeds: {verdict}",
+                    means.len()
+                )
+            }
+            None => "one seed of ours: no interval".to_string(),
+        };
+        let one_run = if r.distinct_runs == 1 && r.runs > 1 {
+            format!(
+                "; the authors' figure is one run logged {} times ({} of {} episodes equal), one sample",
+                r.runs, r.most_equal_episodes, r.episodes
+            )
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            md,
+            "- {name}: mean reward {ours:.1} against {theirs:.1}, difference {gap:+.1}, {interval}{one_run}."
         );
     }
     let _ = writeln!(md, "\n{KNOWN_CAUSES}");
@@ -632,21 +668,21 @@ fn authors_section(md: &mut String, plan: &Plan, s: &Summary) {
 /// Causes of a gap to the authors' logs that we know of; the figures come from the run itself.
 const KNOWN_CAUSES: &str = "\
 Known causes of a gap: our scripted oracle in place of their teacher network (`advice.oracle` \
-loads a checkpoint instead); their Keras `fit` steps through one sample of 128 in four slices of \
-32, where we draw four minibatches of 32; and seed-to-seed spread, which at 5 runs is as large as \
-most gaps (see the ± columns). deploy/experiments/README.md records a run with a trained teacher \
-(`cartpole-teacher.toml`), which moved the realistic means within that spread. The optimiser (Keras 2.15's Nadam) and the initialiser \
-(glorot-uniform kernels, zero biases) are theirs; the initial weights are drawn from our seeded \
-generator, so they follow the same distribution, not the same numbers. deploy/experiments/README.md records how the \
-training schedule was matched to their code.";
+loads a checkpoint instead; deploy/experiments/README.md records a run with a trained teacher, \
+`cartpole-teacher.toml`), and seed-to-seed spread (the intervals above). Under the `paper` preset \
+the optimiser (TensorFlow 2.10's Nadam), the training call (Keras's `fit`: one sample of 128, \
+every target computed first, four shuffled slices of 32, MSE over both outputs) and the \
+initialiser (glorot-uniform kernels, zero biases) are theirs, each tested against TensorFlow; the \
+initial weights come from our seeded generator, so they follow the same distribution, not the \
+same numbers.";
 
 const DEPARTURES: &str = "\
-- Optimiser and initialiser: the `paper` preset trains with Keras 2.15's Nadam, reproduced step \
-for step (`learner/src/nadam.rs`, tested against Keras), and starts from glorot-uniform kernels and \
-zero biases as Keras's `Dense` does, drawn from our own seeded generator.
-- Loss: the squared (or Huber) error of the action taken. Keras fits the whole Q-vector with the \
-other outputs as their own targets, which averages the same error over both actions: the same \
-gradient direction at half the scale.
+- Optimiser, training call and initialiser: the `paper` preset trains with TensorFlow 2.10's \
+Nadam and Keras's `fit` as the authors' `trainNetwork` calls it, both reproduced step for step \
+(`learner/src/nadam.rs`, `learner/src/dqn.rs`, tested against TensorFlow), and starts from \
+glorot-uniform kernels and zero biases as Keras's `Dense` does, drawn from our own seeded \
+generator. The navigation files keep Keras 2.15's Nadam and our independent minibatches, with \
+which their layouts were calibrated.
 - The `tuned` preset is ours, not the paper's: Double DQN, Huber loss, linear exploration, \
 training every few steps; see `deploy/experiments/presets/tuned.toml`.
 - Episodes are reported as the environment's reward (steps balanced); the learner stores the \

@@ -6,11 +6,11 @@ use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
-use bpa_protocol::plan::{DqnConfig, Loss, OptimizerKind};
+use bpa_protocol::plan::{DqnConfig, Loss, OptimizerKind, UpdateRule};
 use bpa_protocol::rng::Rng;
 
 use crate::adam::{Adam, AdamState};
-use crate::nadam::{Nadam, NadamState};
+use crate::nadam::{Nadam, NadamKind, NadamState};
 use crate::replay::{Minibatch, Replay};
 use bpa_qnet::{NetShape, QNet};
 
@@ -26,8 +26,17 @@ impl Optimizer {
             OptimizerKind::Adam => {
                 Optimizer::Adam(Adam::new(config.optimizer_epsilon, config.grad_clip_norm))
             }
-            OptimizerKind::Nadam => {
-                Optimizer::Nadam(Nadam::new(config.optimizer_epsilon, config.grad_clip_norm))
+            OptimizerKind::Nadam | OptimizerKind::NadamLegacy => {
+                let kind = if config.optimizer == OptimizerKind::Nadam {
+                    NadamKind::Keras
+                } else {
+                    NadamKind::Legacy
+                };
+                Optimizer::Nadam(Nadam::new(
+                    kind,
+                    config.optimizer_epsilon,
+                    config.grad_clip_norm,
+                ))
             }
         }
     }
@@ -35,6 +44,9 @@ impl Optimizer {
     fn state(&self) -> Result<OptimizerState, String> {
         Ok(match self {
             Optimizer::Adam(adam) => OptimizerState::AdamMoments(adam.state()),
+            Optimizer::Nadam(nadam) if nadam.kind() == NadamKind::Legacy => {
+                OptimizerState::LegacyNadam(nadam.state()?)
+            }
             Optimizer::Nadam(nadam) => OptimizerState::Nadam(nadam.state()?),
         })
     }
@@ -50,7 +62,15 @@ impl Optimizer {
                  became our own (learner/src/adam.rs): resume it with the bpa that wrote it"
                     .into(),
             ),
-            (Optimizer::Nadam(mut nadam), OptimizerState::Nadam(state)) => {
+            (Optimizer::Nadam(mut nadam), OptimizerState::Nadam(state))
+                if nadam.kind() == NadamKind::Keras =>
+            {
+                nadam.restore(state)?;
+                Ok(Optimizer::Nadam(nadam))
+            }
+            (Optimizer::Nadam(mut nadam), OptimizerState::LegacyNadam(state))
+                if nadam.kind() == NadamKind::Legacy =>
+            {
                 nadam.restore(state)?;
                 Ok(Optimizer::Nadam(nadam))
             }
@@ -89,6 +109,8 @@ pub fn plain_config(hidden: Vec<usize>, batch_size: usize, replay_capacity: usiz
         grad_clip_norm: 0.0,
         target_tau: 1.0,
         stored_reward: bpa_protocol::plan::StoredReward::Env,
+        update: UpdateRule::IndependentMinibatches,
+        fit_sample: 0,
     }
 }
 
@@ -98,8 +120,19 @@ enum OptimizerState {
     /// burn's Adam record (burnpack bytes), as checkpoints written before `adam.rs` hold it:
     /// read only to refuse it by name.
     BurnAdam(#[serde(with = "serde_bytes")] Vec<u8>),
+    /// Keras 2.15's Nadam.
     Nadam(NadamState),
     AdamMoments(AdamState),
+    /// TensorFlow 2.0–2.10's Nadam.
+    LegacyNadam(NadamState),
+}
+
+/// What a gradient step fits the network's outputs to.
+enum Targets {
+    /// Per row, the value of the action taken: the loss on that output alone.
+    TakenAction { actions: Vec<i64>, values: Vec<f32> },
+    /// `[rows × actions]`: a target for every output, the loss over all of them (Keras's `fit`).
+    EveryOutput(Vec<f32>),
 }
 
 /// Everything a [`Dqn`] needs to go on exactly where it was.
@@ -187,15 +220,104 @@ impl Dqn {
         c.learning_rate + (c.learning_rate_end - c.learning_rate) * frac
     }
 
-    /// One gradient step on a minibatch drawn from `replay`; returns the loss. An error when a
-    /// tensor cannot be read back (the network is then left as it was).
-    pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> Result<f32, String> {
-        let (b, d) = (self.config.batch_size, replay.obs_dim());
-        replay.sample(b, rng, &mut self.minibatch);
-        let mb = &self.minibatch;
+    /// One training event under the run's `dqn.update` rule: the mean loss of its steps, and how
+    /// many it made. An error when a tensor cannot be read back.
+    pub fn train(&mut self, replay: &Replay, rng: &mut Rng) -> Result<(f32, u64), String> {
+        match self.config.update {
+            UpdateRule::IndependentMinibatches => {
+                let mut loss = 0.0;
+                for _ in 0..self.config.updates_per_train {
+                    loss = self.update(replay, rng)?;
+                }
+                Ok((loss, u64::from(self.config.updates_per_train)))
+            }
+            UpdateRule::KerasFit => self.keras_fit(replay, rng),
+        }
+    }
 
-        // 1. Bootstrap values from the target network: max_a' Q_target(s', a'), or with double
-        //    DQN Q_target(s', argmax_a' Q_online(s', a')).
+    /// One gradient step on a minibatch drawn from `replay` (with replacement), bootstrapped
+    /// just before it, the loss on the actions taken; returns the loss. An error when a tensor
+    /// cannot be read back (the network is then left as it was).
+    pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> Result<f32, String> {
+        let d = replay.obs_dim();
+        let mut mb = std::mem::take(&mut self.minibatch);
+        replay.sample(self.config.batch_size, rng, &mut mb);
+        let step = self.bootstrap(&mb, d).and_then(|values| {
+            let targets = Targets::TakenAction {
+                actions: mb.actions.clone(),
+                values,
+            };
+            self.gradient_step(&mb.states, d, targets)
+        });
+        self.minibatch = mb;
+        step
+    }
+
+    /// The authors' `trainNetwork`, which is Keras's `fit` for one epoch: `dqn.fit_sample`
+    /// distinct transitions (fewer while the replay holds fewer), every target computed before
+    /// the first step, then steps on slices of `dqn.batch_size` in an order the run's generator
+    /// shuffles. Returns the mean of the steps' losses (what Keras reports) and their count.
+    pub fn keras_fit(&mut self, replay: &Replay, rng: &mut Rng) -> Result<(f32, u64), String> {
+        let n = self.config.fit_sample.min(replay.len());
+        let mut sample = std::mem::take(&mut self.minibatch);
+        replay.sample_distinct(n, rng, &mut sample);
+        let mut order: Vec<usize> = (0..n).collect();
+        // Fisher–Yates, as Keras shuffles the rows of its epoch.
+        for i in (1..n).rev() {
+            order.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let fit = self.fit_epoch(&sample, replay.obs_dim(), &order);
+        self.minibatch = sample;
+        fit
+    }
+
+    /// One `fit` epoch on `rows`, sliced in `order`: returns the mean loss and the steps made.
+    fn fit_epoch(
+        &mut self,
+        rows: &Minibatch,
+        d: usize,
+        order: &[usize],
+    ) -> Result<(f32, u64), String> {
+        let n = rows.actions.len();
+        if n == 0 {
+            return Ok((f32::NAN, 0));
+        }
+        let targets = self.fit_targets(rows, d)?;
+        let a = targets.len() / n;
+        // One step per slice of `batch_size` rows.
+        let (mut loss_sum, mut steps) = (0.0f64, 0u64);
+        let (mut states, mut slice_targets) = (Vec::new(), Vec::new());
+        for slice in order.chunks(self.config.batch_size.max(1)) {
+            states.clear();
+            slice_targets.clear();
+            for &r in slice {
+                states.extend_from_slice(&rows.states[r * d..(r + 1) * d]);
+                slice_targets.extend_from_slice(&targets[r * a..(r + 1) * a]);
+            }
+            let targets = Targets::EveryOutput(slice_targets.clone());
+            loss_sum += f64::from(self.gradient_step(&states, d, targets)?);
+            steps += 1;
+        }
+        Ok(((loss_sum / steps as f64) as f32, steps))
+    }
+
+    /// Every target of a `fit`, before its first step (`[rows × actions]`): the network's own
+    /// outputs, the taken action's replaced by its bootstrapped value.
+    fn fit_targets(&self, rows: &Minibatch, d: usize) -> Result<Vec<f32>, String> {
+        let taken = self.bootstrap(rows, d)?;
+        let mut targets = self.q_values(&rows.states, d)?;
+        let a = targets.len() / rows.actions.len().max(1);
+        for (i, (&action, value)) in rows.actions.iter().zip(taken).enumerate() {
+            targets[i * a + action as usize] = value;
+        }
+        Ok(targets)
+    }
+
+    /// `r + γ · (1 − terminated) · next value` of every row of `mb`, the next value from the
+    /// target network: `max_a' Q_target(s', a')`, or with double DQN
+    /// `Q_target(s', argmax_a' Q_online(s', a'))`.
+    fn bootstrap(&self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, String> {
+        let b = mb.actions.len();
         let next_q_target = self
             .target
             .forward_states(&mb.next_states, d, &self.infer_device)?; // [b, actions]
@@ -219,18 +341,19 @@ impl Dqn {
                 next_value.len()
             ));
         }
-
-        // 2. Targets y = r + γ · (1 - terminated) · next value.
         let gamma = self.config.gamma as f32;
-        let y: Vec<f32> = (0..b)
+        Ok((0..b)
             .map(|i| mb.rewards[i] + gamma * mb.not_done[i] * next_value[i])
-            .collect();
-        let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &self.train_device);
+            .collect())
+    }
 
-        // 3. Q(s, a) of the actions taken, and the loss between the two.
+    /// One optimiser step of the online network towards `targets` on `states` (`[b × d]`);
+    /// returns the loss before it, and copies the target network when that is due.
+    fn gradient_step(&mut self, states: &[f32], d: usize, targets: Targets) -> Result<f32, String> {
+        let b = states.len() / d.max(1);
         // An image network's convolutions are ours, outside burn's graph: their output enters
         // as a leaf, and their gradients are taken back from that leaf's gradient below.
-        let pass = self.online.conv_pass(&mb.states, d)?;
+        let pass = self.online.conv_pass(states, d)?;
         let first = pass.as_ref().map(|p| {
             Tensor::<4>::from_data(
                 TensorData::new(p.values.clone(), p.dims),
@@ -238,18 +361,28 @@ impl Dqn {
             )
             .require_grad()
         });
-        let actions = Tensor::<2, Int>::from_data(
-            TensorData::new(mb.actions.clone(), [b, 1]),
-            &self.train_device,
-        );
         let q_all = match &first {
             Some(first) => self.online.forward_head(first.clone()),
             None => self.online.forward(Tensor::<2>::from_data(
-                TensorData::new(mb.states.clone(), [b, d]),
+                TensorData::new(states.to_vec(), [b, d]),
                 &self.train_device,
             )),
+        }; // [b, actions]
+        let (q, y) = match targets {
+            Targets::TakenAction { actions, values } => {
+                let actions = Tensor::<2, Int>::from_data(
+                    TensorData::new(actions, [b, 1]),
+                    &self.train_device,
+                );
+                let y = Tensor::<2>::from_data(TensorData::new(values, [b, 1]), &self.train_device);
+                (q_all.gather(1, actions), y) // [b, 1] each
+            }
+            Targets::EveryOutput(values) => {
+                let dims = q_all.dims();
+                let y = Tensor::<2>::from_data(TensorData::new(values, dims), &self.train_device);
+                (q_all, y) // [b, actions] each
+            }
         };
-        let q = q_all.gather(1, actions); // [b, 1]
         let loss = match self.config.loss {
             Loss::Mse => MseLoss::new().forward(q, y, Reduction::Mean),
             Loss::Huber => HuberLossConfig::new(1.0)
@@ -265,7 +398,7 @@ impl Dqn {
             .copied()
             .ok_or("an empty loss")?;
 
-        // 4. Optimiser step (Adam or Nadam).
+        // The optimiser step (Adam or Nadam).
         let mut gradients = loss.backward();
         let mut grads = GradientsParams::from_module(&mut gradients, &self.online);
         if let (Some(first), Some(pass)) = (&first, &pass) {
@@ -276,7 +409,7 @@ impl Dqn {
                 .try_into_vec()
                 .map_err(|e| format!("reading the convolutions' gradient: {e:?}"))?;
             self.online
-                .add_conv_grads(pass, &mb.states, &dout, &mut grads, &self.infer_device)?;
+                .add_conv_grads(pass, states, &dout, &mut grads, &self.infer_device)?;
         }
         let online = self.online.clone();
         let lr = self.learning_rate();
@@ -363,6 +496,7 @@ impl ModuleMapper for BlendParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::keras_fixture::{self, Layer};
 
     fn config(target_tau: f64) -> DqnConfig {
         DqnConfig {
@@ -425,5 +559,124 @@ mod tests {
         }
         hard.sync_target();
         assert_eq!(hard.q_values(&probe, 4).unwrap(), target_q(&hard, &probe));
+    }
+
+    /// `tests/fixtures/keras_fit_dqn.json` (see `tests/fixtures/README.md`).
+    #[derive(serde::Deserialize)]
+    struct FitFixture {
+        gamma: f64,
+        initial: Vec<Layer>,
+        calls: Vec<FitCall>,
+    }
+
+    #[derive(serde::Deserialize)]
+    struct FitCall {
+        states: Vec<Vec<f32>>,
+        actions: Vec<i64>,
+        rewards: Vec<f32>,
+        next_states: Vec<Vec<f32>>,
+        terminal: Vec<bool>,
+        targets: Vec<Vec<f32>>,
+        loss: f32,
+        after: Vec<Layer>,
+    }
+
+    /// The authors' `trainNetwork` call by call: our targets, the mean loss of the epoch and every
+    /// weight after it against Keras's, with the rows in order (the fixture's `shuffle=False`)
+    /// and the legacy Nadam carrying its state from call to call.
+    #[test]
+    fn keras_fit_matches_the_authors_train_network_call_by_call() {
+        let (path, fixture): (_, FitFixture) =
+            keras_fixture::read("BPA_KERAS_FIT_FIXTURE", "keras_fit_dqn.json");
+        assert!(!fixture.calls.is_empty(), "{}: no calls", path.display());
+        let d = fixture.calls[0].states[0].len();
+        let config = DqnConfig {
+            learning_rate: 0.01,
+            learning_rate_end: 0.01,
+            gamma: fixture.gamma,
+            optimizer: OptimizerKind::NadamLegacy,
+            optimizer_epsilon: 1e-7,
+            batch_size: 32,
+            update: UpdateRule::KerasFit,
+            fit_sample: fixture.calls[0].actions.len(),
+            target_update_every_updates: 0,
+            ..plain_config(vec![24, 24], 32, 50_000)
+        };
+        let shape = NetShape::mlp(
+            d,
+            config.hidden.clone(),
+            fixture.initial.last().unwrap().bias.len(),
+        );
+        let mut dqn = Dqn::new(&shape, &config, 0).unwrap();
+        dqn.online = keras_fixture::network(&fixture.initial, &dqn.train_device);
+        for (k, call) in fixture.calls.iter().enumerate() {
+            // The authors' update_target() at the episode's end, before the call.
+            dqn.sync_target();
+            let rows = Minibatch {
+                states: call.states.concat(),
+                actions: call.actions.clone(),
+                rewards: call.rewards.clone(),
+                next_states: call.next_states.concat(),
+                not_done: call
+                    .terminal
+                    .iter()
+                    .map(|&t| if t { 0.0 } else { 1.0 })
+                    .collect(),
+            };
+            let targets = dqn.fit_targets(&rows, d).unwrap();
+            for (j, (ours, keras)) in targets.iter().zip(call.targets.concat()).enumerate() {
+                assert!(
+                    (ours - keras).abs()
+                        <= keras_fixture::RELATIVE * keras.abs() + keras_fixture::ABSOLUTE,
+                    "call {k}, target {j}: {ours} against Keras's {keras}"
+                );
+            }
+            let order: Vec<usize> = (0..rows.actions.len()).collect();
+            let (loss, steps) = dqn.fit_epoch(&rows, d, &order).unwrap();
+            assert_eq!(steps, 4, "128 rows in slices of 32");
+            assert!(
+                (loss - call.loss).abs() <= 1e-5 * call.loss.abs(),
+                "call {k}: loss {loss}, Keras {}",
+                call.loss
+            );
+            keras_fixture::assert_matches(&dqn.online, &call.after, &format!("call {k}"));
+        }
+    }
+
+    #[test]
+    fn keras_fit_takes_distinct_rows_in_shuffled_slices_from_the_seed() {
+        let shape = NetShape::mlp(4, vec![8], 2);
+        let config = DqnConfig {
+            update: UpdateRule::KerasFit,
+            fit_sample: 20,
+            ..plain_config(vec![8], 8, 64)
+        };
+        let mut replay = Replay::new(4, 64);
+        for k in 0..40 {
+            let s = [k as f32 / 40.0, 0.5, -0.5, 0.1];
+            replay.push(&s, (k % 2) as u8, 1.0, &s, k % 7 == 0);
+        }
+        let run = |seed: u64| {
+            let mut dqn = Dqn::new(&shape, &config, 1).unwrap();
+            let (loss, steps) = dqn.train(&replay, &mut Rng::new(seed)).unwrap();
+            (
+                loss,
+                steps,
+                dqn.q_values(&[0.3, 0.5, -0.5, 0.1], 4).unwrap(),
+            )
+        };
+        let (loss, steps, weights) = run(5);
+        assert_eq!(steps, 3, "20 rows in slices of 8, 8 and 4");
+        assert!(loss.is_finite() && loss > 0.0);
+        assert_eq!(
+            run(5),
+            (loss, steps, weights.clone()),
+            "the same seed, the same fit"
+        );
+        assert_ne!(
+            run(6).2,
+            weights,
+            "another seed samples and shuffles otherwise"
+        );
     }
 }

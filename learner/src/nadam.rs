@@ -1,21 +1,27 @@
-//! Keras's Nadam (Keras 2.11–2.15, `tf.keras.optimizers.Nadam`), the authors' optimiser, as it
-//! runs there: Adam with Nesterov momentum and Dozat's momentum schedule
+//! Keras's two Nadams, each as it runs there: Adam with Nesterov momentum and Dozat's momentum
+//! schedule. [`NadamKind::Legacy`] is TensorFlow 2.0–2.10's (`optimizer_v2`; since 2.11
+//! `tf.keras.optimizers.legacy.Nadam`), the one the authors' 2021 code ran; [`NadamKind::Keras`]
+//! is Keras 2.11–2.15's `tf.keras.optimizers.Nadam`.
 //!
 //! ```text
-//! u_t   = β₁ (1 − ½ · 0.96^t)                       (t = 1, 2, … the step)
+//! u_t   = β₁ (1 − ½ · 0.96^(c·t))                   (t = 1, 2, … the step; c: 0.004 legacy, 1 Keras)
 //! m     ← β₁ m + (1 − β₁) g          v ← β₂ v + (1 − β₂) g²
 //! m̂     = u_{t+1} m / (1 − Π·u_{t+1}) + (1 − u_t) g / (1 − Π)
 //! v̂     = v / (1 − β₂^t)
 //! θ     ← θ − lr · m̂ / (√v̂ + ε)
 //! ```
 //!
-//! where Π is the running product of the schedule. Keras keeps one Π for the whole model and,
-//! inside its compiled train function, multiplies it by `u_t` once for *every variable* it
-//! updates (its cache of Π never hits there), so the i-th variable of step t sees
-//! `Π = (u_1 ⋯ u_{t-1})^V · u_t^i` for a model of V variables. That is what Keras 2.15 computes
-//! (`tests/fixtures/keras_nadam_mlp.json` pins it to 1e-7), so it is what we compute: the
-//! variables in the module's visiting order, which for `QNet` is Keras's order (each layer's
-//! kernel, then its bias).
+//! where Π is the running product of the schedule. The legacy Nadam multiplies Π by `u_t` once
+//! per step, before any variable (Dozat's `u_1 ⋯ u_t`; `tests/fixtures/keras_legacy_nadam_mlp.json`).
+//! Keras 2.15 keeps one Π for the whole model and, inside its compiled train function,
+//! multiplies it by `u_t` once for *every variable* it updates (its cache of Π never hits there),
+//! so the i-th variable of step t sees `Π = (u_1 ⋯ u_{t-1})^V · u_t^i` for a model of V
+//! variables (`tests/fixtures/keras_nadam_mlp.json` pins it to 1e-7). We compute each as its
+//! Keras does: the variables in the module's visiting order, which for `QNet` is Keras's order
+//! (each layer's kernel, then its bias).
+//!
+//! With c = 1 the momentum is 0.89 from step 100 on; with the legacy c = 0.004 it is 0.45 at the
+//! first step and 0.58 after 2 000.
 //!
 //! Each variable is stepped in one pass over its values, with the same f32 operations in the
 //! same order as burn's tensor operations would take them; tiny moments are zero, as in
@@ -33,7 +39,29 @@ use crate::adam::{TINY, TINY_GRADIENT, clip_scale, step_on_host};
 pub const BETA_1: f64 = 0.9;
 pub const BETA_2: f64 = 0.999;
 /// Base of the momentum schedule (Dozat 2016; Keras's `decay = 0.96`).
-const SCHEDULE_DECAY: f64 = 0.96;
+const SCHEDULE_BASE: f64 = 0.96;
+/// The legacy Nadam's `schedule_decay` (its default, which the authors kept): the exponent of
+/// [`SCHEDULE_BASE`] is `0.004·t`.
+const LEGACY_SCHEDULE_DECAY: f64 = 0.004;
+
+/// Which of Keras's Nadams (see the module's comment).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NadamKind {
+    /// TensorFlow 2.0–2.10: exponent `0.004·t`, Π once per step.
+    Legacy,
+    /// Keras 2.11–2.15: exponent `t`, Π once per variable.
+    Keras,
+}
+
+impl NadamKind {
+    /// The exponent of the schedule's base at step `t`.
+    fn exponent(self, t: f64) -> f64 {
+        match self {
+            NadamKind::Legacy => LEGACY_SCHEDULE_DECAY * t,
+            NadamKind::Keras => t,
+        }
+    }
+}
 
 /// One variable's moments, flattened.
 #[derive(Clone)]
@@ -52,6 +80,7 @@ pub struct NadamState {
 
 #[derive(Clone)]
 pub struct Nadam {
+    kind: NadamKind,
     epsilon: f64,
     /// Per-tensor L2-norm clipping of each gradient first, as burn's (0: none).
     clip_norm: f32,
@@ -64,14 +93,19 @@ pub struct Nadam {
 
 impl Nadam {
     /// `clip_norm`: clip each gradient to this L2 norm first; 0: no clipping.
-    pub fn new(epsilon: f64, clip_norm: f64) -> Self {
+    pub fn new(kind: NadamKind, epsilon: f64, clip_norm: f64) -> Self {
         Nadam {
+            kind,
             epsilon,
             clip_norm: clip_norm as f32,
             t: 0,
             u_product: 1.0,
             moments: HashMap::new(),
         }
+    }
+
+    pub fn kind(&self) -> NadamKind {
+        self.kind
     }
 
     /// Its state (step, schedule product, every variable's moments by parameter id), for a
@@ -109,8 +143,11 @@ impl Nadam {
     pub fn step<M: Module>(&mut self, lr: f64, module: M, mut grads: GradientsParams) -> M {
         self.t += 1;
         let t = self.t as f64;
-        let u_t = BETA_1 * (1.0 - 0.5 * SCHEDULE_DECAY.powf(t));
-        let u_next = BETA_1 * (1.0 - 0.5 * SCHEDULE_DECAY.powf(t + 1.0));
+        let u_t = BETA_1 * (1.0 - 0.5 * SCHEDULE_BASE.powf(self.kind.exponent(t)));
+        let u_next = BETA_1 * (1.0 - 0.5 * SCHEDULE_BASE.powf(self.kind.exponent(t + 1.0)));
+        if self.kind == NadamKind::Legacy {
+            self.u_product *= u_t;
+        }
         let mut mapper = NadamMapper {
             nadam: self,
             grads: &mut grads,
@@ -151,8 +188,11 @@ struct Schedule {
 impl Nadam {
     /// One Nadam step of parameter `id`'s values `theta` on its gradient `g`.
     fn step_one(&mut self, id: ParamId, s: &Schedule, theta: &mut [f32], g: &[f32]) {
-        // Keras multiplies its one Π by u_t for every variable (see the module's comment).
-        self.u_product *= s.u_t;
+        // Keras 2.15 multiplies its one Π by u_t for every variable (see the module's comment);
+        // the legacy Nadam did so once, in `step`.
+        if self.kind == NadamKind::Keras {
+            self.u_product *= s.u_t;
+        }
         let (u_t, u_next, pi) = (s.u_t, s.u_next, self.u_product);
         // The coefficients in f64, each rounded once to f32, as burn's scalar operations did.
         let (b1, c1) = (BETA_1 as f32, (1.0 - BETA_1) as f32);
@@ -200,20 +240,15 @@ mod tests {
     use burn::nn::loss::{MseLoss, Reduction};
     use serde::Deserialize;
 
+    use crate::keras_fixture::{self, Layer, tensor_of};
     use bpa_qnet::{NetShape, QNet};
 
-    /// `tests/fixtures/keras_nadam_mlp.json` (see `tests/fixtures/README.md`).
+    /// `tests/fixtures/keras_nadam_mlp.json` and `keras_legacy_nadam_mlp.json` (see
+    /// `tests/fixtures/README.md`).
     #[derive(Deserialize)]
     struct Fixture {
         initial: Vec<Layer>,
         steps: Vec<Step>,
-    }
-
-    #[derive(Deserialize)]
-    struct Layer {
-        /// `[inputs][units]`
-        kernel: Vec<Vec<f32>>,
-        bias: Vec<f32>,
     }
 
     #[derive(Deserialize)]
@@ -226,93 +261,15 @@ mod tests {
 
     const LEARNING_RATE: f64 = 0.01;
     const EPSILON: f64 = 1e-7;
-    /// Each weight within a relative 1e-5 of Keras's, or within 1e-4 of one step's size
-    /// (`learning_rate · 1e-4` = 1e-6) for weights near zero: float32 rounds differently in
-    /// TensorFlow and in burn, and Adam-like steps divide by √v̂, which magnifies the rounding of
-    /// small gradients (an exact f64 computation of Keras's formulas lands as far from Keras's
-    /// own numbers as we do). A wrong schedule or moment is off by 1e-3 and more.
-    const RELATIVE: f32 = 1e-5;
-    const ABSOLUTE: f32 = 1e-6;
 
-    fn fixture_path() -> std::path::PathBuf {
-        match std::env::var_os("BPA_NADAM_FIXTURE") {
-            Some(p) => p.into(),
-            None => std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../tests/fixtures/keras_nadam_mlp.json"),
-        }
-    }
-
-    fn flat(layer: &Layer) -> (Vec<f32>, [usize; 2]) {
-        let inputs = layer.kernel.len();
-        let units = layer.kernel.first().map_or(0, Vec::len);
-        (layer.kernel.concat(), [inputs, units])
-    }
-
-    /// Sets a network's weights to the fixture's layers.
-    struct Load<'a>(std::slice::Iter<'a, Layer>, Option<&'a Layer>);
-
-    impl ModuleMapper for Load<'_> {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            let (id, tensor, mapper) = param.consume();
-            let device = tensor.device();
-            let values = if D == 2 {
-                let layer = self.0.next().expect("a layer per kernel");
-                self.1 = Some(layer);
-                let (v, shape) = flat(layer);
-                assert_eq!(tensor.dims().to_vec(), shape.to_vec(), "kernel shape");
-                v
-            } else {
-                self.1
-                    .take()
-                    .expect("a kernel before its bias")
-                    .bias
-                    .clone()
-            };
-            let loaded = Tensor::<D>::from_data(TensorData::new(values, tensor.shape()), &device)
-                .require_grad();
-            Param::from_mapped_value(id, loaded, mapper)
-        }
-    }
-
-    /// Every weight tensor of the network, flattened, in visiting order.
-    struct Read(Vec<Vec<f32>>);
-
-    impl burn::module::ModuleVisitor for Read {
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            self.0.push(
-                param
-                    .val()
-                    .into_data()
-                    .try_into_vec::<f32>()
-                    .expect("f32 weights"),
-            );
-        }
-    }
-
-    fn tensor_of(rows: &[Vec<f32>], device: &Device) -> Tensor<2> {
-        let cols = rows.first().map_or(0, Vec::len);
-        Tensor::from_data(TensorData::new(rows.concat(), [rows.len(), cols]), device)
-    }
-
-    #[test]
-    fn nadam_matches_keras_step_by_step() {
-        let path = fixture_path();
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-            panic!("{}: {e} (BPA_NADAM_FIXTURE names another)", path.display())
-        });
-        let fixture: Fixture = serde_json::from_str(&text).expect("the fixture's format");
-        assert!(!fixture.steps.is_empty(), "the fixture has no steps");
-        let widths: Vec<usize> = fixture.initial.iter().map(|l| flat(l).1[1]).collect();
-        let inputs = flat(&fixture.initial[0]).1[0];
-        let shape = NetShape::mlp(
-            inputs,
-            widths[..widths.len() - 1].to_vec(),
-            widths[widths.len() - 1],
-        );
+    /// Trains the fixture's network on its batches with our `kind` of Nadam and compares the loss
+    /// before every step and every weight after it.
+    fn matches_step_by_step(kind: NadamKind, env: &str, default: &str) {
+        let (path, fixture): (_, Fixture) = keras_fixture::read(env, default);
+        assert!(!fixture.steps.is_empty(), "{}: no steps", path.display());
         let device = Device::flex().autodiff();
-        let net = QNet::seeded(&shape, &device, 0).unwrap();
-        let mut net = net.map(&mut Load(fixture.initial.iter(), None));
-        let mut nadam = Nadam::new(EPSILON, 0.0);
+        let mut net = keras_fixture::network(&fixture.initial, &device);
+        let mut nadam = Nadam::new(kind, EPSILON, 0.0);
         for (k, step) in fixture.steps.iter().enumerate() {
             let x = tensor_of(&step.x, &device);
             let y = tensor_of(&step.y, &device);
@@ -325,24 +282,26 @@ mod tests {
             );
             let grads = GradientsParams::from_grads(loss.backward(), &net);
             net = nadam.step(LEARNING_RATE, net, grads);
-            let mut ours = Read(Vec::new());
-            net.visit(&mut ours);
-            let keras: Vec<Vec<f32>> = step
-                .after
-                .iter()
-                .flat_map(|l| [flat(l).0, l.bias.clone()])
-                .collect();
-            assert_eq!(ours.0.len(), keras.len(), "one tensor per Keras variable");
-            for (i, (a, b)) in ours.0.iter().zip(&keras).enumerate() {
-                assert_eq!(a.len(), b.len(), "step {k}, variable {i}: size");
-                for (j, (p, q)) in a.iter().zip(b).enumerate() {
-                    assert!(
-                        (p - q).abs() <= RELATIVE * q.abs() + ABSOLUTE,
-                        "step {k}, variable {i}, weight {j}: {p} against Keras's {q}"
-                    );
-                }
-            }
+            keras_fixture::assert_matches(&net, &step.after, &format!("step {k}"));
         }
+    }
+
+    #[test]
+    fn nadam_matches_keras_step_by_step() {
+        matches_step_by_step(
+            NadamKind::Keras,
+            "BPA_NADAM_FIXTURE",
+            "keras_nadam_mlp.json",
+        );
+    }
+
+    #[test]
+    fn legacy_nadam_matches_tensorflow_2_10_step_by_step() {
+        matches_step_by_step(
+            NadamKind::Legacy,
+            "BPA_LEGACY_NADAM_FIXTURE",
+            "keras_legacy_nadam_mlp.json",
+        );
     }
 
     #[test]
@@ -356,13 +315,11 @@ mod tests {
             let net = start.clone();
             let loss = MseLoss::new().forward(net.forward(x.clone()), y.clone(), Reduction::Mean);
             let grads = GradientsParams::from_grads(loss.backward(), &net);
-            let after = Nadam::new(EPSILON, clip).step(0.01, net, grads);
-            let (mut a, mut b) = (Read(Vec::new()), Read(Vec::new()));
-            after.visit(&mut a);
-            start.visit(&mut b);
-            a.0.concat()
+            let after = Nadam::new(NadamKind::Keras, EPSILON, clip).step(0.01, net, grads);
+            keras_fixture::weights(&after)
+                .concat()
                 .iter()
-                .zip(b.0.concat())
+                .zip(keras_fixture::weights(&start).concat())
                 .map(|(p, q)| (p - q).abs())
                 .sum::<f32>()
         };

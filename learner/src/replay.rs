@@ -20,6 +20,16 @@ pub struct Minibatch {
     pub not_done: Vec<f32>,
 }
 
+impl Minibatch {
+    fn clear(&mut self) {
+        self.states.clear();
+        self.next_states.clear();
+        self.actions.clear();
+        self.rewards.clear();
+        self.not_done.clear();
+    }
+}
+
 /// One observation to store.
 #[derive(Debug, Clone, Copy)]
 pub enum Obs<'a> {
@@ -397,27 +407,70 @@ impl Replay {
 
     /// `batch` transitions drawn uniformly with replacement.
     pub fn sample(&self, batch: usize, rng: &mut Rng, out: &mut Minibatch) {
-        let d = self.obs_dim;
-        out.states.clear();
-        out.next_states.clear();
-        out.actions.clear();
-        out.rewards.clear();
-        out.not_done.clear();
+        out.clear();
         for _ in 0..batch {
             let i = rng.below(self.len as u64) as usize;
-            self.copy_state(i, &mut out.states);
-            self.next_states.copy_out(i, d, &mut out.next_states);
-            out.actions.push(i64::from(self.actions[i]));
-            out.rewards.push(self.rewards[i]);
-            out.not_done
-                .push(if self.terminated[i] { 0.0 } else { 1.0 });
+            self.copy_row(i, out);
         }
+    }
+
+    /// `n` distinct transitions (all of them when the replay holds no more), uniformly, as
+    /// Python's `random.sample` draws them: Floyd's algorithm, `n` draws of the generator. The
+    /// rows come in the order they were chosen.
+    pub fn sample_distinct(&self, n: usize, rng: &mut Rng, out: &mut Minibatch) {
+        out.clear();
+        let n = n.min(self.len);
+        let mut chosen = std::collections::HashSet::with_capacity(n);
+        for j in self.len - n..self.len {
+            let t = rng.below(j as u64 + 1) as usize;
+            let i = if chosen.insert(t) { t } else { j };
+            chosen.insert(i);
+            self.copy_row(i, out);
+        }
+    }
+
+    fn copy_row(&self, i: usize, out: &mut Minibatch) {
+        self.copy_state(i, &mut out.states);
+        self.next_states
+            .copy_out(i, self.obs_dim, &mut out.next_states);
+        out.actions.push(i64::from(self.actions[i]));
+        out.rewards.push(self.rewards[i]);
+        out.not_done
+            .push(if self.terminated[i] { 0.0 } else { 1.0 });
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_distinct_sample_never_repeats_a_transition_and_reaches_every_one() {
+        let mut r = Replay::new(1, 200);
+        for k in 0..150u8 {
+            let s = [f32::from(k)];
+            r.push(&s, 0, f32::from(k), &s, false);
+        }
+        let mut rng = Rng::new(3);
+        let mut mb = Minibatch::default();
+        let mut seen = [0u32; 150];
+        for _ in 0..200 {
+            r.sample_distinct(128, &mut rng, &mut mb);
+            let mut rows: Vec<u32> = mb.rewards.iter().map(|&x| x as u32).collect();
+            assert_eq!(rows.len(), 128);
+            rows.sort_unstable();
+            rows.dedup();
+            assert_eq!(rows.len(), 128, "a transition twice in one sample");
+            assert_eq!(mb.states.len(), 128, "one state per row");
+            for &row in &rows {
+                seen[row as usize] += 1;
+            }
+        }
+        // Each transition is in a sample with probability 128/150: 170.7 of 200 on average.
+        assert!(seen.iter().all(|&c| (140..=195).contains(&c)), "{seen:?}");
+        r.sample_distinct(500, &mut rng, &mut mb);
+        assert_eq!(mb.actions.len(), 150, "no more than the replay holds");
+    }
 
     #[test]
     fn ring_overwrites_the_oldest_and_samples_only_stored_transitions() {

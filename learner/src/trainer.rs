@@ -197,10 +197,9 @@ impl RunTrainer {
         if self.replay.len() < self.config.learning_starts {
             return Ok(0);
         }
-        for _ in 0..self.config.updates_per_train {
-            self.last_loss = self.dqn.update(&self.replay, &mut self.rng)?;
-        }
-        Ok(u64::from(self.config.updates_per_train))
+        let (loss, steps) = self.dqn.train(&self.replay, &mut self.rng)?;
+        self.last_loss = loss;
+        Ok(steps)
     }
 
     /// Adds a batch (whose shapes the caller checked) to the replay, training on the way.

@@ -10,6 +10,7 @@
 //! - [`messages`]: the message types, by channel.
 //! - [`keys`]: the key space `bpa/<experiment>/<run>/<channel>`.
 //! - [`env_facts`]: observation sizes, action counts and advisor views of each environment.
+//! - [`dqn_config`]: the `[dqn]` table (network, optimiser, replay, update rule) and its checks.
 //! - [`human_config`]: the `[human]` table (pace, mode, what happens when the page closes).
 //! - [`checkpoint`]: checkpoint files (atomic write, format version, checksum, fallback, pruning).
 //! - [`persist_config`]: the `[checkpoint]` and `[supervise]` tables.
@@ -26,6 +27,7 @@ pub mod access;
 pub mod checkpoint;
 pub mod codec;
 pub mod credentials;
+pub mod dqn_config;
 pub mod env_facts;
 pub mod human_config;
 pub mod inbox;

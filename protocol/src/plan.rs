@@ -8,6 +8,9 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::dqn_config::{
+    DqnConfig, Loss, MAX_BATCH_SIZE, MAX_REPLAY_CAPACITY, OptimizerKind, StoredReward, UpdateRule,
+};
 use crate::human_config::{HUMAN_ADVISOR, HumanConfig};
 use crate::keys::check_chunk;
 use crate::persist_config::{CheckpointConfig, SuperviseConfig};
@@ -90,74 +93,6 @@ impl AgentKind {
     pub fn keeps_advice(self) -> bool {
         matches!(self, AgentKind::Persistent | AgentKind::ReuseFirst)
     }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Loss {
-    Mse,
-    Huber,
-}
-
-/// The optimiser of the Q-network.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum OptimizerKind {
-    /// burn's Adam (β₁ 0.9, β₂ 0.999).
-    Adam,
-    /// Keras 2.15's Nadam (β₁ 0.9, β₂ 0.999, Dozat's momentum schedule): the authors' optimiser.
-    Nadam,
-}
-
-/// The reward the learner stores (the episode's recorded reward is always the environment's).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum StoredReward {
-    /// The environment's reward.
-    Env,
-    /// The authors' CartPole code: -1 on the step where the pole falls, +2 on reaching the step
-    /// limit, the environment's reward otherwise. CartPole only (`validate` refuses it elsewhere).
-    Paper,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DqnConfig {
-    /// `[output channels, kernel side]` of each convolution over an image observation (each
-    /// followed by ReLU and a 2×2 max-pool); empty (the default): an MLP on the observation.
-    #[serde(default)]
-    pub conv_layers: Vec<[usize; 2]>,
-    /// Hidden layer widths of the dense part of the Q-network (ReLU between layers).
-    pub hidden: Vec<usize>,
-    pub learning_rate: f64,
-    /// The learning rate falls linearly from `learning_rate` to this over
-    /// `learning_rate_decay_updates` updates, then stays; equal to `learning_rate`: constant.
-    pub learning_rate_end: f64,
-    pub learning_rate_decay_updates: u64,
-    pub gamma: f64,
-    pub loss: Loss,
-    pub optimizer: OptimizerKind,
-    /// The optimiser's ε (Adam: added to √v̂ after bias correction as burn does; Nadam: as
-    /// Keras does).
-    pub optimizer_epsilon: f64,
-    pub replay_capacity: usize,
-    pub batch_size: usize,
-    /// Transitions the replay must hold before the first update.
-    pub learning_starts: usize,
-    /// Train after every this many transitions; 0 = once at the end of each episode.
-    pub train_every_steps: u64,
-    /// Minibatch updates per training event.
-    pub updates_per_train: u32,
-    /// Update the target network after this many updates; 0 = at every episode end.
-    pub target_update_every_updates: u64,
-    /// Each target update sets `target ← τ·online + (1-τ)·target`: 1 copies (a hard update),
-    /// small values average (Polyak, as in Lillicrap et al. 2016).
-    pub target_tau: f64,
-    /// Double DQN targets (online argmax, target value).
-    pub double_dqn: bool,
-    /// Clip each gradient to this L2 norm before the Adam step; 0 = no clipping.
-    pub grad_clip_norm: f64,
-    pub stored_reward: StoredReward,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -417,10 +352,7 @@ impl EnvKind {
     }
 }
 
-/// Bounds on what a config may ask of the learner's memory, checked at load so that a typo
-/// fails with the field's name instead of an allocation failure minutes into a run.
-pub const MAX_REPLAY_CAPACITY: usize = 100_000_000;
-pub const MAX_BATCH_SIZE: usize = 65_536;
+/// The bound on all replays together (see [`crate::dqn_config::MAX_REPLAY_CAPACITY`]).
 const GIB: u64 = 1 << 30;
 pub const MAX_REPLAY_BYTES: u64 = 64 * GIB;
 /// A replay slot's bookkeeping (action, reward, flags, state reference), bytes.
@@ -513,53 +445,7 @@ impl ExperimentConfig {
             "grid.advisors",
             "advised agents need at least one advisor other than `none` (baseline agents take none)",
         )?;
-        let d = &self.dqn;
-        check(
-            !d.hidden.is_empty() && d.hidden.iter().all(|&h| h > 0),
-            "dqn.hidden",
-            "must list positive layer widths",
-        )?;
-        check(
-            d.learning_rate > 0.0 && d.learning_rate.is_finite(),
-            "dqn.learning_rate",
-            "must be positive",
-        )?;
-        check(
-            (0.0..=1.0).contains(&d.gamma),
-            "dqn.gamma",
-            "must lie in [0, 1]",
-        )?;
-        check(
-            d.optimizer_epsilon > 0.0,
-            "dqn.optimizer_epsilon",
-            "must be positive",
-        )?;
-        check(d.batch_size > 0, "dqn.batch_size", "must be at least 1")?;
-        check(
-            d.replay_capacity >= d.batch_size,
-            "dqn.replay_capacity",
-            "must hold at least one batch",
-        )?;
-        check(
-            d.learning_starts >= d.batch_size,
-            "dqn.learning_starts",
-            "must be at least dqn.batch_size",
-        )?;
-        check(
-            d.learning_starts <= d.replay_capacity,
-            "dqn.learning_starts",
-            "must be at most dqn.replay_capacity (a replay never holds more)",
-        )?;
-        check(
-            d.replay_capacity <= MAX_REPLAY_CAPACITY,
-            "dqn.replay_capacity",
-            &format!("must be at most {MAX_REPLAY_CAPACITY} transitions"),
-        )?;
-        check(
-            d.batch_size <= MAX_BATCH_SIZE,
-            "dqn.batch_size",
-            &format!("must be at most {MAX_BATCH_SIZE}"),
-        )?;
+        self.dqn.check().map_err(|(f, m)| field_error(f, &m))?;
         let replay_bytes = self.replay_bytes();
         check(
             replay_bytes <= MAX_REPLAY_BYTES,
@@ -570,31 +456,6 @@ impl ExperimentConfig {
                 replay_bytes as f64 / GIB as f64,
                 MAX_REPLAY_BYTES / GIB
             ),
-        )?;
-        check(
-            d.updates_per_train > 0,
-            "dqn.updates_per_train",
-            "must be at least 1",
-        )?;
-        check(
-            d.learning_rate_end > 0.0 && d.learning_rate_end <= d.learning_rate,
-            "dqn.learning_rate_end",
-            "must lie in (0, dqn.learning_rate]",
-        )?;
-        check(
-            d.learning_rate_decay_updates > 0,
-            "dqn.learning_rate_decay_updates",
-            "must be at least 1",
-        )?;
-        check(
-            d.target_tau > 0.0 && d.target_tau <= 1.0,
-            "dqn.target_tau",
-            "must lie in (0, 1]",
-        )?;
-        check(
-            d.grad_clip_norm >= 0.0,
-            "dqn.grad_clip_norm",
-            "must be 0 (off) or positive",
         )?;
         match self.epsilon {
             EpsilonConfig::Paper { start, decay, min } => {

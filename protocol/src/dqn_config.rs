@@ -1,0 +1,235 @@
+//! The `[dqn]` table of an experiment file: the Q-network, its optimiser, its replay and how it
+//! trains, with the checks of each value that its type cannot make.
+
+use serde::{Deserialize, Serialize};
+
+/// Bounds on what a config may ask of the learner's memory, checked at load so that a typo
+/// fails with the field's name instead of an allocation failure minutes into a run.
+pub const MAX_REPLAY_CAPACITY: usize = 100_000_000;
+pub const MAX_BATCH_SIZE: usize = 65_536;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Loss {
+    Mse,
+    Huber,
+}
+
+/// The optimiser of the Q-network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OptimizerKind {
+    /// burn's Adam (β₁ 0.9, β₂ 0.999).
+    Adam,
+    /// Keras 2.11–2.15's Nadam (`tf.keras.optimizers.Nadam`: β₁ 0.9, β₂ 0.999, momentum
+    /// `0.9·(1 − ½·0.96^t)`, its product taken once per variable).
+    Nadam,
+    /// TensorFlow 2.0–2.10's Nadam (`optimizer_v2`, `tf.keras.optimizers.legacy.Nadam` since
+    /// 2.11: momentum `0.9·(1 − ½·0.96^(0.004·t))`, its product taken once per step): the
+    /// optimiser the authors' code ran.
+    NadamLegacy,
+}
+
+/// How one training event turns the replay into gradient steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum UpdateRule {
+    /// Ours: `updates_per_train` minibatches of `batch_size`, each drawn on its own (with
+    /// replacement), each bootstrapped just before its step, the loss on the action taken.
+    #[default]
+    IndependentMinibatches,
+    /// The authors' `trainNetwork` and Keras's `fit`: one sample of `fit_sample` distinct
+    /// transitions, every target computed before the first step (the untaken actions' targets
+    /// are the network's own outputs), then one epoch over it in shuffled slices of
+    /// `batch_size`, the loss over every output.
+    KerasFit,
+}
+
+/// The reward the learner stores (the episode's recorded reward is always the environment's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StoredReward {
+    /// The environment's reward.
+    Env,
+    /// The authors' CartPole code: -1 on the step where the pole falls, +2 on reaching the step
+    /// limit, the environment's reward otherwise. CartPole only (`validate` refuses it elsewhere).
+    Paper,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DqnConfig {
+    /// `[output channels, kernel side]` of each convolution over an image observation (each
+    /// followed by ReLU and a 2×2 max-pool); empty (the default): an MLP on the observation.
+    #[serde(default)]
+    pub conv_layers: Vec<[usize; 2]>,
+    /// Hidden layer widths of the dense part of the Q-network (ReLU between layers).
+    pub hidden: Vec<usize>,
+    pub learning_rate: f64,
+    /// The learning rate falls linearly from `learning_rate` to this over
+    /// `learning_rate_decay_updates` updates, then stays; equal to `learning_rate`: constant.
+    pub learning_rate_end: f64,
+    pub learning_rate_decay_updates: u64,
+    pub gamma: f64,
+    pub loss: Loss,
+    pub optimizer: OptimizerKind,
+    /// The optimiser's ε (Adam: added to √v̂ after bias correction as burn does; Nadam: as
+    /// Keras does).
+    pub optimizer_epsilon: f64,
+    pub replay_capacity: usize,
+    pub batch_size: usize,
+    /// Transitions the replay must hold before the first update.
+    pub learning_starts: usize,
+    /// Train after every this many transitions; 0 = once at the end of each episode.
+    pub train_every_steps: u64,
+    /// Minibatch updates per training event.
+    pub updates_per_train: u32,
+    /// Update the target network after this many updates; 0 = at every episode end.
+    pub target_update_every_updates: u64,
+    /// Each target update sets `target ← τ·online + (1-τ)·target`: 1 copies (a hard update),
+    /// small values average (Polyak, as in Lillicrap et al. 2016).
+    pub target_tau: f64,
+    /// Double DQN targets (online argmax, target value).
+    pub double_dqn: bool,
+    /// Clip each gradient to this L2 norm before the Adam step; 0 = no clipping.
+    pub grad_clip_norm: f64,
+    pub stored_reward: StoredReward,
+    /// How a training event makes its steps (default: `independent-minibatches`).
+    #[serde(default)]
+    pub update: UpdateRule,
+    /// `keras-fit`: the transitions sampled, without replacement, for each training event
+    /// (their steps: ⌈fit_sample / batch_size⌉). Unused by the other rule.
+    #[serde(default)]
+    pub fit_sample: usize,
+}
+
+impl DqnConfig {
+    /// Steps one training event makes.
+    pub fn steps_per_train(&self) -> u64 {
+        match self.update {
+            UpdateRule::IndependentMinibatches => u64::from(self.updates_per_train),
+            UpdateRule::KerasFit => self.fit_sample.div_ceil(self.batch_size.max(1)) as u64,
+        }
+    }
+
+    /// The field at fault and why.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        let rules: [(bool, &'static str, String); 18] = [
+            (
+                !self.hidden.is_empty() && self.hidden.iter().all(|&h| h > 0),
+                "dqn.hidden",
+                "must list positive layer widths".into(),
+            ),
+            (
+                self.learning_rate > 0.0 && self.learning_rate.is_finite(),
+                "dqn.learning_rate",
+                "must be positive".into(),
+            ),
+            (
+                (0.0..=1.0).contains(&self.gamma),
+                "dqn.gamma",
+                "must lie in [0, 1]".into(),
+            ),
+            (
+                self.optimizer_epsilon > 0.0,
+                "dqn.optimizer_epsilon",
+                "must be positive".into(),
+            ),
+            (
+                self.batch_size > 0,
+                "dqn.batch_size",
+                "must be at least 1".into(),
+            ),
+            (
+                self.replay_capacity >= self.batch_size,
+                "dqn.replay_capacity",
+                "must hold at least one batch".into(),
+            ),
+            (
+                self.learning_starts >= self.batch_size,
+                "dqn.learning_starts",
+                "must be at least dqn.batch_size".into(),
+            ),
+            (
+                self.learning_starts <= self.replay_capacity,
+                "dqn.learning_starts",
+                "must be at most dqn.replay_capacity (a replay never holds more)".into(),
+            ),
+            (
+                self.replay_capacity <= MAX_REPLAY_CAPACITY,
+                "dqn.replay_capacity",
+                format!("must be at most {MAX_REPLAY_CAPACITY} transitions"),
+            ),
+            (
+                self.batch_size <= MAX_BATCH_SIZE,
+                "dqn.batch_size",
+                format!("must be at most {MAX_BATCH_SIZE}"),
+            ),
+            (
+                self.updates_per_train > 0,
+                "dqn.updates_per_train",
+                "must be at least 1".into(),
+            ),
+            (
+                self.learning_rate_end > 0.0 && self.learning_rate_end <= self.learning_rate,
+                "dqn.learning_rate_end",
+                "must lie in (0, dqn.learning_rate]".into(),
+            ),
+            (
+                self.learning_rate_decay_updates > 0,
+                "dqn.learning_rate_decay_updates",
+                "must be at least 1".into(),
+            ),
+            (
+                self.target_tau > 0.0 && self.target_tau <= 1.0,
+                "dqn.target_tau",
+                "must lie in (0, 1]".into(),
+            ),
+            (
+                self.grad_clip_norm >= 0.0,
+                "dqn.grad_clip_norm",
+                "must be 0 (off) or positive".into(),
+            ),
+            (
+                self.update != UpdateRule::KerasFit || self.fit_sample > 0,
+                "dqn.fit_sample",
+                "update = \"keras-fit\" samples this many transitions per training event: \
+                 must be at least 1"
+                    .into(),
+            ),
+            (
+                self.update != UpdateRule::KerasFit || self.fit_sample <= self.replay_capacity,
+                "dqn.fit_sample",
+                format!(
+                    "{} distinct transitions cannot come from a replay of dqn.replay_capacity = {}",
+                    self.fit_sample, self.replay_capacity
+                ),
+            ),
+            (
+                self.update != UpdateRule::KerasFit || self.fit_sample <= self.learning_starts,
+                "dqn.learning_starts",
+                format!(
+                    "update = \"keras-fit\" samples dqn.fit_sample = {} distinct transitions: \
+                     training must wait for at least that many",
+                    self.fit_sample
+                ),
+            ),
+        ];
+        for (ok, field, message) in rules {
+            if !ok {
+                return Err((field, message));
+            }
+        }
+        if self.update == UpdateRule::KerasFit && self.updates_per_train != 1 {
+            return Err((
+                "dqn.updates_per_train",
+                format!(
+                    "update = \"keras-fit\" makes one pass over its sample per training event \
+                     (⌈dqn.fit_sample / dqn.batch_size⌉ steps): set 1, not {}",
+                    self.updates_per_train
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
