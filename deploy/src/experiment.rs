@@ -247,7 +247,6 @@ mod tests {
             ),
             "the paper preset trains as the authors' code"
         );
-        assert_eq!(plan.dqn.steps_per_train(), 4);
     }
 
     #[test]

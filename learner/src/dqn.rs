@@ -220,8 +220,9 @@ impl Dqn {
         c.learning_rate + (c.learning_rate_end - c.learning_rate) * frac
     }
 
-    /// One training event under the run's `dqn.update` rule: the mean loss of its steps, and how
-    /// many it made. An error when a tensor cannot be read back.
+    /// One training event under the run's `dqn.update` rule: its loss (the last step's for
+    /// independent minibatches, the mean of the steps' for `keras-fit`, as Keras reports it) and
+    /// the steps it made. An error when a tensor cannot be read back.
     pub fn train(&mut self, replay: &Replay, rng: &mut Rng) -> Result<(f32, u64), String> {
         match self.config.update {
             UpdateRule::IndependentMinibatches => {

@@ -104,14 +104,6 @@ pub struct DqnConfig {
 }
 
 impl DqnConfig {
-    /// Steps one training event makes.
-    pub fn steps_per_train(&self) -> u64 {
-        match self.update {
-            UpdateRule::IndependentMinibatches => u64::from(self.updates_per_train),
-            UpdateRule::KerasFit => self.fit_sample.div_ceil(self.batch_size.max(1)) as u64,
-        }
-    }
-
     /// The field at fault and why.
     pub fn check(&self) -> Result<(), (&'static str, String)> {
         let rules: [(bool, &'static str, String); 18] = [
