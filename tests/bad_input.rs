@@ -83,6 +83,7 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         rewards: vec![0u8; 8].into(),
         next_states: vec![0u8; 32].into(),
         flags: vec![0u8, 2].into(),
+        spans: vec![1u8, 0, 0, 0, 1, 0, 0, 0].into(),
         episodes_done: 0,
         lease: 0,
     };
@@ -102,6 +103,7 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         recorded: true,
         reward: 500.0,
         steps: 500,
+        decisions: 500,
         interactions: 0,
         reuses: 0,
         epsilon: 0.0,

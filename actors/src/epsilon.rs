@@ -12,6 +12,17 @@ pub fn epsilon(config: &EpsilonConfig, episode: u64, steps: u64) -> f64 {
             let log_term = 1.0 - ((episode as f64 + 1.0) * decay).log10();
             decayed.min(log_term).max(min)
         }
+        EpsilonConfig::EpisodeDecay { start, decay, min } => {
+            // Authors' robot: multiplied by `decay` at each episode's end while above `min`.
+            let mut e = start;
+            for _ in 0..episode {
+                if e <= min {
+                    break;
+                }
+                e *= decay;
+            }
+            e
+        }
         EpsilonConfig::Linear {
             start,
             end,
@@ -39,6 +50,23 @@ mod tests {
         assert!((epsilon(&c, 1, 0) - (1.0 - (1.98f64).log10())).abs() < 1e-12);
         assert_eq!(epsilon(&c, 10, 0), 0.01);
         assert_eq!(epsilon(&c, 400, 0), 0.01);
+    }
+
+    #[test]
+    fn episode_decay_multiplies_each_episode_until_it_is_at_its_floor() {
+        let c = EpsilonConfig::EpisodeDecay {
+            start: 1.0,
+            decay: 0.99,
+            min: 0.01,
+        };
+        assert_eq!(epsilon(&c, 0, 0), 1.0);
+        assert!((epsilon(&c, 1, 0) - 0.99).abs() < 1e-15);
+        assert!((epsilon(&c, 100, 0) - 0.99f64.powi(100)).abs() < 1e-12);
+        // 0.99^458 = 0.01004 is still above the floor, so one more step: 0.99^459 = 0.00994,
+        // where it stays (their `if self.epsilon > self.epsilon_min`).
+        assert!((epsilon(&c, 459, 0) - 0.99f64.powi(459)).abs() < 1e-12);
+        assert_eq!(epsilon(&c, 459, 0), epsilon(&c, 5000, 0));
+        assert!(epsilon(&c, 459, 0) < 0.01);
     }
 
     #[test]

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use bpa_protocol::messages::{
     Advice, EpisodeStats, FLAG_EPISODE_END, FLAG_TERMINATED, PprReuse, StepView, TransitionBatch,
-    f32_blob,
+    f32_blob, u32_blob,
 };
 use bpa_protocol::plan::{AgentKind, EpsilonConfig, Plan, StoredReward};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
@@ -33,6 +33,7 @@ struct Pending {
     rewards: Vec<f32>,
     next_states: Vec<u8>,
     flags: Vec<u8>,
+    spans: Vec<u32>,
     episodes_done_at_start: u64,
 }
 
@@ -71,8 +72,11 @@ pub struct Stream {
     pub abandoned: bool,
     /// Episodes finished so far (the current episode's index).
     pub episodes_done: u64,
+    /// Decisions taken so far (the transitions of the run's stream; the advice query's steps).
     total_steps: u64,
+    /// Environment steps of the current episode.
     ep_steps: u32,
+    ep_decisions: u32,
     ep_reward: f64,
     ep_epsilon: f64,
     ep_started: Instant,
@@ -117,6 +121,7 @@ impl Stream {
             episodes_done: 0,
             total_steps: 0,
             ep_steps: 0,
+            ep_decisions: 0,
             ep_reward: 0.0,
             ep_epsilon: 0.0,
             ep_started: Instant::now(),
@@ -158,6 +163,7 @@ impl Stream {
         self.env.observe(&mut self.obs);
         self.refresh_view();
         self.ep_steps = 0;
+        self.ep_decisions = 0;
         self.ep_reward = 0.0;
         self.ep_interactions = 0;
         self.ep_reuses = 0;
@@ -222,7 +228,8 @@ impl Stream {
             .then_some(self.view.as_slice())
     }
 
-    /// Steps this stream has taken (the advice query's `steps`).
+    /// Decisions this stream has taken (the advice query's `steps`; every step unless
+    /// `env.decide` says otherwise).
     pub fn total_steps(&self) -> u64 {
         self.total_steps
     }
@@ -330,7 +337,8 @@ impl Stream {
         let outcome = self.env.step(action);
         self.env.observe(&mut self.next_obs);
         self.total_steps += 1;
-        self.ep_steps += 1;
+        self.ep_steps += outcome.steps;
+        self.ep_decisions += 1;
         self.ep_reward += outcome.reward;
         let ended = outcome.terminated || outcome.truncated;
         let (stored, terminal) = match self.stored_reward {
@@ -351,6 +359,7 @@ impl Stream {
         p.flags.push(
             if terminal { FLAG_TERMINATED } else { 0 } | if ended { FLAG_EPISODE_END } else { 0 },
         );
+        p.spans.push(outcome.steps);
         std::mem::swap(&mut self.obs, &mut self.next_obs);
         if !ended {
             self.refresh_view();
@@ -363,6 +372,7 @@ impl Stream {
             recorded: self.episodes_done >= self.warmup,
             reward: self.ep_reward,
             steps: self.ep_steps,
+            decisions: self.ep_decisions,
             interactions: self.ep_interactions,
             reuses: self.ep_reuses,
             epsilon: self.ep_epsilon,
@@ -420,6 +430,7 @@ impl Stream {
             rewards: f32_blob(&p.rewards),
             next_states: p.next_states.into(),
             flags: p.flags.into(),
+            spans: u32_blob(&p.spans),
             episodes_done: p.episodes_done_at_start,
             lease: self.lease,
         })

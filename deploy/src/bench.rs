@@ -25,7 +25,9 @@ use bpa_envs::env::Environment;
 use bpa_learner::dqn::Dqn;
 use bpa_learner::replay::Replay;
 use bpa_learner::trainer::RunTrainer;
-use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob};
+use bpa_protocol::messages::{
+    FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32_blob, u32_blob,
+};
 use bpa_protocol::plan::{DqnConfig, OptimizerKind};
 use bpa_protocol::rng::Rng;
 use bpa_protocol::{decode, encode};
@@ -175,12 +177,12 @@ fn updates_per_second(
 ) -> Result<f64> {
     let mut dqn = Dqn::new(shape, config, 1).map_err(anyhow::Error::msg)?;
     for _ in 0..50 {
-        dqn.train(replay, rng).map_err(anyhow::Error::msg)?;
+        dqn.train(replay, rng, 0).map_err(anyhow::Error::msg)?;
     }
     // Training events under the config's rule, counted in the gradient steps they make.
     let (start, mut steps) = (Instant::now(), 0u64);
     while steps < u64::from(n) {
-        steps += dqn.train(replay, rng).map_err(anyhow::Error::msg)?.1;
+        steps += dqn.train(replay, rng, 0).map_err(anyhow::Error::msg)?.1;
     }
     Ok(steps as f64 / start.elapsed().as_secs_f64())
 }
@@ -278,7 +280,7 @@ fn bench_learner() -> Result<serde_json::Value> {
     let keras_fit = DqnConfig {
         optimizer: OptimizerKind::NadamLegacy,
         update: bpa_protocol::plan::UpdateRule::KerasFit,
-        fit_sample: 128,
+        fit_sample: bpa_protocol::plan::FitSample::Transitions(128),
         updates_per_train: 1,
         ..before.clone()
     };
@@ -368,6 +370,7 @@ fn synthetic_batches(count: usize, len: usize) -> Vec<Vec<u8>> {
                 actions: a.into(),
                 rewards: f32_blob(&r),
                 next_states: f32_blob(&n),
+                spans: u32_blob(&vec![1; r.len()]),
                 flags: f.into(),
                 episodes_done: 0,
                 lease: 0,

@@ -55,6 +55,7 @@ fn full_trainer(
             rewards: f32_blob(&vec![1.0; n]),
             next_states: next_states.into(),
             flags: flags.into(),
+            spans: bpa_protocol::messages::u32_blob(&vec![1; n]),
             episodes_done: 0,
             lease: 0,
         })

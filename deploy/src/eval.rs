@@ -9,9 +9,10 @@ use burn::prelude::Device;
 use bpa_advisor::oracle::cartpole_expert;
 use bpa_advisor::planner::Planner;
 use bpa_envs::cartpole::CartPole;
+use bpa_envs::decide::NearObstacle;
 use bpa_envs::env::Environment;
 use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
-use bpa_protocol::plan::{EnvKind, NavObservationConfig, Plan};
+use bpa_protocol::plan::{DecideRule, EnvConfig, EnvKind, NavObservationConfig, Plan};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
@@ -43,6 +44,13 @@ pub struct PolicyArgs {
     /// Seed of the episodes' starts.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// An experiment's `results/<exp>/plan.json`: play under its environment, layout, step
+    /// limit and decision rule (`env.decide`), with the network of --run (or the oracle).
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// With --plan: the run whose final policy (`checkpoints/<run>.bpk` beside the plan) plays.
+    #[arg(long, requires = "plan")]
+    pub run: Option<String>,
 }
 
 /// Episodes `bpa eval` plays unless told otherwise (the report plays as many with each
@@ -84,6 +92,8 @@ enum Policy {
 enum EvalEnv {
     Cart(CartPole),
     Nav(Navigation),
+    /// The robot that decides only near obstacles (`env.decide = "near-obstacle"`).
+    Decide(NearObstacle),
 }
 
 impl EvalEnv {
@@ -91,7 +101,39 @@ impl EvalEnv {
         match self {
             EvalEnv::Cart(c) => c,
             EvalEnv::Nav(n) => n,
+            EvalEnv::Decide(d) => d,
         }
+    }
+
+    fn navigation(&self) -> Option<&Navigation> {
+        match self {
+            EvalEnv::Cart(_) => None,
+            EvalEnv::Nav(n) => Some(n),
+            EvalEnv::Decide(d) => Some(d.navigation()),
+        }
+    }
+
+    /// The environment of `config`, on `layout` (a name or file) for `max_steps`.
+    fn of(config: &EnvConfig, layout: &str, max_steps: u32) -> Result<EvalEnv> {
+        Ok(match config.kind {
+            EnvKind::Cartpole => {
+                EvalEnv::Cart(CartPole::new(config.angle_threshold_deg, max_steps))
+            }
+            EnvKind::Navigation => {
+                let layout = Layout::load(layout).map_err(|e| anyhow!("--layout: {e}"))?;
+                let observation = match config.observation {
+                    NavObservationConfig::Image => NavObservation::Image,
+                    NavObservationConfig::Sensors => NavObservation::Sensors,
+                };
+                let nav = Navigation::new(layout, observation, max_steps);
+                match (config.decide, config.obstacle_distance_m) {
+                    (DecideRule::NearObstacle, Some(clear_m)) => {
+                        EvalEnv::Decide(NearObstacle::new(nav, clear_m))
+                    }
+                    _ => EvalEnv::Nav(nav),
+                }
+            }
+        })
     }
 }
 
@@ -100,6 +142,29 @@ const ORACLE_LAYOUT: &str = "rooms";
 const ORACLE_MAX_STEPS: u32 = 500;
 
 fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
+    if let Some(plan_path) = &args.plan {
+        let plan: Plan = load_plan(plan_path)
+            .with_context(|| format!("--plan: reading {}", plan_path.display()))?;
+        let Some(run) = &args.run else {
+            if args.policy == "oracle" {
+                let env = plan_env(&plan, args)?;
+                let planner = env.navigation().map(|n| Planner::new(n.layout()));
+                return Ok((env, Policy::Oracle(planner)));
+            }
+            bail!("--plan: name the run whose policy plays with --run (or give --policy oracle)");
+        };
+        if !plan.runs.iter().any(|r| &r.name == run) {
+            let names: Vec<&str> = plan.runs.iter().map(|r| r.name.as_str()).collect();
+            bail!(
+                "--run: {run} is not a run of {} (its runs: {})",
+                plan_path.display(),
+                names.join(", ")
+            );
+        }
+        let dir = plan_path.parent().unwrap_or(Path::new("."));
+        let checkpoint = crate::results::checkpoints_dir(dir).join(format!("{run}.bpk"));
+        return network_setup(&plan, &checkpoint, args);
+    }
     if args.policy == "oracle" {
         let max_steps = args.max_steps.unwrap_or(ORACLE_MAX_STEPS);
         return Ok(match args.env {
@@ -126,30 +191,27 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
         .context("--policy: give `oracle` or a checkpoint inside a results folder")?;
     let plan: Plan = load_plan(&plan_path)
         .with_context(|| format!("--policy: the checkpoint's plan {}", plan_path.display()))?;
-    let shape = NetShape::of_plan(&plan);
+    network_setup(&plan, checkpoint, args)
+}
+
+/// The environment of `plan`, with the layout and step limit `args` may override.
+fn plan_env(plan: &Plan, args: &PolicyArgs) -> Result<EvalEnv> {
+    let config = &plan.config.env;
+    // the layout the policy learnt on, unless another is asked for
+    let layout = args.layout.as_deref().unwrap_or(&config.layout);
+    EvalEnv::of(config, layout, args.max_steps.unwrap_or(config.max_steps))
+}
+
+/// The network saved at `checkpoint` playing in `plan`'s environment.
+fn network_setup(plan: &Plan, checkpoint: &Path, args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
+    let shape = NetShape::of_plan(plan);
     let bytes = std::fs::read(checkpoint)
         .with_context(|| format!("--policy: reading {}", checkpoint.display()))?;
     let device = Device::flex();
     let net = QNet::new(&shape, &device)
         .and_then(|net| net.load_bytes(&bytes))
         .map_err(|e| anyhow!("--policy {}: {e}", checkpoint.display()))?;
-    let env_config = &plan.config.env;
-    let max_steps = args.max_steps.unwrap_or(env_config.max_steps);
-    let env = match env_config.kind {
-        EnvKind::Cartpole => {
-            EvalEnv::Cart(CartPole::new(env_config.angle_threshold_deg, max_steps))
-        }
-        EnvKind::Navigation => {
-            // the layout the policy learnt on, unless another is asked for
-            let name = args.layout.as_deref().unwrap_or(&env_config.layout);
-            let layout = Layout::load(name).map_err(|e| anyhow!("--layout: {e}"))?;
-            let observation = match env_config.observation {
-                NavObservationConfig::Image => NavObservation::Image,
-                NavObservationConfig::Sensors => NavObservation::Sensors,
-            };
-            EvalEnv::Nav(Navigation::new(layout, observation, max_steps))
-        }
-    };
+    let env = plan_env(plan, args)?;
     let obs_dim = shape.obs_dim;
     Ok((
         env,
@@ -161,8 +223,10 @@ impl Policy {
     fn act(&self, env: &mut EvalEnv, obs: &mut Vec<f32>) -> Result<usize> {
         match (self, env) {
             (Policy::Oracle(_), EvalEnv::Cart(c)) => Ok(cartpole_expert(&c.state())),
-            (Policy::Oracle(Some(planner)), EvalEnv::Nav(n)) => Ok(planner.action(n.pose())),
-            (Policy::Oracle(None), EvalEnv::Nav(_)) => Ok(0),
+            (Policy::Oracle(Some(planner)), e) => {
+                Ok(e.navigation().map_or(0, |n| planner.action(n.pose())))
+            }
+            (Policy::Oracle(None), _) => Ok(0),
             (Policy::Network(policy), e) => {
                 obs.resize(e.env().obs_dim(), 0.0);
                 e.env().observe(obs);
@@ -181,7 +245,11 @@ pub struct EvalReport {
     pub success_rate: f64,
     /// Collisions over all episodes (navigation; 0 for CartPole).
     pub collisions: u64,
+    /// Environment steps per episode.
     pub mean_steps: f64,
+    /// Steps the policy chose the action of, per episode (fewer than the steps where the robot
+    /// decides only near obstacles).
+    pub mean_decisions: f64,
     pub mean_reward: f64,
 }
 
@@ -195,6 +263,7 @@ fn run_episodes(
     let mut rng = Rng::new(derive_seed(args.seed, SeedStream::Eval, 0));
     let mut obs = Vec::new();
     let (mut successes, mut collisions, mut steps, mut reward) = (0u32, 0u64, 0u64, 0.0);
+    let mut decisions = 0u64;
     for _ in 0..episodes {
         env.env().reset(&mut rng);
         let mut t = 0;
@@ -202,20 +271,21 @@ fn run_episodes(
         loop {
             let action = policy.act(&mut env, &mut obs)?;
             let out = env.env().step(action);
-            t += 1;
+            t += out.steps;
+            decisions += 1;
             reward += out.reward;
             frame(t, &env);
             if out.terminated || out.truncated {
                 let success = match &env {
                     EvalEnv::Cart(_) => out.truncated,
-                    EvalEnv::Nav(_) => out.terminated,
+                    EvalEnv::Nav(_) | EvalEnv::Decide(_) => out.terminated,
                 };
                 successes += u32::from(success);
                 break;
             }
         }
         steps += u64::from(t);
-        if let EvalEnv::Nav(n) = &env {
+        if let Some(n) = env.navigation() {
             collisions += u64::from(n.collisions);
         }
     }
@@ -226,12 +296,14 @@ fn run_episodes(
         success_rate: f64::from(successes) / n,
         collisions,
         mean_steps: steps as f64 / n,
+        mean_decisions: decisions as f64 / n,
         mean_reward: reward / n,
     })
 }
 
 /// Plays `episodes` greedy episodes of the policy `checkpoint` (a `<run>.bpk` in a results
-/// folder) from `bpa eval`'s starts (seed 0), in the environment it learnt in.
+/// folder) from `bpa eval`'s starts (seed 0), in the environment it learnt in and under its
+/// experiment's decision rule.
 pub fn evaluate(checkpoint: &Path, episodes: u32) -> Result<EvalReport> {
     let args = PolicyArgs {
         env: EnvChoice::Navigation,
@@ -239,6 +311,8 @@ pub fn evaluate(checkpoint: &Path, episodes: u32) -> Result<EvalReport> {
         policy: checkpoint.display().to_string(),
         max_steps: None,
         seed: 0,
+        plan: None,
+        run: None,
     };
     run_episodes(&args, episodes, |_, _| {})
 }
@@ -252,11 +326,13 @@ pub fn eval_main(args: &EvalArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} episodes: success rate {:.1} %, {} collisions, mean steps {:.1}, mean reward {:.2}",
+            "{} episodes: success rate {:.1} %, {} collisions, mean steps {:.1} ({:.1} decisions), \
+             mean reward {:.2}",
             report.episodes,
             100.0 * report.success_rate,
             report.collisions,
             report.mean_steps,
+            report.mean_decisions,
             report.mean_reward
         );
     }
@@ -269,7 +345,7 @@ pub fn render_main(args: &RenderArgs) -> Result<()> {
     }
     let mut poses: Vec<(u32, Pose2, Layout)> = Vec::new();
     let report = run_episodes(&args.run, 1, |t, env| {
-        if let EvalEnv::Nav(n) = env {
+        if let Some(n) = env.navigation() {
             poses.push((t, n.pose(), n.layout().clone()));
         }
     })?;

@@ -242,10 +242,75 @@ mod tests {
             (plan.dqn.update, plan.dqn.fit_sample, plan.dqn.optimizer),
             (
                 bpa_protocol::plan::UpdateRule::KerasFit,
-                128,
+                bpa_protocol::plan::FitSample::Transitions(128),
                 bpa_protocol::plan::OptimizerKind::NadamLegacy
             ),
             "the paper preset trains as the authors' code"
+        );
+    }
+
+    #[test]
+    fn the_robot_protocol_is_checked_naming_the_field() {
+        let cart = "name = \"t\"\npreset = \"paper\"\n[env]\n";
+        let err = parse(&format!(
+            "{cart}decide = \"near-obstacle\"\nobstacle_distance_m = 0.6\n"
+        ))
+        .unwrap_err();
+        assert!(
+            err.contains("env.decide") && err.contains("cartpole"),
+            "{err}"
+        );
+        let err = parse(&format!("{cart}decide = \"sometimes\"\n")).unwrap_err();
+        assert!(
+            err.contains("decide") && err.contains("every-step") && err.contains("near-obstacle"),
+            "{err}"
+        );
+        let err = parse(&format!("{cart}obstacle_distance_m = 0.6\n")).unwrap_err();
+        assert!(err.contains("env.obstacle_distance_m"), "{err}");
+        let paper = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/navigation-paper.toml"),
+        )
+        .unwrap();
+        let config = parse(&paper).unwrap();
+        assert_eq!(
+            (
+                config.env.decide,
+                config.env.max_steps,
+                config.dqn.fit_sample
+            ),
+            (
+                bpa_protocol::plan::DecideRule::NearObstacle,
+                300,
+                bpa_protocol::plan::FitSample::EpisodeSteps
+            )
+        );
+        for (from, to, field) in [
+            (
+                "obstacle_distance_m = 0.6",
+                "obstacle_distance_m = 7.0",
+                "env.obstacle_distance_m",
+            ),
+            ("obstacle_distance_m = 0.6", "", "env.obstacle_distance_m"),
+            (
+                "fit_sample = \"episode-steps\"",
+                "fit_sample = \"episode\"",
+                "episode-steps",
+            ),
+            ("[epsilon]", "[epsilon]\nsteps = 5", "epsilon"),
+        ] {
+            assert!(paper.contains(from), "{from}");
+            let err = parse(&paper.replacen(from, to, 1)).unwrap_err();
+            assert!(err.contains(field), "{from} -> {to}: {err}");
+        }
+        let every_step = paper.replacen(
+            "fit_sample = \"episode-steps\"",
+            "fit_sample = \"episode-steps\"\ntrain_every_steps = 4",
+            1,
+        );
+        let err = parse(&every_step).unwrap_err();
+        assert!(
+            err.contains("dqn.fit_sample") && err.contains("train_every_steps"),
+            "{err}"
         );
     }
 

@@ -355,7 +355,7 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
     let _ = writeln!(md, "## Per configuration\n");
     let _ = writeln!(
         md,
-        "| configuration | seeds | mean reward | final avg-100 (mean ± std) | first episode with avg-100 ≥ {} | interactions per run | share of steps | reuses per run | PPR accuracy |",
+        "| configuration | seeds | mean reward | final avg-100 (mean ± std) | first episode with avg-100 ≥ {} | interactions per run | share of decisions | reuses per run | PPR accuracy |",
         c.solved_at
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
@@ -408,7 +408,7 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
         authors_section(&mut md, plan, s);
     }
     if plan.config.env.kind == bpa_protocol::plan::EnvKind::Navigation {
-        paper_navigation_section(&mut md, s);
+        paper_navigation_section(&mut md, plan, s);
     }
     let _ = writeln!(md, "\n## Processes\n");
     let _ = writeln!(
@@ -494,7 +494,8 @@ fn markdown(plan: &Plan, s: &Summary) -> String {
 }
 
 /// The paper's Webots interaction table (section 5.2), realistic advisor: mean interactions per
-/// run, their share of steps, and the steps per episode they imply (interactions / share / 500).
+/// run and their share of the agent's decisions ("steps" in the paper; the authors' robot
+/// decides only near obstacles), so decisions per episode = interactions / share / 500.
 const PAPER_NAVIGATION_INTERACTIONS: [(&str, f64, f64); 2] = [
     ("non-persistent", 9077.0, 0.4764),
     ("persistent", 8241.0, 0.4718),
@@ -503,20 +504,31 @@ const PAPER_NAVIGATION_INTERACTIONS: [(&str, f64, f64); 2] = [
 const PAPER_NAVIGATION_EPISODES: f64 = 500.0;
 
 /// Our navigation runs beside the paper's table (the authors published no robot logs).
-fn paper_navigation_section(md: &mut String, s: &Summary) {
+fn paper_navigation_section(md: &mut String, plan: &Plan, s: &Summary) {
     let _ = writeln!(md, "\n## Beside the paper's robot table\n");
+    let decide = match plan.config.env.decide {
+        bpa_protocol::plan::DecideRule::NearObstacle => format!(
+            "Our robot decides as theirs did: only when a distance sensor reads nearer than {} m \
+             (`env.decide = \"near-obstacle\"`); it drives straight otherwise.",
+            plan.config.env.obstacle_distance_m.unwrap_or(0.0)
+        ),
+        bpa_protocol::plan::DecideRule::EveryStep => "Our robot decides at every step \
+             (`env.decide = \"every-step\"`, ours): decisions and steps are the same."
+            .to_string(),
+    };
     let _ = writeln!(
         md,
         "The paper's Webots robot against our rapier2d flat. The paper gives interactions and \
-         their share of steps; the steps per episode follow from them. The calibration of our \
-         flat to those lengths is in deploy/experiments/README.md. Greedy: each run's final \
-         policy played without exploration or advice from `bpa eval`'s starts.\n"
+         their share of the agent's decisions, which its table calls steps (its code counts only \
+         the decisions taken near obstacles); decisions per episode follow from them, and it \
+         gives no episode lengths. {decide} Greedy: each run's final policy played without \
+         exploration or advice from `bpa eval`'s starts, under the experiment's protocol.\n"
     );
     let _ = writeln!(
         md,
-        "| agent (realistic advisor) | who | steps per episode | interactions per run | share of steps | mean reward | greedy: goal reached, per seed (of {EVAL_EPISODES}) |"
+        "| agent (realistic advisor) | who | decisions per episode | steps per episode | interactions per run | share of decisions | mean reward | greedy: goal reached, per seed (of {EVAL_EPISODES}) |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
     for (agent, count, share) in PAPER_NAVIGATION_INTERACTIONS {
         let name = format!("{}-{agent}-realistic", s.env);
         if let Some(c) = s.configurations.iter().find(|c| c.configuration == name) {
@@ -529,16 +541,16 @@ fn paper_navigation_section(md: &mut String, s: &Summary) {
                         .is_some_and(|t| t.starts_with("-s"))
                 })
                 .collect();
-            let episodes: usize = runs.iter().map(|r| r.episodes).sum();
-            let steps: u64 = runs.iter().map(|r| r.steps).sum();
-            let per_episode = steps as f64 / episodes.max(1) as f64;
+            let episodes = runs.iter().map(|r| r.episodes).sum::<usize>().max(1) as f64;
+            let steps = runs.iter().map(|r| r.steps).sum::<u64>() as f64 / episodes;
+            let decisions = runs.iter().map(|r| r.decisions).sum::<u64>() as f64 / episodes;
             let greedy: Vec<String> = runs
                 .iter()
                 .map(|r| r.greedy_successes.map_or("–".into(), |n| n.to_string()))
                 .collect();
             let _ = writeln!(
                 md,
-                "| {agent} | ours | {per_episode:.1} | {:.0} | {:.2} % | {:.1} | {} |",
+                "| {agent} | ours | {decisions:.1} | {steps:.1} | {:.0} | {:.2} % | {:.1} | {} |",
                 c.interactions_mean,
                 100.0 * c.interaction_share,
                 c.mean_reward,
@@ -547,7 +559,7 @@ fn paper_navigation_section(md: &mut String, s: &Summary) {
         }
         let _ = writeln!(
             md,
-            "| {agent} | paper | {:.1} | {count:.0} | {:.2} % | | |",
+            "| {agent} | paper | {:.1} | – | {count:.0} | {:.2} % | | |",
             count / share / PAPER_NAVIGATION_EPISODES,
             100.0 * share
         );
@@ -681,8 +693,12 @@ const DEPARTURES: &str = "\
 Nadam and Keras's `fit` as the authors' `trainNetwork` calls it, both reproduced step for step \
 (`learner/src/nadam.rs`, `learner/src/dqn.rs`, tested against TensorFlow), and starts from \
 glorot-uniform kernels and zero biases as Keras's `Dense` does, drawn from our own seeded \
-generator. The navigation files keep Keras 2.15's Nadam and our independent minibatches, with \
-which their layouts were calibrated.
+generator. `navigation-paper.toml` plays the authors' robot protocol (decisions near obstacles \
+only, 300-step episodes, their fit of the episode's steps); its robot decides at the start of \
+each episode, where theirs drove straight first, and a decision's transition runs to the next \
+decision (docs/METHOD.md §4). `navigation-every-step.toml` and `navigation-rooms.toml` keep \
+Keras 2.15's Nadam, our independent minibatches and a decision at every step, with which their \
+layouts were calibrated.
 - The `tuned` preset is ours, not the paper's: Double DQN, Huber loss, linear exploration, \
 training every few steps; see `deploy/experiments/presets/tuned.toml`.
 - Episodes are reported as the environment's reward (steps balanced); the learner stores the \

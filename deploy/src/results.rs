@@ -14,7 +14,11 @@ use bpa_protocol::plan::Plan;
 
 use crate::eval::EVAL_EPISODES;
 
-pub const EPISODES_HEADER: &str = "episode,reward,steps,interactions,reuses,epsilon,wall_ms";
+/// `steps` are environment steps; `decisions` the steps the agent chose (fewer under
+/// `env.decide = "near-obstacle"`; files written before it have no such column, and every step
+/// was a decision).
+pub const EPISODES_HEADER: &str =
+    "episode,reward,steps,interactions,reuses,epsilon,wall_ms,decisions";
 /// The window of the running average the paper reports.
 pub const AVERAGE_WINDOW: usize = 100;
 
@@ -120,8 +124,15 @@ impl EpisodeLog {
         self.append_reuses(s)?;
         // One write per row, so a reader never sees half a line.
         let line = format!(
-            "{},{},{},{},{},{},{}\n",
-            self.rows, s.reward, s.steps, s.interactions, s.reuses, s.epsilon, s.wall_ms
+            "{},{},{},{},{},{},{},{}\n",
+            self.rows,
+            s.reward,
+            s.steps,
+            s.interactions,
+            s.reuses,
+            s.epsilon,
+            s.wall_ms,
+            s.decisions
         );
         self.file.write_all(line.as_bytes()).with_context(|| {
             format!(
@@ -140,6 +151,7 @@ impl EpisodeLog {
 pub struct EpisodeRow {
     pub reward: f64,
     pub steps: u64,
+    pub decisions: u64,
     pub interactions: u64,
     pub reuses: u64,
 }
@@ -155,9 +167,11 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>> {
                 .and_then(|v| v.parse().ok())
                 .with_context(|| format!("{}:{}: bad column {i}", path.display(), n + 1))
         };
+        let steps = parse(2)? as u64;
         rows.push(EpisodeRow {
             reward: parse(1)?,
-            steps: parse(2)? as u64,
+            steps,
+            decisions: if f.len() > 7 { parse(7)? as u64 } else { steps },
             interactions: parse(3)? as u64,
             reuses: parse(4)? as u64,
         });
@@ -205,6 +219,8 @@ pub struct RunSummary {
     /// First episode (0-based) whose average-100 reached the experiment's `solved_at`.
     pub first_solved_episode: Option<usize>,
     pub steps: u64,
+    /// Steps the agent chose the action of (the advice share's denominator).
+    pub decisions: u64,
     pub interactions: u64,
     pub reuses: u64,
     /// The share of its PPR reuses whose action the oracle would have chosen in the same state
@@ -261,6 +277,7 @@ pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary
         final_average_100: average_100.last().copied().unwrap_or(f64::NAN),
         first_solved_episode: first_solved(&average_100, plan.config.solved_at),
         steps: rows.iter().map(|r| r.steps).sum(),
+        decisions: rows.iter().map(|r| r.decisions).sum(),
         interactions: rows.iter().map(|r| r.interactions).sum(),
         reuses: rows.iter().map(|r| r.reuses).sum(),
         ppr_accuracy: ppr_accuracy(plan, &run_dir(out, &spec.name).join(REUSES))?,
@@ -371,10 +388,10 @@ pub fn summarise(plan: &Plan, runs: &[RunSummary]) -> Vec<ConfigurationSummary> 
         c.mean_reward = mean_std(&members.iter().map(|r| r.mean_reward).collect::<Vec<_>>()).0;
         let interactions: Vec<f64> = members.iter().map(|r| r.interactions as f64).collect();
         c.interactions_mean = mean_std(&interactions).0;
-        let steps: u64 = members.iter().map(|r| r.steps).sum();
+        let decisions: u64 = members.iter().map(|r| r.decisions).sum();
         let advised: u64 = members.iter().map(|r| r.interactions).sum();
-        c.interaction_share = if steps > 0 {
-            advised as f64 / steps as f64
+        c.interaction_share = if decisions > 0 {
+            advised as f64 / decisions as f64
         } else {
             0.0
         };

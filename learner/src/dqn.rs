@@ -6,7 +6,7 @@ use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
-use bpa_protocol::plan::{DqnConfig, Loss, OptimizerKind, UpdateRule};
+use bpa_protocol::plan::{DqnConfig, FitSample, Loss, OptimizerKind, UpdateRule};
 use bpa_protocol::rng::Rng;
 
 use crate::adam::{Adam, AdamState};
@@ -110,7 +110,7 @@ pub fn plain_config(hidden: Vec<usize>, batch_size: usize, replay_capacity: usiz
         target_tau: 1.0,
         stored_reward: bpa_protocol::plan::StoredReward::Env,
         update: UpdateRule::IndependentMinibatches,
-        fit_sample: 0,
+        fit_sample: FitSample::Transitions(0),
     }
 }
 
@@ -222,8 +222,15 @@ impl Dqn {
 
     /// One training event under the run's `dqn.update` rule: its loss (the last step's for
     /// independent minibatches, the mean of the steps' for `keras-fit`, as Keras reports it) and
-    /// the steps it made. An error when a tensor cannot be read back.
-    pub fn train(&mut self, replay: &Replay, rng: &mut Rng) -> Result<(f32, u64), String> {
+    /// the steps it made. `episode_steps`: the environment steps of the episode that just ended
+    /// (`fit_sample = "episode-steps"` fits that many). An error when a tensor cannot be read
+    /// back.
+    pub fn train(
+        &mut self,
+        replay: &Replay,
+        rng: &mut Rng,
+        episode_steps: u64,
+    ) -> Result<(f32, u64), String> {
         match self.config.update {
             UpdateRule::IndependentMinibatches => {
                 let mut loss = 0.0;
@@ -232,7 +239,10 @@ impl Dqn {
                 }
                 Ok((loss, u64::from(self.config.updates_per_train)))
             }
-            UpdateRule::KerasFit => self.keras_fit(replay, rng),
+            UpdateRule::KerasFit => {
+                let n = self.config.fit_sample.rows(episode_steps);
+                self.keras_fit(replay, rng, n)
+            }
         }
     }
 
@@ -254,12 +264,17 @@ impl Dqn {
         step
     }
 
-    /// The authors' `trainNetwork`, which is Keras's `fit` for one epoch: `dqn.fit_sample`
-    /// distinct transitions (fewer while the replay holds fewer), every target computed before
+    /// The authors' `trainNetwork`, which is Keras's `fit` for one epoch: `rows` distinct
+    /// transitions (fewer while the replay holds fewer), every target computed before
     /// the first step, then steps on slices of `dqn.batch_size` in an order the run's generator
     /// shuffles. Returns the mean of the steps' losses (what Keras reports) and their count.
-    pub fn keras_fit(&mut self, replay: &Replay, rng: &mut Rng) -> Result<(f32, u64), String> {
-        let n = self.config.fit_sample.min(replay.len());
+    pub fn keras_fit(
+        &mut self,
+        replay: &Replay,
+        rng: &mut Rng,
+        rows: usize,
+    ) -> Result<(f32, u64), String> {
+        let n = rows.min(replay.len());
         let mut sample = std::mem::take(&mut self.minibatch);
         replay.sample_distinct(n, rng, &mut sample);
         let mut order: Vec<usize> = (0..n).collect();
@@ -599,7 +614,7 @@ mod tests {
             optimizer_epsilon: 1e-7,
             batch_size: 32,
             update: UpdateRule::KerasFit,
-            fit_sample: fixture.calls[0].actions.len(),
+            fit_sample: FitSample::Transitions(fixture.calls[0].actions.len()),
             target_update_every_updates: 0,
             ..plain_config(vec![24, 24], 32, 50_000)
         };
@@ -649,7 +664,7 @@ mod tests {
         let shape = NetShape::mlp(4, vec![8], 2);
         let config = DqnConfig {
             update: UpdateRule::KerasFit,
-            fit_sample: 20,
+            fit_sample: FitSample::Transitions(20),
             ..plain_config(vec![8], 8, 64)
         };
         let mut replay = Replay::new(4, 64);
@@ -659,7 +674,7 @@ mod tests {
         }
         let run = |seed: u64| {
             let mut dqn = Dqn::new(&shape, &config, 1).unwrap();
-            let (loss, steps) = dqn.train(&replay, &mut Rng::new(seed)).unwrap();
+            let (loss, steps) = dqn.train(&replay, &mut Rng::new(seed), 0).unwrap();
             (
                 loss,
                 steps,

@@ -3,7 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use bpa_protocol::messages::{FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32s_of};
+use bpa_protocol::messages::{
+    FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32s_of, u32s_in,
+};
 use bpa_protocol::persist_config::CheckpointConfig;
 use bpa_protocol::plan::DqnConfig;
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
@@ -23,6 +25,10 @@ pub struct RunTrainer {
     episodes: u64,
     /// Per actor of the run: what was taken in from it.
     actors: Vec<ActorCount>,
+    /// Per actor: environment steps of its episode under way (the transitions' spans since its
+    /// last episode end; `fit_sample = "episode-steps"` reads it). Checkpoints fall at episode
+    /// ends, where a one-actor run's count is 0, so it is not saved.
+    episode_steps: Vec<u64>,
     last_loss: f32,
     /// When to save: the interval, and the run's episodes in all.
     saving: Option<(CheckpointConfig, u64)>,
@@ -103,6 +109,7 @@ impl RunTrainer {
             transitions: 0,
             episodes: 0,
             actors: vec![ActorCount::default(); actors.max(1)],
+            episode_steps: vec![0; actors.max(1)],
             last_loss: f32::NAN,
             saving: None,
             saved: Vec::new(),
@@ -143,6 +150,7 @@ impl RunTrainer {
             rng: c.rng,
             transitions: c.transitions,
             episodes: c.episodes,
+            episode_steps: vec![0; c.actors.len()],
             actors: c.actors,
             last_loss: c.last_loss,
             saving: None,
@@ -193,11 +201,11 @@ impl RunTrainer {
         self.last_loss
     }
 
-    fn train(&mut self) -> Result<u64, String> {
+    fn train(&mut self, episode_steps: u64) -> Result<u64, String> {
         if self.replay.len() < self.config.learning_starts {
             return Ok(0);
         }
-        let (loss, steps) = self.dqn.train(&self.replay, &mut self.rng)?;
+        let (loss, steps) = self.dqn.train(&self.replay, &mut self.rng, episode_steps)?;
         self.last_loss = loss;
         Ok(steps)
     }
@@ -241,6 +249,7 @@ impl RunTrainer {
                 self.actors.len()
             ));
         };
+        let spans: Vec<u32> = u32s_in(&batch.spans).collect();
         let mut done = Consumed::default();
         for i in 0..batch.len() {
             let flags = batch.flags[i];
@@ -264,16 +273,18 @@ impl RunTrainer {
             );
             self.transitions += 1;
             self.actors[actor].transitions += 1;
+            self.episode_steps[actor] += u64::from(spans[i]);
             done.transitions += 1;
             let every = self.config.train_every_steps;
             if every > 0 && self.transitions.is_multiple_of(every) {
-                done.updates += self.train()?;
+                done.updates += self.train(0)?;
             }
             if flags & FLAG_EPISODE_END != 0 {
                 self.episodes += 1;
                 done.episodes_ended += 1;
+                let episode_steps = std::mem::take(&mut self.episode_steps[actor]);
                 if every == 0 {
-                    done.updates += self.train()?;
+                    done.updates += self.train(episode_steps)?;
                 }
                 if self.config.target_update_every_updates == 0 {
                     self.dqn.sync_target();
@@ -319,9 +330,44 @@ mod tests {
             rewards: f32_blob(&vec![1.0; n]),
             next_states: f32_blob(&vec![0.2; n * 4]),
             flags: flags.into(),
+            spans: bpa_protocol::messages::u32_blob(&vec![1; n]),
             episodes_done: 0,
             lease: 0,
         }
+    }
+
+    #[test]
+    fn episode_steps_fit_as_many_rows_as_the_episode_had_environment_steps() {
+        use bpa_protocol::plan::{FitSample, UpdateRule};
+        let shape = NetShape::mlp(4, vec![8], 2);
+        let config = DqnConfig {
+            update: UpdateRule::KerasFit,
+            fit_sample: FitSample::EpisodeSteps,
+            updates_per_train: 1,
+            learning_starts: 1,
+            batch_size: 4,
+            ..config(0)
+        };
+        let mut t = RunTrainer::new(&shape, &config, 1, false, 1).unwrap();
+        // 3 decisions that span 40 steps: the fit takes min(40, replay 3) = 3 rows, one slice.
+        let mut b = batch(3, Some(2), 1);
+        b.spans = bpa_protocol::messages::u32_blob(&[30, 1, 9]);
+        assert_eq!(t.consume(&b).unwrap().updates, 1);
+        // 6 more decisions over 2 batches, spanning 10 steps: 10 of the 9 held → 9 rows, 3 slices.
+        let mut b = batch(4, None, 0);
+        b.spans = bpa_protocol::messages::u32_blob(&[2, 2, 2, 1]);
+        assert_eq!(t.consume(&b).unwrap().updates, 0);
+        let mut b = batch(2, Some(1), 0);
+        b.spans = bpa_protocol::messages::u32_blob(&[2, 1]);
+        assert_eq!(t.consume(&b).unwrap().updates, 3);
+        // 2 decisions of 1 step each: 2 of the 11 held, one slice.
+        let mut b = batch(2, Some(1), 1);
+        b.spans = bpa_protocol::messages::u32_blob(&[1, 1]);
+        assert_eq!(t.consume(&b).unwrap().updates, 1);
+        // The spans must fit the batch.
+        let mut b = batch(2, Some(1), 1);
+        b.spans = bpa_protocol::messages::u32_blob(&[1]);
+        assert!(t.consume(&b).unwrap_err().contains("spans"));
     }
 
     #[test]

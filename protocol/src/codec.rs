@@ -14,8 +14,8 @@ use serde::{Serialize, de::DeserializeOwned};
 /// Bumped whenever the bytes of any message change, or a message is added. Golden-byte tests
 /// pin the current version (3: episodes in weights and advice queries, for restarts; 4: advice
 /// rounds, one query per actor process and step; 5: the states of an episode's PPR reuses in its
-/// stats).
-pub const PROTOCOL_VERSION: u16 = 5;
+/// stats; 6: decisions, each transition's span of environment steps and an episode's decisions).
+pub const PROTOCOL_VERSION: u16 = 6;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"BP";
 /// Envelope length before the postcard body.

@@ -45,6 +45,66 @@ pub enum UpdateRule {
     KerasFit,
 }
 
+/// How many transitions a `keras-fit` training event samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "FitSampleText", into = "FitSampleText")]
+pub enum FitSample {
+    /// This many (the authors' CartPole: 128; fewer while the replay holds fewer).
+    Transitions(usize),
+    /// `"episode-steps"`: as many as the episode that just ended had environment steps, at most
+    /// the replay (the authors' robot: `updatePolicy(self.step)`).
+    EpisodeSteps,
+}
+
+impl Default for FitSample {
+    fn default() -> Self {
+        FitSample::Transitions(0)
+    }
+}
+
+impl FitSample {
+    /// The sample for an episode of `episode_steps` environment steps, before the replay's
+    /// bound.
+    pub fn rows(self, episode_steps: u64) -> usize {
+        match self {
+            FitSample::Transitions(n) => n,
+            FitSample::EpisodeSteps => usize::try_from(episode_steps).unwrap_or(usize::MAX),
+        }
+    }
+}
+
+/// `fit_sample` as a file writes it: a number or a rule's name.
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum FitSampleText {
+    Transitions(usize),
+    Rule(String),
+}
+
+const EPISODE_STEPS: &str = "episode-steps";
+
+impl TryFrom<FitSampleText> for FitSample {
+    type Error = String;
+    fn try_from(text: FitSampleText) -> Result<Self, String> {
+        match text {
+            FitSampleText::Transitions(n) => Ok(FitSample::Transitions(n)),
+            FitSampleText::Rule(r) if r == EPISODE_STEPS => Ok(FitSample::EpisodeSteps),
+            FitSampleText::Rule(r) => Err(format!(
+                "unknown fit_sample {r:?}: a number of transitions or \"{EPISODE_STEPS}\""
+            )),
+        }
+    }
+}
+
+impl From<FitSample> for FitSampleText {
+    fn from(f: FitSample) -> Self {
+        match f {
+            FitSample::Transitions(n) => FitSampleText::Transitions(n),
+            FitSample::EpisodeSteps => FitSampleText::Rule(EPISODE_STEPS.into()),
+        }
+    }
+}
+
 /// The reward the learner stores (the episode's recorded reward is always the environment's).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -98,15 +158,21 @@ pub struct DqnConfig {
     #[serde(default)]
     pub update: UpdateRule,
     /// `keras-fit`: the transitions sampled, without replacement, for each training event
-    /// (their steps: ⌈fit_sample / batch_size⌉). Unused by the other rule.
+    /// (their steps: ⌈fit_sample / batch_size⌉): a number, or `"episode-steps"`. Unused by the
+    /// other rule.
     #[serde(default)]
-    pub fit_sample: usize,
+    pub fit_sample: FitSample,
 }
 
 impl DqnConfig {
     /// The field at fault and why.
     pub fn check(&self) -> Result<(), (&'static str, String)> {
-        let rules: [(bool, &'static str, String); 18] = [
+        let keras = self.update == UpdateRule::KerasFit;
+        let fixed = match self.fit_sample {
+            FitSample::Transitions(n) => Some(n),
+            FitSample::EpisodeSteps => None,
+        };
+        let rules: [(bool, &'static str, String); 20] = [
             (
                 !self.hidden.is_empty() && self.hidden.iter().all(|&h| h > 0),
                 "dqn.hidden",
@@ -138,9 +204,17 @@ impl DqnConfig {
                 "must hold at least one batch".into(),
             ),
             (
-                self.learning_starts >= self.batch_size,
+                self.learning_starts >= self.batch_size
+                    || self.fit_sample == FitSample::EpisodeSteps,
                 "dqn.learning_starts",
-                "must be at least dqn.batch_size".into(),
+                "must be at least dqn.batch_size (only fit_sample = \"episode-steps\" fits on \
+                 whatever the replay holds)"
+                    .into(),
+            ),
+            (
+                self.learning_starts >= 1,
+                "dqn.learning_starts",
+                "must be at least 1".into(),
             ),
             (
                 self.learning_starts <= self.replay_capacity,
@@ -183,28 +257,36 @@ impl DqnConfig {
                 "must be 0 (off) or positive".into(),
             ),
             (
-                self.update != UpdateRule::KerasFit || self.fit_sample > 0,
+                !keras || fixed != Some(0),
                 "dqn.fit_sample",
                 "update = \"keras-fit\" samples this many transitions per training event: \
-                 must be at least 1"
+                 must be at least 1 (or \"episode-steps\")"
                     .into(),
             ),
             (
-                self.update != UpdateRule::KerasFit || self.fit_sample <= self.replay_capacity,
+                !keras || fixed.is_none_or(|n| n <= self.replay_capacity),
                 "dqn.fit_sample",
                 format!(
                     "{} distinct transitions cannot come from a replay of dqn.replay_capacity = {}",
-                    self.fit_sample, self.replay_capacity
+                    fixed.unwrap_or(0),
+                    self.replay_capacity
                 ),
             ),
             (
-                self.update != UpdateRule::KerasFit || self.fit_sample <= self.learning_starts,
+                !keras || fixed.is_none_or(|n| n <= self.learning_starts),
                 "dqn.learning_starts",
                 format!(
                     "update = \"keras-fit\" samples dqn.fit_sample = {} distinct transitions: \
                      training must wait for at least that many",
-                    self.fit_sample
+                    fixed.unwrap_or(0)
                 ),
+            ),
+            (
+                self.fit_sample != FitSample::EpisodeSteps || self.train_every_steps == 0,
+                "dqn.fit_sample",
+                "\"episode-steps\" sizes the fit at each episode's end: it needs \
+                 dqn.train_every_steps = 0"
+                    .into(),
             ),
         ];
         for (ok, field, message) in rules {

@@ -2,7 +2,7 @@
 //! an advisor sees), in one place: the environments (`bpa-envs`), the learner's network shape
 //! and the advisor read them from here.
 
-use crate::plan::EnvKind;
+use crate::env_config::EnvKind;
 
 /// CartPole's observation: x, ẋ, θ, θ̇ (gymnasium's CartPole).
 pub const CARTPOLE_OBS_DIM: usize = 4;
@@ -14,6 +14,9 @@ pub const NAV_IMAGE_SIDE: usize = 64;
 pub const NAV_IMAGE_LEN: usize = 3 * NAV_IMAGE_SIDE * NAV_IMAGE_SIDE;
 /// The navigation sensor vector: left distance, right distance, touch.
 pub const NAV_SENSOR_VALUES: usize = 3;
+/// Range of the navigation robot's distance sensors, metres (ours): a sensor that sees nothing
+/// nearer reads this.
+pub const NAV_SENSOR_RANGE_M: f32 = 5.0;
 /// Navigation actions: straight, turn left, turn right (paper 4.2).
 pub const NAV_ACTIONS: usize = 3;
 

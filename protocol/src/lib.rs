@@ -28,6 +28,7 @@ pub mod checkpoint;
 pub mod codec;
 pub mod credentials;
 pub mod dqn_config;
+pub mod env_config;
 pub mod env_facts;
 pub mod human_config;
 pub mod inbox;

@@ -17,6 +17,22 @@ pub fn f32_blob(values: &[f32]) -> ByteBuf {
     ByteBuf::from(bytes)
 }
 
+/// Packs `u32` values little endian (a transition batch's spans).
+pub fn u32_blob(values: &[u32]) -> ByteBuf {
+    ByteBuf::from(
+        values
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>(),
+    )
+}
+
+/// The `u32` values of a little-endian blob (a trailing partial value is ignored).
+pub fn u32s_in(blob: &[u8]) -> impl Iterator<Item = u32> + '_ {
+    blob.chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+}
+
 /// Unpacks a little-endian `f32` blob; `None` when its length is not a multiple of 4.
 pub fn f32s_of(blob: &[u8]) -> Option<Vec<f32>> {
     if !blob.len().is_multiple_of(4) {
@@ -55,6 +71,9 @@ pub struct TransitionBatch {
     pub next_states: ByteBuf,
     /// `len` bytes of `FLAG_*` bits.
     pub flags: ByteBuf,
+    /// `len` u32 little endian: the environment steps each transition spans (1, or more where
+    /// the robot drove straight by itself up to the next decision, `env.decide`).
+    pub spans: ByteBuf,
     /// Episodes this actor had finished before the first transition of the batch.
     pub episodes_done: u64,
     /// The run's lease the sending actor holds (see `LeaseGrant`); 0 for fixed assignments.
@@ -82,6 +101,7 @@ impl TransitionBatch {
             ),
             ("rewards", self.rewards.len(), n * 4),
             ("flags", self.flags.len(), n),
+            ("spans", self.spans.len(), n * 4),
         ];
         for (name, got, want) in checks {
             if got != want {
@@ -160,8 +180,12 @@ pub struct EpisodeStats {
     pub recorded: bool,
     /// The environment's reward (for CartPole: the number of steps), not the stored reward.
     pub reward: f64,
+    /// Environment steps.
     pub steps: u32,
-    /// Steps on which advice was given.
+    /// Steps the agent chose the action of (every step unless `env.decide` says otherwise):
+    /// the transitions stored, the denominator of the advice share.
+    pub decisions: u32,
+    /// Decisions on which advice was given.
     pub interactions: u32,
     /// Steps on which a PPR action was reused.
     pub reuses: u32,

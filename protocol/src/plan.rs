@@ -9,7 +9,11 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 pub use crate::dqn_config::{
-    DqnConfig, Loss, MAX_BATCH_SIZE, MAX_REPLAY_CAPACITY, OptimizerKind, StoredReward, UpdateRule,
+    DqnConfig, FitSample, Loss, MAX_BATCH_SIZE, MAX_REPLAY_CAPACITY, OptimizerKind, StoredReward,
+    UpdateRule,
+};
+pub use crate::env_config::{
+    DecideRule, EnvConfig, EnvKind, NAV_IMAGE_SIDE, NAV_SENSOR_VALUES, NavObservationConfig,
 };
 use crate::human_config::{HUMAN_ADVISOR, HumanConfig};
 use crate::keys::check_chunk;
@@ -25,46 +29,6 @@ pub enum Schedule {
     Sync,
     /// Actors never wait and act on the latest weights they have (Ape-X style).
     Async,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum EnvKind {
-    Cartpole,
-    /// The domestic-robot navigation flat on rapier2d (paper 4.2).
-    Navigation,
-}
-
-/// What a navigation agent observes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum NavObservationConfig {
-    /// The 64×64 RGB top-down image (paper 4.2; needs `dqn.conv_layers`).
-    #[default]
-    Image,
-    /// The two distance sensors and the touch flag.
-    Sensors,
-}
-
-fn default_layout() -> String {
-    "rooms".into()
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EnvConfig {
-    pub kind: EnvKind,
-    /// Episode step limit (truncation): 200 for CartPole-v0, 500 for v1.
-    pub max_steps: u32,
-    /// CartPole: pole angle at which the episode terminates, degrees (gymnasium: 12; paper
-    /// text: 15).
-    pub angle_threshold_deg: f64,
-    /// Navigation: a layout shipped in `actors/envs/layouts/` by name, or a layout file.
-    #[serde(default = "default_layout")]
-    pub layout: String,
-    /// Navigation: `image` or `sensors`.
-    #[serde(default)]
-    pub observation: NavObservationConfig,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -100,6 +64,9 @@ impl AgentKind {
 pub enum EpsilonConfig {
     /// The authors' code, per episode `e`: `ε_e = max(min, min(start·decay^e, 1 - log10((e+1)·decay)))`.
     Paper { start: f64, decay: f64, min: f64 },
+    /// The authors' robot (`Supervisor.py`): after each episode `ε ← ε·decay` while `ε > min`;
+    /// no log10 cap (their `get_epsilon` is never called).
+    EpisodeDecay { start: f64, decay: f64, min: f64 },
     /// Linear in environment steps from `start` to `end` over `steps`, then `end`.
     Linear { start: f64, end: f64, steps: u64 },
 }
@@ -309,49 +276,6 @@ fn check(ok: bool, field: &str, message: &str) -> Result<(), FieldError> {
     }
 }
 
-pub use crate::env_facts::{NAV_IMAGE_SIDE, NAV_SENSOR_VALUES};
-
-impl EnvConfig {
-    /// Values in one observation.
-    pub fn obs_dim(&self) -> usize {
-        match (self.kind, self.observation) {
-            (EnvKind::Cartpole, _) => crate::env_facts::CARTPOLE_OBS_DIM,
-            (EnvKind::Navigation, NavObservationConfig::Image) => {
-                3 * NAV_IMAGE_SIDE * NAV_IMAGE_SIDE
-            }
-            (EnvKind::Navigation, NavObservationConfig::Sensors) => NAV_SENSOR_VALUES,
-        }
-    }
-
-    pub fn num_actions(&self) -> usize {
-        self.kind.num_actions()
-    }
-
-    /// What an advisor is told of a state, value by value (the advice query's states).
-    pub fn advisor_view_names(&self) -> &'static [&'static str] {
-        self.kind.advisor_view_names()
-    }
-
-    /// The advisor-view values k-means clusters on when `advice.cluster_features` is empty.
-    pub fn default_cluster_features(&self) -> Vec<usize> {
-        self.kind.default_cluster_features()
-    }
-
-    /// Whether observations are images (bytes on the wire and in the replay).
-    pub fn image_obs(&self) -> bool {
-        self.kind == EnvKind::Navigation && self.observation == NavObservationConfig::Image
-    }
-}
-
-impl EnvKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            EnvKind::Cartpole => "cartpole",
-            EnvKind::Navigation => "navigation",
-        }
-    }
-}
-
 /// The bound on all replays together (see [`crate::dqn_config::MAX_REPLAY_CAPACITY`]).
 const GIB: u64 = 1 << 30;
 pub const MAX_REPLAY_BYTES: u64 = 64 * GIB;
@@ -396,11 +320,7 @@ impl ExperimentConfig {
             "advice.cluster_features",
             &format!("indices into the advisor's view [{}]", view.join(", ")),
         )?;
-        check(
-            self.env.kind != EnvKind::Navigation || !self.env.layout.is_empty(),
-            "env.layout",
-            "name a layout (rooms, open, corridor, flat) or a layout file",
-        )?;
+        self.env.check().map_err(|(f, m)| field_error(f, &m))?;
         check(
             self.dqn.conv_layers.is_empty() || self.env.image_obs(),
             "dqn.conv_layers",
@@ -420,16 +340,6 @@ impl ExperimentConfig {
             seeds.len() == self.seeds.len(),
             "seeds",
             "must not repeat a seed",
-        )?;
-        check(
-            self.env.max_steps > 0,
-            "env.max_steps",
-            "must be at least 1",
-        )?;
-        check(
-            self.env.angle_threshold_deg > 0.0 && self.env.angle_threshold_deg < 90.0,
-            "env.angle_threshold_deg",
-            "must lie in (0, 90) degrees",
         )?;
         check(
             !self.grid.agents.is_empty(),
@@ -458,7 +368,8 @@ impl ExperimentConfig {
             ),
         )?;
         match self.epsilon {
-            EpsilonConfig::Paper { start, decay, min } => {
+            EpsilonConfig::Paper { start, decay, min }
+            | EpsilonConfig::EpisodeDecay { start, decay, min } => {
                 check(
                     (0.0..=1.0).contains(&start),
                     "epsilon.start",

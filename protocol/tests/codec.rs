@@ -1,4 +1,4 @@
-//! The wire format, pinned: golden bytes of version 5 and the typed decode errors.
+//! The wire format, pinned: golden bytes of version 6 and the typed decode errors.
 
 use bpa_protocol::messages::*;
 use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
@@ -11,6 +11,7 @@ fn stats() -> EpisodeStats {
         recorded: true,
         reward: 195.0,
         steps: 195,
+        decisions: 40,
         interactions: 7,
         reuses: 3,
         epsilon: 0.5,
@@ -22,16 +23,16 @@ fn stats() -> EpisodeStats {
 }
 
 #[test]
-fn golden_bytes_of_version_5() {
-    assert_eq!(PROTOCOL_VERSION, 5);
-    // magic "BP", version 5 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
+fn golden_bytes_of_version_6() {
+    assert_eq!(PROTOCOL_VERSION, 6);
+    // magic "BP", version 6 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
     assert_eq!(
         encode(&stats()).unwrap(),
         [
-            b'B', b'P', 5, 0, 3, // envelope
+            b'B', b'P', 6, 0, 3, // envelope
             2, 1, 0xAC, 0x02, 1, // run, actor, episode 300 (varint), recorded
             0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
-            0xC3, 0x01, 7, 3, // steps 195 (varint), interactions, reuses
+            0xC3, 0x01, 40, 7, 3, // steps 195 (varint), decisions, interactions, reuses
             0, 0, 0, 0, 0, 0, 0xE0, 0x3F, // epsilon 0.5
             12,   // wall_ms
             2,    // lease
@@ -46,16 +47,16 @@ fn golden_bytes_of_version_5() {
             reason: "ok".into()
         })
         .unwrap(),
-        [b'B', b'P', 5, 0, 4, 0, 2, b'o', b'k']
+        [b'B', b'P', 6, 0, 4, 0, 2, b'o', b'k']
     );
     // Advice rounds (new in 4): kinds 14 and 15, then the length of their list.
     assert_eq!(
         encode(&AdviceRound { queries: vec![] }).unwrap(),
-        [b'B', b'P', 5, 0, 14, 0]
+        [b'B', b'P', 6, 0, 14, 0]
     );
     assert_eq!(
         encode(&AdviceRoundReply { replies: vec![] }).unwrap(),
-        [b'B', b'P', 5, 0, 15, 0]
+        [b'B', b'P', 6, 0, 15, 0]
     );
     let batch = TransitionBatch {
         run: 0,
@@ -66,18 +67,20 @@ fn golden_bytes_of_version_5() {
         rewards: f32_blob(&[-1.0]),
         next_states: f32_blob(&[0.0]),
         flags: vec![FLAG_TERMINATED | FLAG_EPISODE_END].into(),
+        spans: u32_blob(&[12]),
         episodes_done: 4,
         lease: 1,
     };
     assert_eq!(
         encode(&batch).unwrap(),
         [
-            b'B', b'P', 5, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
+            b'B', b'P', 6, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
             4, 0, 0, 0x80, 0x3F, // states: [1.0] as a 4-byte blob
             1, 1, // actions
             4, 0, 0, 0x80, 0xBF, // rewards: [-1.0]
             4, 0, 0, 0, 0, // next_states
             1, 3, // flags
+            4, 12, 0, 0, 0, // spans: [12] (new in 6)
             4, // episodes_done
             1, // lease
         ]
@@ -94,7 +97,7 @@ fn golden_bytes_of_version_5() {
     assert_eq!(
         encode(&weights).unwrap(),
         [
-            b'B', b'P', 5, 0, 2, 1, 9, 80, // envelope, run, version, updates
+            b'B', b'P', 6, 0, 2, 1, 9, 80, // envelope, run, version, updates
             1, 5, // consumed: [5]
             1, 2, // episodes: [2]
             7, // lease
@@ -308,7 +311,7 @@ fn random_bytes_never_panic() {
         let len = rng.below(64) as usize;
         let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         if len >= 5 && rng.chance(0.5) {
-            bytes[..5].copy_from_slice(&[b'B', b'P', 5, 0, 1 + rng.below(7) as u8]);
+            bytes[..5].copy_from_slice(&[b'B', b'P', 6, 0, 1 + rng.below(7) as u8]);
         }
         let _ = decode::<TransitionBatch>(&bytes);
         let _ = decode::<PolicyWeights>(&bytes);
@@ -329,6 +332,7 @@ fn values_that_decode_but_make_no_sense_are_found() {
         rewards: f32_blob(&[1.0]),
         next_states: f32_blob(&[1.0, 2.0]),
         flags: vec![0].into(),
+        spans: u32_blob(&[1]),
         episodes_done: 0,
         lease: 0,
     };

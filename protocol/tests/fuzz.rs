@@ -154,6 +154,7 @@ fn millions_of_mutated_messages_decode_or_fail_without_a_panic() {
         rewards: f32_blob(&[1.0, -1.0]),
         next_states: f32_blob(&[1.5, 2.5, 3.5, 4.5]),
         flags: vec![0, FLAG_TERMINATED | FLAG_EPISODE_END].into(),
+        spans: u32_blob(&[1, 30]),
         episodes_done: 7,
         lease: 2,
     };
@@ -173,6 +174,7 @@ fn millions_of_mutated_messages_decode_or_fail_without_a_panic() {
         recorded: true,
         reward: 195.0,
         steps: 195,
+        decisions: 40,
         interactions: 7,
         reuses: 3,
         epsilon: 0.5,

@@ -70,6 +70,16 @@ pub fn summary(results: &Path) -> serde_json::Value {
 }
 
 /// Environment steps of every run of a summary.
+/// Decisions over every run of a summary: the transitions the learner took in.
+pub fn total_decisions(summary: &serde_json::Value) -> u64 {
+    summary["runs"]
+        .as_array()
+        .expect("runs")
+        .iter()
+        .map(|r| r["decisions"].as_u64().expect("decisions"))
+        .sum()
+}
+
 pub fn total_steps(summary: &serde_json::Value) -> u64 {
     summary["runs"]
         .as_array()

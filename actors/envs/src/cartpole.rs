@@ -109,6 +109,7 @@ impl Environment for CartPole {
             reward: 1.0,
             terminated,
             truncated: !terminated && self.steps >= self.max_steps,
+            steps: 1,
         }
     }
 

@@ -1,9 +1,10 @@
 //! What an actor needs of an environment.
 
-use bpa_protocol::plan::{EnvConfig, EnvKind, NavObservationConfig};
+use bpa_protocol::plan::{DecideRule, EnvConfig, EnvKind, NavObservationConfig};
 use bpa_protocol::rng::Rng;
 
 use crate::cartpole::CartPole;
+use crate::decide::NearObstacle;
 use crate::navigation::{Layout, NavObservation, Navigation};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -13,6 +14,9 @@ pub struct StepOutcome {
     pub terminated: bool,
     /// The step limit ended the episode.
     pub truncated: bool,
+    /// Environment steps the call took: 1, or more where the environment drives by itself
+    /// until the agent's next decision (`env.decide = "near-obstacle"`; `reward` is their sum).
+    pub steps: u32,
 }
 
 pub trait Environment: Send {
@@ -38,12 +42,14 @@ pub trait Environment: Send {
     fn shown(&self) -> (bool, Vec<u8>) {
         (false, Vec::new())
     }
+    /// Plays `action`, and under a decision rule the steps up to the next decision.
     fn step(&mut self, action: usize) -> StepOutcome;
     /// Whether the episode has used its step limit.
     fn reached_limit(&self) -> bool;
 }
 
-/// Builds the environment an experiment names; an error names the bad field.
+/// Builds the environment an experiment names (with its decision rule); an error names the bad
+/// field.
 pub fn make_env(config: &EnvConfig) -> Result<Box<dyn Environment>, String> {
     Ok(match config.kind {
         EnvKind::Cartpole => Box::new(CartPole::new(config.angle_threshold_deg, config.max_steps)),
@@ -53,7 +59,18 @@ pub fn make_env(config: &EnvConfig) -> Result<Box<dyn Environment>, String> {
                 NavObservationConfig::Image => NavObservation::Image,
                 NavObservationConfig::Sensors => NavObservation::Sensors,
             };
-            Box::new(Navigation::new(layout, observation, config.max_steps))
+            let nav = Navigation::new(layout, observation, config.max_steps);
+            match (config.decide, config.obstacle_distance_m) {
+                (DecideRule::NearObstacle, Some(clear_m)) => {
+                    Box::new(NearObstacle::new(nav, clear_m))
+                }
+                (DecideRule::NearObstacle, None) => {
+                    return Err(
+                        "env.obstacle_distance_m: decide = \"near-obstacle\" needs it".into(),
+                    );
+                }
+                (DecideRule::EveryStep, _) => Box::new(nav),
+            }
         }
     })
 }

@@ -29,7 +29,7 @@ pub const ROBOT_RADIUS: f32 = 0.2;
 /// The two distance sensors look this far left and right of the heading, degrees (ours).
 pub const SENSOR_ANGLE_DEG: f32 = 20.0;
 /// Sensor range, m (ours): a sensor that sees nothing nearer reads this.
-pub const SENSOR_RANGE: f32 = 5.0;
+pub use bpa_protocol::env_facts::NAV_SENSOR_RANGE_M as SENSOR_RANGE;
 /// A contact point this close counts as a touch, m.
 const TOUCH_DISTANCE: f32 = 0.01;
 /// Rewards (paper 4.2).
@@ -309,6 +309,7 @@ impl Environment for Navigation {
             reward,
             terminated,
             truncated: !terminated && self.steps >= self.max_steps,
+            steps: 1,
         }
     }
 
