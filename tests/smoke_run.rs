@@ -23,14 +23,15 @@ fn smoke_experiment_writes_every_result_file() {
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(
             lines[0],
-            "episode,reward,steps,interactions,reuses,epsilon,wall_ms"
+            "episode,reward,steps,interactions,reuses,epsilon,wall_ms,decisions"
         );
         assert_eq!(lines.len(), 31, "30 episodes and a header");
         for (i, line) in lines[1..].iter().enumerate() {
             let f: Vec<&str> = line.split(',').collect();
-            assert_eq!(f.len(), 7);
+            assert_eq!(f.len(), 8);
             assert_eq!(f[0], i.to_string());
             assert_eq!(f[1], f[2], "CartPole's reward is its step count");
+            assert_eq!(f[2], f[7], "CartPole decides at every step");
             let steps: u32 = f[2].parse().unwrap();
             assert!((8..=200).contains(&steps), "{line}");
         }

@@ -50,8 +50,16 @@ pub fn run_ok(file: &Path, out: &Path, extra: &[&str]) -> Output {
 pub fn episodes_without_wall(results: &Path, run: &str) -> String {
     let path = results.join("runs").join(run).join("episodes.csv");
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    // `wall_ms` is the 7th column (`EPISODES_HEADER`).
     text.lines()
-        .map(|l| l.rsplit_once(',').map_or(l, |(head, _)| head).to_string())
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|&(i, _)| i != 6)
+                .map(|(_, f)| f)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
         .collect::<Vec<_>>()
         .join("\n")
 }
