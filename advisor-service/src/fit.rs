@@ -2,8 +2,9 @@
 //! exploration noise, then k-means with k from the elbow method (or fixed).
 
 use bpa_envs::cartpole::CartPole;
+use bpa_envs::decide::NearObstacle;
 use bpa_envs::env::Environment;
-use bpa_envs::navigation::{Layout, NavObservation, Navigation};
+use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
 use crate::kmeans::{Clusters, Elbow, KMeansError, elbow, fit};
@@ -51,25 +52,39 @@ pub fn cartpole_oracle_states(
 
 /// `n` advisor views of navigation states (`n × 5`: x, y, heading, left and right sensor)
 /// visited by the planner, which takes a uniformly random action with probability `noise`;
-/// episodes restart when they end.
+/// episodes restart when they end. With `decide_within_m` (`env.decide = "near-obstacle"`)
+/// only decisions are visited, as the robot drives straight by itself in between.
 pub fn navigation_oracle_views(
     layout: &Layout,
     n: usize,
     noise: f64,
     max_steps: u32,
+    decide_within_m: Option<f32>,
     seed: u64,
 ) -> Vec<f64> {
     let planner = Planner::new(layout);
-    let mut env = Navigation::new(layout.clone(), NavObservation::Sensors, max_steps);
+    let nav = Navigation::new(layout.clone(), NavObservation::Sensors, max_steps);
+    // Under the robot protocol only decisions are visited: the states an agent asks about.
+    let mut env: Box<dyn Environment> = match decide_within_m {
+        Some(clear_m) => Box::new(NearObstacle::new(nav, clear_m)),
+        None => Box::new(nav),
+    };
     let mut rng = Rng::new(derive_seed(seed, SeedStream::OracleStates, 0));
     env.reset(&mut rng);
+    let mut view = Vec::new();
     let mut views = Vec::with_capacity(n * 5);
     while views.len() < n * 5 {
-        views.extend(env.advisor_view().iter().map(|&v| f64::from(v)));
+        env.advisor_view(&mut view);
+        views.extend(view.iter().map(|&v| f64::from(v)));
         let action = if rng.chance(noise) {
             rng.below(3) as usize
         } else {
-            planner.action(env.pose())
+            // The advisor's view starts with the pose: x, y, heading.
+            planner.action(Pose2 {
+                x: view[0],
+                y: view[1],
+                heading: view[2],
+            })
         };
         let out = env.step(action);
         if out.terminated || out.truncated {

@@ -410,8 +410,16 @@ pub fn main(cli: Cli) -> Result<()> {
             let plan = load_plan(&a.role.plan)?;
             let resume = read_resume(a.resume.as_deref())?;
             let root = a.out.as_ref().map(|d| crate::results::checkpoints_dir(d));
+            // A restart takes the model its predecessor saved. One that died before saving it
+            // (or while writing it) fits again: the fit is seeded, so the model is the same.
             let saved = match (&root, a.resume.is_some()) {
-                (Some(root), true) => Some(bpa_advisor::saving::load_clusters(root)?),
+                (Some(root), true) => match bpa_advisor::saving::load_clusters(root) {
+                    Ok(clusters) => Some(clusters),
+                    Err(e) => {
+                        tracing::warn!("no saved cluster model to take up ({e:#}): fitting again");
+                        None
+                    }
+                },
                 _ => None,
             };
             let refit = saved.is_none();
