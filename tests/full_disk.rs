@@ -68,9 +68,11 @@ fn a_full_disk_stops_the_run_at_the_first_failed_write_and_names_the_file() {
     let mut rows = 0;
     for entry in std::fs::read_dir(&runs).unwrap() {
         let csv = std::fs::read_to_string(entry.unwrap().path().join("episodes.csv")).unwrap();
+        let columns = csv.lines().next().map_or(0, |h| h.split(',').count());
+        assert_eq!(columns, 8, "the header: {csv}");
         for (n, line) in csv.lines().enumerate().skip(1) {
             if csv.ends_with('\n') || n + 1 < csv.lines().count() {
-                assert_eq!(line.split(',').count(), 7, "row {n}: {line}");
+                assert_eq!(line.split(',').count(), columns, "row {n}: {line}");
                 rows += 1;
             }
         }
