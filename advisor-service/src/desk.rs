@@ -106,8 +106,12 @@ impl Desk {
         self.relay.is_waiting()
     }
 
-    /// A pool actor died: run `run` goes back to its checkpoint at `episode`, under `lease`.
+    /// A pool actor died: run `run` goes back to its checkpoint at `episode`, under `lease`;
+    /// nothing to do when that lease is already in force (its first query came first).
     pub fn roll_back(&mut self, run: u32, episode: u64, lease: u32) -> Result<()> {
+        if self.leases.get(&run).is_some_and(|&known| known >= lease) {
+            return Ok(());
+        }
         match &mut self.saving {
             Some(saving) => saving.roll_back(&mut self.core, &self.plan, run, episode)?,
             None if episode == 0 => {
@@ -158,7 +162,15 @@ impl Desk {
     /// Whether `q` counts: of a run it serves, under the run's lease (else it is counted as
     /// rejected on `key`). A run at a checkpoint boundary is saved first.
     fn admit(&mut self, key: &str, q: &AdviceQuery) -> Result<bool> {
-        let lease = self.leases.get(&q.run).copied().unwrap_or(0);
+        let mut lease = self.leases.get(&q.run).copied().unwrap_or(0);
+        if q.lease > lease {
+            // The run's new actor asks before the launcher's roll-back reached this advisor (or
+            // before it listened: it was still fitting its clusters): its first query is at the
+            // episode where the run starts again.
+            let episode = q.episodes.iter().copied().min().unwrap_or(0);
+            self.roll_back(q.run, episode, q.lease)?;
+            lease = q.lease;
+        }
         if q.lease != lease {
             // From an actor that died; its run was rolled back and is played again.
             self.rejects.reject(

@@ -26,7 +26,11 @@ const ACTOR_FINISH_GRACE: Duration = Duration::from_secs(330);
 /// The exit code of a Rust process that panicked.
 const PANIC_EXIT_CODE: i32 = 101;
 /// How long children get to exit after `Stop`.
-const EXIT_GRACE: Duration = Duration::from_secs(30);
+pub(crate) const EXIT_GRACE: Duration = Duration::from_secs(30);
+/// How long they get after `Restart`. Less: what they hold is thrown away (every run rolls back
+/// to its checkpoint, and checkpoints are written whole or not at all), and a process that was
+/// still starting up, an advisor fitting its clusters, missed the word and would never stop.
+pub(crate) const RESTART_GRACE: Duration = Duration::from_secs(3);
 
 pub(crate) struct ChildProc {
     pub(crate) role: String,
@@ -459,9 +463,9 @@ pub(crate) fn wait_for_actors(children: &mut [ChildProc], mut turn: impl FnMut()
 }
 
 /// Waits for each child to exit (they were sent `Stop` or `Restart`), killing the ones that
-/// outstay [`EXIT_GRACE`].
-pub(crate) fn shut_down<'a>(children: impl IntoIterator<Item = &'a mut ChildProc>) {
-    let deadline = Instant::now() + EXIT_GRACE;
+/// outstay `grace`.
+pub(crate) fn shut_down<'a>(children: impl IntoIterator<Item = &'a mut ChildProc>, grace: Duration) {
+    let deadline = Instant::now() + grace;
     for c in children {
         while c.exited.is_none() {
             match c.child.try_wait() {
@@ -473,7 +477,7 @@ pub(crate) fn shut_down<'a>(children: impl IntoIterator<Item = &'a mut ChildProc
                     let _ = c.child.kill();
                     let _ = c.child.wait();
                     eprintln!(
-                        "the {} process did not stop within {EXIT_GRACE:?} and was killed",
+                        "the {} process did not stop within {grace:?} and was killed",
                         c.role
                     );
                     break;

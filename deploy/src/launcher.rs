@@ -24,7 +24,7 @@ use bpa_protocol::{Keys, encode};
 
 use crate::advice_log::AdviceLog;
 use crate::children::{
-    ChildDied, ChildProc, Spawner, check_children, process_reports, shut_down, start_services,
+    ChildDied, ChildProc, EXIT_GRACE, RESTART_GRACE, Spawner, check_children, process_reports, shut_down, start_services,
     wait_for_actors,
 };
 use crate::report::{Summary, write_all};
@@ -360,7 +360,7 @@ fn run_plan(
             })?)
             .wait();
         pool.book.renew_all(&fixed);
-        shut_down(children.iter_mut().filter(|c| !c.pool));
+        shut_down(children.iter_mut().filter(|c| !c.pool), RESTART_GRACE);
         children.retain(|c| c.pool);
         for r in &runs {
             r.bar.finish_and_clear();
@@ -418,7 +418,7 @@ fn run_plan(
     // Nothing more is read: children never block on a launcher that no longer drains.
     drop(stats);
     drop(advice_log);
-    shut_down(&mut children);
+    shut_down(&mut children, EXIT_GRACE);
     for r in &runs {
         r.bar.finish_and_clear();
     }

@@ -100,7 +100,7 @@ impl Shard<'_> {
         loop {
             match work.recv_timeout(IDLE_WAIT) {
                 Ok(Work::Batch(i, sample)) => {
-                    let Some(consumed) = self.take_in(i, &sample, &mut rejects) else {
+                    let Some(consumed) = self.take_in(i, &sample, &mut rejects)? else {
                         continue;
                     };
                     let saved = self.state(i)?.trainer.take_saved();
@@ -120,16 +120,7 @@ impl Shard<'_> {
                     run,
                     episode,
                     lease,
-                }) => {
-                    let r = &self.plan.runs[run];
-                    let trainer = build_trainer(self.plan, r, episode, self.options)?;
-                    self.runs.insert(run, RunState::new(trainer, lease)?);
-                    if let Some(saver) = &self.saver {
-                        saver.forget_after(&r.name, episode);
-                    }
-                    tracing::info!(run = %r.name, episode, lease, "rolled back: its actor died");
-                    self.publish(run)?;
-                }
+                }) => self.roll_back(run, episode, lease)?,
                 Err(RecvTimeoutError::Timeout) => {
                     if self.plan.config.schedule == Schedule::Async {
                         for i in self.stale() {
@@ -147,6 +138,22 @@ impl Shard<'_> {
         })
     }
 
+    /// Run `run` goes back to its checkpoint at `episode` under `lease`, unless that lease is
+    /// already in force (its first batch came before the launcher's word, and rolled it back).
+    fn roll_back(&mut self, run: usize, episode: u64, lease: u32) -> Result<()> {
+        if self.runs.get(&run).is_some_and(|s| s.lease >= lease) {
+            return Ok(());
+        }
+        let r = &self.plan.runs[run];
+        let trainer = build_trainer(self.plan, r, episode, self.options)?;
+        self.runs.insert(run, RunState::new(trainer, lease)?);
+        if let Some(saver) = &self.saver {
+            saver.forget_after(&r.name, episode);
+        }
+        tracing::info!(run = %r.name, episode, lease, "rolled back: its actor died");
+        self.publish(run)
+    }
+
     fn state(&mut self, i: usize) -> Result<&mut RunState> {
         self.runs
             .get_mut(&i)
@@ -154,14 +161,17 @@ impl Shard<'_> {
     }
 
     /// Decodes, checks and trains on one transitions sample of run `i`; a bad one is counted.
+    /// An error only when a roll-back it calls for cannot be made.
     fn take_in(
         &mut self,
         i: usize,
         sample: &zenoh::sample::Sample,
         rejects: &mut Rejects,
-    ) -> Option<Consumed> {
+    ) -> Result<Option<Consumed>> {
         let key = sample.key_expr().as_str();
-        let batch = decode_sample::<TransitionBatch>(sample, "transitions", rejects)?;
+        let Some(batch) = decode_sample::<TransitionBatch>(sample, "transitions", rejects) else {
+            return Ok(None);
+        };
         if batch.run as usize != i {
             rejects.reject(
                 "transitions",
@@ -169,10 +179,18 @@ impl Shard<'_> {
                 Reason::RunMismatch,
                 &format!("message says run {}", batch.run),
             );
-            return None;
+            return Ok(None);
+        }
+        if self.runs.get(&i).is_some_and(|s| batch.lease > s.lease) {
+            // The run's new actor sends before the launcher's roll-back reached this worker (or
+            // before the learner listened for it): its first batch starts where the run
+            // starts again.
+            self.roll_back(i, batch.episodes_done, batch.lease)?;
         }
         let bytes_per_value = self.bytes_per_value;
-        let state = self.runs.get_mut(&i)?;
+        let Some(state) = self.runs.get_mut(&i) else {
+            return Ok(None);
+        };
         if batch.lease != state.lease {
             // In flight from an actor that died; its episodes are played again.
             rejects.reject(
@@ -181,21 +199,21 @@ impl Shard<'_> {
                 Reason::StaleLease,
                 &format!("lease {} of {}", batch.lease, state.lease),
             );
-            return None;
+            return Ok(None);
         }
         if let Err(e) = batch.check_shapes(bytes_per_value) {
             rejects.reject("transitions", key, Reason::BadShape, &e);
-            return None;
+            return Ok(None);
         }
         if let Some(e) = batch.first_non_finite(bytes_per_value) {
             rejects.reject("transitions", key, Reason::NonFinite, &e);
-            return None;
+            return Ok(None);
         }
         match state.trainer.consume(&batch) {
-            Ok(c) => Some(c),
+            Ok(c) => Ok(Some(c)),
             Err(e) => {
                 rejects.reject("transitions", key, Reason::BadShape, &e);
-                None
+                Ok(None)
             }
         }
     }
