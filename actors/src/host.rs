@@ -137,6 +137,14 @@ pub fn on_weights(
 }
 
 /// Loads weights from `sample` into `policy` if they are newer; returns their version.
+/// Whether `sample` holds weights of the run under a newer lease than `policy`'s: the run was
+/// rolled back or re-leased after this actor was granted it.
+pub fn superseded(sample: &Sample, policy: &RunPolicy) -> bool {
+    let mut quiet = Rejects::default();
+    decode_sample::<PolicyWeights>(sample, "weights", &mut quiet)
+        .is_some_and(|w| w.lease > policy.lease)
+}
+
 pub fn apply_weights(
     sample: &Sample,
     run: u32,

@@ -86,9 +86,23 @@ pub fn run(
     let mut host = Host::new(plan, assignment)?;
     let channels = Channels::declare(session, &keys, plan, &host)?;
     let mut rejects = Rejects::default();
-    let deadline = Instant::now() + LEARNER_WAIT;
-    wait_for_learner(&channels, plan, deadline)?;
-    fetch_first_weights(session, &keys, plan, &mut host, &mut rejects, deadline)?;
+    // A learner that died is started again after the launcher's back-off, which doubles with
+    // each restart: an actor started meanwhile waits that long too.
+    let supervise = &plan.config.supervise;
+    let wait = LEARNER_WAIT + supervise.backoff(supervise.max_restarts);
+    let deadline = Instant::now() + wait;
+    wait_for_learner(&channels, plan, deadline, wait)?;
+    if !fetch_first_weights(session, &keys, plan, &mut host, &mut rejects, deadline)? {
+        // The learner serves one of our runs under a newer lease: the launcher restarted the
+        // experiment and renewed every lease while this actor was starting (it missed the
+        // `Restart`). Its grant is void: a pool actor asks again.
+        return Ok(ActorReport {
+            stop_reason: "a run's lease was renewed before this actor started: asking again".into(),
+            restart: true,
+            rejected: rejects.to_map(),
+            ..ActorReport::default()
+        });
+    }
     tracing::info!(
         streams = host.streams.len(),
         runs = host.run_ids.len(),
@@ -198,11 +212,16 @@ impl<'s> Channels<'s> {
 }
 
 /// Waits until the learner's liveliness token appears.
-fn wait_for_learner(channels: &Channels, plan: &Plan, deadline: Instant) -> Result<()> {
+fn wait_for_learner(
+    channels: &Channels,
+    plan: &Plan,
+    deadline: Instant,
+    wait: Duration,
+) -> Result<()> {
     loop {
         if Instant::now() > deadline {
             bail!(
-                "no learner for experiment `{}` appeared within {LEARNER_WAIT:?}",
+                "no learner for experiment `{}` appeared within {wait:?}",
                 plan.config.name
             );
         }
@@ -216,6 +235,8 @@ fn wait_for_learner(channels: &Channels, plan: &Plan, deadline: Instant) -> Resu
 
 /// Fetches each run's current weights from the learner's queryable, asking again until a record
 /// loads (a rejected one is counted), then starts the streams.
+/// Loads each run's weights from the learner; `false` when the learner serves a run under a
+/// newer lease than this actor holds (its grant is stale).
 fn fetch_first_weights(
     session: &zenoh::Session,
     keys: &Keys,
@@ -223,7 +244,7 @@ fn fetch_first_weights(
     host: &mut Host,
     rejects: &mut Rejects,
     deadline: Instant,
-) -> Result<()> {
+) -> Result<bool> {
     for k in 0..host.run_ids.len() {
         let run = host.run_ids[k];
         let key = keys.run_channel(&plan.runs[run as usize].name, Channel::Weights);
@@ -239,6 +260,9 @@ fn fetch_first_weights(
                 .map_err(|e| anyhow::anyhow!("querying {key}: {e}"))?;
             while let Ok(reply) = replies.recv() {
                 if let Ok(sample) = reply.result() {
+                    if crate::host::superseded(sample, &host.policies[k]) {
+                        return Ok(false);
+                    }
                     // Only weights that loaded count: a rejected record is counted and waited past.
                     loaded |= apply_weights(sample, run, &mut host.policies[k], rejects).is_some();
                 }
@@ -269,7 +293,7 @@ fn fetch_first_weights(
             host.streams[i].weights_arrived(version, steps);
         }
     }
-    Ok(())
+    Ok(true)
 }
 
 /// Waits for the advisor's token (it fits its clusters first); without one, advised runs go on

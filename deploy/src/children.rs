@@ -237,12 +237,15 @@ pub(crate) struct Respawns {
 
 impl Respawns {
     /// Notices pool actors that crashed while `restarts` is below `max_restarts`: each is
-    /// marked replaced and its successor scheduled; returns a line per death.
+    /// marked replaced, its successor scheduled and its death recorded in `out`'s
+    /// `restarts.json` (its runs' roll-backs are recorded as its token goes); returns a line per
+    /// death.
     pub(crate) fn notice(
         &mut self,
         children: &mut [ChildProc],
         restarts: &mut u32,
         supervise: &bpa_protocol::persist_config::SuperviseConfig,
+        out: &Path,
     ) -> Result<Vec<String>> {
         let mut lines = Vec::new();
         for c in children.iter_mut().filter(|c| c.pool && !c.replaced) {
@@ -262,6 +265,16 @@ impl Respawns {
                 c.role, supervise.max_restarts
             ));
             self.due.push((next, Instant::now() + wait));
+            crate::resume::record_restart(
+                out,
+                crate::resume::Restart {
+                    after_seconds: 0.0,
+                    process: c.role.clone(),
+                    status: status.to_string(),
+                    resumed_at: Default::default(),
+                    episodes_replayed: 0,
+                },
+            )?;
         }
         Ok(lines)
     }
@@ -464,7 +477,10 @@ pub(crate) fn wait_for_actors(children: &mut [ChildProc], mut turn: impl FnMut()
 
 /// Waits for each child to exit (they were sent `Stop` or `Restart`), killing the ones that
 /// outstay `grace`.
-pub(crate) fn shut_down<'a>(children: impl IntoIterator<Item = &'a mut ChildProc>, grace: Duration) {
+pub(crate) fn shut_down<'a>(
+    children: impl IntoIterator<Item = &'a mut ChildProc>,
+    grace: Duration,
+) {
     let deadline = Instant::now() + grace;
     for c in children {
         while c.exited.is_none() {

@@ -24,8 +24,8 @@ use bpa_protocol::{Keys, encode};
 
 use crate::advice_log::AdviceLog;
 use crate::children::{
-    ChildDied, ChildProc, EXIT_GRACE, RESTART_GRACE, Spawner, check_children, process_reports, shut_down, start_services,
-    wait_for_actors,
+    ChildDied, ChildProc, EXIT_GRACE, RESTART_GRACE, Spawner, check_children, process_reports,
+    shut_down, start_services, wait_for_actors,
 };
 use crate::report::{Summary, write_all};
 use crate::results::{AVERAGE_WINDOW, EpisodeLog};
@@ -630,7 +630,7 @@ fn supervise(
         }
         // Every turn (a waitpid per child): a death is seen within one stats wait, before the
         // others get far past the last checkpoint. A crashed pool actor is started again alone.
-        for line in respawns.notice(children, restarts, &plan.config.supervise)? {
+        for line in respawns.notice(children, restarts, &plan.config.supervise, out)? {
             eprintln!("{line}");
         }
         for role in respawns.start_due(plan, children, spawner)? {
