@@ -152,9 +152,37 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
         both.replies[1].advice[0].reuse.is_some(),
         "run 1's table now"
     );
-    // A query of a lease that is not the run's has no reply in the round; the others do.
-    let stale = AdviceQuery {
+    let update = ppr
+        .recv_timeout(Duration::from_secs(5))
+        .ok()
+        .flatten()
+        .expect("run 1's PPR changes are published");
+    let update = decode::<PprUpdate>(&update.payload().to_bytes()).unwrap();
+    assert_eq!(update.run, 1);
+    assert!(!update.entries.is_empty());
+    // A query of a newer lease is the run's new actor, speaking before the launcher's
+    // roll-back reached the advisor: the run goes back to where that query is (here afresh) and
+    // is answered. A query of an older lease then has no reply in the round; the others do.
+    let newer = AdviceQuery {
         lease: 5,
+        ..query(1, 0)
+    };
+    let rolled: AdviceRoundReply = ask_on(
+        &client,
+        &keys.advice_round(),
+        round(vec![newer, query(0, 0)]),
+    )
+    .expect("a round's reply");
+    assert_eq!(
+        rolled.replies.iter().map(|r| r.run).collect::<Vec<_>>(),
+        vec![1, 0]
+    );
+    assert!(
+        rolled.replies[0].advice[0].reuse.is_none(),
+        "run 1 starts again with an empty table"
+    );
+    let stale = AdviceQuery {
+        lease: 4,
         ..query(1, 0)
     };
     let partial: AdviceRoundReply = ask_on(
@@ -170,14 +198,6 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     assert!(
         ask_on::<AdviceRoundReply>(&client, &keys.advice_round(), b"garbage".to_vec()).is_none()
     );
-    let update = ppr
-        .recv_timeout(Duration::from_secs(5))
-        .ok()
-        .flatten()
-        .expect("run 1's PPR changes are published");
-    let update = decode::<PprUpdate>(&update.payload().to_bytes()).unwrap();
-    assert_eq!(update.run, 1);
-    assert!(!update.entries.is_empty());
 
     client
         .put(
@@ -190,7 +210,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
         .wait()
         .unwrap();
     let report = handle.join().unwrap().unwrap();
-    assert_eq!(report.queries, 6);
+    assert_eq!(report.queries, 8);
     assert_eq!(report.rejected.get("advice/bad-magic"), Some(&2));
     assert_eq!(report.rejected.get("advice/run-mismatch"), Some(&1));
     assert_eq!(report.rejected.get("advice/stale-lease"), Some(&1));
