@@ -197,9 +197,15 @@ fn a_killed_actor_is_started_again_and_only_its_runs_roll_back() {
     assert!(!err.contains("every run rolls back"), "{err}");
     assert!(err.contains("rolls back to episode"), "{err}");
     let restarts = got["restarts"].as_array().unwrap();
+    // Its death, then one entry per run it held.
+    let died = restarts
+        .iter()
+        .filter(|r| r["status"].as_str().is_some_and(|s| s.contains("SIGKILL")))
+        .count();
+    assert_eq!(died, 1, "its death is recorded: {restarts:?}");
     assert!(
-        (1..=RUNS.len()).contains(&restarts.len()),
-        "one entry per run it held: {restarts:?}"
+        (2..=RUNS.len() + 1).contains(&restarts.len()),
+        "its death and one entry per run it held: {restarts:?}"
     );
 }
 
