@@ -75,34 +75,6 @@ impl Schedule {
     }
 }
 
-/// Processes of `role` (`bpa <role> <dir>/plan.json …`) running for the experiment in `dir`.
-fn pids_of(dir: &Path, role: &str) -> Vec<(u32, String)> {
-    let plan = dir.join("plan.json").display().to_string();
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmdline
-            .split(|&b| b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        if args.get(1).map(String::as_str) == Some(role) && args.get(2) == Some(&plan) {
-            let id = args
-                .iter()
-                .position(|a| a == "--id")
-                .and_then(|i| args.get(i + 1))
-                .cloned()
-                .unwrap_or_else(|| role.to_string());
-            found.push((pid, id));
-        }
-    }
-    found
-}
-
 fn restarts(dir: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(dir.join("restarts.json"))
         .ok()
@@ -175,7 +147,7 @@ fn play(seed: u64, dir: &Path, child: &mut Child) -> Kills {
             if finished(child) {
                 break None;
             }
-            let mut up = pids_of(dir, role);
+            let mut up = processes_of(dir, role);
             if !up.is_empty() {
                 let pick = (schedule.next() % up.len() as u64) as usize;
                 break Some(up.swap_remove(pick));

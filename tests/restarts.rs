@@ -84,24 +84,10 @@ fn wait_for_rows_of(dir: &Path, run: &str, n: usize) {
 
 /// Pids of the processes whose command line is `bpa <sub> <dir>/plan.json …`.
 fn pids_of(dir: &Path, sub: &str) -> Vec<u32> {
-    let plan = dir.join("plan.json").display().to_string();
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmdline
-            .split(|&b| b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        if args.get(1).map(String::as_str) == Some(sub) && args.get(2) == Some(&plan) {
-            found.push(pid);
-        }
-    }
-    found
+    processes_of(dir, sub)
+        .into_iter()
+        .map(|(pid, _)| pid)
+        .collect()
 }
 
 /// SIGKILL to process `pid`.

@@ -17,7 +17,7 @@ use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
 
 use bpa_envs::navigation::Layout;
-use bpa_protocol::plan::{DecideRule, EnvKind};
+use bpa_protocol::plan::EnvKind;
 
 use crate::desk::{Desk, SharedDesk, lock};
 use crate::fit::{
@@ -87,10 +87,7 @@ pub fn build(
         ),
         EnvKind::Navigation => {
             let layout = Layout::load(&c.env.layout).map_err(|e| anyhow!("env.layout: {e}"))?;
-            let decide_within_m = match c.env.decide {
-                DecideRule::NearObstacle => c.env.obstacle_distance_m,
-                DecideRule::EveryStep => None,
-            };
+            let decide_within_m = bpa_envs::decide::clearance(&c.env);
             let views = navigation_oracle_views(
                 &layout,
                 a.fit_states,

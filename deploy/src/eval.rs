@@ -9,10 +9,10 @@ use burn::prelude::Device;
 use bpa_advisor::oracle::cartpole_expert;
 use bpa_advisor::planner::Planner;
 use bpa_envs::cartpole::CartPole;
-use bpa_envs::decide::NearObstacle;
+use bpa_envs::decide::{NearObstacle, clearance};
 use bpa_envs::env::Environment;
 use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
-use bpa_protocol::plan::{DecideRule, EnvConfig, EnvKind, NavObservationConfig, Plan};
+use bpa_protocol::plan::{EnvConfig, EnvKind, NavObservationConfig, Plan};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
@@ -126,11 +126,9 @@ impl EvalEnv {
                     NavObservationConfig::Sensors => NavObservation::Sensors,
                 };
                 let nav = Navigation::new(layout, observation, max_steps);
-                match (config.decide, config.obstacle_distance_m) {
-                    (DecideRule::NearObstacle, Some(clear_m)) => {
-                        EvalEnv::Decide(NearObstacle::new(nav, clear_m))
-                    }
-                    _ => EvalEnv::Nav(nav),
+                match clearance(config) {
+                    Some(clear_m) => EvalEnv::Decide(NearObstacle::new(nav, clear_m)),
+                    None => EvalEnv::Nav(nav),
                 }
             }
         })

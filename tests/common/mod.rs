@@ -163,3 +163,32 @@ pub fn assert_finishes(child: &mut Child, limit: std::time::Duration) {
     };
     assert!(status.success(), "the experiment failed: {status}");
 }
+
+/// Processes of `role` (`bpa <role> <dir>/plan.json …`) running for the experiment in `dir`:
+/// each pid with its `--id` (the role's name when it has none).
+pub fn processes_of(dir: &Path, role: &str) -> Vec<(u32, String)> {
+    let plan = dir.join("plan.json").display().to_string();
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|&b| b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.get(1).map(String::as_str) == Some(role) && args.get(2) == Some(&plan) {
+            let id = args
+                .iter()
+                .position(|a| a == "--id")
+                .and_then(|i| args.get(i + 1))
+                .cloned()
+                .unwrap_or_else(|| role.to_string());
+            found.push((pid, id));
+        }
+    }
+    found
+}

@@ -12,10 +12,21 @@
 //! straight from the start before its first decision, with those steps' rewards in the
 //! episode's sum but in no transition.
 
+use bpa_protocol::plan::{DecideRule, EnvConfig};
 use bpa_protocol::rng::Rng;
 
 use crate::env::{Environment, StepOutcome};
 use crate::navigation::{Navigation, STRAIGHT};
+
+/// The clearance of `config`'s decision rule: `Some` under `decide = "near-obstacle"` (which
+/// `EnvConfig::check` makes sure names one), `None` when every step is a decision. Every place
+/// that builds a navigation environment from a config asks this.
+pub fn clearance(config: &EnvConfig) -> Option<f32> {
+    match config.decide {
+        DecideRule::NearObstacle => config.obstacle_distance_m,
+        DecideRule::EveryStep => None,
+    }
+}
 
 pub struct NearObstacle {
     nav: Navigation,

@@ -1,10 +1,10 @@
 //! What an actor needs of an environment.
 
-use bpa_protocol::plan::{DecideRule, EnvConfig, EnvKind, NavObservationConfig};
+use bpa_protocol::plan::{EnvConfig, EnvKind, NavObservationConfig};
 use bpa_protocol::rng::Rng;
 
 use crate::cartpole::CartPole;
-use crate::decide::NearObstacle;
+use crate::decide::{NearObstacle, clearance};
 use crate::navigation::{Layout, NavObservation, Navigation};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -60,16 +60,9 @@ pub fn make_env(config: &EnvConfig) -> Result<Box<dyn Environment>, String> {
                 NavObservationConfig::Sensors => NavObservation::Sensors,
             };
             let nav = Navigation::new(layout, observation, config.max_steps);
-            match (config.decide, config.obstacle_distance_m) {
-                (DecideRule::NearObstacle, Some(clear_m)) => {
-                    Box::new(NearObstacle::new(nav, clear_m))
-                }
-                (DecideRule::NearObstacle, None) => {
-                    return Err(
-                        "env.obstacle_distance_m: decide = \"near-obstacle\" needs it".into(),
-                    );
-                }
-                (DecideRule::EveryStep, _) => Box::new(nav),
+            match clearance(config) {
+                Some(clear_m) => Box::new(NearObstacle::new(nav, clear_m)),
+                None => Box::new(nav),
             }
         }
     })
