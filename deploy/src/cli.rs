@@ -7,11 +7,11 @@ use clap::{Args, Parser, Subcommand};
 use zenoh::Wait;
 
 use bpa_protocol::keys::Role;
-use bpa_protocol::session::SessionArgs;
 
-use crate::experiment::load_plan;
-use crate::launcher::{RunOptions, peak_rss_mb, run_experiment};
-use crate::report::ProcessReport;
+use bpa_experiment::load_plan;
+use bpa_launch::launcher::{RunOptions, peak_rss_mb, results_plan, run_experiment};
+use bpa_launch::role_args::{ActorArgs, AdvisorArgs, HumanArgs, LearnerArgs, ZenohFlags};
+use bpa_results::report::ProcessReport;
 
 #[derive(Parser)]
 #[command(
@@ -59,9 +59,9 @@ pub enum Command {
     Elbow(crate::elbow::ElbowArgs),
     /// Run a policy (the oracle or a checkpoint) without learning: success rate, collisions,
     /// mean steps and reward.
-    Eval(crate::eval::EvalArgs),
+    Eval(bpa_results::eval::EvalArgs),
     /// Draw one episode of a navigation policy as a PNG strip of the frames the agent sees.
-    Render(crate::eval::RenderArgs),
+    Render(bpa_results::eval::RenderArgs),
     /// Make the keys of an experiment that spans several hosts.
     #[command(subcommand)]
     Keys(KeysCommand),
@@ -82,65 +82,11 @@ pub enum KeysCommand {
     },
 }
 
-/// Zenoh settings; flags override the experiment file's `[zenoh]` table.
-#[derive(Args, Clone, Default)]
-pub struct ZenohFlags {
-    /// peer (default), client or router.
-    #[arg(long)]
-    pub mode: Option<String>,
-    /// Endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447 (tcp/… with --insecure).
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Endpoint to connect to (repeatable), e.g. tls/10.0.0.5:7447.
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// A zenoh json5 config file.
-    #[arg(long = "zenoh-config")]
-    pub config_file: Option<PathBuf>,
-    /// The experiment's security folder (from `bpa keys init DIR`, or the RESULTS/<exp>/security/
-    /// that `bpa run` makes): mutual TLS, a password and access rules per role; endpoints are
-    /// then tls/HOST:PORT. Copy the folder to join from another host.
-    #[arg(long, value_name = "DIR")]
-    pub secure: Option<PathBuf>,
-    /// No authentication, TLS or access rules: any zenoh session that reaches the endpoints may
-    /// join (by default `bpa run` makes a security folder for each experiment). Needed to
-    /// listen beyond loopback without --secure.
-    #[arg(long, conflicts_with = "secure")]
-    pub insecure: bool,
-}
-
-impl ZenohFlags {
-    pub fn over(&self, base: &SessionArgs) -> SessionArgs {
-        let mut s = base.clone();
-        if self.mode.is_some() {
-            s.mode.clone_from(&self.mode);
-        }
-        if !self.listen.is_empty() {
-            s.listen.clone_from(&self.listen);
-        }
-        if !self.connect.is_empty() {
-            s.connect.clone_from(&self.connect);
-        }
-        if self.config_file.is_some() {
-            s.config_file.clone_from(&self.config_file);
-        }
-        if self.secure.is_some() {
-            s.secure.clone_from(&self.secure);
-            s.insecure = false;
-        }
-        if self.insecure {
-            s.insecure = true;
-            s.secure = None;
-        }
-        s
-    }
-}
-
 #[derive(Args)]
 pub struct RunArgs {
     /// Experiment file (TOML), e.g. deploy/experiments/cartpole-paper.toml.
     pub experiment: PathBuf,
-    /// Results root: the experiment writes OUT/<name>/.
+    /// Results root: the experiment writes OUT/NAME/.
     #[arg(long, default_value = "results")]
     pub out: PathBuf,
     /// Replace the experiment's existing results folder.
@@ -194,119 +140,6 @@ pub struct LaunchFlags {
     pub zenoh: ZenohFlags,
 }
 
-/// What every role started by hand takes: the experiment, a report file, zenoh settings.
-#[derive(Args)]
-pub struct RoleArgs {
-    /// Experiment file (TOML) or plan.json.
-    pub plan: PathBuf,
-    /// Write a JSON report (rejected messages, peak memory) here at exit.
-    #[arg(long)]
-    pub report: Option<PathBuf>,
-    #[command(flatten)]
-    pub zenoh: ZenohFlags,
-}
-
-impl RoleArgs {
-    /// This process's zenoh session: the flags over the experiment's `[zenoh]` table, joined
-    /// as identity `who` when the experiment is secure.
-    fn open_session(&self, plan: &bpa_protocol::plan::Plan, who: &str) -> Result<zenoh::Session> {
-        Ok(self
-            .zenoh
-            .over(&plan.config.zenoh)
-            .as_identity(who)
-            .open()?)
-    }
-}
-
-#[derive(Args)]
-pub struct LearnerArgs {
-    #[command(flatten)]
-    pub role: RoleArgs,
-    /// Checkpoint each run here (<run>/learner-e<episode>.ckpt, at the [checkpoint]
-    /// boundaries) and write <run>.bpk policies at exit.
-    #[arg(long)]
-    pub checkpoints: Option<PathBuf>,
-    /// Take the runs up at the episodes this resume.json names (written by `bpa run` /
-    /// `bpa resume` before a restart), from the checkpoints.
-    #[arg(long)]
-    pub resume: Option<PathBuf>,
-    /// Keep every checkpoint (the launcher that started this process prunes them, keeping
-    /// boundaries the learner and the advisor share).
-    #[arg(long)]
-    pub no_prune: bool,
-    /// Keep running when the launcher goes away (for a learner started by hand).
-    #[arg(long)]
-    pub standalone: bool,
-    /// Threads that train runs [default: one per core, at most one per run]. A run's numbers
-    /// do not depend on it.
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
-    pub workers: Option<u32>,
-}
-
-#[derive(Args)]
-pub struct AdvisorArgs {
-    #[command(flatten)]
-    pub role: RoleArgs,
-    /// The results folder: the fitted clusters (elbow and clusters, JSON and PNG) go here, and
-    /// run checkpoints under its checkpoints/.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Take the runs up at the episodes this resume.json names, from the checkpoints under
-    /// --out (the saved cluster model instead of a new fit).
-    #[arg(long)]
-    pub resume: Option<PathBuf>,
-    /// Keep every checkpoint (the launcher that started this process prunes them).
-    #[arg(long)]
-    pub no_prune: bool,
-    /// Keep running when the launcher goes away (for an advisor started by hand).
-    #[arg(long)]
-    pub standalone: bool,
-}
-
-#[derive(Args)]
-pub struct HumanArgs {
-    #[command(flatten)]
-    pub role: RoleArgs,
-    /// Address of the page (loopback unless --allow-remote).
-    #[arg(long, default_value = "127.0.0.1:8080")]
-    pub http: std::net::SocketAddr,
-    /// The page's token (default: $BPA_HUMAN_TOKEN, else a fresh random one), printed in its
-    /// URL.
-    #[arg(long)]
-    pub token: Option<String>,
-    /// Serve the page on an address other than loopback (prints a warning).
-    #[arg(long)]
-    pub allow_remote: bool,
-    /// Keep running when the launcher goes away (for a node started by hand).
-    #[arg(long)]
-    pub standalone: bool,
-}
-
-/// The environment variable a launcher hands its human node the token in (not on the
-/// command line, where other users of the machine could read it).
-pub const TOKEN_ENV: &str = "BPA_HUMAN_TOKEN";
-
-#[derive(Args)]
-pub struct ActorArgs {
-    #[command(flatten)]
-    pub role: RoleArgs,
-    /// This process's index among the actor processes (a fixed share of the runs, with --of).
-    /// Without --index/--of the actor joins the pool: it claims runs from the launcher, and a
-    /// run it held goes to another actor when it dies.
-    #[arg(long, requires = "of")]
-    pub index: Option<usize>,
-    /// How many actor processes share the experiment's runs (with --index).
-    #[arg(long, requires = "index")]
-    pub of: Option<u32>,
-    /// A pool actor: the most runs it plays at once.
-    #[arg(long, default_value_t = 1_000_000, conflicts_with = "index")]
-    pub max_runs: u32,
-    /// A pool actor: its id, one key chunk, unique in the experiment (the launcher names the
-    /// actors it starts `actor-0`, `actor-1`, …); default `actor-p<pid>-<random>`.
-    #[arg(long, conflicts_with = "index")]
-    pub id: Option<String>,
-}
-
 fn write_report(path: Option<&Path>, report: ProcessReport) -> Result<()> {
     if let Some(p) = path {
         std::fs::write(p, serde_json::to_string_pretty(&report)?)
@@ -322,14 +155,14 @@ pub fn main(cli: Cli) -> Result<()> {
             let mut options = run_options(&a.launch, &plan)?;
             options.out = a.out;
             options.overwrite = a.overwrite;
-            let (dir, summary) = run_experiment(&a.experiment, &options)?;
+            let (dir, summary) = run_experiment(plan, &options)?;
             print_results(&dir, &summary);
             Ok(())
         }
         Command::Resume(a) => {
-            let plan = load_plan(&a.dir.join("plan.json"))?;
+            let plan = results_plan(&a.dir)?;
             let options = run_options(&a.launch, &plan)?;
-            let (dir, summary) = crate::launcher::resume_experiment(&a.dir, &options)?;
+            let (dir, summary) = bpa_launch::launcher::resume_experiment(&a.dir, plan, &options)?;
             print_results(&dir, &summary);
             Ok(())
         }
@@ -409,7 +242,10 @@ pub fn main(cli: Cli) -> Result<()> {
         Command::Advisor(a) => {
             let plan = load_plan(&a.role.plan)?;
             let resume = read_resume(a.resume.as_deref())?;
-            let root = a.out.as_ref().map(|d| crate::results::checkpoints_dir(d));
+            let root = a
+                .out
+                .as_ref()
+                .map(|d| bpa_results::episodes::checkpoints_dir(d));
             // A restart takes the model its predecessor saved. One that died before saving it
             // (or while writing it) fits again: the fit is seeded, so the model is the same.
             let saved = match (&root, a.resume.is_some()) {
@@ -427,7 +263,7 @@ pub fn main(cli: Cli) -> Result<()> {
             let mut saving = None;
             if let (Some(dir), Some(root)) = (&a.out, &root) {
                 if refit {
-                    crate::report::write_advisor_fit(dir, &fitted)?;
+                    bpa_results::report::write_advisor_fit(dir, &fitted)?;
                     bpa_advisor::saving::save_clusters(root, core.clusters())?;
                 }
                 bpa_advisor::saving::restore_runs(&mut core, &plan, root, &resume)?;
@@ -465,7 +301,10 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Human(a) => {
             let plan = load_plan(&a.role.plan)?;
-            let token = match a.token.or_else(|| std::env::var(TOKEN_ENV).ok()) {
+            let token = match a
+                .token
+                .or_else(|| std::env::var(bpa_launch::children::TOKEN_ENV).ok())
+            {
                 Some(t) => t,
                 None => bpa_human::web::new_token()?,
             };
@@ -492,8 +331,8 @@ pub fn main(cli: Cli) -> Result<()> {
             )
         }
         Command::Report { dir } => {
-            let plan = load_plan(&dir.join("plan.json"))?;
-            let summary = crate::report::write_all(&plan, &dir, f64::NAN, Vec::new())?;
+            let plan = results_plan(&dir)?;
+            let summary = bpa_results::report::write_all(&plan, &dir, f64::NAN, Vec::new())?;
             println!(
                 "rewrote {} ({} runs)",
                 dir.join("report.md").display(),
@@ -503,8 +342,8 @@ pub fn main(cli: Cli) -> Result<()> {
         }
         Command::Bench(args) => crate::bench::main(&args),
         Command::Elbow(args) => crate::elbow::main(&args),
-        Command::Eval(args) => crate::eval::eval_main(&args),
-        Command::Render(args) => crate::eval::render_main(&args),
+        Command::Eval(args) => bpa_results::eval::eval_main(&args),
+        Command::Render(args) => bpa_results::eval::render_main(&args),
         Command::Keys(KeysCommand::Init { dir, router_listen }) => keys_init(&dir, &router_listen),
     }
 }
@@ -562,7 +401,7 @@ fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOp
     })
 }
 
-fn print_results(dir: &Path, summary: &crate::report::Summary) {
+fn print_results(dir: &Path, summary: &bpa_results::report::Summary) {
     println!("results: {}", dir.display());
     for c in &summary.configurations {
         println!(

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 
 use bpa_advisor::kmeans::elbow;
 
-use crate::plot::{plot_clusters, plot_elbow};
+use bpa_results::plot::{plot_clusters, plot_elbow};
 
 #[derive(clap::Args)]
 pub struct ElbowArgs {

@@ -1,4 +1,10 @@
-//! `bpa`: one binary, one subcommand per role (see `bpa --help`).
+//! `bpa`: one binary, one subcommand per role (see `bpa --help`). [`cli`] parses the command
+//! line and calls the library crates: `bpa-launch` for `run` and `resume`, the role crates for
+//! `learner`, `actor`, `advisor` and `human`, `bpa-results` for `report`, `eval` and `render`.
+
+mod bench;
+mod cli;
+mod elbow;
 
 use clap::Parser;
 
@@ -19,10 +25,10 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    match bpa_deploy::cli::main(bpa_deploy::cli::Cli::parse()) {
+    match cli::main(cli::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e)
-            if e.downcast_ref::<bpa_deploy::launcher::Interrupted>()
+            if e.downcast_ref::<bpa_launch::launcher::Interrupted>()
                 .is_some() =>
         {
             eprintln!("{e}");

@@ -76,6 +76,25 @@ pub enum DecideRule {
 }
 
 impl EnvConfig {
+    /// One line for a report: the environment and its settings.
+    pub fn describe(&self) -> String {
+        match self.kind {
+            EnvKind::Cartpole => format!(
+                "cartpole with {} steps at most and a {}° angle limit",
+                self.max_steps, self.angle_threshold_deg
+            ),
+            EnvKind::Navigation => format!(
+                "navigation on layout `{}` with {} observations and {} steps at most",
+                self.layout,
+                match self.observation {
+                    NavObservationConfig::Image => "64×64 image",
+                    NavObservationConfig::Sensors => "sensor",
+                },
+                self.max_steps
+            ),
+        }
+    }
+
     /// Values in one observation.
     pub fn obs_dim(&self) -> usize {
         match (self.kind, self.observation) {

@@ -11,6 +11,8 @@
 //! - [`keys`]: the key space `bpa/<experiment>/<run>/<channel>`.
 //! - [`env_facts`]: observation sizes, action counts and advisor views of each environment.
 //! - [`dqn_config`]: the `[dqn]` table (network, optimiser, replay, update rule) and its checks.
+//! - [`experiment_tables`]: the `[epsilon]`, `[actors]`, `[advice]` and `[grid]` tables and their
+//!   checks.
 //! - [`human_config`]: the `[human]` table (pace, mode, what happens when the page closes).
 //! - [`checkpoint`]: checkpoint files (atomic write, format version, checksum, fallback, pruning).
 //! - [`persist_config`]: the `[checkpoint]` and `[supervise]` tables.
@@ -30,6 +32,7 @@ pub mod credentials;
 pub mod dqn_config;
 pub mod env_config;
 pub mod env_facts;
+pub mod experiment_tables;
 pub mod human_config;
 pub mod inbox;
 pub mod keys;

@@ -6,7 +6,7 @@
 //! |---|---|
 //! | `ca.pem` | the experiment's certificate authority (its key is thrown away once it signed) |
 //! | `<identity>.pem`, `<identity>-key.pem` | a certificate whose common name is the identity, and its key |
-//! | `usrpwd.txt` | one `user:password` line per identity ([`credentials`](crate::credentials)) |
+//! | `usrpwd.txt` | one `user:password` line per identity ([`crate::credentials`]) |
 //! | `zenohd.json5` | a router config with the same certificates, users and rules, for a stock `zenohd` |
 //!
 //! A process of identity `who` ([`access::IDENTITIES`]) joins with mutual TLS, presenting

@@ -40,7 +40,7 @@ impl RunSlot {
         serde_json::json!({
             "type": "status",
             "run": self.name,
-            "env": env_name(env),
+            "env": env.name(),
             "status": self.seat.status(),
             "mode": self.seat.mode(),
             "steps_per_second": self.seat.steps_per_second(),
@@ -54,13 +54,6 @@ impl RunSlot {
     fn tell_pages(&mut self, text: &str) {
         self.pages
             .retain(|(_, tx)| tx.send(text.to_string()).is_ok());
-    }
-}
-
-fn env_name(env: EnvKind) -> &'static str {
-    match env {
-        EnvKind::Cartpole => "cartpole",
-        EnvKind::Navigation => "navigation",
     }
 }
 

@@ -1,5 +1,5 @@
 //! An image network's convolution blocks (each a valid convolution, ReLU and a 2×2 max-pool) run
-//! by our kernels ([`conv_kernels`]), outside burn's graph. The observation needs no gradient, so
+//! by our kernels ([`crate::conv_kernels`]), outside burn's graph. The observation needs no gradient, so
 //! the whole stack can be: its output enters burn's graph as a leaf, burn differentiates the dense
 //! layers, and [`ConvPass::gradients`] takes that leaf's gradient back through the stack to every
 //! kernel and bias.

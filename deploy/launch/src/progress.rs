@@ -1,0 +1,120 @@
+//! What the launcher shows and records of each run as its episodes come in: a progress bar,
+//! `episodes.csv` (and a human run's `advice.csv`), the running average, and whether the run is
+//! done (all its episodes, or solved under `stop_when_solved`).
+
+use std::path::Path;
+
+use anyhow::Result;
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+
+use bpa_protocol::messages::EpisodeStats;
+use bpa_protocol::plan::Plan;
+use bpa_results::advice_log::AdviceLog;
+use bpa_results::episodes::{AVERAGE_WINDOW, EpisodeLog};
+
+/// One run, as the launcher follows it.
+pub(crate) struct RunProgress {
+    pub(crate) log: EpisodeLog,
+    /// Human runs: `advice.csv`.
+    pub(crate) advice: Option<AdviceLog>,
+    /// The running average after the episode just recorded (for the dashboard).
+    pub(crate) average: Option<f64>,
+    pub(crate) rewards: Vec<f64>,
+    pub(crate) bar: ProgressBar,
+    pub(crate) done: bool,
+}
+
+/// A progress bar and an episode log per run.
+pub(crate) fn run_progress(
+    plan: &Plan,
+    out: &Path,
+    multi: &MultiProgress,
+) -> Result<Vec<RunProgress>> {
+    plan.runs
+        .iter()
+        .map(|spec| run_progress_of(plan, out, spec, multi))
+        .collect()
+}
+
+/// One run's bar and episode log; a log taken up again counts its rows (and their average).
+pub(crate) fn run_progress_of(
+    plan: &Plan,
+    out: &Path,
+    spec: &bpa_protocol::plan::RunSpec,
+    multi: &MultiProgress,
+) -> Result<RunProgress> {
+    let style = ProgressStyle::with_template(
+        "{prefix:<36} {bar:28.cyan/blue} {pos:>4}/{len} {msg} {elapsed}",
+    )
+    .unwrap_or_else(|_| ProgressStyle::default_bar());
+    let bar = multi.add(ProgressBar::new(plan.config.episodes));
+    bar.set_style(style);
+    bar.set_prefix(spec.name.clone());
+    let log = EpisodeLog::open(out, &spec.name, plan.config.env.advisor_view_names())?;
+    let rewards: Vec<f64> = if log.rows > 0 {
+        bpa_results::episodes::read_episodes(
+            &bpa_results::episodes::run_dir(out, &spec.name).join("episodes.csv"),
+        )?
+        .iter()
+        .map(|r| r.reward)
+        .collect()
+    } else {
+        Vec::new()
+    };
+    bar.set_position(log.rows);
+    let window = &rewards[rewards.len().saturating_sub(AVERAGE_WINDOW)..];
+    let average = (!window.is_empty()).then(|| window.iter().sum::<f64>() / window.len() as f64);
+    let solved = plan.config.stop_when_solved
+        && rewards.len() >= AVERAGE_WINDOW
+        && average.is_some_and(|a| a >= plan.config.solved_at);
+    Ok(RunProgress {
+        done: log.rows >= plan.config.episodes || solved,
+        log,
+        advice: if spec.is_human() {
+            Some(AdviceLog::open(out, &spec.name)?)
+        } else {
+            None
+        },
+        rewards,
+        average: None,
+        bar,
+    })
+}
+
+/// Appends a recorded episode; returns true when it solved the run (which then ends early).
+pub(crate) fn record(
+    plan: &Plan,
+    run: &mut RunProgress,
+    s: &EpisodeStats,
+    multi: &MultiProgress,
+    progress: bool,
+) -> Result<bool> {
+    if !s.recorded || run.done {
+        return Ok(false);
+    }
+    run.log.append(s)?;
+    run.rewards.push(s.reward);
+    let window = &run.rewards[run.rewards.len().saturating_sub(AVERAGE_WINDOW)..];
+    let avg = window.iter().sum::<f64>() / window.len() as f64;
+    run.average = Some(avg);
+    run.bar.set_position(run.log.rows);
+    run.bar.set_message(format!("avg100 {avg:>6.1}"));
+    let solved = plan.config.stop_when_solved
+        && run.rewards.len() >= AVERAGE_WINDOW
+        && avg >= plan.config.solved_at;
+    if run.log.rows >= plan.config.episodes || solved {
+        run.done = true;
+        let how = if solved { "solved after" } else { "done:" };
+        let line = format!(
+            "{} {how} {} episodes, average-100 {avg:.1}",
+            run.bar.prefix(),
+            run.log.rows
+        );
+        if progress {
+            let _ = multi.println(line);
+        } else {
+            eprintln!("{line}");
+        }
+    }
+    Ok(run.done && run.log.rows < plan.config.episodes)
+}

@@ -1,0 +1,378 @@
+//! `bpa eval` and `bpa render`: run a policy (the oracle, or a learner checkpoint) without
+//! learning, and report how it does or draw what it does.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow, bail};
+use burn::prelude::Device;
+
+use bpa_advisor::oracle::cartpole_expert;
+use bpa_advisor::planner::Planner;
+use bpa_envs::cartpole::CartPole;
+use bpa_envs::decide::{NearObstacle, clearance};
+use bpa_envs::env::Environment;
+use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
+use bpa_protocol::plan::{EnvConfig, EnvKind, NavObservationConfig, Plan};
+use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
+use bpa_qnet::{GreedyPolicy, NetShape, QNet};
+
+use bpa_experiment::load_plan;
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EnvChoice {
+    Cartpole,
+    Navigation,
+}
+
+/// What to run and where.
+#[derive(clap::Args, Clone)]
+pub struct PolicyArgs {
+    /// The environment (a checkpoint's own plan decides when --policy is a checkpoint).
+    #[arg(long, value_enum, default_value = "cartpole")]
+    pub env: EnvChoice,
+    /// Navigation layout: a name shipped in actors/envs/layouts/ (rooms, open, corridor, flat) or
+    /// a file [default: a checkpoint's own, else rooms].
+    #[arg(long)]
+    pub layout: Option<String>,
+    /// `oracle` (the scripted CartPole expert or the navigation planner), or a checkpoint
+    /// `results/<exp>/checkpoints/<run>.bpk` (its network comes from `results/<exp>/plan.json`).
+    #[arg(long, default_value = "oracle")]
+    pub policy: String,
+    /// Step limit of an episode [default: a checkpoint's own `env.max_steps`, else 500].
+    #[arg(long)]
+    pub max_steps: Option<u32>,
+    /// Seed of the episodes' starts.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// An experiment's `results/<exp>/plan.json`: play under its environment, layout, step
+    /// limit and decision rule (`env.decide`), with the network of --run (or the oracle).
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// With --plan: the run whose final policy (`checkpoints/<run>.bpk` beside the plan) plays.
+    #[arg(long, requires = "plan")]
+    pub run: Option<String>,
+}
+
+/// Episodes `bpa eval` plays unless told otherwise (the report plays as many with each
+/// navigation run's final policy).
+pub const EVAL_EPISODES: u32 = 20;
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub run: PolicyArgs,
+    /// Episodes to run.
+    #[arg(long, default_value_t = EVAL_EPISODES)]
+    pub episodes: u32,
+    /// Print {"success_rate", "collisions", "mean_steps", "mean_reward", …} instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    pub run: PolicyArgs,
+    /// The PNG to write: a strip of frames of one episode, 4× enlarged, 8 to a row.
+    #[arg(long, default_value = "episode.png")]
+    pub out: PathBuf,
+    /// Draw every Nth step (0: so that at most 48 frames are drawn).
+    #[arg(long, default_value_t = 0)]
+    pub every: u32,
+}
+
+enum Policy {
+    Oracle(Option<Planner>),
+    Network(GreedyPolicy),
+}
+
+/// An environment to evaluate in, with what the oracle needs of it (one per command: its size
+/// does not matter).
+#[allow(clippy::large_enum_variant)]
+enum EvalEnv {
+    Cart(CartPole),
+    Nav(Navigation),
+    /// The robot that decides only near obstacles (`env.decide = "near-obstacle"`).
+    Decide(NearObstacle),
+}
+
+impl EvalEnv {
+    fn env(&mut self) -> &mut dyn Environment {
+        match self {
+            EvalEnv::Cart(c) => c,
+            EvalEnv::Nav(n) => n,
+            EvalEnv::Decide(d) => d,
+        }
+    }
+
+    fn navigation(&self) -> Option<&Navigation> {
+        match self {
+            EvalEnv::Cart(_) => None,
+            EvalEnv::Nav(n) => Some(n),
+            EvalEnv::Decide(d) => Some(d.navigation()),
+        }
+    }
+
+    /// The environment of `config`, on `layout` (a name or file) for `max_steps`.
+    fn of(config: &EnvConfig, layout: &str, max_steps: u32) -> Result<EvalEnv> {
+        Ok(match config.kind {
+            EnvKind::Cartpole => {
+                EvalEnv::Cart(CartPole::new(config.angle_threshold_deg, max_steps))
+            }
+            EnvKind::Navigation => {
+                let layout = Layout::load(layout).map_err(|e| anyhow!("--layout: {e}"))?;
+                let observation = match config.observation {
+                    NavObservationConfig::Image => NavObservation::Image,
+                    NavObservationConfig::Sensors => NavObservation::Sensors,
+                };
+                let nav = Navigation::new(layout, observation, max_steps);
+                match clearance(config) {
+                    Some(clear_m) => EvalEnv::Decide(NearObstacle::new(nav, clear_m)),
+                    None => EvalEnv::Nav(nav),
+                }
+            }
+        })
+    }
+}
+
+/// Without --layout and --max-steps, the oracle runs on `rooms` for 500 steps.
+const ORACLE_LAYOUT: &str = "rooms";
+const ORACLE_MAX_STEPS: u32 = 500;
+
+fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
+    if let Some(plan_path) = &args.plan {
+        let plan: Plan = load_plan(plan_path)
+            .with_context(|| format!("--plan: reading {}", plan_path.display()))?;
+        let Some(run) = &args.run else {
+            if args.policy == "oracle" {
+                let env = plan_env(&plan, args)?;
+                let planner = env.navigation().map(|n| Planner::new(n.layout()));
+                return Ok((env, Policy::Oracle(planner)));
+            }
+            bail!("--plan: name the run whose policy plays with --run (or give --policy oracle)");
+        };
+        if !plan.runs.iter().any(|r| &r.name == run) {
+            let names: Vec<&str> = plan.runs.iter().map(|r| r.name.as_str()).collect();
+            bail!(
+                "--run: {run} is not a run of {} (its runs: {})",
+                plan_path.display(),
+                names.join(", ")
+            );
+        }
+        let dir = plan_path.parent().unwrap_or(Path::new("."));
+        let checkpoint = crate::episodes::checkpoints_dir(dir).join(format!("{run}.bpk"));
+        return network_setup(&plan, &checkpoint, args);
+    }
+    if args.policy == "oracle" {
+        let max_steps = args.max_steps.unwrap_or(ORACLE_MAX_STEPS);
+        return Ok(match args.env {
+            EnvChoice::Cartpole => (
+                EvalEnv::Cart(CartPole::new(12.0, max_steps)),
+                Policy::Oracle(None),
+            ),
+            EnvChoice::Navigation => {
+                let name = args.layout.as_deref().unwrap_or(ORACLE_LAYOUT);
+                let layout = Layout::load(name).map_err(|e| anyhow!("--layout: {e}"))?;
+                let planner = Planner::new(&layout);
+                (
+                    EvalEnv::Nav(Navigation::new(layout, NavObservation::Image, max_steps)),
+                    Policy::Oracle(Some(planner)),
+                )
+            }
+        });
+    }
+    let checkpoint = Path::new(&args.policy);
+    let plan_path = checkpoint
+        .parent()
+        .and_then(Path::parent)
+        .map(|d| d.join("plan.json"))
+        .context("--policy: give `oracle` or a checkpoint inside a results folder")?;
+    let plan: Plan = load_plan(&plan_path)
+        .with_context(|| format!("--policy: the checkpoint's plan {}", plan_path.display()))?;
+    network_setup(&plan, checkpoint, args)
+}
+
+/// The environment of `plan`, with the layout and step limit `args` may override.
+fn plan_env(plan: &Plan, args: &PolicyArgs) -> Result<EvalEnv> {
+    let config = &plan.config.env;
+    // the layout the policy learnt on, unless another is asked for
+    let layout = args.layout.as_deref().unwrap_or(&config.layout);
+    EvalEnv::of(config, layout, args.max_steps.unwrap_or(config.max_steps))
+}
+
+/// The network saved at `checkpoint` playing in `plan`'s environment.
+fn network_setup(plan: &Plan, checkpoint: &Path, args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
+    let shape = NetShape::of_plan(plan);
+    let bytes = std::fs::read(checkpoint)
+        .with_context(|| format!("--policy: reading {}", checkpoint.display()))?;
+    let device = Device::flex();
+    let net = QNet::new(&shape, &device)
+        .and_then(|net| net.load_bytes(&bytes))
+        .map_err(|e| anyhow!("--policy {}: {e}", checkpoint.display()))?;
+    let env = plan_env(plan, args)?;
+    let obs_dim = shape.obs_dim;
+    Ok((
+        env,
+        Policy::Network(GreedyPolicy::new(net, obs_dim).map_err(anyhow::Error::msg)?),
+    ))
+}
+
+impl Policy {
+    fn act(&self, env: &mut EvalEnv, obs: &mut Vec<f32>) -> Result<usize> {
+        match (self, env) {
+            (Policy::Oracle(_), EvalEnv::Cart(c)) => Ok(cartpole_expert(&c.state())),
+            (Policy::Oracle(Some(planner)), e) => {
+                Ok(e.navigation().map_or(0, |n| planner.action(n.pose())))
+            }
+            (Policy::Oracle(None), _) => Ok(0),
+            (Policy::Network(policy), e) => {
+                obs.resize(e.env().obs_dim(), 0.0);
+                e.env().observe(obs);
+                policy.greedy(obs).map_err(|e| anyhow!("the policy: {e}"))
+            }
+        }
+    }
+}
+
+#[derive(Debug, serde::Serialize)]
+pub struct EvalReport {
+    pub episodes: u32,
+    /// Episodes that reached the goal (navigation) or the step limit (CartPole).
+    pub successes: u32,
+    /// Share of episodes that reached the goal (navigation) or the step limit (CartPole).
+    pub success_rate: f64,
+    /// Collisions over all episodes (navigation; 0 for CartPole).
+    pub collisions: u64,
+    /// Environment steps per episode.
+    pub mean_steps: f64,
+    /// Steps the policy chose the action of, per episode (fewer than the steps where the robot
+    /// decides only near obstacles).
+    pub mean_decisions: f64,
+    pub mean_reward: f64,
+}
+
+/// Runs `episodes` episodes; `frame` sees the environment after every step.
+fn run_episodes(
+    args: &PolicyArgs,
+    episodes: u32,
+    mut frame: impl FnMut(u32, &EvalEnv),
+) -> Result<EvalReport> {
+    let (mut env, policy) = setup(args)?;
+    let mut rng = Rng::new(derive_seed(args.seed, SeedStream::Eval, 0));
+    let mut obs = Vec::new();
+    let (mut successes, mut collisions, mut steps, mut reward) = (0u32, 0u64, 0u64, 0.0);
+    let mut decisions = 0u64;
+    for _ in 0..episodes {
+        env.env().reset(&mut rng);
+        let mut t = 0;
+        frame(t, &env);
+        loop {
+            let action = policy.act(&mut env, &mut obs)?;
+            let out = env.env().step(action);
+            t += out.steps;
+            decisions += 1;
+            reward += out.reward;
+            frame(t, &env);
+            if out.terminated || out.truncated {
+                let success = match &env {
+                    EvalEnv::Cart(_) => out.truncated,
+                    EvalEnv::Nav(_) | EvalEnv::Decide(_) => out.terminated,
+                };
+                successes += u32::from(success);
+                break;
+            }
+        }
+        steps += u64::from(t);
+        if let Some(n) = env.navigation() {
+            collisions += u64::from(n.collisions);
+        }
+    }
+    let n = f64::from(episodes.max(1));
+    Ok(EvalReport {
+        episodes,
+        successes,
+        success_rate: f64::from(successes) / n,
+        collisions,
+        mean_steps: steps as f64 / n,
+        mean_decisions: decisions as f64 / n,
+        mean_reward: reward / n,
+    })
+}
+
+/// Plays `episodes` greedy episodes of the policy `checkpoint` (a `<run>.bpk` in a results
+/// folder) from `bpa eval`'s starts (seed 0), in the environment it learnt in and under its
+/// experiment's decision rule.
+pub fn evaluate(checkpoint: &Path, episodes: u32) -> Result<EvalReport> {
+    let args = PolicyArgs {
+        env: EnvChoice::Navigation,
+        layout: None,
+        policy: checkpoint.display().to_string(),
+        max_steps: None,
+        seed: 0,
+        plan: None,
+        run: None,
+    };
+    run_episodes(&args, episodes, |_, _| {})
+}
+
+pub fn eval_main(args: &EvalArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes: must be at least 1");
+    }
+    let report = run_episodes(&args.run, args.episodes, |_, _| {})?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} episodes: success rate {:.1} %, {} collisions, mean steps {:.1} ({:.1} decisions), \
+             mean reward {:.2}",
+            report.episodes,
+            100.0 * report.success_rate,
+            report.collisions,
+            report.mean_steps,
+            report.mean_decisions,
+            report.mean_reward
+        );
+    }
+    Ok(())
+}
+
+pub fn render_main(args: &RenderArgs) -> Result<()> {
+    if args.run.env != EnvChoice::Navigation && args.run.policy == "oracle" {
+        bail!("--env: `bpa render` draws the navigation domain (give --env navigation)");
+    }
+    let mut poses: Vec<(u32, Pose2, Layout)> = Vec::new();
+    let report = run_episodes(&args.run, 1, |t, env| {
+        if let Some(n) = env.navigation() {
+            poses.push((t, n.pose(), n.layout().clone()));
+        }
+    })?;
+    if poses.is_empty() {
+        bail!("--policy: the checkpoint's plan is not a navigation experiment");
+    }
+    let every = if args.every > 0 {
+        args.every as usize
+    } else {
+        poses.len().div_ceil(48).max(1)
+    };
+    let mut frames: Vec<&(u32, Pose2, Layout)> = poses.iter().step_by(every).collect();
+    if let Some(last) = poses.last()
+        && frames.last().map(|f| f.0) != Some(last.0)
+    {
+        frames.push(last);
+    }
+    crate::strip::plot_frames(&args.out, &frames)?;
+    println!(
+        "{}: {} frames of an episode of {} steps (reward {:.1}, {})",
+        args.out.display(),
+        frames.len(),
+        report.mean_steps,
+        report.mean_reward,
+        if report.success_rate > 0.0 {
+            "goal reached"
+        } else {
+            "goal not reached"
+        }
+    );
+    Ok(())
+}
