@@ -166,170 +166,10 @@ pub fn main(cli: Cli) -> Result<()> {
             print_results(&dir, &summary);
             Ok(())
         }
-        Command::Learner(a) => {
-            let plan = load_plan(&a.role.plan)?;
-            let session = a.role.open_session(&plan, Role::Learner.name())?;
-            let options = bpa_learner::process::LearnerOptions {
-                checkpoint_dir: a.checkpoints,
-                resume: read_resume(a.resume.as_deref())?,
-                prune: !a.no_prune,
-                follow_launcher: !a.standalone,
-                workers: a.workers.map(|w| w as usize),
-            };
-            let result = bpa_learner::process::run(&plan, &session, &options);
-            let _ = session.close().wait();
-            let r = result?;
-            write_report(
-                a.role.report.as_deref(),
-                ProcessReport {
-                    role: "learner".into(),
-                    rejected: r.rejected,
-                    peak_rss_mb: peak_rss_mb(),
-                    stop_reason: r.stop_reason,
-                    transitions: r.transitions,
-                    active_seconds: r.active_seconds,
-                    consumed: r.consumed,
-                    updates: r.updates,
-                    checkpoints: r.checkpoints,
-                    checkpoint_bytes: r.checkpoint_bytes,
-                    checkpoint_seconds: r.checkpoint_seconds,
-                    resumed_at: r.resumed_at,
-                    ..Default::default()
-                },
-            )
-        }
-        Command::Actor(a) => {
-            let plan = load_plan(&a.role.plan)?;
-            let session = a.role.open_session(&plan, bpa_protocol::access::ACTOR)?;
-            let (role, result) = match (a.index, a.of) {
-                (Some(index), Some(of)) => {
-                    let assignments = plan.assignments(of);
-                    let Some(assignment) = assignments.get(index) else {
-                        let _ = session.close().wait();
-                        bail!(
-                            "--index {index} but only {} actor processes have work",
-                            assignments.len()
-                        );
-                    };
-                    let r = bpa_actors::process::run(&plan, assignment, &session);
-                    (format!("actor-{index}"), r)
-                }
-                _ => {
-                    let id = a.id.clone().unwrap_or_else(bpa_actors::pool::actor_id);
-                    eprintln!("joining the actor pool of `{}` as {id}", plan.config.name);
-                    let r = bpa_actors::pool::join(&plan, &session, &id, a.max_runs);
-                    (id, r)
-                }
-            };
-            let _ = session.close().wait();
-            let r = result?;
-            write_report(
-                a.role.report.as_deref(),
-                ProcessReport {
-                    role,
-                    rejected: r.rejected,
-                    peak_rss_mb: peak_rss_mb(),
-                    stop_reason: r.stop_reason,
-                    transitions: r.transitions,
-                    advice_missed: r.advice_missed,
-                    rounds: r.rounds,
-                    advice_wait_seconds: r.advice_wait_seconds,
-                    produced: r.produced,
-                    ..Default::default()
-                },
-            )
-        }
-        Command::Advisor(a) => {
-            let plan = load_plan(&a.role.plan)?;
-            let resume = read_resume(a.resume.as_deref())?;
-            let root = a
-                .out
-                .as_ref()
-                .map(|d| bpa_results::episodes::checkpoints_dir(d));
-            // A restart takes the model its predecessor saved. One that died before saving it
-            // (or while writing it) fits again: the fit is seeded, so the model is the same.
-            let saved = match (&root, a.resume.is_some()) {
-                (Some(root), true) => match bpa_advisor::saving::load_clusters(root) {
-                    Ok(clusters) => Some(clusters),
-                    Err(e) => {
-                        tracing::warn!("no saved cluster model to take up ({e:#}): fitting again");
-                        None
-                    }
-                },
-                _ => None,
-            };
-            let refit = saved.is_none();
-            let (mut core, fitted) = bpa_advisor::process::build(&plan, saved)?;
-            let mut saving = None;
-            if let (Some(dir), Some(root)) = (&a.out, &root) {
-                if refit {
-                    bpa_results::report::write_advisor_fit(dir, &fitted)?;
-                    bpa_advisor::saving::save_clusters(root, core.clusters())?;
-                }
-                bpa_advisor::saving::restore_runs(&mut core, &plan, root, &resume)?;
-                saving = Some(bpa_advisor::saving::Saving::new(
-                    &plan,
-                    root.clone(),
-                    &resume,
-                    !a.no_prune,
-                ));
-            }
-            let session = a.role.open_session(&plan, Role::Advisor.name())?;
-            let result =
-                bpa_advisor::process::run(&plan, &session, core, !a.standalone, saving, &resume);
-            let _ = session.close().wait();
-            let r = result?;
-            write_report(
-                a.role.report.as_deref(),
-                ProcessReport {
-                    role: "advisor".into(),
-                    rejected: r.rejected,
-                    peak_rss_mb: peak_rss_mb(),
-                    stop_reason: r.stop_reason,
-                    transitions: r.queries,
-                    checkpoints: r.checkpoints,
-                    asked: r
-                        .asked
-                        .iter()
-                        .filter_map(|(&run, &n)| {
-                            Some((plan.runs.get(run as usize)?.name.clone(), n))
-                        })
-                        .collect(),
-                    ..Default::default()
-                },
-            )
-        }
-        Command::Human(a) => {
-            let plan = load_plan(&a.role.plan)?;
-            let token = match a
-                .token
-                .or_else(|| std::env::var(bpa_launch::children::TOKEN_ENV).ok())
-            {
-                Some(t) => t,
-                None => bpa_human::web::new_token()?,
-            };
-            let session = a.role.open_session(&plan, Role::Human.name())?;
-            let options = bpa_human::node::NodeOptions {
-                http: a.http,
-                token,
-                allow_remote: a.allow_remote,
-                follow_launcher: !a.standalone,
-            };
-            let result = bpa_human::node::run(&plan, &session, &options);
-            let _ = session.close().wait();
-            let r = result?;
-            write_report(
-                a.role.report.as_deref(),
-                ProcessReport {
-                    role: "human".into(),
-                    rejected: r.rejected,
-                    peak_rss_mb: peak_rss_mb(),
-                    stop_reason: r.stop_reason,
-                    transitions: r.answered.values().map(|v| v.0).sum(),
-                    ..Default::default()
-                },
-            )
-        }
+        Command::Learner(a) => run_learner(a),
+        Command::Actor(a) => run_actor(a),
+        Command::Advisor(a) => run_advisor(a),
+        Command::Human(a) => run_human(a),
         Command::Report { dir } => {
             let plan = results_plan(&dir)?;
             let summary = bpa_results::report::write_all(&plan, &dir, f64::NAN, Vec::new())?;
@@ -346,6 +186,182 @@ pub fn main(cli: Cli) -> Result<()> {
         Command::Render(args) => bpa_results::eval::render_main(&args),
         Command::Keys(KeysCommand::Init { dir, router_listen }) => keys_init(&dir, &router_listen),
     }
+}
+
+/// `bpa learner`: the learner process, its report at exit.
+fn run_learner(a: LearnerArgs) -> Result<()> {
+    let plan = load_plan(&a.role.plan)?;
+    let session = a.role.open_session(&plan, Role::Learner.name())?;
+    let options = bpa_learner::process::LearnerOptions {
+        checkpoint_dir: a.checkpoints,
+        resume: read_resume(a.service.resume.as_deref())?,
+        prune: !a.service.no_prune,
+        follow_launcher: !a.service.standalone,
+        workers: a.workers.map(|w| w as usize),
+    };
+    let result = bpa_learner::process::run(&plan, &session, &options);
+    let _ = session.close().wait();
+    let r = result?;
+    write_report(
+        a.role.report.as_deref(),
+        ProcessReport {
+            role: "learner".into(),
+            rejected: r.rejected,
+            peak_rss_mb: peak_rss_mb(),
+            stop_reason: r.stop_reason,
+            transitions: r.transitions,
+            active_seconds: r.active_seconds,
+            consumed: r.consumed,
+            updates: r.updates,
+            checkpoints: r.checkpoints,
+            checkpoint_bytes: r.checkpoint_bytes,
+            checkpoint_seconds: r.checkpoint_seconds,
+            resumed_at: r.resumed_at,
+            ..Default::default()
+        },
+    )
+}
+
+/// `bpa actor`: one actor process (a fixed share with --index/--of, else a pool actor), its report at exit.
+fn run_actor(a: ActorArgs) -> Result<()> {
+    let plan = load_plan(&a.role.plan)?;
+    let session = a.role.open_session(&plan, bpa_protocol::access::ACTOR)?;
+    let (role, result) = match (a.index, a.of) {
+        (Some(index), Some(of)) => {
+            let assignments = plan.assignments(of);
+            let Some(assignment) = assignments.get(index) else {
+                let _ = session.close().wait();
+                bail!(
+                    "--index {index} but only {} actor processes have work",
+                    assignments.len()
+                );
+            };
+            let r = bpa_actors::process::run(&plan, assignment, &session);
+            (format!("actor-{index}"), r)
+        }
+        _ => {
+            let id = a.id.clone().unwrap_or_else(bpa_actors::pool::actor_id);
+            eprintln!("joining the actor pool of `{}` as {id}", plan.config.name);
+            let r = bpa_actors::pool::join(&plan, &session, &id, a.max_runs);
+            (id, r)
+        }
+    };
+    let _ = session.close().wait();
+    let r = result?;
+    write_report(
+        a.role.report.as_deref(),
+        ProcessReport {
+            role,
+            rejected: r.rejected,
+            peak_rss_mb: peak_rss_mb(),
+            stop_reason: r.stop_reason,
+            transitions: r.transitions,
+            advice_missed: r.advice_missed,
+            rounds: r.rounds,
+            advice_wait_seconds: r.advice_wait_seconds,
+            produced: r.produced,
+            ..Default::default()
+        },
+    )
+}
+
+/// `bpa advisor`: the clusters (fitted, or the saved model of a restart), the checkpoints, the advisor process, its report at exit.
+fn run_advisor(a: AdvisorArgs) -> Result<()> {
+    let plan = load_plan(&a.role.plan)?;
+    let resume = read_resume(a.service.resume.as_deref())?;
+    let root = a
+        .out
+        .as_ref()
+        .map(|d| bpa_results::episodes::checkpoints_dir(d));
+    // A restart takes the model its predecessor saved. One that died before saving it
+    // (or while writing it) fits again: the fit is seeded, so the model is the same.
+    let saved = match (&root, a.service.resume.is_some()) {
+        (Some(root), true) => match bpa_advisor::saving::load_clusters(root) {
+            Ok(clusters) => Some(clusters),
+            Err(e) => {
+                tracing::warn!("no saved cluster model to take up ({e:#}): fitting again");
+                None
+            }
+        },
+        _ => None,
+    };
+    let refit = saved.is_none();
+    let (mut core, fitted) = bpa_advisor::process::build(&plan, saved)?;
+    let mut saving = None;
+    if let (Some(dir), Some(root)) = (&a.out, &root) {
+        if refit {
+            bpa_results::report::write_advisor_fit(dir, &fitted)?;
+            bpa_advisor::saving::save_clusters(root, core.clusters())?;
+        }
+        bpa_advisor::saving::restore_runs(&mut core, &plan, root, &resume)?;
+        saving = Some(bpa_advisor::saving::Saving::new(
+            &plan,
+            root.clone(),
+            &resume,
+            !a.service.no_prune,
+        ));
+    }
+    let session = a.role.open_session(&plan, Role::Advisor.name())?;
+    let result = bpa_advisor::process::run(
+        &plan,
+        &session,
+        core,
+        !a.service.standalone,
+        saving,
+        &resume,
+    );
+    let _ = session.close().wait();
+    let r = result?;
+    write_report(
+        a.role.report.as_deref(),
+        ProcessReport {
+            role: "advisor".into(),
+            rejected: r.rejected,
+            peak_rss_mb: peak_rss_mb(),
+            stop_reason: r.stop_reason,
+            transitions: r.queries,
+            checkpoints: r.checkpoints,
+            asked: r
+                .asked
+                .iter()
+                .filter_map(|(&run, &n)| Some((plan.runs.get(run as usize)?.name.clone(), n)))
+                .collect(),
+            ..Default::default()
+        },
+    )
+}
+
+/// `bpa human`: the human node's page and the node, its report at exit.
+fn run_human(a: HumanArgs) -> Result<()> {
+    let plan = load_plan(&a.role.plan)?;
+    let token = match a
+        .token
+        .or_else(|| std::env::var(bpa_launch::children::TOKEN_ENV).ok())
+    {
+        Some(t) => t,
+        None => bpa_human::web::new_token()?,
+    };
+    let session = a.role.open_session(&plan, Role::Human.name())?;
+    let options = bpa_human::node::NodeOptions {
+        http: a.http,
+        token,
+        allow_remote: a.allow_remote,
+        follow_launcher: !a.standalone,
+    };
+    let result = bpa_human::node::run(&plan, &session, &options);
+    let _ = session.close().wait();
+    let r = result?;
+    write_report(
+        a.role.report.as_deref(),
+        ProcessReport {
+            role: "human".into(),
+            rejected: r.rejected,
+            peak_rss_mb: peak_rss_mb(),
+            stop_reason: r.stop_reason,
+            transitions: r.answered.values().map(|v| v.0).sum(),
+            ..Default::default()
+        },
+    )
 }
 
 fn keys_init(dir: &Path, router_listen: &str) -> Result<()> {

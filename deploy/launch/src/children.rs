@@ -17,7 +17,8 @@ use bpa_protocol::session::SessionArgs;
 
 use crate::launcher::{RunOptions, peak_rss_mb};
 use crate::role_args::{
-    ActorArgs, AdvisorArgs, HumanArgs, LearnerArgs, RoleArgs, ZenohFlags, command_line,
+    ActorArgs, AdvisorArgs, HumanArgs, LearnerArgs, RoleArgs, ServiceFlags, ZenohFlags,
+    command_line,
 };
 use bpa_results::report::ProcessReport;
 
@@ -309,10 +310,13 @@ pub(crate) fn start_services(
         let args = LearnerArgs {
             role: spawner.role_args("learner"),
             checkpoints: Some(bpa_results::episodes::checkpoints_dir(out)),
-            resume: resume.clone(),
-            // The launcher prunes the checkpoints (boundaries the learner and the advisor share).
-            no_prune: true,
-            standalone: false,
+            service: ServiceFlags {
+                resume: resume.clone(),
+                // The launcher prunes the checkpoints (boundaries the learner and the advisor
+                // share).
+                no_prune: true,
+                standalone: false,
+            },
             workers: Some(workers),
         };
         children.push(spawner.spawn("learner", &args, Vec::new(), &[])?);
@@ -325,10 +329,12 @@ pub(crate) fn start_services(
         let args = AdvisorArgs {
             role: spawner.role_args("advisor"),
             out: Some(out.to_path_buf()),
-            resume: resume.clone(),
-            // The launcher prunes checkpoints when it runs the learner too.
-            no_prune: options.spawn_learner,
-            standalone: false,
+            service: ServiceFlags {
+                resume: resume.clone(),
+                // The launcher prunes checkpoints when it runs the learner too.
+                no_prune: options.spawn_learner,
+                standalone: false,
+            },
         };
         children.push(spawner.spawn("advisor", &args, Vec::new(), &[])?);
     }

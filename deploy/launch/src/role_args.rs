@@ -105,6 +105,23 @@ impl RoleArgs {
     }
 }
 
+/// What the learner and the advisor, the two services that keep checkpoints, both take.
+#[derive(Args, Serialize, Default)]
+pub struct ServiceFlags {
+    /// Take the runs up at the episodes this resume.json names (written by `bpa run` / `bpa
+    /// resume` before a restart), from the checkpoints (the advisor's under --out, with its
+    /// saved cluster model instead of a new fit).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Keep every checkpoint (the launcher that started this process prunes them, keeping
+    /// boundaries the learner and the advisor share).
+    #[arg(long)]
+    pub no_prune: bool,
+    /// Keep running when the launcher goes away (for a process started by hand).
+    #[arg(long)]
+    pub standalone: bool,
+}
+
 #[derive(Args, Serialize)]
 pub struct LearnerArgs {
     #[command(flatten)]
@@ -114,17 +131,9 @@ pub struct LearnerArgs {
     /// checkpoint table) and write RUN.bpk policies at exit.
     #[arg(long)]
     pub checkpoints: Option<PathBuf>,
-    /// Take the runs up at the episodes this resume.json names (written by `bpa run` /
-    /// `bpa resume` before a restart), from the checkpoints.
-    #[arg(long)]
-    pub resume: Option<PathBuf>,
-    /// Keep every checkpoint (the launcher that started this process prunes them, keeping
-    /// boundaries the learner and the advisor share).
-    #[arg(long)]
-    pub no_prune: bool,
-    /// Keep running when the launcher goes away (for a learner started by hand).
-    #[arg(long)]
-    pub standalone: bool,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub service: ServiceFlags,
     /// Threads that train runs [default: one per core, at most one per run]. A run's numbers
     /// do not depend on it.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
@@ -140,16 +149,9 @@ pub struct AdvisorArgs {
     /// run checkpoints under its checkpoints/.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Take the runs up at the episodes this resume.json names, from the checkpoints under
-    /// --out (the saved cluster model instead of a new fit).
-    #[arg(long)]
-    pub resume: Option<PathBuf>,
-    /// Keep every checkpoint (the launcher that started this process prunes them).
-    #[arg(long)]
-    pub no_prune: bool,
-    /// Keep running when the launcher goes away (for an advisor started by hand).
-    #[arg(long)]
-    pub standalone: bool,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub service: ServiceFlags,
 }
 
 #[derive(Args, Serialize)]
@@ -305,9 +307,11 @@ mod tests {
         let learner = round_trip(&LearnerArgs {
             role: role(true),
             checkpoints: Some("results/x/checkpoints".into()),
-            resume: Some("results/x/resume.json".into()),
-            no_prune: true,
-            standalone: false,
+            service: ServiceFlags {
+                resume: Some("results/x/resume.json".into()),
+                no_prune: true,
+                standalone: false,
+            },
             workers: Some(3),
         });
         let text: Vec<_> = learner.iter().map(|a| a.to_string_lossy()).collect();
@@ -329,9 +333,11 @@ mod tests {
         round_trip(&AdvisorArgs {
             role: role(false),
             out: Some("results/x".into()),
-            resume: None,
-            no_prune: false,
-            standalone: true,
+            service: ServiceFlags {
+                resume: None,
+                no_prune: false,
+                standalone: true,
+            },
         });
         round_trip(&HumanArgs {
             role: role(true),

@@ -5,7 +5,8 @@
 //!   per-configuration figures.
 //! - [`advice_log`]: a human run's `advice.csv` and the person measured as an advisor.
 //! - [`restarts`]: `restarts.json`, the record of restarts.
-//! - [`report`]: `summary.json` and `report.md`; [`future_work`]: its section on reuse-first
+//! - [`report`]: `summary.json` and the report's files; [`markdown`]: `report.md`, section by
+//!   section; [`future_work`]: its section on reuse-first
 //!   agents and the number of clusters; [`reference`](mod@reference): the authors' CartPole logs, summarised
 //!   like ours; [`seed_stats`]: collapsed and never-learnt runs, bootstrap intervals.
 //! - [`plot`]: `rewards.png`, `elbow.png`, `clusters.png`; [`plot_points`]: `questions.png`,
@@ -17,6 +18,7 @@ pub mod advice_log;
 pub mod episodes;
 pub mod eval;
 pub mod future_work;
+pub mod markdown;
 pub mod plot;
 pub mod plot_points;
 pub mod reference;
