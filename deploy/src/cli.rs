@@ -222,7 +222,8 @@ fn run_learner(a: LearnerArgs) -> Result<()> {
     )
 }
 
-/// `bpa actor`: one actor process (a fixed share with --index/--of, else a pool actor), its report at exit.
+/// `bpa actor`: one actor process (a fixed share with --index/--of, else a pool actor), its
+/// report at exit.
 fn run_actor(a: ActorArgs) -> Result<()> {
     let plan = load_plan(&a.role.plan)?;
     let session = a.role.open_session(&plan, bpa_protocol::access::ACTOR)?;
@@ -265,7 +266,8 @@ fn run_actor(a: ActorArgs) -> Result<()> {
     )
 }
 
-/// `bpa advisor`: the clusters (fitted, or the saved model of a restart), the checkpoints, the advisor process, its report at exit.
+/// `bpa advisor`: the clusters (fitted, or the saved model of a restart), the checkpoints, the
+/// advisor process, its report at exit.
 fn run_advisor(a: AdvisorArgs) -> Result<()> {
     let plan = load_plan(&a.role.plan)?;
     let resume = read_resume(a.service.resume.as_deref())?;

@@ -58,7 +58,9 @@ impl CheckpointKind {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("checkpoint {}: {problem}", path.display())]
 pub struct CheckpointError {
+    /// The file.
     pub path: PathBuf,
+    /// What is wrong with it.
     pub problem: String,
 }
 
@@ -230,6 +232,7 @@ pub fn newest_valid(
 /// it to the learner and the advisor (`--resume`); actors learn theirs from the weights.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ResumePoints {
+    /// Each run's episode to take up at, by run name (absent: from the start).
     pub runs: BTreeMap<String, u64>,
     /// The lease each run of the actor pool is held under from now on (runs not named: 0).
     #[serde(default)]
@@ -237,20 +240,24 @@ pub struct ResumePoints {
 }
 
 impl ResumePoints {
+    /// The episode `run` resumes at (0: afresh).
     pub fn episode_of(&self, run: &str) -> u64 {
         self.runs.get(run).copied().unwrap_or(0)
     }
 
+    /// The lease `run` resumes under (0: none yet).
     pub fn lease_of(&self, run: &str) -> u32 {
         self.leases.get(run).copied().unwrap_or(0)
     }
 
+    /// Reads a `resume.json`; the error names the file.
     pub fn read(path: &Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| format!("reading {}: {e}", path.display()))?;
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
     }
 
+    /// Writes a `resume.json`; the error names the file.
     pub fn write(&self, path: &Path) -> Result<(), String> {
         let text = serde_json::to_string_pretty(self).map_err(|e| e.to_string())?;
         std::fs::write(path, text).map_err(|e| format!("writing {}: {e}", path.display()))

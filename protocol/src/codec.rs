@@ -27,20 +27,35 @@ pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
 pub enum MessageKind {
+    /// `TransitionBatch`.
     TransitionBatch = 1,
+    /// `PolicyWeights`.
     PolicyWeights = 2,
+    /// `EpisodeStats`.
     EpisodeStats = 3,
+    /// `Control`.
     Control = 4,
+    /// `AdviceQuery`.
     AdviceQuery = 5,
+    /// `AdviceReply`.
     AdviceReply = 6,
+    /// `PprUpdate`.
     PprUpdate = 7,
+    /// `ClusterModel`.
     ClusterModel = 8,
+    /// `HumanQuery`.
     HumanQuery = 9,
+    /// `HumanAnswer`.
     HumanAnswer = 10,
+    /// `AdviceRecord`.
     AdviceRecord = 11,
+    /// `LeaseRequest`.
     LeaseRequest = 12,
+    /// `LeaseGrant`.
     LeaseGrant = 13,
+    /// `AdviceRound`.
     AdviceRound = 14,
+    /// `AdviceRoundReply`.
     AdviceRoundReply = 15,
 }
 
@@ -71,31 +86,68 @@ impl MessageKind {
 
 /// A type that travels on a channel.
 pub trait Message: Serialize + DeserializeOwned {
+    /// The kind byte this message is sent with.
     const KIND: MessageKind;
 }
 
+/// Why a message could not be encoded.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum EncodeError {
+    /// The message would exceed the size limit.
     #[error("message of {len} bytes exceeds the limit of {max} bytes")]
-    TooLarge { len: usize, max: usize },
+    TooLarge {
+        /// The message's size.
+        len: usize,
+        /// The largest allowed.
+        max: usize,
+    },
+    /// postcard refused the value.
     #[error("postcard could not encode the message: {0}")]
     Postcard(String),
 }
 
+/// Why bytes are not a message of the expected kind; never a panic.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum DecodeError {
+    /// The bytes exceed the size limit.
     #[error("message of {len} bytes exceeds the limit of {max} bytes")]
-    TooLarge { len: usize, max: usize },
+    TooLarge {
+        /// The bytes' length.
+        len: usize,
+        /// The largest allowed.
+        max: usize,
+    },
+    /// The bytes end inside the named part.
     #[error("truncated message: {0}")]
     Truncated(&'static str),
+    /// The envelope does not start with `BP`.
     #[error("not a BPA message (bad magic bytes)")]
     BadMagic,
+    /// Another protocol version.
     #[error("protocol version {got}, this build speaks {expected}")]
-    WrongVersion { got: u16, expected: u16 },
+    WrongVersion {
+        /// The version in the envelope.
+        got: u16,
+        /// Ours (`PROTOCOL_VERSION`).
+        expected: u16,
+    },
+    /// Another kind of message.
     #[error("expected a {expected:?} message, got kind byte {got}")]
-    WrongKind { got: u8, expected: MessageKind },
+    WrongKind {
+        /// The kind byte in the envelope.
+        got: u8,
+        /// The kind asked for.
+        expected: MessageKind,
+    },
+    /// The body does not decode as the kind.
     #[error("malformed {kind:?} body: {detail}")]
-    Malformed { kind: MessageKind, detail: String },
+    Malformed {
+        /// The kind.
+        kind: MessageKind,
+        /// postcard's error.
+        detail: String,
+    },
+    /// This many bytes follow the message.
     #[error("{0} trailing bytes after the message")]
     TrailingBytes(usize),
 }

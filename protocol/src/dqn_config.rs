@@ -6,12 +6,16 @@ use serde::{Deserialize, Serialize};
 /// Bounds on what a config may ask of the learner's memory, checked at load so that a typo
 /// fails with the field's name instead of an allocation failure minutes into a run.
 pub const MAX_REPLAY_CAPACITY: usize = 100_000_000;
+/// The largest `dqn.batch_size` a config may ask for.
 pub const MAX_BATCH_SIZE: usize = 65_536;
 
+/// The TD loss.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Loss {
+    /// Mean squared error (the authors').
     Mse,
+    /// Huber (smooth L1).
     Huber,
 }
 
@@ -116,6 +120,7 @@ pub enum StoredReward {
     Paper,
 }
 
+/// The `[dqn]` table: network, optimiser, replay and update rule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DqnConfig {
@@ -125,18 +130,25 @@ pub struct DqnConfig {
     pub conv_layers: Vec<[usize; 2]>,
     /// Hidden layer widths of the dense part of the Q-network (ReLU between layers).
     pub hidden: Vec<usize>,
+    /// The optimiser's learning rate (at the start, with a decay).
     pub learning_rate: f64,
     /// The learning rate falls linearly from `learning_rate` to this over
     /// `learning_rate_decay_updates` updates, then stays; equal to `learning_rate`: constant.
     pub learning_rate_end: f64,
+    /// Updates over which the learning rate goes to `learning_rate_end` (0: constant).
     pub learning_rate_decay_updates: u64,
+    /// The discount factor γ.
     pub gamma: f64,
+    /// The TD loss.
     pub loss: Loss,
+    /// The optimiser.
     pub optimizer: OptimizerKind,
     /// The optimiser's ε (Adam: added to √v̂ after bias correction as burn does; Nadam: as
     /// Keras does).
     pub optimizer_epsilon: f64,
+    /// Transitions the replay memory holds at most (the oldest go first).
     pub replay_capacity: usize,
+    /// Transitions per minibatch.
     pub batch_size: usize,
     /// Transitions the replay must hold before the first update.
     pub learning_starts: usize,
@@ -153,6 +165,7 @@ pub struct DqnConfig {
     pub double_dqn: bool,
     /// Clip each gradient to this L2 norm before the Adam step; 0 = no clipping.
     pub grad_clip_norm: f64,
+    /// Which reward the replay stores: the environment's, or the authors' CartPole rewrite.
     pub stored_reward: StoredReward,
     /// How a training event makes its steps (default: `independent-minibatches`).
     #[serde(default)]

@@ -4,15 +4,18 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::env_facts::{NAV_IMAGE_SIDE, NAV_SENSOR_RANGE_M, NAV_SENSOR_VALUES};
 
+/// The environment of an experiment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum EnvKind {
+    /// gymnasium's CartPole-v1.
     Cartpole,
     /// The domestic-robot navigation flat on rapier2d (paper 4.2).
     Navigation,
 }
 
 impl EnvKind {
+    /// The name in experiment files, run names and the human page.
     pub fn name(self) -> &'static str {
         match self {
             EnvKind::Cartpole => "cartpole",
@@ -36,9 +39,11 @@ fn default_layout() -> String {
     "rooms".into()
 }
 
+/// The `[env]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnvConfig {
+    /// Which environment.
     pub kind: EnvKind,
     /// Episode step limit (truncation): 200 for CartPole-v0, 500 for v1.
     pub max_steps: u32,
@@ -106,6 +111,7 @@ impl EnvConfig {
         }
     }
 
+    /// Actions the agent chooses among.
     pub fn num_actions(&self) -> usize {
         self.kind.num_actions()
     }

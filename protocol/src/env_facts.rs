@@ -21,6 +21,7 @@ pub const NAV_SENSOR_RANGE_M: f32 = 5.0;
 pub const NAV_ACTIONS: usize = 3;
 
 impl EnvKind {
+    /// Actions the agent chooses among.
     pub fn num_actions(self) -> usize {
         match self {
             EnvKind::Cartpole => CARTPOLE_ACTIONS,

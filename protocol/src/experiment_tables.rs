@@ -7,18 +7,41 @@ use serde::{Deserialize, Serialize};
 use crate::keys::check_chunk;
 use crate::plan::{AgentKind, FieldError, NO_ADVISOR, Schedule, check, field_error};
 
+/// The `[epsilon]` table: how ε falls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "schedule", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum EpsilonConfig {
     /// The authors' code, per episode `e`: `ε_e = max(min, min(start·decay^e, 1 - log10((e+1)·decay)))`.
-    Paper { start: f64, decay: f64, min: f64 },
+    Paper {
+        /// ε at the first episode.
+        start: f64,
+        /// The per-episode factor.
+        decay: f64,
+        /// The floor.
+        min: f64,
+    },
     /// The authors' robot (`Supervisor.py`): after each episode `ε ← ε·decay` while `ε > min`;
     /// no log10 cap (their `get_epsilon` is never called).
-    EpisodeDecay { start: f64, decay: f64, min: f64 },
+    EpisodeDecay {
+        /// ε at the first episode.
+        start: f64,
+        /// The factor after each episode.
+        decay: f64,
+        /// The floor.
+        min: f64,
+    },
     /// Linear in environment steps from `start` to `end` over `steps`, then `end`.
-    Linear { start: f64, end: f64, steps: u64 },
+    Linear {
+        /// ε at step 0.
+        start: f64,
+        /// ε from `steps` on.
+        end: f64,
+        /// Environment steps from `start` to `end`.
+        steps: u64,
+    },
 }
 
+/// The `[actors]` table: how many actor processes, streams per run, batches.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActorsConfig {
@@ -73,9 +96,11 @@ pub struct AdviceConfig {
     pub ppr_initial: f64,
     /// Drop of every entry's reuse probability per step of the run.
     pub ppr_decay: f64,
+    /// Which action a persistent run's table stores when advice is given.
     pub ppr_stores: PprStores,
     /// k-means clusters; 0 = the knee of the elbow curve for k = 1..=elbow_k_max.
     pub clusters: u32,
+    /// The largest k the elbow method tries (with `clusters = 0`).
     pub elbow_k_max: u32,
     /// Indices into the advisor's view of a state that k-means clusters on (see
     /// `EnvConfig::advisor_view_names`); empty: the environment's default.
@@ -96,9 +121,11 @@ fn default_reuse_first_min_probability() -> f64 {
     0.5
 }
 
+/// The `[grid]` table: the configurations an experiment runs, each over every seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridConfig {
+    /// Agent kinds.
     pub agents: Vec<AgentKind>,
     /// Advisor profiles; `none` for baseline agents (the advisor service arrives with issue 3).
     pub advisors: Vec<String>,
@@ -113,6 +140,7 @@ pub struct GridConfig {
 }
 
 impl EpsilonConfig {
+    /// Checks the schedule's values.
     pub fn check(&self) -> Result<(), FieldError> {
         match *self {
             EpsilonConfig::Paper { start, decay, min }
@@ -172,6 +200,7 @@ impl ActorsConfig {
 }
 
 impl AdviceConfig {
+    /// Checks the values a deserialiser cannot check by type.
     pub fn check(&self) -> Result<(), FieldError> {
         let v = self;
         check(

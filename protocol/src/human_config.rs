@@ -35,14 +35,17 @@ pub enum OnLeave {
     Continue,
 }
 
+/// The `[human]` table: how a person advises the human runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HumanConfig {
+    /// Real time at a pace, or a step per key.
     pub mode: HumanMode,
     /// Pace of human runs (the page changes it live); simulated runs are never slowed.
     pub steps_per_second: f64,
     /// `turns`: how long a step waits for a key, ms.
     pub deadline_ms: u64,
+    /// What a run does when its page closes.
     pub on_leave: OnLeave,
 }
 

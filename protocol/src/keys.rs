@@ -15,10 +15,15 @@
 /// The per-run channels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Channel {
+    /// Transition batches, actor → learner.
     Transitions,
+    /// Policy weights, learner → actors.
     Weights,
+    /// Episode stats, actor → launcher.
     Stats,
+    /// A run's advice queries (human runs), actor → advisor.
     Advice,
+    /// PPR table updates, advisor → actors.
     Ppr,
     /// The advisor asks the human node about a step of a human run.
     Human,
@@ -27,6 +32,7 @@ pub enum Channel {
 }
 
 impl Channel {
+    /// Every channel.
     pub const ALL: [Channel; 7] = [
         Channel::Transitions,
         Channel::Weights,
@@ -37,6 +43,7 @@ impl Channel {
         Channel::AdviceLog,
     ];
 
+    /// The channel's key chunk.
     pub fn name(self) -> &'static str {
         match self {
             Channel::Transitions => "transitions",
@@ -74,14 +81,18 @@ pub fn check_chunk(chunk: &str) -> Result<(), String> {
 /// The processes that announce themselves with a liveliness token (`alive/<role>`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
+    /// `bpa run`.
     Launcher,
+    /// The learner.
     Learner,
+    /// The advisor service.
     Advisor,
     /// The human advisor node (`bpa human`).
     Human,
 }
 
 impl Role {
+    /// The role's key chunk and access identity.
     pub const fn name(self) -> &'static str {
         match self {
             Role::Launcher => "launcher",
@@ -99,6 +110,7 @@ pub struct Keys {
 }
 
 impl Keys {
+    /// The keys of `experiment`, whose name must be one key chunk.
     pub fn new(experiment: &str) -> Result<Self, String> {
         check_chunk(experiment)?;
         Ok(Keys {
@@ -118,6 +130,7 @@ impl Keys {
         format!("{ROOT}/**")
     }
 
+    /// The experiment's name.
     pub fn experiment(&self) -> &str {
         &self.experiment
     }

@@ -57,6 +57,7 @@ pub const FLAG_EPISODE_END: u8 = 2;
 /// Consecutive transitions of one environment stream of one run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TransitionBatch {
+    /// The run's index in the plan (`Plan::runs`).
     pub run: u32,
     /// Actor index within the run (several actors may feed one run).
     pub actor: u32,
@@ -65,9 +66,11 @@ pub struct TransitionBatch {
     /// `len × obs_dim` values: f32 little endian, or for image observations (which the plan
     /// says) one byte per value, standing for `byte / 255`.
     pub states: ByteBuf,
+    /// `len` actions, one byte each.
     pub actions: ByteBuf,
     /// `len` f32: the reward stored for learning (may differ from the environment's).
     pub rewards: ByteBuf,
+    /// `len × obs_dim` values, as `states`: the state each transition led to.
     pub next_states: ByteBuf,
     /// `len` bytes of `FLAG_*` bits.
     pub flags: ByteBuf,
@@ -81,9 +84,11 @@ pub struct TransitionBatch {
 }
 
 impl TransitionBatch {
+    /// Transitions in the batch.
     pub fn len(&self) -> usize {
         self.actions.len()
     }
+    /// Whether the batch holds no transition.
     pub fn is_empty(&self) -> bool {
         self.actions.is_empty()
     }
@@ -142,6 +147,7 @@ impl Message for TransitionBatch {
 /// The current policy of one run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyWeights {
+    /// The run's index in the plan.
     pub run: u32,
     /// Episodes of the run the learner had consumed when it published these weights
     /// (`sync` actors wait for `version >= episodes they finished`).
@@ -172,7 +178,9 @@ impl Message for PolicyWeights {
 /// One finished episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeStats {
+    /// The run's index in the plan.
     pub run: u32,
+    /// The sending actor's index within the run.
     pub actor: u32,
     /// Index of the episode within this actor's stream, warm-up episodes included.
     pub episode: u64,
@@ -189,6 +197,7 @@ pub struct EpisodeStats {
     pub interactions: u32,
     /// Steps on which a PPR action was reused.
     pub reuses: u32,
+    /// ε at the episode's last step.
     pub epsilon: f64,
     /// Wall milliseconds the episode took in the actor (waiting for weights included).
     pub wall_ms: u64,
@@ -231,18 +240,35 @@ impl Message for EpisodeStats {
 
 // ---- control: launcher -> everyone ------------------------------------------------------------
 
+/// What the launcher tells every process of the experiment (on `control`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Control {
     /// Every run is finished (or the experiment is aborted): flush, save and exit.
-    Stop { reason: String },
+    Stop {
+        /// Why.
+        reason: String,
+    },
     /// One run is finished (solved early): its actors stop stepping it.
-    EndRun { run: u32 },
+    EndRun {
+        /// The run's index in the plan.
+        run: u32,
+    },
     /// The actor holding `run` died: the learner and the advisor take the run back to its
     /// checkpoint at `episode` (0: afresh), and from now on count only messages of `lease`.
-    Rollback { run: u32, episode: u64, lease: u32 },
+    Rollback {
+        /// The run's index in the plan.
+        run: u32,
+        /// The checkpoint's episode boundary.
+        episode: u64,
+        /// The run's new lease.
+        lease: u32,
+    },
     /// The launcher restarts its processes from the checkpoints: every process stops as on
     /// `Stop`, except the actors of the pool, which drop their runs and ask for leases again.
-    Restart { reason: String },
+    Restart {
+        /// Why.
+        reason: String,
+    },
 }
 
 impl Message for Control {
@@ -254,10 +280,13 @@ impl Message for Control {
 /// Advice requests for several environments of one run, batched.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AdviceQuery {
+    /// The run's index in the plan.
     pub run: u32,
+    /// The asking actor's index within the run.
     pub actor: u32,
     /// Environment index within the actor, one per state.
     pub envs: Vec<u32>,
+    /// Values in one advisor view (`states` holds `envs.len()` of them).
     pub obs_dim: u32,
     /// `envs.len() × obs_dim` f32.
     pub states: ByteBuf,
@@ -282,6 +311,7 @@ pub struct StepView {
     pub step: u32,
     /// Reward so far in this episode.
     pub reward: f64,
+    /// ε at this step.
     pub epsilon: f32,
     /// The agent's own greedy action in this state.
     pub greedy: u8,
@@ -300,6 +330,7 @@ impl Message for AdviceQuery {
 /// held, ask on their run's own key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AdviceRound {
+    /// One query per simulated advised run of the asking process.
     pub queries: Vec<AdviceQuery>,
 }
 
@@ -311,6 +342,7 @@ impl Message for AdviceRound {
 /// none, and its streams go without advice on that step).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AdviceRoundReply {
+    /// One reply per query the advisor accepted, in the queries' order.
     pub replies: Vec<AdviceReply>,
 }
 
@@ -321,15 +353,19 @@ impl Message for AdviceRoundReply {
 /// What the advisor said for each environment of a query, in the same order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AdviceReply {
+    /// The run's index in the plan.
     pub run: u32,
+    /// One entry per environment of the query, in its order.
     pub advice: Vec<Advice>,
     /// Human runs: the person is away, paused, or the step is not due yet; the actor does not
     /// step and asks again (`advice` is then empty).
     pub held: bool,
 }
 
+/// The advisor's word on one environment's state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Advice {
+    /// The environment's index within the asking actor (as in `AdviceQuery::envs`).
     pub env: u32,
     /// `None`: the advisor was not available on this step.
     pub action: Option<u8>,
@@ -340,9 +376,12 @@ pub struct Advice {
     pub reuse: Option<PprReuse>,
 }
 
+/// A PPR entry an exploring persistent agent may reuse.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PprReuse {
+    /// The action the entry keeps.
     pub action: u8,
+    /// The probability of reusing it, at the run's current step.
     pub probability: f32,
 }
 
@@ -355,12 +394,15 @@ impl Message for AdviceReply {
 /// One step of a human run put to the person.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HumanQuery {
+    /// The run's index in the plan.
     pub run: u32,
     /// The advisor's view of the state (f32 blob), as in the advice query.
     pub state: ByteBuf,
+    /// What the page shows of the step.
     pub shown: StepView,
     /// The scripted oracle's action, which the page never shows (it measures the person).
     pub oracle: u8,
+    /// The state's k-means cluster.
     pub cluster: u32,
 }
 
@@ -371,8 +413,11 @@ impl Message for HumanQuery {
 /// The person's answer to a [`HumanQuery`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HumanAnswer {
+    /// The run's index in the plan.
     pub run: u32,
+    /// The episode the answer is about (warm-up included).
     pub episode: u64,
+    /// The step of that episode it is about.
     pub step: u32,
     /// No answer yet (away, paused, or not due): the actor asks again.
     pub held: bool,
@@ -392,14 +437,21 @@ impl Message for HumanAnswer {
 /// One step a person was asked about: a row of `runs/<run>/advice.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AdviceRecord {
+    /// The run's index in the plan.
     pub run: u32,
+    /// The episode of the step (warm-up included).
     pub episode: u64,
+    /// The step within the episode.
     pub step: u32,
     /// When the answer came, ms since the Unix epoch.
     pub wall_ms: u64,
+    /// The person's advice; `None`: no advice on this step.
     pub action: Option<u8>,
+    /// The oracle's action in the same state (the person's accuracy is measured against it).
     pub oracle_action: u8,
+    /// The state's k-means cluster.
     pub cluster: u32,
+    /// Frame shown to key pressed, ms; `None` without a key.
     pub latency_ms: Option<u32>,
 }
 
@@ -412,15 +464,20 @@ impl Message for AdviceRecord {
 /// Changes to a run's shared cluster → action table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PprUpdate {
+    /// The run's index in the plan.
     pub run: u32,
     /// The run's step counter the probabilities refer to.
     pub step: u64,
+    /// The entries stored since the last update (a cluster's newest only).
     pub entries: Vec<PprEntry>,
 }
 
+/// One cluster's entry of a PPR table.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PprEntry {
+    /// The k-means cluster.
     pub cluster: u32,
+    /// The action kept for it.
     pub action: u8,
     /// Reuse probability at `step`.
     pub probability: f32,
@@ -480,12 +537,16 @@ impl Message for LeaseRequest {
 /// One run granted to an actor, with every stream of the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LeasedRun {
+    /// The run's index in the plan.
     pub run: u32,
+    /// The lease the actor holds it under (its messages carry it).
     pub lease: u32,
 }
 
+/// The launcher's answer to a `LeaseRequest`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LeaseGrant {
+    /// The runs granted.
     pub runs: Vec<LeasedRun>,
     /// Every run is finished: nothing will be left to claim, ever (the actor exits). With no
     /// runs and not finished, the others hold the rest: ask again later (a holder may die).

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The `[checkpoint]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CheckpointConfig {
@@ -27,6 +28,7 @@ impl Default for CheckpointConfig {
     }
 }
 
+/// The `[supervise]` table: restarts after a crash.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SuperviseConfig {
@@ -66,6 +68,7 @@ impl CheckpointConfig {
 }
 
 impl SuperviseConfig {
+    /// Checks the values; the error names the field.
     pub fn check(&self) -> Result<(), (&'static str, String)> {
         if self.backoff_ms > 600_000 {
             return Err(("supervise.backoff_ms", "must be at most 600000 ms".into()));

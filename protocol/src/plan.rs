@@ -36,11 +36,15 @@ pub enum Schedule {
     Async,
 }
 
+/// The agents the paper compares, and its future work.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AgentKind {
+    /// No advice.
     Baseline,
+    /// Advice used once, at the step it is given.
     NonPersistent,
+    /// Advice kept in a PPR table and reused in similar states (BPA).
     Persistent,
     /// The paper's future work (section 6): a persistent agent that, before asking, takes the
     /// action its run's PPR table keeps for the state's cluster when the entry's probability is
@@ -49,6 +53,7 @@ pub enum AgentKind {
 }
 
 impl AgentKind {
+    /// The name in experiment files and run names.
     pub fn name(self) -> &'static str {
         match self {
             AgentKind::Baseline => "baseline",
@@ -72,21 +77,29 @@ pub struct ExperimentConfig {
     pub name: String,
     /// Which preset file lies underneath (`paper` or `tuned`).
     pub preset: String,
+    /// When the learner trains relative to the actors.
     pub schedule: Schedule,
     /// Recorded episodes per run.
     pub episodes: u64,
     /// Unrecorded episodes before them (the authors' code runs 5).
     pub warmup_episodes: u64,
+    /// Seeds: each configuration runs once per seed.
     pub seeds: Vec<u64>,
     /// The average-100 reward that counts as solved in the report (195 for v0, 475 for v1).
     pub solved_at: f64,
     /// End a run as soon as its average over 100 episodes reaches `solved_at`.
     pub stop_when_solved: bool,
+    /// The `[env]` table.
     pub env: EnvConfig,
+    /// The `[grid]` table.
     pub grid: GridConfig,
+    /// The `[dqn]` table.
     pub dqn: DqnConfig,
+    /// The `[epsilon]` table.
     pub epsilon: EpsilonConfig,
+    /// The `[actors]` table.
     pub actors: ActorsConfig,
+    /// The `[advice]` table.
     pub advice: AdviceConfig,
     /// How a person advises the `human` runs (read only when the grid has some).
     #[serde(default)]
@@ -97,6 +110,7 @@ pub struct ExperimentConfig {
     /// How `bpa run` restarts processes that died.
     #[serde(default)]
     pub supervise: SuperviseConfig,
+    /// The `[zenoh]` table: every process's session settings (flags override them).
     #[serde(default)]
     pub zenoh: SessionArgs,
 }
@@ -107,11 +121,15 @@ pub const NO_ADVISOR: &str = "none";
 /// One (environment, agent, advisor, seed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSpec {
+    /// The run's index in the plan.
     pub index: u32,
     /// `<env>-<agent>-<advisor>-s<seed>`: folder name and key chunk.
     pub name: String,
+    /// The agent kind.
     pub agent: AgentKind,
+    /// The advisor profile (`none` for baseline agents).
     pub advisor: String,
+    /// The run's seed.
     pub seed: u64,
     /// `[grid] clusters`: this run's k (0: the elbow's knee); `None`: `advice.clusters`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -157,7 +175,9 @@ impl RunSpec {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("field `{field}`: {message}")]
 pub struct FieldError {
+    /// The field, as the experiment file names it (`dqn.batch_size`).
     pub field: String,
+    /// What is wrong with its value.
     pub message: String,
 }
 
@@ -178,6 +198,7 @@ pub(crate) fn check(ok: bool, field: &str, message: &str) -> Result<(), FieldErr
 
 /// The bound on all replays together (see [`crate::dqn_config::MAX_REPLAY_CAPACITY`]).
 const GIB: u64 = 1 << 30;
+/// The most memory the replays of all runs may take at their fullest.
 pub const MAX_REPLAY_BYTES: u64 = 64 * GIB;
 /// A replay slot's bookkeeping (action, reward, flags, state reference), bytes.
 const REPLAY_SLOT_BYTES: u64 = 32;
@@ -353,6 +374,7 @@ pub struct ActorAssignment {
 }
 
 impl ActorAssignment {
+    /// The lease the assignment holds `run` under (0: none).
     pub fn lease_of(&self, run: u32) -> u32 {
         self.leases.get(&run).copied().unwrap_or(0)
     }
@@ -361,11 +383,14 @@ impl ActorAssignment {
 /// Everything every process needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Plan {
+    /// The experiment, after its preset.
     pub config: ExperimentConfig,
+    /// Its runs, in order.
     pub runs: Vec<RunSpec>,
 }
 
 impl Plan {
+    /// Expands and checks `config` into the plan.
     pub fn new(config: ExperimentConfig) -> Result<Self, FieldError> {
         config.validate()?;
         let runs = config.expand_runs();

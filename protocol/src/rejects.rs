@@ -31,6 +31,7 @@ pub enum Reason {
 }
 
 impl Reason {
+    /// The reason's label in counts (`stale-lease`).
     pub fn label(self) -> &'static str {
         match self {
             Reason::Decode(label) => label,
@@ -78,6 +79,7 @@ impl Rejects {
         }
     }
 
+    /// Every rejected message counted.
     pub fn total(&self) -> u64 {
         self.counts.values().sum()
     }

@@ -64,15 +64,19 @@ pub struct SessionArgs {
     pub identity: Option<String>,
 }
 
+/// Why a session could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
+    /// The settings do not make a valid zenoh config.
     #[error("zenoh config: {0}")]
     Config(String),
+    /// zenoh could not open the session.
     #[error("opening the zenoh session: {0}")]
     Open(String),
 }
 
 impl SessionArgs {
+    /// Checks the settings before anything is opened.
     pub fn validate(&self) -> Result<(), String> {
         if let Some(mode) = &self.mode
             && !["peer", "client", "router"].contains(&mode.as_str())

@@ -20,14 +20,26 @@ pub const PRESETS: &[(&str, &str)] = &[
     ),
 ];
 
+/// An experiment file that cannot be read, parsed or checked; the message names the file and,
+/// where there is one, the field.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
+    /// The file as a whole.
     #[error("{file}: {message}")]
-    File { file: PathBuf, message: String },
+    File {
+        /// The file.
+        file: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// One field of the file.
     #[error("{file}: field `{field}`: {message}")]
     Field {
+        /// The file.
         file: PathBuf,
+        /// The field (`dqn.batch_size`).
         field: String,
+        /// What is wrong with its value.
         message: String,
     },
 }

@@ -20,21 +20,31 @@ const PAGE: &str = include_str!("../assets/dashboard.html");
 /// Points of a run's curve the endpoint returns at most (evenly thinned beyond).
 pub const CURVE_POINTS: usize = 500;
 
+/// One run on the dashboard.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunRow {
+    /// The run's name.
     pub run: String,
+    /// Its agent kind.
     pub agent: String,
+    /// Its advisor profile.
     pub advisor: String,
+    /// Its seed.
     pub seed: u64,
+    /// Recorded episodes it plays.
     pub episodes: u64,
+    /// Recorded episodes it has played.
     pub episodes_done: u64,
     /// Average-100 reward after each recorded episode (thinned to [`CURVE_POINTS`]).
     pub average_100: Vec<f64>,
+    /// Every episode in, or solved early.
     pub done: bool,
 }
 
+/// One child process on the dashboard.
 #[derive(Debug, Clone, Serialize)]
 pub struct ProcessRow {
+    /// Its name (`learner`, `actor-0`, …).
     pub role: String,
     /// `running`, `exited` (successfully), or `failed: <status>`.
     pub state: String,
@@ -43,11 +53,15 @@ pub struct ProcessRow {
 /// What `GET /api/status` returns.
 #[derive(Debug, Clone, Serialize)]
 pub struct Board {
+    /// The experiment's name.
     pub experiment: String,
     /// The average-100 reward that counts as solved.
     pub solved_at: f64,
+    /// Seconds since the launcher started.
     pub wall_seconds: f64,
+    /// Every run, in plan order.
     pub runs: Vec<RunRow>,
+    /// Every child process started.
     pub processes: Vec<ProcessRow>,
     /// The launcher's rejected messages by `channel/reason` (each child reports its own at exit).
     pub rejected: BTreeMap<String, u64>,
@@ -61,6 +75,7 @@ pub struct Shared {
 }
 
 impl Shared {
+    /// A board of `plan`'s runs, none started.
     pub fn new(plan: &Plan) -> Self {
         let runs = plan
             .runs
@@ -103,6 +118,7 @@ impl Shared {
         }
     }
 
+    /// Sets the state of the process `role`, adding it when new.
     pub fn process(&self, role: &str, state: String) {
         let mut b = self.lock();
         match b.processes.iter_mut().find(|p| p.role == role) {
@@ -114,6 +130,7 @@ impl Shared {
         }
     }
 
+    /// Replaces the launcher's rejected-message counts.
     pub fn rejected(&self, counts: BTreeMap<String, u64>) {
         self.lock().rejected = counts;
     }

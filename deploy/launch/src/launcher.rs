@@ -19,6 +19,7 @@ pub const SECURITY_DIR: &str = "security";
 /// finished was written into `dir`.
 #[derive(Debug)]
 pub struct Interrupted {
+    /// The experiment's results folder.
     pub dir: PathBuf,
 }
 

@@ -16,6 +16,7 @@ use bpa_protocol::{Keys, encode};
 
 /// The launcher's lease desk on zenoh: the queryable actors ask, the pool's tokens it watches.
 pub struct Pool {
+    /// Which actor holds each run, and under which lease.
     pub book: LeaseBook,
     keys: Keys,
     requests: zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
@@ -25,6 +26,8 @@ pub struct Pool {
 }
 
 impl Pool {
+    /// Declares the `leases` queryable and the watch on the pool's tokens; `fixed[i]`: run i is
+    /// never offered.
     pub fn declare(session: &zenoh::Session, keys: &Keys, fixed: &[bool]) -> Result<Self> {
         let requests = session
             .declare_queryable(keys.leases())
@@ -137,6 +140,7 @@ enum Holder {
     Pool(String),
 }
 
+/// Each run's holder and current lease.
 #[derive(Debug)]
 pub struct LeaseBook {
     holders: Vec<Holder>,

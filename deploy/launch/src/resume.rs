@@ -30,6 +30,7 @@ pub fn resume_file(out: &Path) -> PathBuf {
 /// Each run's resume point, how many recorded rows it keeps, and what was refused on the way.
 #[derive(Debug, Default)]
 pub struct TakeUp {
+    /// The episode (and lease) each run resumes at.
     pub points: ResumePoints,
     /// Per run (plan order): recorded episodes kept in `episodes.csv`.
     pub keep_rows: Vec<u64>,

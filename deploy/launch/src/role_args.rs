@@ -88,6 +88,7 @@ pub struct RoleArgs {
     /// Write a JSON report (rejected messages, peak memory) here at exit.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Zenoh settings over the experiment's `[zenoh]` table.
     #[command(flatten)]
     #[serde(flatten)]
     pub zenoh: ZenohFlags,
@@ -122,8 +123,10 @@ pub struct ServiceFlags {
     pub standalone: bool,
 }
 
+/// `bpa learner`.
 #[derive(Args, Serialize)]
 pub struct LearnerArgs {
+    /// The experiment, report and zenoh settings.
     #[command(flatten)]
     #[serde(flatten)]
     pub role: RoleArgs,
@@ -131,6 +134,7 @@ pub struct LearnerArgs {
     /// checkpoint table) and write RUN.bpk policies at exit.
     #[arg(long)]
     pub checkpoints: Option<PathBuf>,
+    /// Resume, pruning, and whether to outlive the launcher.
     #[command(flatten)]
     #[serde(flatten)]
     pub service: ServiceFlags,
@@ -140,8 +144,10 @@ pub struct LearnerArgs {
     pub workers: Option<u32>,
 }
 
+/// `bpa advisor`.
 #[derive(Args, Serialize)]
 pub struct AdvisorArgs {
+    /// The experiment, report and zenoh settings.
     #[command(flatten)]
     #[serde(flatten)]
     pub role: RoleArgs,
@@ -149,13 +155,16 @@ pub struct AdvisorArgs {
     /// run checkpoints under its checkpoints/.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Resume, pruning, and whether to outlive the launcher.
     #[command(flatten)]
     #[serde(flatten)]
     pub service: ServiceFlags,
 }
 
+/// `bpa human`.
 #[derive(Args, Serialize)]
 pub struct HumanArgs {
+    /// The experiment, report and zenoh settings.
     #[command(flatten)]
     #[serde(flatten)]
     pub role: RoleArgs,
@@ -174,8 +183,10 @@ pub struct HumanArgs {
     pub standalone: bool,
 }
 
+/// `bpa actor`.
 #[derive(Args, Serialize)]
 pub struct ActorArgs {
+    /// The experiment, report and zenoh settings.
     #[command(flatten)]
     #[serde(flatten)]
     pub role: RoleArgs,

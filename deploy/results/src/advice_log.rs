@@ -12,6 +12,7 @@ use bpa_protocol::messages::AdviceRecord;
 
 use crate::episodes::open_run_csv;
 
+/// The header of `advice.csv`.
 pub const ADVICE_HEADER: &str = "episode,step,wall_ms,action,oracle_action,cluster,latency_ms";
 
 /// One human run's `advice.csv`, opened for appending; every row is written through at once.
@@ -21,6 +22,7 @@ pub struct AdviceLog {
 }
 
 impl AdviceLog {
+    /// Opens (or creates, with its header) `runs/<run>/advice.csv` under `out`.
     pub fn open(out: &Path, run: &str) -> Result<Self> {
         let (file, _) = open_run_csv(out, run, "advice.csv", ADVICE_HEADER)?;
         Ok(AdviceLog {
@@ -29,6 +31,7 @@ impl AdviceLog {
         })
     }
 
+    /// Appends one answer of the person as a row, in one write.
     pub fn append(&mut self, r: &AdviceRecord) -> Result<()> {
         let opt = |v: Option<u32>| v.map(|x| x.to_string()).unwrap_or_default();
         let line = format!(
@@ -83,6 +86,7 @@ pub fn read_advice(path: &Path, run: u32) -> Result<Vec<AdviceRecord>> {
 /// A person measured as an advisor, in the terms of the paper's profiles.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct HumanMeasure {
+    /// The human run.
     pub run: String,
     /// Steps the person was asked about.
     pub steps: u64,
@@ -96,6 +100,7 @@ pub struct HumanMeasure {
     pub median_latency_ms: f64,
 }
 
+/// Measures the person of `run` from its `advice.csv` rows.
 pub fn measure(run: &str, rows: &[AdviceRecord]) -> HumanMeasure {
     let advised: Vec<&AdviceRecord> = rows.iter().filter(|r| r.action.is_some()).collect();
     let agree = advised

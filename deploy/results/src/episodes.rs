@@ -22,6 +22,7 @@ pub const EPISODES_HEADER: &str =
 /// The window of the running average the paper reports.
 pub const AVERAGE_WINDOW: usize = 100;
 
+/// The folder of run `run` under the results folder `out`.
 pub fn run_dir(out: &Path, run: &str) -> PathBuf {
     out.join("runs").join(run)
 }
@@ -40,6 +41,7 @@ pub const REUSES: &str = "reuses.csv";
 pub struct EpisodeLog {
     file: File,
     path: PathBuf,
+    /// Rows written so far (those of an earlier launcher included).
     pub rows: u64,
     out: PathBuf,
     run: String,
@@ -149,13 +151,19 @@ impl EpisodeLog {
 /// A row read back from `episodes.csv`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeRow {
+    /// The episode's reward.
     pub reward: f64,
+    /// Environment steps.
     pub steps: u64,
+    /// Steps the agent chose the action of.
     pub decisions: u64,
+    /// Decisions on which advice was given.
     pub interactions: u64,
+    /// Steps on which a PPR action was reused.
     pub reuses: u64,
 }
 
+/// Reads `episodes.csv`; the error names the file and line.
 pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -209,19 +217,28 @@ pub fn run_complete(plan: &Plan, run: &RunSummary) -> bool {
         || (plan.config.stop_when_solved && run.first_solved_episode.is_some())
 }
 
+/// One run's figures, from its CSVs.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunSummary {
+    /// The run's name.
     pub run: String,
+    /// Its seed.
     pub seed: u64,
+    /// Recorded episodes.
     pub episodes: usize,
+    /// Mean reward per episode.
     pub mean_reward: f64,
+    /// Average-100 after the last episode.
     pub final_average_100: f64,
     /// First episode (0-based) whose average-100 reached the experiment's `solved_at`.
     pub first_solved_episode: Option<usize>,
+    /// Environment steps over all episodes.
     pub steps: u64,
     /// Steps the agent chose the action of (the advice share's denominator).
     pub decisions: u64,
+    /// Decisions on which advice was given.
     pub interactions: u64,
+    /// Steps on which a PPR action was reused.
     pub reuses: u64,
     /// The share of its PPR reuses whose action the oracle would have chosen in the same state
     /// (`reuses.csv`, judged afterwards); `None` without reuses.
@@ -234,26 +251,42 @@ pub struct RunSummary {
     pub average_100: Vec<f64>,
 }
 
+/// One configuration (environment, agent, advisor) over its seeds.
 #[derive(Debug, Clone, Serialize)]
 pub struct ConfigurationSummary {
+    /// The configuration's name (a run's name without its seed).
     pub configuration: String,
+    /// The environment.
     pub env: String,
+    /// The agent kind.
     pub agent: String,
+    /// The advisor profile.
     pub advisor: String,
+    /// Its seeds.
     pub seeds: Vec<u64>,
+    /// Runs that have all they will get.
     pub runs_complete: usize,
+    /// Mean over the seeds of the final average-100.
     pub final_average_100_mean: f64,
+    /// Its standard deviation.
     pub final_average_100_std: f64,
+    /// Mean reward per episode over the seeds.
     pub mean_reward: f64,
+    /// Each seed's first episode with the average-100 at `solved_at`.
     pub episodes_to_solve: Vec<Option<usize>>,
+    /// Mean interactions per run.
     pub interactions_mean: f64,
+    /// Interactions over decisions, all seeds together.
     pub interaction_share: f64,
+    /// Mean reuses per run.
     pub reuses_mean: f64,
     /// Mean and spread over its seeds of the runs' PPR accuracy (runs that reused anything).
     pub ppr_accuracy_mean: Option<f64>,
+    /// Standard deviation of the runs' PPR accuracy.
     pub ppr_accuracy_std: Option<f64>,
 }
 
+/// Mean and standard deviation (population); NaN for no values.
 pub fn mean_std(values: &[f64]) -> (f64, f64) {
     if values.is_empty() {
         return (f64::NAN, f64::NAN);
@@ -264,6 +297,7 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// Run `index` of `plan`, summarised from its CSVs under `out`.
 pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary> {
     let spec = &plan.runs[index];
     let rows = read_episodes(&run_dir(out, &spec.name).join("episodes.csv"))?;

@@ -18,9 +18,12 @@ use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
 use bpa_experiment::load_plan;
 
+/// The environment `bpa eval` plays without a plan.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum EnvChoice {
+    /// gymnasium's CartPole-v1.
     Cartpole,
+    /// The robot on a navigation layout (`--layout`).
     Navigation,
 }
 
@@ -57,8 +60,10 @@ pub struct PolicyArgs {
 /// navigation run's final policy).
 pub const EVAL_EPISODES: u32 = 20;
 
+/// `bpa eval`.
 #[derive(clap::Args)]
 pub struct EvalArgs {
+    /// What to run and where.
     #[command(flatten)]
     pub run: PolicyArgs,
     /// Episodes to run.
@@ -69,8 +74,10 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
+/// `bpa render`.
 #[derive(clap::Args)]
 pub struct RenderArgs {
+    /// What to run and where.
     #[command(flatten)]
     pub run: PolicyArgs,
     /// The PNG to write: a strip of frames of one episode, 4× enlarged, 8 to a row.
@@ -234,8 +241,10 @@ impl Policy {
     }
 }
 
+/// What `bpa eval` measured.
 #[derive(Debug, serde::Serialize)]
 pub struct EvalReport {
+    /// Episodes played.
     pub episodes: u32,
     /// Episodes that reached the goal (navigation) or the step limit (CartPole).
     pub successes: u32,
@@ -248,6 +257,7 @@ pub struct EvalReport {
     /// Steps the policy chose the action of, per episode (fewer than the steps where the robot
     /// decides only near obstacles).
     pub mean_decisions: f64,
+    /// Reward per episode.
     pub mean_reward: f64,
 }
 
@@ -315,6 +325,7 @@ pub fn evaluate(checkpoint: &Path, episodes: u32) -> Result<EvalReport> {
     run_episodes(&args, episodes, |_, _| {})
 }
 
+/// `bpa eval`: plays the policy and prints the figures.
 pub fn eval_main(args: &EvalArgs) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes: must be at least 1");
@@ -337,6 +348,7 @@ pub fn eval_main(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// `bpa render`: plays one episode and writes its frames as a PNG strip.
 pub fn render_main(args: &RenderArgs) -> Result<()> {
     if args.run.env != EnvChoice::Navigation && args.run.policy == "oracle" {
         bail!("--env: `bpa render` draws the navigation domain (give --env navigation)");

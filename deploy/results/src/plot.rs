@@ -38,12 +38,17 @@ pub(crate) fn legend<'a, 'b: 'a>(
 
 /// One line of a panel: a configuration and the average-100 curve of each of its seeds.
 pub struct Series {
+    /// The legend's entry.
     pub label: String,
+    /// One average-100 curve per seed.
     pub curves: Vec<Vec<f64>>,
 }
 
+/// One panel of `rewards.png`.
 pub struct Panel {
+    /// Its title.
     pub title: String,
+    /// Its lines.
     pub series: Vec<Series>,
 }
 
@@ -71,6 +76,7 @@ fn band(curves: &[Vec<f64>]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Writes `rewards.png`: each panel's series as mean ± std bands, with `threshold` as a line.
 pub fn plot_rewards(
     path: &Path,
     panels: &[Panel],

@@ -11,10 +11,13 @@ use crate::plot::{COLOURS, register_font};
 
 /// One configuration: `x` and `y` as (mean, standard deviation) over its seeds.
 pub struct Point {
+    /// The point's label.
     pub label: String,
     /// Points of one group share a colour and a legend entry.
     pub group: String,
+    /// Interactions per run (mean, std).
     pub x: (f64, f64),
+    /// Mean reward per episode (mean, std).
     pub y: (f64, f64),
 }
 
@@ -29,6 +32,7 @@ fn range(values: impl Iterator<Item = (f64, f64)>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Writes `questions.png`: each configuration's questions against its reward, with error bars.
 pub fn plot_questions(path: &Path, points: &[Point]) -> Result<()> {
     register_font();
     let root = BitMapBackend::new(path, (900, 620)).into_drawing_area();
@@ -94,6 +98,7 @@ pub fn plot_questions(path: &Path, points: &[Point]) -> Result<()> {
 /// A line of `accuracy.png`: its label, and points of (k, mean, standard deviation).
 pub type AccuracyLine = (String, Vec<(f64, f64, f64)>);
 
+/// Writes `accuracy.png`: PPR accuracy against k, one line per group.
 pub fn plot_accuracy(path: &Path, lines: &[AccuracyLine]) -> Result<()> {
     register_font();
     let root = BitMapBackend::new(path, (760, 480)).into_drawing_area();

@@ -66,14 +66,22 @@ const EMBEDDED: &[(&str, &str)] = &[
 /// Environment variable naming a folder of logs in the same format to use instead.
 pub const REFERENCE_DIR_VAR: &str = "BPA_REFERENCE_DIR";
 
+/// One configuration of the authors' logs, summarised like ours.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct ReferenceConfiguration {
+    /// The agent kind.
     pub agent: String,
+    /// The advisor profile.
     pub advisor: String,
+    /// Logs found.
     pub runs: usize,
+    /// Interactions over steps.
     pub interaction_share: f64,
+    /// Mean reward per episode.
     pub mean_reward: f64,
+    /// Mean final average-100.
     pub final_average_100: f64,
+    /// Each log's first episode with the average-100 at the threshold.
     pub first_solved_episode: Vec<Option<usize>>,
     /// Episodes per log (the longest).
     pub episodes: usize,

@@ -16,9 +16,13 @@ use crate::plot::{Panel, Series, plot_rewards};
 /// What one child process said about itself at exit.
 #[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
 pub struct ProcessReport {
+    /// `launcher`, `learner`, `advisor`, `human`, or the actor's name.
     pub role: String,
+    /// Rejected messages by `channel/reason`.
     pub rejected: BTreeMap<String, u64>,
+    /// Peak resident memory, MB.
     pub peak_rss_mb: f64,
+    /// Why it stopped.
     pub stop_reason: String,
     /// Transitions the process sent (actors) or put into replay (learner).
     #[serde(default)]
@@ -33,6 +37,7 @@ pub struct ProcessReport {
     /// spent waiting for the advisor's replies.
     #[serde(default)]
     pub rounds: u64,
+    /// Seconds those rounds waited for replies.
     #[serde(default)]
     pub advice_wait_seconds: f64,
     /// Actors: transitions sent, per run.
@@ -41,13 +46,16 @@ pub struct ProcessReport {
     /// Learner: transitions taken into each run's replay, and its updates.
     #[serde(default)]
     pub consumed: BTreeMap<String, u64>,
+    /// Learner: gradient updates per run.
     #[serde(default)]
     pub updates: BTreeMap<String, u64>,
     /// Learner and advisor: run checkpoints written; the learner's bytes and writer seconds.
     #[serde(default)]
     pub checkpoints: u64,
+    /// Learner: bytes of run checkpoints written.
     #[serde(default)]
     pub checkpoint_bytes: u64,
+    /// Learner: seconds its writer spent on them.
     #[serde(default)]
     pub checkpoint_seconds: f64,
     /// Learner: the episode each run was taken up at after a restart (runs not named: 0).
@@ -61,9 +69,13 @@ pub struct ProcessReport {
 /// One run's transitions from the actors into the learner.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunTransport {
+    /// The run's name.
     pub run: String,
+    /// Transitions the actors sent.
     pub produced: u64,
+    /// Transitions the learner took in.
     pub consumed: u64,
+    /// Gradient updates.
     pub updates: u64,
     /// Gradient updates per transition taken in (the replay ratio's numerator; × batch size
     /// gives samples per insert).
@@ -95,18 +107,30 @@ fn transport(plan: &Plan, processes: &[ProcessReport]) -> Vec<RunTransport> {
         .collect()
 }
 
+/// `summary.json`: everything `report.md` says, as numbers.
 #[derive(Debug, Serialize)]
 pub struct Summary {
+    /// The experiment's name.
     pub experiment: String,
+    /// Its preset.
     pub preset: String,
+    /// `sync` or `async`.
     pub schedule: String,
+    /// The environment.
     pub env: String,
+    /// Recorded episodes per run.
     pub episodes: u64,
+    /// The average-100 that counts as solved.
     pub solved_at: f64,
+    /// Seconds the experiment took (NaN when `bpa report` rewrote it).
     pub wall_seconds: f64,
+    /// Every run has all it will get.
     pub complete: bool,
+    /// Per configuration.
     pub configurations: Vec<ConfigurationSummary>,
+    /// Per run.
     pub runs: Vec<RunSummary>,
+    /// Each process's own report.
     pub processes: Vec<ProcessReport>,
     /// The authors' logs per configuration (CartPole experiments, when the logs are found).
     pub authors_reference: Vec<crate::reference::ReferenceConfiguration>,
