@@ -35,6 +35,7 @@ const HUMAN_QUERY_TIMEOUT: Duration = Duration::from_millis(HUMAN_HOLD_MS + 1000
 /// What came back for one wish.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Answer {
+    /// Advice came back (with or without an action).
     Given(Advice),
     /// A human run whose person is away, paused or not due yet: do not step, ask again.
     Held,
@@ -44,9 +45,11 @@ pub enum Answer {
 
 /// One stream's wish for advice on this step.
 pub struct Want<'s> {
+    /// The run's index in the plan.
     pub run: u32,
     /// The stream's actor index within its run (echoed back as the advice's `env`).
     pub actor: u32,
+    /// The observation the agent acts on.
     pub obs: &'s [f32],
     /// Steps the stream has taken.
     pub step: u64,
@@ -58,6 +61,8 @@ pub struct Want<'s> {
     pub shown: Option<StepView>,
 }
 
+/// Asks the advisor for one step of every advised stream of a process: one round for the simulated
+/// runs, one query per human run.
 pub struct AdviceClient<'a> {
     session: &'a zenoh::Session,
     keys: Keys,
@@ -66,6 +71,7 @@ pub struct AdviceClient<'a> {
     /// The human-advised runs among them.
     human_runs: BTreeSet<u32>,
     obs_dim: usize,
+    /// Replies refused, by channel and reason.
     pub rejects: Rejects,
     /// Advised steps whose query got no valid reply before the deadline.
     pub missed: u64,
@@ -165,6 +171,7 @@ impl<'a> AdviceClient<'a> {
         })
     }
 
+    /// Whether any run of the process takes advice.
     pub fn advises_any(&self) -> bool {
         !self.advice_keys.is_empty()
     }

@@ -17,6 +17,7 @@ use crate::stream::{Greedy, Stream};
 /// A run's policy as this process knows it.
 pub struct RunPolicy {
     policy: GreedyPolicy,
+    /// The version of the weights loaded (episodes the learner had taken in).
     pub version: u64,
     /// Transitions the learner has taken in from each actor of the run, as it last said.
     pub consumed: Vec<u64>,
@@ -40,13 +41,16 @@ impl Greedy for RunPolicy {
 }
 /// The streams this process hosts and the policy of each run they belong to.
 pub struct Host {
+    /// The environment streams, in the order they step.
     pub streams: Vec<Stream>,
     /// The runs served, sorted; `policies[k]` belongs to `run_ids[k]`.
     pub run_ids: Vec<u32>,
+    /// Each run's policy.
     pub policies: Vec<RunPolicy>,
 }
 
 impl Host {
+    /// The streams and policies of `assignment` (no weights yet).
     pub fn new(plan: &Plan, assignment: &ActorAssignment) -> Result<Self> {
         let shape = NetShape::of_plan(plan);
         let device = Device::flex();
@@ -145,6 +149,8 @@ pub fn superseded(sample: &Sample, policy: &RunPolicy) -> bool {
         .is_some_and(|w| w.lease > policy.lease)
 }
 
+/// Loads the weights in `sample` into run `run`'s `policy`, counting what is refused; the version
+/// loaded, if any.
 pub fn apply_weights(
     sample: &Sample,
     run: u32,

@@ -7,6 +7,8 @@
 //! environments are `bpa-envs`', the network `bpa-qnet`'s (inference only; an actor never
 //! trains). Depends on the protocol and those two; never on the learner or the advisor.
 
+#![warn(missing_docs)]
+
 pub mod advice;
 pub mod epsilon;
 pub mod host;

@@ -42,11 +42,16 @@ pub const EVERY_EPISODE_DONE: &str = "every episode done";
 /// At the end: how long an actor waits for the learner to take in its last transitions.
 const TAKEN_IN_WAIT: Duration = Duration::from_secs(300);
 
+/// What an actor process says about itself at exit.
 #[derive(Debug, Default, serde::Serialize)]
 pub struct ActorReport {
+    /// Recorded episodes played.
     pub episodes: u64,
+    /// Transitions sent.
     pub transitions: u64,
+    /// Rejected messages by `channel/reason`.
     pub rejected: std::collections::BTreeMap<String, u64>,
+    /// Why it stopped.
     pub stop_reason: String,
     /// Advised steps that went without advice because no reply came before the deadline.
     pub advice_missed: u64,

@@ -20,6 +20,7 @@ struct Entry {
     at: u64,
 }
 
+/// An actor's copy of one persistent run's PPR table, with the advisor's cluster model.
 #[derive(Debug, Clone)]
 pub struct PprReplica {
     decay: f64,
@@ -35,6 +36,7 @@ pub struct PprReplica {
 }
 
 impl PprReplica {
+    /// An empty replica for views of `dim` values, decaying by `decay` a step.
     pub fn new(dim: usize, decay: f64) -> Self {
         PprReplica {
             decay,
@@ -74,6 +76,7 @@ impl PprReplica {
         Ok(())
     }
 
+    /// Whether the cluster model has arrived.
     pub fn has_model(&self) -> bool {
         !self.centroids.is_empty()
     }
@@ -111,10 +114,12 @@ impl PprReplica {
         self.steps += 1;
     }
 
+    /// Clusters with an entry.
     pub fn len(&self) -> usize {
         self.entries.len()
     }
 
+    /// Whether no cluster has an entry.
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
     }

@@ -13,13 +13,19 @@ use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 use crate::epsilon::epsilon;
 use bpa_envs::env::{Environment, make_env};
 
+/// Where a stream stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StreamState {
     /// Stepping.
     Running,
     /// Sync schedule: waits for weights of at least this version (episodes the learner took in)
     /// that count at least `consumed` of this stream's transitions (`actors.weights_every`).
-    Waiting { version: u64, consumed: u64 },
+    Waiting {
+        /// The least weights version.
+        version: u64,
+        /// The least count of this stream's transitions taken in.
+        consumed: u64,
+    },
     /// Every episode is done.
     Finished,
 }
@@ -37,8 +43,12 @@ struct Pending {
     episodes_done_at_start: u64,
 }
 
+/// One environment stream of one run: the environment, its ε and episode counters, and the
+/// transitions not yet sent.
 pub struct Stream {
+    /// The run's index in the plan.
     pub run: u32,
+    /// The stream's actor index within its run.
     pub actor: u32,
     agent: AgentKind,
     ep_interactions: u32,
@@ -63,6 +73,7 @@ pub struct Stream {
     /// What the advisor is told of the current state (advised streams only).
     view: Vec<f32>,
     pending: Pending,
+    /// Stepping, waiting for weights, or finished.
     pub state: StreamState,
     /// Transitions sent to the learner so far.
     pub sent: u64,
@@ -84,10 +95,12 @@ pub struct Stream {
 
 /// A greedy policy to consult: returns the action for an observation, or why it has none.
 pub trait Greedy {
+    /// The greedy action for `obs`.
     fn greedy(&mut self, obs: &[f32]) -> Result<usize, String>;
 }
 
 impl Stream {
+    /// Stream `actor` of run `run` of `plan`, before its first episode.
     pub fn new(plan: &Plan, run: u32, actor: u32) -> Result<Self, String> {
         let spec = &plan.runs[run as usize];
         let env = make_env(&plan.config.env)?;
@@ -147,6 +160,7 @@ impl Stream {
         }
     }
 
+    /// Values in one observation.
     pub fn obs_dim(&self) -> usize {
         self.obs.len()
     }
@@ -410,6 +424,7 @@ impl Stream {
         self.pending = Pending::default();
     }
 
+    /// Transitions waiting to be sent.
     pub fn pending_len(&self) -> usize {
         self.pending.actions.len()
     }

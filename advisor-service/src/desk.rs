@@ -60,14 +60,18 @@ pub struct Desk {
     core: AdvisorCore,
     saving: Option<crate::saving::Saving>,
     relay: HumanRelay,
+    /// PPR changes waiting to be published.
     pub ppr: PprQueue,
+    /// Queries refused, by channel and reason.
     pub rejects: Rejects,
+    /// The advisor's counts for its exit report.
     pub report: AdvisorReport,
     /// Why answering stopped, for the advisor's thread to stop on.
     pub failed: Option<anyhow::Error>,
 }
 
 impl Desk {
+    /// The desk of `plan`'s advised runs.
     pub fn new(
         plan: &Plan,
         session: &zenoh::Session,

@@ -16,8 +16,10 @@ use crate::planner::Planner;
 pub enum ClusterCount {
     /// The knee of the SSE curve for k = 1..=k_max.
     Elbow {
+        /// The largest k tried.
         k_max: usize,
     },
+    /// This k.
     Fixed(usize),
 }
 

@@ -37,20 +37,30 @@ struct Waiting {
 pub enum Outcome {
     /// The person advised (or let the step go without advice): reply, publish, log.
     Settled {
+        /// The actor's query, answered now.
         query: Query,
+        /// The reply to it.
         reply: AdviceReply,
+        /// The row for the run's `advice.csv`.
         record: AdviceRecord,
     },
     /// Away, paused, not due, or no human node: the actor asks again.
-    Held { query: Query, run: u32 },
+    Held {
+        /// The actor's query, held.
+        query: Query,
+        /// The run's index in the plan.
+        run: u32,
+    },
 }
 
+/// Human runs' queries waiting for the person's answer, one per run.
 #[derive(Default)]
 pub struct HumanRelay {
     waiting: BTreeMap<u32, Waiting>,
 }
 
 impl HumanRelay {
+    /// Whether any query waits for an answer.
     pub fn is_waiting(&self) -> bool {
         !self.waiting.is_empty()
     }

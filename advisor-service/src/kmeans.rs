@@ -19,12 +19,21 @@ pub const N_RUNS: usize = 10;
 const SKLEARN_TOL: f64 = 1e-4;
 const MAX_ITERATIONS: u64 = 300;
 
+/// Why k-means could not fit.
 #[derive(Debug, thiserror::Error)]
 pub enum KMeansError {
+    /// The values do not make whole rows.
     #[error("{0} values do not make rows of {1}")]
     Shape(usize, usize),
+    /// Fewer states than clusters.
     #[error("k = {k} needs at least {k} states, got {n}")]
-    TooFew { k: usize, n: usize },
+    TooFew {
+        /// The clusters asked for.
+        k: usize,
+        /// The states given.
+        n: usize,
+    },
+    /// linfa's error.
     #[error("k-means: {0}")]
     Fit(String),
 }
@@ -32,13 +41,16 @@ pub enum KMeansError {
 /// A fitted model: one centroid per cluster.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Clusters {
+    /// Values in one state.
     pub dim: usize,
+    /// The k centroids.
     pub centroids: Vec<Vec<f64>>,
     /// Sum of squared distances of the fitted states to their centroids.
     pub sse: f64,
 }
 
 impl Clusters {
+    /// The number of clusters.
     pub fn k(&self) -> usize {
         self.centroids.len()
     }
@@ -104,8 +116,11 @@ fn mean_variance(states: &[f64], dim: usize) -> f64 {
 /// The elbow curve for k = 1..=k_max and its knee.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Elbow {
+    /// The k tried.
     pub k: Vec<usize>,
+    /// The SSE at each k.
     pub sse: Vec<f64>,
+    /// The knee (Kneedle).
     pub knee: usize,
 }
 

@@ -9,6 +9,8 @@
 //! ([`human_relay`]). The advisor process ([`process`]) serves them over
 //! zenoh. Uses the actors' environments to visit states; must not depend on the launcher.
 
+#![warn(missing_docs)]
+
 pub mod desk;
 pub mod fit;
 pub mod human_relay;

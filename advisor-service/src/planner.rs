@@ -17,6 +17,7 @@ const MARGIN: f32 = 0.15;
 /// How far along the path the planner looks for its next aim, cells.
 const LOOKAHEAD_CELLS: usize = 12;
 
+/// The navigation oracle: shortest paths to the goal on an occupancy grid of the layout.
 #[derive(Debug, Clone)]
 pub struct Planner {
     cols: usize,
@@ -41,6 +42,7 @@ impl Ord for Open {
 }
 
 impl Planner {
+    /// The planner of `layout`.
     pub fn new(layout: &Layout) -> Self {
         let cols = (layout.size[0] / CELL).ceil() as usize;
         let rows = (layout.size[1] / CELL).ceil() as usize;

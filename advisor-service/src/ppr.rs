@@ -5,13 +5,16 @@
 
 use std::collections::BTreeMap;
 
+/// One cluster's stored advice.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Entry {
+    /// The advised action.
     pub action: usize,
     /// Step of the run at which the advice was stored.
     pub stored_at: u64,
 }
 
+/// A run's cluster → action table (probabilistic policy reuse).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PprTable {
     initial: f64,
@@ -20,6 +23,7 @@ pub struct PprTable {
 }
 
 impl PprTable {
+    /// An empty table: stored advice starts at `initial` and loses `decay` a step.
     pub fn new(initial: f64, decay: f64) -> Self {
         PprTable {
             initial,
@@ -49,6 +53,7 @@ impl PprTable {
         self.entries = entries.into_iter().collect();
     }
 
+    /// The entry of `cluster`, if any.
     pub fn entry(&self, cluster: usize) -> Option<&Entry> {
         self.entries.get(&cluster)
     }
@@ -66,10 +71,12 @@ impl PprTable {
         (p > 0.0).then_some((entry.action, p))
     }
 
+    /// Clusters with an entry.
     pub fn len(&self) -> usize {
         self.entries.len()
     }
 
+    /// Whether no cluster has an entry.
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
     }

@@ -36,6 +36,7 @@ const FIT_SEED: u64 = 0;
 
 /// What the advisor fitted, for the results folder.
 pub struct Fitted {
+    /// The k-means model.
     pub clusters: crate::kmeans::Clusters,
     /// The elbow curve, when k came from it.
     pub curve: Option<Elbow>,
@@ -190,8 +191,10 @@ fn cartpole_oracle(plan: &Plan) -> Result<Oracle> {
         .map_err(|e| anyhow!("advice.oracle: {e}"))
 }
 
+/// What the advisor says about itself at exit.
 #[derive(Debug, Default, serde::Serialize)]
 pub struct AdvisorReport {
+    /// Queries answered.
     pub queries: u64,
     /// States asked about, per run index (every query of an admitted lease).
     pub asked: BTreeMap<u32, u64>,
@@ -203,7 +206,9 @@ pub struct AdvisorReport {
     pub checkpoints: u64,
     /// Runs taken back to a checkpoint because their actor died.
     pub rollbacks: u64,
+    /// Rejected messages by `channel/reason`.
     pub rejected: BTreeMap<String, u64>,
+    /// Why it stopped.
     pub stop_reason: String,
 }
 

@@ -4,9 +4,12 @@
 
 use bpa_protocol::rng::Rng;
 
+/// A simulated advisor (the paper's profiles).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Profile {
+    /// The probability of advising on a step.
     pub frequency: f64,
+    /// The probability that the advice is the oracle's action.
     pub accuracy: f64,
 }
 
@@ -36,6 +39,7 @@ pub const NAMED: [(&str, Profile); 3] = [
 ];
 
 impl Profile {
+    /// The profile of `name` (`optimistic`, `realistic`, `pessimistic`, …), if there is one.
     pub fn named(name: &str) -> Option<Profile> {
         NAMED.iter().find(|(n, _)| *n == name).map(|(_, p)| *p)
     }

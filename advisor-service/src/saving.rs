@@ -94,6 +94,7 @@ pub struct Saving {
     names: BTreeMap<u32, String>,
     /// Per run: the last boundary saved (or taken up at).
     saved_through: BTreeMap<u32, u64>,
+    /// Run checkpoints written.
     pub written: u64,
 }
 

@@ -33,8 +33,11 @@ pub enum Stored {
 /// What the advisor knows of one state of a query before anyone advises on it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Judged {
+    /// The environment's index within the asking actor.
     pub env: u32,
+    /// The state's cluster.
     pub cluster: usize,
+    /// The oracle's action.
     pub oracle: usize,
 }
 
@@ -77,6 +80,7 @@ impl RunAdvisor {
         self
     }
 
+    /// The run's PPR table (persistent runs).
     pub fn ppr(&self) -> Option<&PprTable> {
         self.ppr.as_ref()
     }
@@ -116,11 +120,15 @@ impl RunAdvisor {
 /// One advised run as a checkpoint holds it.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RunAdvisorState {
+    /// The simulated advisor's generator.
     pub rng: Rng,
+    /// The run's steps answered (the PPR clock).
     pub steps: u64,
+    /// The PPR table's entries (persistent runs).
     pub ppr: Option<Vec<(usize, Entry)>>,
 }
 
+/// The advisor's work without zenoh: clusters, oracle, and each run's advisor.
 pub struct AdvisorCore {
     obs_dim: usize,
     actions: usize,
@@ -136,6 +144,7 @@ pub struct AdvisorCore {
 }
 
 impl AdvisorCore {
+    /// A core for views of `obs_dim` values and `actions` actions, no run served yet.
     pub fn new(obs_dim: usize, actions: usize, clusters: Clusters, oracle: Oracle) -> Self {
         AdvisorCore {
             obs_dim,
@@ -168,14 +177,17 @@ impl AdvisorCore {
         self
     }
 
+    /// Serves `run` with `advisor`.
     pub fn serve(&mut self, run: u32, advisor: RunAdvisor) {
         self.runs.insert(run, advisor);
     }
 
+    /// The advisor of `run`.
     pub fn run(&self, run: u32) -> Option<&RunAdvisor> {
         self.runs.get(&run)
     }
 
+    /// The advisor of `run`, to change.
     pub fn run_mut(&mut self, run: u32) -> Option<&mut RunAdvisor> {
         self.runs.get_mut(&run)
     }

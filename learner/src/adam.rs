@@ -20,6 +20,7 @@ use burn::prelude::*;
 
 /// burn's `AdamConfig` defaults.
 pub const BETA_1: f32 = 0.9;
+/// burn's `AdamConfig` default for β₂.
 pub const BETA_2: f32 = 0.999;
 /// A moment below this is taken as zero (`(1 − β₂) · TINY` is still a normal float32).
 pub(crate) const TINY: f32 = 1e-30;
@@ -31,18 +32,24 @@ const NORM_EPSILON: f32 = f32::MIN_POSITIVE;
 /// One parameter's moments and its step count.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AdamMoments {
+    /// The parameter's id.
     pub id: u64,
+    /// Steps taken.
     pub t: u64,
+    /// First moments.
     pub m: Vec<f32>,
+    /// Second moments.
     pub v: Vec<f32>,
 }
 
 /// What a checkpoint keeps of an [`Adam`]: every parameter's moments, by parameter id.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AdamState {
+    /// Every parameter's moments.
     pub moments: Vec<AdamMoments>,
 }
 
+/// Adam, burn's formula, fused into one pass per parameter.
 #[derive(Clone)]
 pub struct Adam {
     epsilon: f32,
@@ -52,6 +59,7 @@ pub struct Adam {
 }
 
 impl Adam {
+    /// Adam with `epsilon`, clipping gradients to `clip_norm` (0: none).
     pub fn new(epsilon: f64, clip_norm: f64) -> Self {
         Adam {
             epsilon: epsilon as f32,

@@ -146,6 +146,7 @@ pub struct DqnState {
     updates: u64,
 }
 
+/// One run's DQN: online and target networks, optimiser, and the update rule.
 pub struct Dqn {
     config: DqnConfig,
     train_device: Device,
@@ -180,6 +181,7 @@ impl Dqn {
         })
     }
 
+    /// Gradient updates made.
     pub fn updates(&self) -> u64 {
         self.updates
     }

@@ -8,6 +8,8 @@
 //! the protocol and `bpa-qnet`; never on the environments, the actors, the advisor or the
 //! launcher.
 
+#![warn(missing_docs)]
+
 pub mod adam;
 pub mod dqn;
 #[cfg(test)]

@@ -37,6 +37,7 @@ use crate::adam::{TINY, TINY_GRADIENT, clip_scale, step_on_host};
 
 /// Keras's defaults: `Nadam(learning_rate, beta_1=0.9, beta_2=0.999, epsilon=1e-7)`.
 pub const BETA_1: f64 = 0.9;
+/// Keras's default β₂.
 pub const BETA_2: f64 = 0.999;
 /// Base of the momentum schedule (Dozat 2016; Keras's `decay = 0.96`).
 const SCHEDULE_BASE: f64 = 0.96;
@@ -73,11 +74,15 @@ struct Moments {
 /// What a checkpoint keeps of a [`Nadam`]: moments as `(parameter id, m, v)`, by id.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NadamState {
+    /// Steps taken.
     pub t: u64,
+    /// The product of the momentum schedule so far.
     pub u_product: f64,
+    /// Each parameter's id, first and second moments.
     pub moments: Vec<(u64, Vec<f32>, Vec<f32>)>,
 }
 
+/// Keras's Nadam (TensorFlow 2.10's, or Keras 2.15's), fused into one pass per parameter.
 #[derive(Clone)]
 pub struct Nadam {
     kind: NadamKind,
@@ -104,6 +109,7 @@ impl Nadam {
         }
     }
 
+    /// Which Keras's Nadam.
     pub fn kind(&self) -> NadamKind {
         self.kind
     }

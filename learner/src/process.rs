@@ -34,17 +34,23 @@ const STOP_DRAIN_QUIET: Duration = Duration::from_millis(100);
 /// What the learner did, written at exit.
 #[derive(Debug, Default, serde::Serialize)]
 pub struct LearnerReport {
+    /// Transitions taken in.
     pub transitions: u64,
     /// Per run: transitions taken into its replay.
     pub consumed: BTreeMap<String, u64>,
     /// Seconds from the first transition batch to the last.
     pub active_seconds: f64,
+    /// Gradient updates per run.
     pub updates: BTreeMap<String, u64>,
+    /// Rejected messages by `channel/reason`.
     pub rejected: BTreeMap<String, u64>,
+    /// Why it stopped.
     pub stop_reason: String,
     /// Run checkpoints written, their bytes and the seconds the writer spent on them.
     pub checkpoints: u64,
+    /// Bytes of run checkpoints written.
     pub checkpoint_bytes: u64,
+    /// Seconds the writer spent on them.
     pub checkpoint_seconds: f64,
     /// Per run: the episode it was taken up at (restarts), when not 0.
     pub resumed_at: BTreeMap<String, u64>,
@@ -52,6 +58,7 @@ pub struct LearnerReport {
     pub rollbacks: u64,
 }
 
+/// How `bpa learner` runs.
 pub struct LearnerOptions {
     /// Where to write run checkpoints (`<run>/learner-e<episode>.ckpt`, at the
     /// `[checkpoint]` boundaries) and `<run>.bpk` policies at exit.

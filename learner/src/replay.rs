@@ -12,9 +12,13 @@ use bpa_protocol::rng::Rng;
 /// One sampled minibatch, flat: `states[i*obs_dim..]` is transition i.
 #[derive(Debug, Default)]
 pub struct Minibatch {
+    /// `batch × obs_dim` states.
     pub states: Vec<f32>,
+    /// The actions taken.
     pub actions: Vec<i64>,
+    /// The stored rewards.
     pub rewards: Vec<f32>,
+    /// `batch × obs_dim` next states.
     pub next_states: Vec<f32>,
     /// 1.0 where the next state bootstraps, 0.0 where the episode terminated.
     pub not_done: Vec<f32>,
@@ -33,7 +37,9 @@ impl Minibatch {
 /// One observation to store.
 #[derive(Debug, Clone, Copy)]
 pub enum Obs<'a> {
+    /// f32 values.
     F32(&'a [f32]),
+    /// Image bytes, one per value.
     Bytes(&'a [u8]),
 }
 
@@ -262,6 +268,7 @@ impl Replay {
         }
     }
 
+    /// Transitions held.
     pub fn len(&self) -> usize {
         self.len
     }
@@ -308,10 +315,12 @@ impl Replay {
         Ok(())
     }
 
+    /// Whether no transition is held.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
+    /// Values in one observation.
     pub fn obs_dim(&self) -> usize {
         self.obs_dim
     }

@@ -16,8 +16,11 @@ use bpa_protocol::checkpoint::{self, CheckpointKind};
 /// What the writer did.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct Written {
+    /// Files written.
     pub files: u64,
+    /// Their bytes.
     pub bytes: u64,
+    /// Seconds spent writing them.
     pub seconds: f64,
 }
 
@@ -71,6 +74,7 @@ fn first_error(error: &Mutex<Option<String>>) -> Result<()> {
     }
 }
 
+/// The checkpoint writer thread.
 pub struct Saver {
     jobs: Option<mpsc::Sender<Job>>,
     thread: Option<JoinHandle<Written>>,

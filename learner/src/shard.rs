@@ -32,14 +32,18 @@ pub enum Work {
     Batch(usize, zenoh::sample::Sample),
     /// The run goes back to its checkpoint at `episode` (0: afresh) under `lease`.
     Rollback {
+        /// The run's index in the plan.
         run: usize,
+        /// The checkpoint's episode boundary.
         episode: u64,
+        /// The run's new lease.
         lease: u32,
     },
 }
 
 /// One run as its worker holds it.
 pub struct RunState {
+    /// The run's replay, DQN and schedule.
     pub trainer: RunTrainer,
     /// The policy record and the number of updates it was taken at.
     record: (u64, Vec<u8>),
@@ -50,6 +54,7 @@ pub struct RunState {
 }
 
 impl RunState {
+    /// A run held under `lease`, its policy record encoded.
     pub fn new(trainer: RunTrainer, lease: u32) -> Result<Self> {
         let record = (
             trainer.dqn().updates(),
@@ -71,20 +76,29 @@ impl RunState {
 
 /// What a worker did, handed back when it stops.
 pub struct ShardReport {
+    /// Its runs.
     pub runs: BTreeMap<usize, RunState>,
+    /// Transitions taken in.
     pub transitions: u64,
+    /// Messages refused, by channel and reason.
     pub rejects: Rejects,
 }
 
 /// A worker's runs and what it shares with the process loop.
 pub struct Shard<'a> {
+    /// The experiment.
     pub plan: &'a Plan,
+    /// How the learner runs.
     pub options: &'a LearnerOptions,
+    /// The worker's runs, by index.
     pub runs: BTreeMap<usize, RunState>,
     /// Every run's latest encoded weights message (the process loop answers queries from it).
     pub latest: &'a [Mutex<Vec<u8>>],
+    /// Each run's weights publisher.
     pub publishers: &'a [zenoh::pubsub::Publisher<'a>],
+    /// The checkpoint writer, when checkpoints are written.
     pub saver: Option<SaverHandle>,
+    /// Bytes per observation value (4: f32; 1: image bytes).
     pub bytes_per_value: usize,
 }
 

@@ -14,6 +14,7 @@ use crate::dqn::{Dqn, DqnState};
 use crate::replay::{Obs, Replay};
 use bpa_qnet::NetShape;
 
+/// One run's training schedule: replay, DQN, and what it took in from each actor.
 pub struct RunTrainer {
     config: DqnConfig,
     actions: usize,
@@ -39,7 +40,9 @@ pub struct RunTrainer {
 /// What the learner has taken in from one actor of a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ActorCount {
+    /// Transitions taken in from the actor.
     pub transitions: u64,
+    /// Episodes taken in from the actor.
     pub episodes: u64,
 }
 
@@ -84,8 +87,11 @@ pub fn actors_in_checkpoint(payload: &[u8]) -> Result<Vec<ActorCount>, String> {
 /// What one batch did.
 #[derive(Debug, Default, PartialEq)]
 pub struct Consumed {
+    /// Transitions taken in.
     pub transitions: usize,
+    /// Episodes that ended among them.
     pub episodes_ended: u64,
+    /// Gradient updates they triggered.
     pub updates: u64,
 }
 
@@ -185,18 +191,22 @@ impl RunTrainer {
         &self.actors
     }
 
+    /// The run's DQN.
     pub fn dqn(&self) -> &Dqn {
         &self.dqn
     }
 
+    /// Episodes taken in.
     pub fn episodes(&self) -> u64 {
         self.episodes
     }
 
+    /// Transitions in the replay.
     pub fn replay_len(&self) -> usize {
         self.replay.len()
     }
 
+    /// The loss of the last update.
     pub fn last_loss(&self) -> f32 {
         self.last_loss
     }

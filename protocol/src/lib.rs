@@ -25,6 +25,8 @@
 //! - [`inbox`]: decoding received samples (rejects counted) and the shared `Stop` check.
 //! - [`rejects`]: counting and logging malformed messages without ever ending a receive loop.
 
+#![warn(missing_docs)]
+
 pub mod access;
 pub mod checkpoint;
 pub mod codec;

@@ -11,8 +11,10 @@ use fantoccini::actions::{InputSource, KeyAction, KeyActions};
 use fantoccini::key::Key;
 use fantoccini::{Client, ClientBuilder};
 
+/// Headless Chromium under its own chromedriver, stopped on drop.
 pub struct Browser {
     driver: Child,
+    /// The WebDriver client.
     pub client: Client,
 }
 
@@ -42,6 +44,7 @@ impl Browser {
         Self::try_start().await.unwrap_or_else(|e| panic!("{e}"))
     }
 
+    /// Starts chromedriver and a headless Chromium; an error says what failed to start.
     pub async fn try_start() -> Result<Browser, String> {
         let port = free_port();
         let driver = Command::new("chromedriver")
@@ -104,6 +107,7 @@ impl Browser {
         }
     }
 
+    /// Closes the browser and stops chromedriver.
     pub async fn close(mut self) {
         let _ = self.client.clone().close().await;
         let _ = self.driver.kill();

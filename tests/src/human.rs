@@ -7,14 +7,17 @@ use std::time::{Duration, Instant};
 
 use crate::browser::{free_port, get_json, wait_for_port};
 
+/// The token the human tests give the page and the dashboard.
 pub const TOKEN: &str = "test-token-0123456789";
 
+/// A `bpa run` of a human experiment with its page and dashboard on free ports.
 pub struct Launched {
     child: Child,
     /// The human page's port.
     pub port: u16,
     /// The dashboard's port.
     pub dashboard: u16,
+    /// The experiment's results folder.
     pub results: PathBuf,
     stderr: PathBuf,
 }
@@ -71,10 +74,12 @@ impl Launched {
         }
     }
 
+    /// The dashboard's URL.
     pub fn dashboard_url(&self) -> String {
         format!("http://127.0.0.1:{}/?token={TOKEN}", self.dashboard)
     }
 
+    /// The page's URL for `run`.
     pub fn page_url(&self, run: &str) -> String {
         format!("http://127.0.0.1:{}/?token={TOKEN}&run={run}", self.port)
     }
@@ -104,6 +109,7 @@ impl Launched {
             .unwrap_or_else(|| panic!("no run {run} in {all}"))
     }
 
+    /// Steps of `run` the node has answered.
     pub fn answered(&self, run: &str) -> u64 {
         self.run_status(run)["answered"].as_u64().expect("answered")
     }
@@ -147,11 +153,15 @@ pub fn csv_rows(path: &Path) -> Vec<Vec<String>> {
 
 /// What `episodes.csv` rows add up to: steps, interactions and reuses.
 pub struct EpisodeTotals {
+    /// Environment steps.
     pub steps: u64,
+    /// Interactions.
     pub interactions: u64,
+    /// Reuses.
     pub reuses: u64,
 }
 
+/// Sums the rows of `episodes.csv`.
 pub fn episode_totals(rows: &[Vec<String>]) -> EpisodeTotals {
     let sum = |i: usize| -> u64 { rows.iter().map(|r| r[i].parse::<u64>().unwrap()).sum() };
     EpisodeTotals {

@@ -5,6 +5,8 @@
 //! benchmark `benches/human_latency.rs`. They run the `bpa` binary that `cargo test
 //! --workspace` builds beside them (`bpa-deploy` has a test of its own, so cargo builds it).
 
+#![warn(missing_docs)]
+
 pub mod browser;
 pub mod human;
 
@@ -36,10 +38,12 @@ pub fn bpa() -> Command {
     Command::new(bpa_path())
 }
 
+/// The repository's root.
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// An experiment file of `deploy/experiments/`.
 pub fn experiment(name: &str) -> PathBuf {
     repo_root().join("deploy/experiments").join(name)
 }
@@ -93,6 +97,7 @@ pub fn episodes_without_wall(results: &Path, run: &str) -> String {
         .join("\n")
 }
 
+/// Writes `dir/<name>.toml` with `name` and `body`.
 pub fn write_experiment(dir: &Path, name: &str, body: &str) -> PathBuf {
     let path = dir.join(format!("{name}.toml"));
     std::fs::write(&path, format!("name = \"{name}\"\n{body}")).expect("writing experiment");
@@ -117,6 +122,7 @@ pub fn total_decisions(summary: &serde_json::Value) -> u64 {
         .sum()
 }
 
+/// Environment steps of every run of a summary.
 pub fn total_steps(summary: &serde_json::Value) -> u64 {
     summary["runs"]
         .as_array()

@@ -21,6 +21,7 @@ const X_THRESHOLD: f64 = 2.4;
 /// Reset draws every state variable uniformly from ±this.
 const RESET_BOUND: f64 = 0.05;
 
+/// gymnasium's CartPole-v1, in f64.
 #[derive(Debug, Clone)]
 pub struct CartPole {
     state: [f64; 4],

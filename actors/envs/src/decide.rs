@@ -28,6 +28,8 @@ pub fn clearance(config: &EnvConfig) -> Option<f32> {
     }
 }
 
+/// The authors' robot protocol: one `step` is one decision, then straight steps while both sensors
+/// read farther than the clearance.
 pub struct NearObstacle {
     nav: Navigation,
     /// A sensor nearer than this, metres, asks for a decision.
@@ -35,10 +37,12 @@ pub struct NearObstacle {
 }
 
 impl NearObstacle {
+    /// Wraps `nav`, deciding only where a sensor reads `clear_m` metres or less.
     pub fn new(nav: Navigation, clear_m: f32) -> Self {
         NearObstacle { nav, clear_m }
     }
 
+    /// The navigation environment inside.
     pub fn navigation(&self) -> &Navigation {
         &self.nav
     }

@@ -7,8 +7,10 @@ use crate::cartpole::CartPole;
 use crate::decide::{NearObstacle, clearance};
 use crate::navigation::{Layout, NavObservation, Navigation};
 
+/// What one `step` did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {
+    /// The reward (summed over the steps of a decision).
     pub reward: f64,
     /// A terminal state: no bootstrapping from the next state.
     pub terminated: bool,
@@ -19,8 +21,11 @@ pub struct StepOutcome {
     pub steps: u32,
 }
 
+/// An environment the actors step: CartPole, navigation, or navigation deciding near obstacles.
 pub trait Environment: Send {
+    /// Values in one observation.
     fn obs_dim(&self) -> usize;
+    /// Actions the agent chooses among.
     fn num_actions(&self) -> usize;
     /// Starts an episode, drawing the initial state from `rng`.
     fn reset(&mut self, rng: &mut Rng);

@@ -6,6 +6,8 @@
 //! authors' robot drives straight until an obstacle is near). Depends on the protocol only, for the
 //! environment facts (`bpa_protocol::env_facts`) and the generator: no networking, no model.
 
+#![warn(missing_docs)]
+
 pub mod cartpole;
 pub mod decide;
 pub mod env;

@@ -19,9 +19,13 @@ use crate::seat::{Decision, Seat};
 /// A page's outbox: JSON texts to send it.
 pub type PageTx = mpsc::UnboundedSender<String>;
 
+/// One human run on the node.
 pub struct RunSlot {
+    /// The run's index in the plan.
     pub index: u32,
+    /// The run's name.
     pub name: String,
+    /// Its pace, keys and pages.
     pub seat: Seat,
     /// The advisor's query about the step on show, while open.
     open: Option<(Query, HumanQuery)>,
@@ -57,9 +61,13 @@ impl RunSlot {
     }
 }
 
+/// Everything the node's threads share, behind one lock.
 pub struct Hub {
+    /// The experiment's environment (how the page draws a state).
     pub env: EnvKind,
+    /// The human runs, in plan order.
     pub runs: Vec<RunSlot>,
+    /// Messages refused, by channel and reason.
     pub rejects: Rejects,
     next_page: u64,
 }
@@ -67,10 +75,12 @@ pub struct Hub {
 /// The hub and the driver's wake-up call.
 pub struct Shared {
     hub: Mutex<Hub>,
+    /// Woken whenever a seat may answer (a key, a page opened or closed, a pace change).
     pub wake: Notify,
 }
 
 impl Shared {
+    /// The hub of `plan`'s human runs, no page open.
     pub fn new(plan: &Plan) -> Arc<Self> {
         let runs = plan
             .human_runs()
@@ -152,6 +162,7 @@ impl Shared {
         id
     }
 
+    /// Page `id` of run slot `slot` closed.
     pub fn page_closed(&self, slot: usize, id: u64) {
         let mut hub = self.lock();
         let env = hub.env;

@@ -9,6 +9,8 @@
 //! - [`web`]: token, listener and URL, shared with the launcher's dashboard.
 //! - [`node`]: the `bpa human` process.
 
+#![warn(missing_docs)]
+
 pub mod hub;
 pub mod node;
 pub mod page;

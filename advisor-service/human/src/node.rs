@@ -17,8 +17,11 @@ use bpa_protocol::rejects::Rejects;
 
 use crate::hub::Shared;
 
+/// How `bpa human` serves its page.
 pub struct NodeOptions {
+    /// Where the page listens.
     pub http: SocketAddr,
+    /// The page's token (in its URL).
     pub token: String,
     /// Serve on an address other than loopback.
     pub allow_remote: bool,
@@ -26,11 +29,14 @@ pub struct NodeOptions {
     pub follow_launcher: bool,
 }
 
+/// What the human node says about itself at exit.
 #[derive(Debug, Default, serde::Serialize)]
 pub struct HumanReport {
     /// Per human run: steps answered and, of those, with advice.
     pub answered: BTreeMap<String, (u64, u64)>,
+    /// Rejected messages by `channel/reason`.
     pub rejected: BTreeMap<String, u64>,
+    /// Why it stopped.
     pub stop_reason: String,
 }
 

@@ -44,6 +44,7 @@ enum FromPage {
     },
 }
 
+/// The page's routes (`/`, `/api/runs`, `/ws`), each behind `token`.
 pub fn router(shared: Arc<Shared>, token: &str) -> Router {
     Router::new()
         .route("/", get(page))

@@ -14,7 +14,9 @@ use bpa_protocol::human_config::{
 pub enum Decision {
     /// Answer the step: the key's action (`None`: no advice) and the person's latency.
     Answer {
+        /// The action advised.
         action: Option<u8>,
+        /// Frame shown to key pressed, ms.
         latency_ms: Option<u32>,
     },
     /// Nothing to say yet: the actor asks again about the same step.
@@ -47,6 +49,8 @@ struct OnShow {
     open_since: Option<Instant>,
 }
 
+/// One human run's seat: its mode and pace, the key held, the pages open, and when a step is
+/// answered. No I/O.
 #[derive(Debug, Clone)]
 pub struct Seat {
     mode: HumanMode,
@@ -64,10 +68,12 @@ pub struct Seat {
     on_show: Option<OnShow>,
     /// Steps answered, and of those, with advice.
     pub answered: u64,
+    /// Steps answered with advice.
     pub advised: u64,
 }
 
 impl Seat {
+    /// A seat under `config`, no page open yet.
     pub fn new(config: &HumanConfig) -> Self {
         Seat {
             mode: config.mode,
@@ -86,6 +92,7 @@ impl Seat {
         }
     }
 
+    /// Waiting, running, paused, left or continuing.
     pub fn status(&self) -> Status {
         match (self.pages, self.ever_opened, self.on_leave) {
             (0, false, _) => Status::Waiting,
@@ -96,10 +103,12 @@ impl Seat {
         }
     }
 
+    /// The pace of real-time mode.
     pub fn steps_per_second(&self) -> f64 {
         self.steps_per_second
     }
 
+    /// Real time or turns.
     pub fn mode(&self) -> HumanMode {
         self.mode
     }
@@ -109,11 +118,13 @@ impl Seat {
         self.on_show.map(|s| (s.episode, s.step))
     }
 
+    /// A page of the run opened.
     pub fn page_opened(&mut self) {
         self.pages += 1;
         self.ever_opened = true;
     }
 
+    /// A page of the run closed.
     pub fn page_closed(&mut self) {
         self.pages = self.pages.saturating_sub(1);
         if self.pages == 0 {
@@ -121,6 +132,7 @@ impl Seat {
         }
     }
 
+    /// Paused or resumed from a page.
     pub fn set_paused(&mut self, paused: bool) {
         self.paused = paused;
     }

@@ -1,6 +1,8 @@
 //! Experiment files: TOML, merged over a preset, deserialised strictly, validated.
 //! A bad file is an error that names the file and the field.
 
+#![warn(missing_docs)]
+
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;

@@ -12,6 +12,8 @@
 //!   same structs.
 //! - [`dashboard`]: the live page of `--dashboard`.
 
+#![warn(missing_docs)]
+
 pub mod children;
 pub mod dashboard;
 pub mod launcher;

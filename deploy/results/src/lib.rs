@@ -14,6 +14,8 @@
 //! - [`eval`]: `bpa eval` and `bpa render` (policies run without learning); [`strip`]: the
 //!   rendered frames.
 
+#![warn(missing_docs)]
+
 pub mod advice_log;
 pub mod episodes;
 pub mod eval;

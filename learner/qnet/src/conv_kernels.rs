@@ -53,13 +53,18 @@ macro_rules! dispatch_by_cpu {
 /// A valid, stride-1 convolution of square `side × side` maps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvGeometry {
+    /// Input channels.
     pub in_channels: usize,
+    /// Output channels.
     pub out_channels: usize,
+    /// The kernel's side.
     pub kernel: usize,
+    /// The input's side (square maps).
     pub side: usize,
 }
 
 impl ConvGeometry {
+    /// The output's side (a valid convolution).
     pub fn out_side(&self) -> usize {
         self.side + 1 - self.kernel
     }
@@ -71,6 +76,7 @@ impl ConvGeometry {
     pub fn output_len(&self) -> usize {
         self.out_channels * self.out_side() * self.out_side()
     }
+    /// Values in the kernel tensor.
     pub fn weight_len(&self) -> usize {
         self.out_channels * self.in_channels * self.kernel * self.kernel
     }

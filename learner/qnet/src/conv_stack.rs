@@ -12,11 +12,15 @@ use crate::conv_kernels::{self as kernels, ConvGeometry};
 
 /// One convolution block's geometry and parameters, read out of the module.
 pub struct ConvLayer {
+    /// Its sizes.
     pub geometry: ConvGeometry,
     weight: Vec<f32>,
     bias: Vec<f32>,
+    /// burn's id of the kernel parameter.
     pub weight_id: ParamId,
+    /// The kernel's dimensions `[out, in, k, k]`.
     pub weight_dims: [usize; 4],
+    /// burn's id of the bias parameter, if any.
     pub bias_id: Option<ParamId>,
 }
 
@@ -73,6 +77,7 @@ pub type LayerGradients<'a> = (&'a ConvLayer, Vec<f32>, Vec<f32>);
 pub struct ConvPass {
     /// The last block's output, `[n, channels, side, side]`.
     pub values: Vec<f32>,
+    /// Its dimensions.
     pub dims: [usize; 4],
     layers: Vec<ConvLayer>,
     /// The input of every block after the first (the first one's is the observation).

@@ -9,6 +9,8 @@
 //! state at a time) and [`policy`] (a network that acts: [`GreedyPolicy`]). Depends on burn,
 //! rayon and the protocol only: no networking, no training.
 
+#![warn(missing_docs)]
+
 pub mod conv_kernels;
 pub mod conv_stack;
 pub mod dense;

@@ -9,14 +9,18 @@ pub const IMAGE_CHANNELS: usize = 3;
 /// The shape of a Q-network, enough to build one that a record loads into.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NetShape {
+    /// Values in one observation.
     pub obs_dim: usize,
     /// `[output channels, kernel side]` of each convolution; empty: an MLP on the observation.
     pub conv: Vec<[usize; 2]>,
+    /// Widths of the hidden dense layers.
     pub hidden: Vec<usize>,
+    /// Q-values out, one per action.
     pub actions: usize,
 }
 
 impl NetShape {
+    /// An MLP.
     pub fn mlp(obs_dim: usize, hidden: Vec<usize>, actions: usize) -> Self {
         NetShape {
             obs_dim,
@@ -82,6 +86,7 @@ impl NetShape {
         NetShape::of_config(&plan.config)
     }
 
+    /// The network an experiment config asks for.
     pub fn of_config(config: &ExperimentConfig) -> Self {
         NetShape {
             obs_dim: config.env.obs_dim(),

@@ -18,26 +18,37 @@ pub const BUILT_IN: [(&str, &str); 4] = [
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Obstacle {
+    /// The lower-left corner, metres.
     pub min: [f32; 2],
+    /// The upper-right corner, metres.
     pub max: [f32; 2],
 }
 
 impl Obstacle {
+    /// Whether the point (`x`, `y`) lies in the box.
     pub fn contains(&self, x: f32, y: f32) -> bool {
         x >= self.min[0] && x <= self.max[0] && y >= self.min[1] && y <= self.max[1]
     }
 }
 
+/// A flat: its size, the start, the goal and the boxes in the way (a `.toml` of
+/// `actors/envs/layouts/`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Layout {
+    /// The layout's name.
     pub name: String,
     /// Width and height of the flat, metres; x to the right, y up, origin bottom-left.
     pub size: [f32; 2],
+    /// The robot's start, metres (jittered at each reset).
     pub start: [f32; 2],
+    /// Its heading at the start, degrees counter-clockwise from +x.
     pub start_heading_deg: f32,
+    /// The goal's centre, metres.
     pub goal: [f32; 2],
+    /// The goal is reached within this distance, metres.
     pub goal_radius: f32,
+    /// Axis-aligned boxes (tables, walls between rooms).
     #[serde(default)]
     pub obstacles: Vec<Obstacle>,
 }

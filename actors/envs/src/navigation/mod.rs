@@ -34,8 +34,11 @@ pub use bpa_protocol::env_facts::NAV_SENSOR_RANGE_M as SENSOR_RANGE;
 const TOUCH_DISTANCE: f32 = 0.01;
 /// Rewards (paper 4.2).
 pub const TURN_REWARD: f64 = -0.1;
+/// Reward of a straight step (paper 4.2).
 pub const STRAIGHT_REWARD: f64 = 0.0;
+/// Reward of a collision (paper 4.2); the robot goes back to the start.
 pub const COLLISION_REWARD: f64 = -100.0;
+/// Reward of reaching the goal (paper 4.2); the episode ends.
 pub const GOAL_REWARD: f64 = 1000.0;
 /// Reset jitter of the start pose (ours: episodes differ by seed): ±metres, ±degrees.
 const START_JITTER_M: f32 = 0.1;
@@ -43,7 +46,9 @@ const START_JITTER_DEG: f32 = 10.0;
 
 /// Actions, in the network's output order.
 pub const STRAIGHT: usize = 0;
+/// Turn 15° counter-clockwise in place.
 pub const TURN_LEFT: usize = 1;
+/// Turn 15° clockwise in place.
 pub const TURN_RIGHT: usize = 2;
 
 /// What the agent observes.
@@ -58,12 +63,15 @@ pub enum NavObservation {
 /// The robot's pose, as the physics holds it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose2 {
+    /// Metres from the flat's left edge.
     pub x: f32,
+    /// Metres from the flat's bottom edge.
     pub y: f32,
     /// Radians, counter-clockwise from +x.
     pub heading: f32,
 }
 
+/// The robot on a layout in rapier2d; each episode builds a fresh world.
 pub struct Navigation {
     layout: Layout,
     /// The layout drawn once, for the image observations.
@@ -82,6 +90,7 @@ pub struct Navigation {
 }
 
 impl Navigation {
+    /// The robot on `layout`, observing `observation`, for at most `max_steps` steps an episode.
     pub fn new(layout: Layout, observation: NavObservation, max_steps: u32) -> Self {
         let start = Pose2 {
             x: layout.start[0],
@@ -105,6 +114,7 @@ impl Navigation {
         }
     }
 
+    /// The layout.
     pub fn layout(&self) -> &Layout {
         &self.layout
     }
@@ -119,6 +129,7 @@ impl Navigation {
         }
     }
 
+    /// Steps taken in this episode.
     pub fn steps(&self) -> u32 {
         self.steps
     }

@@ -8,10 +8,15 @@ use crate::navigation::layout::Layout;
 pub use bpa_protocol::env_facts::NAV_IMAGE_LEN as IMAGE_LEN;
 pub use bpa_protocol::env_facts::NAV_IMAGE_SIDE as IMAGE_SIDE;
 
+/// The floor's colour.
 pub const FLOOR: [u8; 3] = [24, 24, 24];
+/// Walls' and boxes' colour.
 pub const WALL: [u8; 3] = [140, 140, 140];
+/// The goal's colour.
 pub const GOAL: [u8; 3] = [0, 200, 60];
+/// The robot's colour.
 pub const ROBOT: [u8; 3] = [230, 40, 40];
+/// The heading pointer's colour.
 pub const POINTER: [u8; 3] = [255, 230, 0];
 /// The robot is drawn at least this large, pixels (ours: it stays a disk in the 10 m flats).
 const MIN_ROBOT_RADIUS_PX: f32 = 2.2;
@@ -44,6 +49,7 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// Draws `layout` once; each frame then draws only the robot over it.
     pub fn new(layout: &Layout) -> Scene {
         let n = IMAGE_SIDE;
         let mut background = vec![0u8; n * n * 3];
