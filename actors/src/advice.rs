@@ -101,7 +101,7 @@ impl<'a> AdviceClient<'a> {
         run_ids: &[u32],
         obs_dim: usize,
     ) -> Result<Self> {
-        let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+        let keys = Keys::new(&plan.config.name)?;
         let spec = |r: u32| &plan.runs[r as usize];
         let advice_keys = run_ids
             .iter()

@@ -36,7 +36,7 @@ impl RunPolicy {
 
 impl Greedy for RunPolicy {
     fn greedy(&mut self, obs: &[f32]) -> Result<usize, String> {
-        self.policy.greedy(obs)
+        self.policy.greedy(obs).map_err(String::from)
     }
 }
 /// The streams this process hosts and the policy of each run they belong to.

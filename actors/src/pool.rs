@@ -37,8 +37,8 @@ pub fn actor_id() -> String {
 /// Joins the pool as `id`, taking at most `max_runs` runs at a time, until every run is done
 /// (or a `Stop`).
 pub fn join(plan: &Plan, session: &zenoh::Session, id: &str, max_runs: u32) -> Result<ActorReport> {
-    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
-    let token_key = keys.alive_actor(id).map_err(anyhow::Error::msg)?;
+    let keys = Keys::new(&plan.config.name)?;
+    let token_key = keys.alive_actor(id)?;
     let _token = session
         .liveliness()
         .declare_token(token_key)

@@ -87,7 +87,7 @@ pub fn run(
     assignment: &ActorAssignment,
     session: &zenoh::Session,
 ) -> Result<ActorReport> {
-    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let keys = Keys::new(&plan.config.name)?;
     let mut host = Host::new(plan, assignment)?;
     let channels = Channels::declare(session, &keys, plan, &host)?;
     let mut rejects = Rejects::default();

@@ -65,7 +65,7 @@ impl Oracle {
             },
             Oracle::Policy(policy) => {
                 let s: Vec<f32> = state.iter().map(|&v| v as f32).collect();
-                policy.greedy(&s)
+                policy.greedy(&s).map_err(String::from)
             }
         }
     }

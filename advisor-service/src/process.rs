@@ -228,7 +228,7 @@ pub fn run(
     saving: Option<crate::saving::Saving>,
     resume: &bpa_protocol::checkpoint::ResumePoints,
 ) -> Result<AdvisorReport> {
-    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let keys = Keys::new(&plan.config.name)?;
     // The experiment's model, and one per k of a `[grid] clusters` axis (`?k=`).
     let mut cluster_models = BTreeMap::new();
     let own = core

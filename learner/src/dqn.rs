@@ -471,7 +471,7 @@ impl Dqn {
 
     /// The policy (online network) weights as bytes.
     pub fn policy_bytes(&self) -> Result<Vec<u8>, String> {
-        self.online.valid().to_bytes()
+        self.online.valid().to_bytes().map_err(String::from)
     }
 
     /// Writes the policy to a burnpack checkpoint file.

@@ -82,7 +82,7 @@ pub fn run(
     session: &zenoh::Session,
     options: &LearnerOptions,
 ) -> Result<LearnerReport> {
-    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let keys = Keys::new(&plan.config.name)?;
     let mut report = LearnerReport::default();
     let mut states = Vec::with_capacity(plan.runs.len());
     for r in &plan.runs {

@@ -62,8 +62,20 @@ const ROOT: &str = "bpa";
 /// The parameter of a clusters query that names its k.
 pub const CLUSTERS_K: &str = "k";
 
+/// A name that cannot stand as one chunk of a key expression and of a file name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{0}` must be non-empty and use only letters, digits, `-`, `_` and `.` (not first)")]
+pub struct BadChunk(pub String);
+
+/// For callers that still report errors as text.
+impl From<BadChunk> for String {
+    fn from(e: BadChunk) -> String {
+        e.to_string()
+    }
+}
+
 /// Checks that `chunk` can stand as one chunk of a key expression and of a file name.
-pub fn check_chunk(chunk: &str) -> Result<(), String> {
+pub fn check_chunk(chunk: &str) -> Result<(), BadChunk> {
     let ok = !chunk.is_empty()
         && chunk
             .chars()
@@ -72,9 +84,7 @@ pub fn check_chunk(chunk: &str) -> Result<(), String> {
     if ok {
         Ok(())
     } else {
-        Err(format!(
-            "`{chunk}` must be non-empty and use only letters, digits, `-`, `_` and `.` (not first)"
-        ))
+        Err(BadChunk(chunk.to_string()))
     }
 }
 
@@ -111,7 +121,7 @@ pub struct Keys {
 
 impl Keys {
     /// The keys of `experiment`, whose name must be one key chunk.
-    pub fn new(experiment: &str) -> Result<Self, String> {
+    pub fn new(experiment: &str) -> Result<Self, BadChunk> {
         check_chunk(experiment)?;
         Ok(Keys {
             experiment: experiment.to_string(),
@@ -179,7 +189,7 @@ impl Keys {
 
     /// `bpa/<exp>/alive/actor/<id>`: the liveliness token of an actor of the pool; its leases
     /// end when it goes. An error when `id` is not one key chunk.
-    pub fn alive_actor(&self, id: &str) -> Result<String, String> {
+    pub fn alive_actor(&self, id: &str) -> Result<String, BadChunk> {
         check_chunk(id)?;
         Ok(format!("{ROOT}/{}/alive/actor/{id}", self.experiment))
     }

@@ -85,7 +85,7 @@ fn bench_human(steps: usize) -> Result<serde_json::Value> {
     let file = dir.join("bench-human.toml");
     std::fs::write(&file, EXPERIMENT)?;
     let plan: Plan = bpa_experiment::load_plan(&file)?;
-    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let keys = Keys::new(&plan.config.name)?;
     let port = free_loopback_port()?;
     let actor = SessionArgs {
         listen: vec![format!("tcp/127.0.0.1:{port}")],

@@ -5,7 +5,7 @@ use bpa_protocol::rng::Rng;
 
 use crate::cartpole::CartPole;
 use crate::decide::{NearObstacle, clearance};
-use crate::navigation::{Layout, NavObservation, Navigation};
+use crate::navigation::{Layout, LayoutError, NavObservation, Navigation};
 
 /// What one `step` did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,13 +53,28 @@ pub trait Environment: Send {
     fn reached_limit(&self) -> bool;
 }
 
+/// Why the environment an experiment names could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EnvError {
+    /// `env.layout` does not load.
+    #[error("env.layout: {0}")]
+    Layout(#[from] LayoutError),
+}
+
+/// For callers that still report errors as text.
+impl From<EnvError> for String {
+    fn from(e: EnvError) -> String {
+        e.to_string()
+    }
+}
+
 /// Builds the environment an experiment names (with its decision rule); an error names the bad
 /// field.
-pub fn make_env(config: &EnvConfig) -> Result<Box<dyn Environment>, String> {
+pub fn make_env(config: &EnvConfig) -> Result<Box<dyn Environment>, EnvError> {
     Ok(match config.kind {
         EnvKind::Cartpole => Box::new(CartPole::new(config.angle_threshold_deg, config.max_steps)),
         EnvKind::Navigation => {
-            let layout = Layout::load(&config.layout).map_err(|e| format!("env.layout: {e}"))?;
+            let layout = Layout::load(&config.layout)?;
             let observation = match config.observation {
                 NavObservationConfig::Image => NavObservation::Image,
                 NavObservationConfig::Sensors => NavObservation::Sensors,

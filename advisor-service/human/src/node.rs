@@ -48,7 +48,7 @@ pub fn run(plan: &Plan, session: &zenoh::Session, options: &NodeOptions) -> Resu
             plan.config.name
         );
     }
-    let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+    let keys = Keys::new(&plan.config.name)?;
     let shared = Shared::new(plan);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -142,7 +142,7 @@ impl<'p> Supervisor<'p> {
     ) -> Result<Self> {
         let session_args = launcher_session(&out, options)?;
         let session = session_args.open()?;
-        let keys = Keys::new(&plan.config.name).map_err(anyhow::Error::msg)?;
+        let keys = Keys::new(&plan.config.name)?;
         let stats = session
             .declare_subscriber(keys.all_runs(Channel::Stats))
             .with(FifoChannel::new(4096))

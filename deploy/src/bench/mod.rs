@@ -497,7 +497,7 @@ fn bench_advice() -> Result<serde_json::Value> {
         let _ = server.close().wait();
         r
     });
-    let keys = bpa_protocol::Keys::new("bench-advice").map_err(anyhow::Error::msg)?;
+    let keys = bpa_protocol::Keys::new("bench-advice")?;
     let deadline = Instant::now() + std::time::Duration::from_secs(20);
     loop {
         let tokens = client

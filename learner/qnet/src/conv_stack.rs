@@ -4,6 +4,7 @@
 //! layers, and [`ConvPass::gradients`] takes that leaf's gradient back through the stack to every
 //! kernel and bias.
 
+use crate::NetError;
 use burn::module::ParamId;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -25,11 +26,11 @@ pub struct ConvLayer {
 }
 
 /// The layers of `convs` for an observation of `obs_dim` values (a square image).
-pub fn layers(convs: &[Conv2d], obs_dim: usize) -> Result<Vec<ConvLayer>, String> {
+pub fn layers(convs: &[Conv2d], obs_dim: usize) -> Result<Vec<ConvLayer>, NetError> {
     let read = |t: Tensor<1>| {
         t.into_data()
             .try_into_vec::<f32>()
-            .map_err(|e| format!("reading a convolution's parameters: {e:?}"))
+            .map_err(|e| NetError::Tensor(format!("reading a convolution's parameters: {e:?}")))
     };
     let mut out = Vec::with_capacity(convs.len());
     let mut side = 0;
@@ -38,15 +39,15 @@ pub fn layers(convs: &[Conv2d], obs_dim: usize) -> Result<Vec<ConvLayer>, String
         if i == 0 {
             side = ((obs_dim / channels_in) as f64).sqrt().round() as usize;
             if channels_in * side * side != obs_dim {
-                return Err(format!(
+                return Err(NetError::Shape(format!(
                     "{obs_dim} values are not a {channels_in}-channel square image"
-                ));
+                )));
             }
         }
         if kernel > side {
-            return Err(format!(
+            return Err(NetError::Shape(format!(
                 "a {kernel}×{kernel} convolution does not fit a {side}×{side} map"
-            ));
+            )));
         }
         let geometry = ConvGeometry {
             in_channels: channels_in,
@@ -121,13 +122,13 @@ impl ConvPass {
         &self,
         states: &[f32],
         dout: &[f32],
-    ) -> Result<Vec<LayerGradients<'_>>, String> {
+    ) -> Result<Vec<LayerGradients<'_>>, NetError> {
         if dout.len() != self.values.len() {
-            return Err(format!(
+            return Err(NetError::Shape(format!(
                 "{} gradient values for {} outputs of the convolutions",
                 dout.len(),
                 self.values.len()
-            ));
+            )));
         }
         let mut grads = Vec::with_capacity(self.layers.len());
         let mut dpooled = dout.to_vec();

@@ -8,6 +8,7 @@
 //! additions differs from burn's matrix product, so a Q-value can differ from burn's in its last
 //! bits (the unit tests hold them within 1e-5 of each other).
 
+use crate::NetError;
 use burn::nn::Linear;
 use burn::prelude::*;
 
@@ -24,7 +25,7 @@ struct Layer {
 }
 
 impl Layer {
-    fn of(linear: &Linear) -> Result<Self, String> {
+    fn of(linear: &Linear) -> Result<Self, NetError> {
         let [inputs, units] = linear.weight.dims();
         let weight = read(linear.weight.val().into_data())?;
         let bias = match &linear.bias {
@@ -32,11 +33,11 @@ impl Layer {
             None => vec![0.0; units],
         };
         if weight.len() != inputs * units || bias.len() != units {
-            return Err(format!(
+            return Err(NetError::Shape(format!(
                 "a dense layer of {} weights and {} biases for {inputs} → {units}",
                 weight.len(),
                 bias.len()
-            ));
+            )));
         }
         Ok(Layer {
             inputs,
@@ -67,9 +68,9 @@ impl Layer {
     }
 }
 
-fn read(data: TensorData) -> Result<Vec<f32>, String> {
+fn read(data: TensorData) -> Result<Vec<f32>, NetError> {
     data.try_into_vec::<f32>()
-        .map_err(|e| format!("reading a dense layer's weights: {e:?}"))
+        .map_err(|e| NetError::Tensor(format!("reading a dense layer's weights: {e:?}")))
 }
 
 /// The dense layers of a [`QNet`] (ReLU between them, none after the last), as plain arrays.
@@ -80,14 +81,14 @@ pub struct DenseLayers {
 
 impl DenseLayers {
     /// A copy of `net`'s dense layers; copy again after the network's weights change.
-    pub fn of(net: &QNet) -> Result<Self, String> {
+    pub fn of(net: &QNet) -> Result<Self, NetError> {
         let layers = net
             .dense_layers()
             .iter()
             .map(Layer::of)
-            .collect::<Result<Vec<_>, String>>()?;
+            .collect::<Result<Vec<_>, NetError>>()?;
         if layers.is_empty() {
-            return Err("a network without dense layers".into());
+            return Err(NetError::Shape("a network without dense layers".into()));
         }
         Ok(DenseLayers { layers })
     }
@@ -98,13 +99,13 @@ impl DenseLayers {
     }
 
     /// The Q-values of one input of [`DenseLayers::inputs`] values; an error for another length.
-    pub fn q_values(&self, x: &[f32]) -> Result<Vec<f32>, String> {
+    pub fn q_values(&self, x: &[f32]) -> Result<Vec<f32>, NetError> {
         if x.len() != self.inputs() {
-            return Err(format!(
+            return Err(NetError::Shape(format!(
                 "a state of {} values, not {}",
                 x.len(),
                 self.inputs()
-            ));
+            )));
         }
         let last = self.layers.len() - 1;
         let (mut a, mut b) = (Vec::new(), Vec::new());
@@ -118,7 +119,7 @@ impl DenseLayers {
 
     /// The greedy action of one input: the first maximum wins, as numpy's argmax (and
     /// [`crate::greedy_actions`]).
-    pub fn greedy(&self, x: &[f32]) -> Result<usize, String> {
+    pub fn greedy(&self, x: &[f32]) -> Result<usize, NetError> {
         Ok(first_max(&self.q_values(x)?))
     }
 }

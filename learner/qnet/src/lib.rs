@@ -23,3 +23,25 @@ pub use dense::DenseLayers;
 pub use net::{QNet, greedy_actions};
 pub use policy::GreedyPolicy;
 pub use shape::{IMAGE_CHANNELS, NetShape};
+
+/// Why a network could not be built, run, or loaded. The message says what did not fit.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum NetError {
+    /// A shape that does not fit: a batch that is not whole states, an observation of another
+    /// size, convolutions that do not fit the image, a network without dense layers.
+    #[error("{0}")]
+    Shape(String),
+    /// Bytes that are not a weights record, or a record of another network.
+    #[error("{0}")]
+    Record(String),
+    /// burn could not hand a tensor's values back.
+    #[error("{0}")]
+    Tensor(String),
+}
+
+/// For callers that still report errors as text.
+impl From<NetError> for String {
+    fn from(e: NetError) -> String {
+        e.to_string()
+    }
+}

@@ -1,5 +1,6 @@
 //! The Q-networks. No networking here.
 
+use crate::NetError;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
@@ -30,14 +31,14 @@ pub struct QNet {
 
 impl QNet {
     /// A network of `shape` to load weights into (initial weights from seed 0).
-    pub fn new(shape: &NetShape, device: &Device) -> Result<Self, String> {
+    pub fn new(shape: &NetShape, device: &Device) -> Result<Self, NetError> {
         QNet::seeded(shape, device, 0)
     }
 
     /// Builds a network of `shape` whose initial weights depend on `seed` only, drawn from our
     /// own generator, never burn's global one: Keras's `Dense`/`Conv2D` defaults, glorot-uniform
     /// kernels and zero biases. Errors when the convolutions do not fit the observation.
-    pub fn seeded(shape: &NetShape, device: &Device, seed: u64) -> Result<Self, String> {
+    pub fn seeded(shape: &NetShape, device: &Device, seed: u64) -> Result<Self, NetError> {
         let mut rng = Rng::new(seed);
         let mut convs = Vec::new();
         let mut channels = IMAGE_CHANNELS;
@@ -125,7 +126,7 @@ impl QNet {
         states: &[f32],
         obs_dim: usize,
         device: &Device,
-    ) -> Result<Tensor<2>, String> {
+    ) -> Result<Tensor<2>, NetError> {
         let n = whole_states(states, obs_dim)?;
         match self.conv_pass(states, obs_dim)? {
             Some(pass) => Ok(self.forward_head(Tensor::<4>::from_data(
@@ -141,7 +142,7 @@ impl QNet {
 
     /// The convolution blocks of an image network run on `states` by our kernels (`None`: an
     /// MLP); [`QNet::add_conv_grads`] takes a gradient back through it.
-    pub fn conv_pass(&self, states: &[f32], obs_dim: usize) -> Result<Option<ConvPass>, String> {
+    pub fn conv_pass(&self, states: &[f32], obs_dim: usize) -> Result<Option<ConvPass>, NetError> {
         let n = whole_states(states, obs_dim)?;
         if self.convs.is_empty() {
             return Ok(None);
@@ -159,7 +160,7 @@ impl QNet {
         dout: &[f32],
         grads: &mut GradientsParams,
         device: &Device,
-    ) -> Result<(), String> {
+    ) -> Result<(), NetError> {
         for (layer, dw, db) in pass.gradients(states, dout)? {
             grads.register(
                 layer.weight_id,
@@ -177,31 +178,31 @@ impl QNet {
     }
 
     /// The weights as bytes (burnpack), for the wire and for checkpoints.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
+    pub fn to_bytes(&self) -> Result<Vec<u8>, NetError> {
         let bytes = self
             .clone()
             .into_record()
             .into_bytes()
-            .map_err(|e| format!("{e:?}"))?;
+            .map_err(|e| NetError::Record(format!("{e:?}")))?;
         Ok(bytes.to_vec())
     }
 
     /// Loads weights produced by [`QNet::to_bytes`] into a network of the same shape.
-    pub fn load_bytes(self, bytes: &[u8]) -> Result<Self, String> {
+    pub fn load_bytes(self, bytes: &[u8]) -> Result<Self, NetError> {
         let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))
-            .map_err(|e| format!("not a weights record: {e:?}"))?;
+            .map_err(|e| NetError::Record(format!("not a weights record: {e:?}")))?;
         self.try_load_record(record)
-            .map_err(|e| format!("weights do not fit this network: {e:?}"))
+            .map_err(|e| NetError::Record(format!("weights do not fit this network: {e:?}")))
     }
 }
 
 /// The number of `obs_dim`-value states in `states`, or why it is not whole.
-fn whole_states(states: &[f32], obs_dim: usize) -> Result<usize, String> {
+fn whole_states(states: &[f32], obs_dim: usize) -> Result<usize, NetError> {
     if obs_dim == 0 || states.is_empty() || !states.len().is_multiple_of(obs_dim) {
-        return Err(format!(
+        return Err(NetError::Shape(format!(
             "{} values are not a whole number of {obs_dim}-value states",
             states.len()
-        ));
+        )));
     }
     Ok(states.len() / obs_dim)
 }
@@ -213,16 +214,19 @@ pub fn greedy_actions(
     states: &[f32],
     obs_dim: usize,
     device: &Device,
-) -> Result<Vec<usize>, String> {
+) -> Result<Vec<usize>, NetError> {
     let n = whole_states(states, obs_dim)?;
     let q = net.forward_states(states, obs_dim, device)?; // [n, actions]
     let actions = q.dims()[1];
     let values: Vec<f32> = q
         .into_data()
         .try_into_vec()
-        .map_err(|e| format!("reading Q-values: {e:?}"))?;
+        .map_err(|e| NetError::Tensor(format!("reading Q-values: {e:?}")))?;
     if actions == 0 || values.len() != n * actions {
-        return Err(format!("{} Q-values for {n} states", values.len()));
+        return Err(NetError::Shape(format!(
+            "{} Q-values for {n} states",
+            values.len()
+        )));
     }
     Ok(values.chunks(actions).map(first_max).collect())
 }
@@ -440,10 +444,14 @@ mod tests {
     fn convolutions_that_do_not_fit_the_image_are_refused() {
         let mut shape = NetShape::paper_cnn();
         shape.obs_dim = 4;
-        assert!(shape.conv_output().unwrap_err().contains("square"));
+        assert!(
+            matches!(shape.conv_output(), Err(crate::NetError::Shape(m)) if m.contains("square"))
+        );
         let mut shape = NetShape::paper_cnn();
         shape.conv = vec![[4, 70]];
-        assert!(shape.conv_output().unwrap_err().contains("does not fit"));
+        assert!(
+            matches!(shape.conv_output(), Err(crate::NetError::Shape(m)) if m.contains("does not fit"))
+        );
         assert!(QNet::new(&shape, &Device::flex()).is_err());
     }
 }

@@ -1,5 +1,6 @@
 //! A network that acts: greedy actions one state at a time, its dense layers as plain arrays.
 
+use crate::NetError;
 use crate::dense::DenseLayers;
 use crate::net::QNet;
 
@@ -15,7 +16,7 @@ pub struct GreedyPolicy {
 
 impl GreedyPolicy {
     /// Acts with `net` (on an inference device) on states of `obs_dim` values.
-    pub fn new(net: QNet, obs_dim: usize) -> Result<Self, String> {
+    pub fn new(net: QNet, obs_dim: usize) -> Result<Self, NetError> {
         let dense = DenseLayers::of(&net)?;
         Ok(GreedyPolicy {
             net,
@@ -25,7 +26,7 @@ impl GreedyPolicy {
     }
 
     /// Loads weights produced by [`QNet::to_bytes`]; on an error the policy is left as it was.
-    pub fn load_bytes(&mut self, bytes: &[u8]) -> Result<(), String> {
+    pub fn load_bytes(&mut self, bytes: &[u8]) -> Result<(), NetError> {
         let net = self.net.clone().load_bytes(bytes)?;
         self.dense = DenseLayers::of(&net)?;
         self.net = net;
@@ -33,13 +34,13 @@ impl GreedyPolicy {
     }
 
     /// The greedy action of one state of `obs_dim` values (the first maximum wins).
-    pub fn greedy(&self, obs: &[f32]) -> Result<usize, String> {
+    pub fn greedy(&self, obs: &[f32]) -> Result<usize, NetError> {
         if obs.len() != self.obs_dim {
-            return Err(format!(
+            return Err(NetError::Shape(format!(
                 "a state of {} values, not {}",
                 obs.len(),
                 self.obs_dim
-            ));
+            )));
         }
         match self.net.conv_pass(obs, self.obs_dim)? {
             Some(pass) => self.dense.greedy(&pass.values),

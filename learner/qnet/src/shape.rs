@@ -1,5 +1,6 @@
 //! The shape of a Q-network: what an experiment's `[dqn]` and environment make of it.
 
+use crate::NetError;
 use bpa_protocol::env_facts::{NAV_ACTIONS, NAV_IMAGE_LEN};
 use bpa_protocol::plan::{ExperimentConfig, Plan};
 
@@ -47,23 +48,23 @@ impl NetShape {
     }
 
     /// Checks that the convolutions fit the image; returns the flattened width they produce.
-    pub fn conv_output(&self) -> Result<usize, String> {
+    pub fn conv_output(&self) -> Result<usize, NetError> {
         if self.conv.is_empty() {
             return Ok(self.obs_dim);
         }
         let mut side = self.image_side();
         if IMAGE_CHANNELS * side * side != self.obs_dim {
-            return Err(format!(
+            return Err(NetError::Shape(format!(
                 "convolutions need a square {IMAGE_CHANNELS}-channel image; obs_dim is {}",
                 self.obs_dim
-            ));
+            )));
         }
         let mut channels = IMAGE_CHANNELS;
         for &[out, kernel] in &self.conv {
             if kernel == 0 || out == 0 || kernel > side {
-                return Err(format!(
+                return Err(NetError::Shape(format!(
                     "a {kernel}×{kernel} convolution does not fit a {side}×{side} map"
-                ));
+                )));
             }
             // A valid convolution leaves side - kernel + 1; the 2×2 pool halves it, rounding down.
             #[allow(clippy::manual_div_ceil)]
@@ -72,7 +73,9 @@ impl NetShape {
             }
             channels = out;
             if side == 0 {
-                return Err("the convolutions and pools shrink the image to nothing".into());
+                return Err(NetError::Shape(
+                    "the convolutions and pools shrink the image to nothing".into(),
+                ));
             }
         }
         Ok(channels * side * side)

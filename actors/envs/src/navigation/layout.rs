@@ -53,61 +53,121 @@ pub struct Layout {
     pub obstacles: Vec<Obstacle>,
 }
 
+/// Why a layout could not be had.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LayoutError {
+    /// Neither a built-in name nor a `.toml` path.
+    #[error("no layout `{name}`: name one of {known} or give a .toml file")]
+    Unknown {
+        /// What was asked for.
+        name: String,
+        /// The built-in names.
+        known: String,
+    },
+    /// The file could not be read.
+    #[error("layout {path}: {message}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The system's error.
+        message: String,
+    },
+    /// Not the TOML of a layout.
+    #[error("layout {origin}: {message}")]
+    Parse {
+        /// The file or built-in name.
+        origin: String,
+        /// The parser's error, naming the field.
+        message: String,
+    },
+    /// A value out of range.
+    #[error("layout {origin}: {detail}")]
+    Invalid {
+        /// The file or built-in name.
+        origin: String,
+        /// The field (`goal_radius`, `obstacles[2]`).
+        field: String,
+        /// What is wrong, starting with the field.
+        detail: String,
+    },
+}
+
+/// For callers that still report errors as text.
+impl From<LayoutError> for String {
+    fn from(e: LayoutError) -> String {
+        e.to_string()
+    }
+}
+
 impl Layout {
     /// A built-in layout by name, or a layout file by path.
-    pub fn load(name_or_path: &str) -> Result<Layout, String> {
+    pub fn load(name_or_path: &str) -> Result<Layout, LayoutError> {
         if let Some((_, text)) = BUILT_IN.iter().find(|(n, _)| *n == name_or_path) {
             return Layout::parse(text, name_or_path);
         }
         if !name_or_path.ends_with(".toml") {
             let names: Vec<&str> = BUILT_IN.iter().map(|(n, _)| *n).collect();
-            return Err(format!(
-                "no layout `{name_or_path}`: name one of {} or give a .toml file",
-                names.join(", ")
-            ));
+            return Err(LayoutError::Unknown {
+                name: name_or_path.to_string(),
+                known: names.join(", "),
+            });
         }
-        let text = std::fs::read_to_string(name_or_path)
-            .map_err(|e| format!("layout {name_or_path}: {e}"))?;
+        let text = std::fs::read_to_string(name_or_path).map_err(|e| LayoutError::Read {
+            path: name_or_path.to_string(),
+            message: e.to_string(),
+        })?;
         Layout::parse(&text, name_or_path)
     }
 
     /// Parses and checks a layout; errors name the file and the field.
-    pub fn parse(text: &str, origin: &str) -> Result<Layout, String> {
-        let layout: Layout = toml::from_str(text).map_err(|e| format!("layout {origin}: {e}"))?;
+    pub fn parse(text: &str, origin: &str) -> Result<Layout, LayoutError> {
+        let layout: Layout = toml::from_str(text).map_err(|e| LayoutError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
         layout
             .check()
-            .map_err(|e| format!("layout {origin}: {e}"))?;
+            .map_err(|(field, detail)| LayoutError::Invalid {
+                origin: origin.to_string(),
+                field,
+                detail,
+            })?;
         Ok(layout)
     }
 
-    fn check(&self) -> Result<(), String> {
+    /// The first value out of range: its field, and what is wrong (starting with the field).
+    fn check(&self) -> Result<(), (String, String)> {
+        let bad = |field: &str, detail: String| Err((field.to_string(), detail));
         let [w, h] = self.size;
         if !(w > 1.0 && h > 1.0 && w <= 100.0 && h <= 100.0) {
-            return Err(format!(
-                "size {w} x {h}: each side must lie in (1, 100] metres"
-            ));
+            return bad(
+                "size",
+                format!("size {w} x {h}: each side must lie in (1, 100] metres"),
+            );
         }
         let inside = |p: [f32; 2]| p[0] > 0.0 && p[0] < w && p[1] > 0.0 && p[1] < h;
         if !inside(self.start) {
-            return Err("start: must lie inside the flat".into());
+            return bad("start", "start: must lie inside the flat".into());
         }
         if !inside(self.goal) {
-            return Err("goal: must lie inside the flat".into());
+            return bad("goal", "goal: must lie inside the flat".into());
         }
         if self.goal_radius.is_nan() || self.goal_radius <= 0.0 {
-            return Err("goal_radius: must be positive".into());
+            return bad("goal_radius", "goal_radius: must be positive".into());
         }
         for (i, o) in self.obstacles.iter().enumerate() {
+            let field = format!("obstacles[{i}]");
             if !(o.min[0] < o.max[0] && o.min[1] < o.max[1]) {
-                return Err(format!(
-                    "obstacles[{i}]: min must be below max on both axes"
-                ));
+                return bad(
+                    &field,
+                    format!("{field}: min must be below max on both axes"),
+                );
             }
             if o.contains(self.start[0], self.start[1]) {
-                return Err(format!("obstacles[{i}]: covers the start"));
+                return bad(&field, format!("{field}: covers the start"));
             }
             if o.contains(self.goal[0], self.goal[1]) {
-                return Err(format!("obstacles[{i}]: covers the goal"));
+                return bad(&field, format!("{field}: covers the goal"));
             }
         }
         Ok(())
@@ -155,27 +215,25 @@ mod tests {
     fn bad_layouts_name_the_field() {
         let base = include_str!("../../layouts/open.toml");
         let bad = base.replace("goal_radius = 0.6", "goal_radius = -1.0");
+        let e = Layout::parse(&bad, "x.toml").unwrap_err();
         assert!(
-            Layout::parse(&bad, "x.toml")
-                .unwrap_err()
-                .contains("goal_radius")
+            matches!(&e, LayoutError::Invalid { field, .. } if field == "goal_radius"),
+            "{e:?}"
         );
+        assert!(e.to_string().contains("x.toml: goal_radius"), "{e}");
         let bad = base.replace("start = [1.0, 9.0]", "start = [3.0, 6.0]");
+        let e = Layout::parse(&bad, "x.toml").unwrap_err();
         assert!(
-            Layout::parse(&bad, "x.toml")
-                .unwrap_err()
-                .contains("covers the start")
+            matches!(&e, LayoutError::Invalid { field, .. } if field.starts_with("obstacles[")),
+            "{e:?}"
         );
-        assert!(
-            Layout::load("nowhere")
-                .unwrap_err()
-                .contains("rooms, open, corridor")
-        );
+        assert!(e.to_string().contains("covers the start"), "{e}");
+        let e = Layout::load("nowhere").unwrap_err();
+        assert!(matches!(e, LayoutError::Unknown { .. }), "{e:?}");
+        assert!(e.to_string().contains("rooms, open, corridor"), "{e}");
         let bad = format!("{base}\nsurprise = 1\n");
-        assert!(
-            Layout::parse(&bad, "x.toml")
-                .unwrap_err()
-                .contains("surprise")
-        );
+        let e = Layout::parse(&bad, "x.toml").unwrap_err();
+        assert!(matches!(e, LayoutError::Parse { .. }), "{e:?}");
+        assert!(e.to_string().contains("surprise"), "{e}");
     }
 }

@@ -14,7 +14,7 @@ use bpa_protocol::env_facts::{NAV_ACTIONS, NAV_SENSOR_VALUES};
 use bpa_protocol::rng::Rng;
 
 use crate::env::{Environment, StepOutcome};
-pub use layout::Layout;
+pub use layout::{Layout, LayoutError};
 
 /// Straight speed, m/s (paper 4.2: "go straight at 3m/s").
 pub const SPEED: f32 = 3.0;
