@@ -139,17 +139,18 @@ pub struct GridConfig {
     pub ppr_decay: Vec<f64>,
 }
 
+/// `value` must lie in [0, 1] (a probability, ε, a decay).
+fn in_unit_interval(value: f64, field: &str) -> Result<(), FieldError> {
+    check((0.0..=1.0).contains(&value), field, "must lie in [0, 1]")
+}
+
 impl EpsilonConfig {
     /// Checks the schedule's values.
     pub fn check(&self) -> Result<(), FieldError> {
         match *self {
             EpsilonConfig::Paper { start, decay, min }
             | EpsilonConfig::EpisodeDecay { start, decay, min } => {
-                check(
-                    (0.0..=1.0).contains(&start),
-                    "epsilon.start",
-                    "must lie in [0, 1]",
-                )?;
+                in_unit_interval(start, "epsilon.start")?;
                 check(
                     decay > 0.0 && decay <= 1.0,
                     "epsilon.decay",
@@ -162,16 +163,8 @@ impl EpsilonConfig {
                 )?;
             }
             EpsilonConfig::Linear { start, end, steps } => {
-                check(
-                    (0.0..=1.0).contains(&start),
-                    "epsilon.start",
-                    "must lie in [0, 1]",
-                )?;
-                check(
-                    (0.0..=1.0).contains(&end),
-                    "epsilon.end",
-                    "must lie in [0, 1]",
-                )?;
+                in_unit_interval(start, "epsilon.start")?;
+                in_unit_interval(end, "epsilon.end")?;
                 check(steps > 0, "epsilon.steps", "must be at least 1")?;
             }
         }
@@ -208,16 +201,8 @@ impl AdviceConfig {
             "advice.deadline_ms",
             "must be at least 1",
         )?;
-        check(
-            (0.0..=1.0).contains(&v.ppr_initial),
-            "advice.ppr_initial",
-            "must lie in [0, 1]",
-        )?;
-        check(
-            (0.0..=1.0).contains(&v.ppr_decay),
-            "advice.ppr_decay",
-            "must lie in [0, 1]",
-        )?;
+        in_unit_interval(v.ppr_initial, "advice.ppr_initial")?;
+        in_unit_interval(v.ppr_decay, "advice.ppr_decay")?;
         check(
             v.clusters > 0 || v.elbow_k_max > 0,
             "advice.elbow_k_max",
@@ -228,11 +213,7 @@ impl AdviceConfig {
             "advice.fit_states",
             "must be at least 10 states per cluster",
         )?;
-        check(
-            (0.0..=1.0).contains(&v.fit_noise),
-            "advice.fit_noise",
-            "must lie in [0, 1]",
-        )?;
+        in_unit_interval(v.fit_noise, "advice.fit_noise")?;
         check(
             v.reuse_first_min_probability > 0.0 && v.reuse_first_min_probability <= 1.0,
             "advice.reuse_first_min_probability",

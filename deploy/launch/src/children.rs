@@ -100,12 +100,17 @@ impl Spawner {
         })
     }
 
+    /// Where the child `role` writes its exit report: `logs/<role>.json`.
+    fn report_of(&self, role: &str) -> PathBuf {
+        self.logs.join(format!("{role}.json"))
+    }
+
     /// The arguments every child takes: the plan, its exit report (`logs/<role>.json`), the
     /// launcher's zenoh settings for children.
     fn role_args(&self, role: &str) -> RoleArgs {
         RoleArgs {
             plan: self.plan_path.clone(),
-            report: Some(self.logs.join(format!("{role}.json"))),
+            report: Some(self.report_of(role)),
             zenoh: ZenohFlags::of(&self.session),
         }
     }
@@ -121,7 +126,7 @@ impl Spawner {
         envs: &[(&str, &str)],
     ) -> Result<ChildProc> {
         let log = self.logs.join(format!("{role}.log"));
-        let report = self.logs.join(format!("{role}.json"));
+        let report = self.report_of(role);
         let mut cmd = Command::new(&self.exe);
         cmd.arg(role.split('-').next().unwrap_or(role))
             .args(command_line(args)?);
