@@ -18,6 +18,17 @@ use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
+/// Saved moments that cannot be taken up: a parameter whose first and second moments differ in
+/// length (Adam's or Nadam's state in a checkpoint).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{optimizer} moments of parameter {id} differ in length")]
+pub struct MomentsError {
+    /// `Adam` or `Nadam`.
+    pub optimizer: &'static str,
+    /// The parameter's id.
+    pub id: u64,
+}
+
 /// burn's `AdamConfig` defaults.
 pub const BETA_1: f32 = 0.9;
 /// burn's `AdamConfig` default for β₂.
@@ -76,14 +87,14 @@ impl Adam {
     }
 
     /// Takes up `state`; an error when a parameter's two moments differ in length.
-    pub fn restore(&mut self, state: AdamState) -> Result<(), String> {
+    pub fn restore(&mut self, state: AdamState) -> Result<(), MomentsError> {
         let mut moments = HashMap::with_capacity(state.moments.len());
         for m in state.moments {
             if m.m.len() != m.v.len() {
-                return Err(format!(
-                    "Adam moments of parameter {} differ in length",
-                    m.id
-                ));
+                return Err(MomentsError {
+                    optimizer: "Adam",
+                    id: m.id,
+                });
             }
             moments.insert(ParamId::from(m.id), m);
         }

@@ -9,10 +9,10 @@ use burn::prelude::*;
 use bpa_protocol::plan::{DqnConfig, FitSample, Loss, OptimizerKind, UpdateRule};
 use bpa_protocol::rng::Rng;
 
-use crate::adam::{Adam, AdamState};
+use crate::adam::{Adam, AdamState, MomentsError};
 use crate::nadam::{Nadam, NadamKind, NadamState};
 use crate::replay::{Minibatch, Replay};
-use bpa_qnet::{NetShape, QNet};
+use bpa_qnet::{NetError, NetShape, QNet};
 
 /// The optimiser a run trains with.
 enum Optimizer {
@@ -41,27 +41,23 @@ impl Optimizer {
         }
     }
 
-    fn state(&self) -> Result<OptimizerState, String> {
-        Ok(match self {
+    fn state(&self) -> OptimizerState {
+        match self {
             Optimizer::Adam(adam) => OptimizerState::AdamMoments(adam.state()),
             Optimizer::Nadam(nadam) if nadam.kind() == NadamKind::Legacy => {
-                OptimizerState::LegacyNadam(nadam.state()?)
+                OptimizerState::LegacyNadam(nadam.state())
             }
-            Optimizer::Nadam(nadam) => OptimizerState::Nadam(nadam.state()?),
-        })
+            Optimizer::Nadam(nadam) => OptimizerState::Nadam(nadam.state()),
+        }
     }
 
-    fn restore(self, state: OptimizerState) -> Result<Self, String> {
+    fn restore(self, state: OptimizerState) -> Result<Self, DqnError> {
         match (self, state) {
             (Optimizer::Adam(mut adam), OptimizerState::AdamMoments(state)) => {
                 adam.restore(state)?;
                 Ok(Optimizer::Adam(adam))
             }
-            (Optimizer::Adam(_), OptimizerState::BurnAdam(_)) => Err(
-                "the checkpoint keeps Adam's state as burn's record, from a bpa before Adam \
-                 became our own (learner/src/adam.rs): resume it with the bpa that wrote it"
-                    .into(),
-            ),
+            (Optimizer::Adam(_), OptimizerState::BurnAdam(_)) => Err(DqnError::BurnAdamRecord),
             (Optimizer::Nadam(mut nadam), OptimizerState::Nadam(state))
                 if nadam.kind() == NadamKind::Keras =>
             {
@@ -74,7 +70,7 @@ impl Optimizer {
                 nadam.restore(state)?;
                 Ok(Optimizer::Nadam(nadam))
             }
-            _ => Err("the checkpoint's optimiser is not this run's dqn.optimizer".into()),
+            _ => Err(DqnError::OtherOptimizer),
         }
     }
 
@@ -163,7 +159,7 @@ pub struct Dqn {
 impl Dqn {
     /// A fresh agent whose initial weights depend on `seed` only; an error when the network's
     /// convolutions do not fit its observation.
-    pub fn new(shape: &NetShape, config: &DqnConfig, seed: u64) -> Result<Self, String> {
+    pub fn new(shape: &NetShape, config: &DqnConfig, seed: u64) -> Result<Self, DqnError> {
         let infer_device = Device::flex();
         let train_device = infer_device.clone().autodiff();
         let online = QNet::seeded(shape, &train_device, seed)?;
@@ -188,28 +184,38 @@ impl Dqn {
 
     /// Its whole state (both networks with their parameter ids, the optimiser, the update
     /// count), for a checkpoint.
-    pub fn state(&self) -> Result<DqnState, String> {
+    pub fn state(&self) -> Result<DqnState, DqnError> {
         Ok(DqnState {
             online: self.online.to_bytes()?,
             target: self.target.to_bytes()?,
-            optimizer: self.optimizer.state()?,
+            optimizer: self.optimizer.state(),
             updates: self.updates,
         })
     }
 
     /// A DQN that goes on from `state` exactly as the one that saved it would have.
-    pub fn restore(shape: &NetShape, config: &DqnConfig, state: DqnState) -> Result<Self, String> {
+    pub fn restore(
+        shape: &NetShape,
+        config: &DqnConfig,
+        state: DqnState,
+    ) -> Result<Self, DqnError> {
         let mut dqn = Dqn::new(shape, config, 0)?;
         dqn.online = dqn
             .online
             .clone()
             .load_bytes(&state.online)
-            .map_err(|e| format!("online network: {e}"))?;
+            .map_err(|source| DqnError::Load {
+                which: "online",
+                source,
+            })?;
         dqn.target = dqn
             .target
             .clone()
             .load_bytes(&state.target)
-            .map_err(|e| format!("target network: {e}"))?;
+            .map_err(|source| DqnError::Load {
+                which: "target",
+                source,
+            })?;
         dqn.optimizer = dqn.optimizer.restore(state.optimizer)?;
         dqn.updates = state.updates;
         Ok(dqn)
@@ -232,7 +238,7 @@ impl Dqn {
         replay: &Replay,
         rng: &mut Rng,
         episode_steps: u64,
-    ) -> Result<(f32, u64), String> {
+    ) -> Result<(f32, u64), DqnError> {
         match self.config.update {
             UpdateRule::IndependentMinibatches => {
                 let mut loss = 0.0;
@@ -251,7 +257,7 @@ impl Dqn {
     /// One gradient step on a minibatch drawn from `replay` (with replacement), bootstrapped
     /// just before it, the loss on the actions taken; returns the loss. An error when a tensor
     /// cannot be read back (the network is then left as it was).
-    pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> Result<f32, String> {
+    pub fn update(&mut self, replay: &Replay, rng: &mut Rng) -> Result<f32, DqnError> {
         let d = replay.obs_dim();
         let mut mb = std::mem::take(&mut self.minibatch);
         replay.sample(self.config.batch_size, rng, &mut mb);
@@ -275,7 +281,7 @@ impl Dqn {
         replay: &Replay,
         rng: &mut Rng,
         rows: usize,
-    ) -> Result<(f32, u64), String> {
+    ) -> Result<(f32, u64), DqnError> {
         let n = rows.min(replay.len());
         let mut sample = std::mem::take(&mut self.minibatch);
         replay.sample_distinct(n, rng, &mut sample);
@@ -295,7 +301,7 @@ impl Dqn {
         rows: &Minibatch,
         d: usize,
         order: &[usize],
-    ) -> Result<(f32, u64), String> {
+    ) -> Result<(f32, u64), DqnError> {
         let n = rows.actions.len();
         if n == 0 {
             return Ok((f32::NAN, 0));
@@ -321,7 +327,7 @@ impl Dqn {
 
     /// Every target of a `fit`, before its first step (`[rows × actions]`): the network's own
     /// outputs, the taken action's replaced by its bootstrapped value.
-    fn fit_targets(&self, rows: &Minibatch, d: usize) -> Result<Vec<f32>, String> {
+    fn fit_targets(&self, rows: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
         let taken = self.bootstrap(rows, d)?;
         let mut targets = self.q_values(&rows.states, d)?;
         let a = targets.len() / rows.actions.len().max(1);
@@ -334,7 +340,7 @@ impl Dqn {
     /// `r + γ · (1 − terminated) · next value` of every row of `mb`, the next value from the
     /// target network: `max_a' Q_target(s', a')`, or with double DQN
     /// `Q_target(s', argmax_a' Q_online(s', a'))`.
-    fn bootstrap(&self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, String> {
+    fn bootstrap(&self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
         let b = mb.actions.len();
         let next_q_target = self
             .target
@@ -352,12 +358,12 @@ impl Dqn {
         let next_value: Vec<f32> = next_value
             .into_data()
             .try_into_vec()
-            .map_err(|e| format!("reading the bootstrap values: {e:?}"))?;
+            .map_err(read_error("the bootstrap values"))?;
         if next_value.len() != b {
-            return Err(format!(
-                "{} bootstrap values for a batch of {b}",
-                next_value.len()
-            ));
+            return Err(DqnError::Bootstrap {
+                got: next_value.len(),
+                batch: b,
+            });
         }
         let gamma = self.config.gamma as f32;
         Ok((0..b)
@@ -367,7 +373,12 @@ impl Dqn {
 
     /// One optimiser step of the online network towards `targets` on `states` (`[b × d]`);
     /// returns the loss before it, and copies the target network when that is due.
-    fn gradient_step(&mut self, states: &[f32], d: usize, targets: Targets) -> Result<f32, String> {
+    fn gradient_step(
+        &mut self,
+        states: &[f32],
+        d: usize,
+        targets: Targets,
+    ) -> Result<f32, DqnError> {
         let b = states.len() / d.max(1);
         // An image network's convolutions are ours, outside burn's graph: their output enters
         // as a leaf, and their gradients are taken back from that leaf's gradient below.
@@ -411,10 +422,10 @@ impl Dqn {
             .clone()
             .into_data()
             .try_into_vec::<f32>()
-            .map_err(|e| format!("reading the loss: {e:?}"))?
+            .map_err(read_error("the loss"))?
             .first()
             .copied()
-            .ok_or("an empty loss")?;
+            .ok_or(DqnError::EmptyLoss)?;
 
         // The optimiser step (Adam or Nadam).
         let mut gradients = loss.backward();
@@ -422,10 +433,10 @@ impl Dqn {
         if let (Some(first), Some(pass)) = (&first, &pass) {
             let dout: Vec<f32> = first
                 .grad(&gradients)
-                .ok_or("no gradient reached the convolutions' output")?
+                .ok_or(DqnError::NoConvGradient)?
                 .into_data()
                 .try_into_vec()
-                .map_err(|e| format!("reading the convolutions' gradient: {e:?}"))?;
+                .map_err(read_error("the convolutions' gradient"))?;
             self.online
                 .add_conv_grads(pass, states, &dout, &mut grads, &self.infer_device)?;
         }
@@ -444,13 +455,13 @@ impl Dqn {
     }
 
     /// Q-values of the online network for a batch of states (`[n × obs_dim]`, flat).
-    pub fn q_values(&self, states: &[f32], obs_dim: usize) -> Result<Vec<f32>, String> {
+    pub fn q_values(&self, states: &[f32], obs_dim: usize) -> Result<Vec<f32>, DqnError> {
         self.online
             .valid()
             .forward_states(states, obs_dim, &self.infer_device)?
             .into_data()
             .try_into_vec()
-            .map_err(|e| format!("reading Q-values: {e:?}"))
+            .map_err(read_error("Q-values"))
     }
 
     /// Moves the target network towards the online one by `target_tau` (1: a copy).
@@ -470,16 +481,92 @@ impl Dqn {
     }
 
     /// The policy (online network) weights as bytes.
-    pub fn policy_bytes(&self) -> Result<Vec<u8>, String> {
-        self.online.valid().to_bytes().map_err(String::from)
+    pub fn policy_bytes(&self) -> Result<Vec<u8>, NetError> {
+        self.online.valid().to_bytes()
     }
 
     /// Writes the policy to a burnpack checkpoint file.
-    pub fn save_policy(&self, path: &std::path::Path) -> Result<(), String> {
+    pub fn save_policy(&self, path: &std::path::Path) -> Result<(), DqnError> {
         self.online
             .valid()
             .save_file(path)
-            .map_err(|e| format!("{}: {e:?}", path.display()))
+            .map_err(|e| DqnError::Save {
+                path: path.to_path_buf(),
+                message: format!("{e:?}"),
+            })
+    }
+}
+
+/// Why a DQN could not be built, trained, saved or taken up again.
+#[derive(Debug, thiserror::Error)]
+pub enum DqnError {
+    /// The network refused a shape or a record.
+    #[error(transparent)]
+    Net(#[from] NetError),
+    /// burn could not hand a tensor's values back.
+    #[error("reading {what}: {message}")]
+    Read {
+        /// Which values.
+        what: &'static str,
+        /// burn's reason.
+        message: String,
+    },
+    /// The target network gave another number of values than the batch has rows.
+    #[error("{got} bootstrap values for a batch of {batch}")]
+    Bootstrap {
+        /// Values received.
+        got: usize,
+        /// Rows in the batch.
+        batch: usize,
+    },
+    /// The loss tensor holds no value.
+    #[error("an empty loss")]
+    EmptyLoss,
+    /// The image network's convolutions got no gradient.
+    #[error("no gradient reached the convolutions' output")]
+    NoConvGradient,
+    /// A saved network that does not load into this run's.
+    #[error("{which} network: {source}")]
+    Load {
+        /// `online` or `target`.
+        which: &'static str,
+        /// Why it does not load.
+        source: NetError,
+    },
+    /// Saved optimiser moments that cannot be taken up.
+    #[error(transparent)]
+    Moments(#[from] MomentsError),
+    /// A checkpoint written before Adam became our own.
+    #[error(
+        "the checkpoint keeps Adam's state as burn's record, from a bpa before Adam became our \
+         own (learner/src/adam.rs): resume it with the bpa that wrote it"
+    )]
+    BurnAdamRecord,
+    /// A checkpoint of another optimiser than this run's.
+    #[error("the checkpoint's optimiser is not this run's dqn.optimizer")]
+    OtherOptimizer,
+    /// The policy file could not be written.
+    #[error("{}: {message}", path.display())]
+    Save {
+        /// The file.
+        path: std::path::PathBuf,
+        /// burn's reason.
+        message: String,
+    },
+}
+
+/// For callers that still report errors as text.
+impl From<DqnError> for String {
+    fn from(e: DqnError) -> String {
+        e.to_string()
+    }
+}
+
+/// A function that names `what` when burn cannot hand a tensor's values back, for `map_err`.
+fn read_error<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> DqnError {
+    move |e| DqnError::Read {
+        what,
+        message: format!("{e:?}"),
     }
 }
 

@@ -33,7 +33,7 @@ use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
-use crate::adam::{TINY, TINY_GRADIENT, clip_scale, step_on_host};
+use crate::adam::{MomentsError, TINY, TINY_GRADIENT, clip_scale, step_on_host};
 
 /// Keras's defaults: `Nadam(learning_rate, beta_1=0.9, beta_2=0.999, epsilon=1e-7)`.
 pub const BETA_1: f64 = 0.9;
@@ -115,27 +115,30 @@ impl Nadam {
     }
 
     /// Its state (step, schedule product, every variable's moments by parameter id), for a
-    /// checkpoint. An error when a moment cannot be read back.
-    pub fn state(&self) -> Result<NadamState, String> {
+    /// checkpoint.
+    pub fn state(&self) -> NadamState {
         let mut moments: Vec<(u64, Vec<f32>, Vec<f32>)> = self
             .moments
             .iter()
             .map(|(id, m)| (id.val(), m.m.clone(), m.v.clone()))
             .collect();
         moments.sort_by_key(|m| m.0);
-        Ok(NadamState {
+        NadamState {
             t: self.t,
             u_product: self.u_product,
             moments,
-        })
+        }
     }
 
     /// Takes up `state`; an error when a parameter's two moments differ in length.
-    pub fn restore(&mut self, state: NadamState) -> Result<(), String> {
+    pub fn restore(&mut self, state: NadamState) -> Result<(), MomentsError> {
         let mut moments = HashMap::with_capacity(state.moments.len());
         for (id, m, v) in state.moments {
             if m.len() != v.len() {
-                return Err(format!("Nadam moments of parameter {id} differ in length"));
+                return Err(MomentsError {
+                    optimizer: "Nadam",
+                    id,
+                });
             }
             moments.insert(ParamId::from(id), Moments { m, v });
         }

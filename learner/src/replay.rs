@@ -244,6 +244,25 @@ impl<'de> Deserialize<'de> for Replay {
     }
 }
 
+/// Why a saved replay does not fit a run ([`Replay::fits`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReplayMismatch {
+    /// Another observation size, capacity or kind of frames: (values, slots, kind) each.
+    #[error(
+        "a replay of {} values x {} slots ({}), this run's is {} x {} ({})",
+        saved.0, saved.1, saved.2, run.0, run.1, run.2
+    )]
+    Shape {
+        /// The saved replay's.
+        saved: (usize, usize, &'static str),
+        /// This run's.
+        run: (usize, usize, &'static str),
+    },
+    /// Parts whose lengths do not agree with each other.
+    #[error("a replay whose parts do not agree")]
+    Parts,
+}
+
 impl Replay {
     /// A replay of f32 observations.
     pub fn new(obs_dim: usize, capacity: usize) -> Self {
@@ -275,7 +294,7 @@ impl Replay {
 
     /// Whether this replay (say, one read from a checkpoint) is of `obs_dim`-value
     /// observations, `capacity` slots and the given kind of frames, with its parts in step.
-    pub fn fits(&self, obs_dim: usize, capacity: usize, image: bool) -> Result<(), String> {
+    pub fn fits(&self, obs_dim: usize, capacity: usize, image: bool) -> Result<(), ReplayMismatch> {
         let kind_ok = matches!(
             (&self.next_states, image),
             (Frames::Bytes(_), true) | (Frames::F32(_), false)
@@ -298,19 +317,18 @@ impl Replay {
             })
             && self.free_own.iter().all(|&i| i < self.own_count);
         if self.obs_dim != obs_dim || self.capacity != capacity || !kind_ok {
-            return Err(format!(
-                "a replay of {} values x {} slots ({}), this run's is {obs_dim} x {capacity} ({})",
-                self.obs_dim,
-                self.capacity,
-                match self.next_states {
-                    Frames::Bytes(_) => "images",
-                    Frames::F32(_) => "f32",
-                },
-                if image { "images" } else { "f32" },
-            ));
+            let kind = |image: bool| if image { "images" } else { "f32" };
+            return Err(ReplayMismatch::Shape {
+                saved: (
+                    self.obs_dim,
+                    self.capacity,
+                    kind(matches!(self.next_states, Frames::Bytes(_))),
+                ),
+                run: (obs_dim, capacity, kind(image)),
+            });
         }
         if !whole {
-            return Err("a replay whose parts do not agree".into());
+            return Err(ReplayMismatch::Parts);
         }
         Ok(())
     }

@@ -216,7 +216,7 @@ impl Shard<'_> {
             return Ok(None);
         }
         if let Err(e) = batch.check_shapes(bytes_per_value) {
-            rejects.reject("transitions", key, Reason::BadShape, &e);
+            rejects.reject("transitions", key, Reason::BadShape, &e.to_string());
             return Ok(None);
         }
         if let Some(e) = batch.first_non_finite(bytes_per_value) {
@@ -226,7 +226,7 @@ impl Shard<'_> {
         match state.trainer.consume(&batch) {
             Ok(c) => Ok(Some(c)),
             Err(e) => {
-                rejects.reject("transitions", key, Reason::BadShape, &e);
+                rejects.reject("transitions", key, Reason::BadShape, &e.to_string());
                 Ok(None)
             }
         }

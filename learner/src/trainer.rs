@@ -4,14 +4,14 @@
 use serde::{Deserialize, Serialize};
 
 use bpa_protocol::messages::{
-    FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32s_of, u32s_in,
+    BatchShapeError, FLAG_EPISODE_END, FLAG_TERMINATED, TransitionBatch, f32s_of, u32s_in,
 };
 use bpa_protocol::persist_config::CheckpointConfig;
 use bpa_protocol::plan::DqnConfig;
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
-use crate::dqn::{Dqn, DqnState};
-use crate::replay::{Obs, Replay};
+use crate::dqn::{Dqn, DqnError, DqnState};
+use crate::replay::{Obs, Replay, ReplayMismatch};
 use bpa_qnet::NetShape;
 
 /// One run's training schedule: replay, DQN, and what it took in from each actor.
@@ -78,10 +78,83 @@ struct CheckpointIn {
 }
 
 /// The per-actor counts of a learner checkpoint's payload, without decoding the rest.
-pub fn actors_in_checkpoint(payload: &[u8]) -> Result<Vec<ActorCount>, String> {
+pub fn actors_in_checkpoint(payload: &[u8]) -> Result<Vec<ActorCount>, TrainerError> {
     postcard::take_from_bytes::<Vec<ActorCount>>(payload)
         .map(|(a, _)| a)
-        .map_err(|e| format!("not a learner checkpoint: {e}"))
+        .map_err(TrainerError::NotCheckpoint)
+}
+
+/// Why a run's trainer could not be built, saved, taken up again, or take a batch in.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainerError {
+    /// The DQN failed (a shape, a tensor, a saved network or optimiser).
+    #[error(transparent)]
+    Dqn(#[from] DqnError),
+    /// A batch that does not fit this run.
+    #[error(transparent)]
+    Batch(#[from] BatchError),
+    /// Bytes that are not a learner checkpoint.
+    #[error("not a learner checkpoint: {0}")]
+    NotCheckpoint(postcard::Error),
+    /// A checkpoint of a network of other sizes.
+    #[error(
+        "saved for {} observation values and {} actions, this run has {} and {}",
+        saved.0, saved.1, run.0, run.1
+    )]
+    OtherShape {
+        /// The checkpoint's (observation values, actions).
+        saved: (usize, usize),
+        /// This run's.
+        run: (usize, usize),
+    },
+    /// A checkpoint whose replay does not fit this run.
+    #[error("its replay: {0}")]
+    Replay(#[from] ReplayMismatch),
+    /// postcard could not write the checkpoint.
+    #[error("encoding a checkpoint: {0}")]
+    Encode(postcard::Error),
+}
+
+/// For callers that still report errors as text.
+impl From<TrainerError> for String {
+    fn from(e: TrainerError) -> String {
+        e.to_string()
+    }
+}
+
+/// A transition batch that does not fit the run it was sent to.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BatchError {
+    /// Observations of another size than the run's network takes.
+    #[error("obs_dim {got} but this run's network takes {want}")]
+    ObsDim {
+        /// The batch's.
+        got: u32,
+        /// The run's.
+        want: usize,
+    },
+    /// A blob whose length is not whole f32 values.
+    #[error("{0} blob")]
+    Blob(&'static str),
+    /// Blobs of other lengths than the batch claims.
+    #[error(transparent)]
+    Shape(#[from] BatchShapeError),
+    /// An action the run does not have.
+    #[error("action {action} but this run has {actions} actions")]
+    Action {
+        /// The batch's action.
+        action: u8,
+        /// The run's actions.
+        actions: usize,
+    },
+    /// An actor the run does not have.
+    #[error("actor {actor} but the run has {actors}")]
+    Actor {
+        /// The batch's actor.
+        actor: u32,
+        /// The run's actors.
+        actors: usize,
+    },
 }
 
 /// What one batch did.
@@ -104,7 +177,7 @@ impl RunTrainer {
         run_seed: u64,
         image_obs: bool,
         actors: usize,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, TrainerError> {
         Ok(RunTrainer {
             config: config.clone(),
             actions: shape.actions,
@@ -135,18 +208,16 @@ impl RunTrainer {
         config: &DqnConfig,
         image_obs: bool,
         payload: &[u8],
-    ) -> Result<Self, String> {
-        let c: CheckpointIn =
-            postcard::from_bytes(payload).map_err(|e| format!("not a learner checkpoint: {e}"))?;
+    ) -> Result<Self, TrainerError> {
+        let c: CheckpointIn = postcard::from_bytes(payload).map_err(TrainerError::NotCheckpoint)?;
         if (c.obs_dim, c.actions, c.image_obs) != (shape.obs_dim, shape.actions, image_obs) {
-            return Err(format!(
-                "saved for {} observation values and {} actions, this run has {} and {}",
-                c.obs_dim, c.actions, shape.obs_dim, shape.actions
-            ));
+            return Err(TrainerError::OtherShape {
+                saved: (c.obs_dim, c.actions),
+                run: (shape.obs_dim, shape.actions),
+            });
         }
         c.replay
-            .fits(shape.obs_dim, config.replay_capacity, image_obs)
-            .map_err(|e| format!("its replay: {e}"))?;
+            .fits(shape.obs_dim, config.replay_capacity, image_obs)?;
         Ok(RunTrainer {
             config: config.clone(),
             actions: shape.actions,
@@ -165,7 +236,7 @@ impl RunTrainer {
     }
 
     /// The whole trainer as a checkpoint payload.
-    pub fn checkpoint(&self) -> Result<Vec<u8>, String> {
+    pub fn checkpoint(&self) -> Result<Vec<u8>, TrainerError> {
         postcard::to_allocvec(&CheckpointOut {
             actors: &self.actors,
             episodes: self.episodes,
@@ -178,7 +249,7 @@ impl RunTrainer {
             dqn: self.dqn.state()?,
             replay: &self.replay,
         })
-        .map_err(|e| format!("encoding a checkpoint: {e}"))
+        .map_err(TrainerError::Encode)
     }
 
     /// Checkpoints taken by [`RunTrainer::consume`] since the last call.
@@ -211,7 +282,7 @@ impl RunTrainer {
         self.last_loss
     }
 
-    fn train(&mut self, episode_steps: u64) -> Result<u64, String> {
+    fn train(&mut self, episode_steps: u64) -> Result<u64, DqnError> {
         if self.replay.len() < self.config.learning_starts {
             return Ok(0);
         }
@@ -221,43 +292,47 @@ impl RunTrainer {
     }
 
     /// Adds a batch (whose shapes the caller checked) to the replay, training on the way.
-    pub fn consume(&mut self, batch: &TransitionBatch) -> Result<Consumed, String> {
+    pub fn consume(&mut self, batch: &TransitionBatch) -> Result<Consumed, TrainerError> {
         let d = self.replay.obs_dim();
         if batch.obs_dim as usize != d {
-            return Err(format!(
-                "obs_dim {} but this run's network takes {d}",
-                batch.obs_dim
-            ));
+            return Err(BatchError::ObsDim {
+                got: batch.obs_dim,
+                want: d,
+            }
+            .into());
         }
-        let rewards = f32s_of(&batch.rewards).ok_or("rewards blob")?;
+        let rewards = f32s_of(&batch.rewards).ok_or(BatchError::Blob("rewards"))?;
         let (states, next_states) = if self.image_obs {
             (Vec::new(), Vec::new())
         } else {
             (
-                f32s_of(&batch.states).ok_or("states blob")?,
-                f32s_of(&batch.next_states).ok_or("next_states blob")?,
+                f32s_of(&batch.states).ok_or(BatchError::Blob("states"))?,
+                f32s_of(&batch.next_states).ok_or(BatchError::Blob("next_states"))?,
             )
         };
-        batch.check_shapes(if self.image_obs { 1 } else { 4 })?;
+        batch
+            .check_shapes(if self.image_obs { 1 } else { 4 })
+            .map_err(BatchError::from)?;
         if let Some(a) = batch
             .actions
             .iter()
             .find(|&&a| usize::from(a) >= self.actions)
         {
-            return Err(format!(
-                "action {a} but this run has {} actions",
-                self.actions
-            ));
+            return Err(BatchError::Action {
+                action: *a,
+                actions: self.actions,
+            }
+            .into());
         }
         let Some(actor) = usize::try_from(batch.actor)
             .ok()
             .filter(|&a| a < self.actors.len())
         else {
-            return Err(format!(
-                "actor {} but the run has {}",
-                batch.actor,
-                self.actors.len()
-            ));
+            return Err(BatchError::Actor {
+                actor: batch.actor,
+                actors: self.actors.len(),
+            }
+            .into());
         };
         let spans: Vec<u32> = u32s_in(&batch.spans).collect();
         let mut done = Consumed::default();
@@ -377,7 +452,7 @@ mod tests {
         // The spans must fit the batch.
         let mut b = batch(2, Some(1), 1);
         b.spans = bpa_protocol::messages::u32_blob(&[1]);
-        assert!(t.consume(&b).unwrap_err().contains("spans"));
+        assert!(t.consume(&b).unwrap_err().to_string().contains("spans"));
     }
 
     #[test]

@@ -227,6 +227,22 @@ pub fn newest_valid(
     (None, refused)
 }
 
+/// Why a `resume.json` could not be read or written; the message names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ResumeFileError {
+    /// The file could not be read or written.
+    #[error(transparent)]
+    File(#[from] crate::file_error::FileError),
+    /// The file is not resume points.
+    #[error("{}: {source}", path.display())]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// What serde_json found.
+        source: serde_json::Error,
+    },
+}
+
 /// Where each run is taken up again (episodes in, warm-up included; a run not named starts
 /// afresh). The launcher writes it as `resume.json` before it restarts the processes and hands
 /// it to the learner and the advisor (`--resume`); actors learn theirs from the weights.
@@ -251,16 +267,23 @@ impl ResumePoints {
     }
 
     /// Reads a `resume.json`; the error names the file.
-    pub fn read(path: &Path) -> Result<Self, String> {
+    pub fn read(path: &Path) -> Result<Self, ResumeFileError> {
         let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("reading {}: {e}", path.display()))?;
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+            .map_err(crate::file_error::FileError::at("reading", path))?;
+        serde_json::from_str(&text).map_err(|source| ResumeFileError::Json {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// Writes a `resume.json`; the error names the file.
-    pub fn write(&self, path: &Path) -> Result<(), String> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| e.to_string())?;
-        std::fs::write(path, text).map_err(|e| format!("writing {}: {e}", path.display()))
+    pub fn write(&self, path: &Path) -> Result<(), ResumeFileError> {
+        let text = serde_json::to_string_pretty(self).map_err(|source| ResumeFileError::Json {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        std::fs::write(path, text).map_err(crate::file_error::FileError::at("writing", path))?;
+        Ok(())
     }
 }
 

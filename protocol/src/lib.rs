@@ -13,6 +13,8 @@
 //! - [`dqn_config`]: the `[dqn]` table (network, optimiser, replay, update rule) and its checks.
 //! - [`experiment_tables`]: the `[epsilon]`, `[actors]`, `[advice]` and `[grid]` tables and their
 //!   checks.
+//! - [`file_error`]: a file that could not be made, read or written, named with what was being
+//!   done.
 //! - [`human_config`]: the `[human]` table (pace, mode, what happens when the page closes).
 //! - [`checkpoint`]: checkpoint files (atomic write, format version, checksum, fallback, pruning).
 //! - [`persist_config`]: the `[checkpoint]` and `[supervise]` tables.
@@ -35,6 +37,7 @@ pub mod dqn_config;
 pub mod env_config;
 pub mod env_facts;
 pub mod experiment_tables;
+pub mod file_error;
 pub mod human_config;
 pub mod inbox;
 pub mod keys;

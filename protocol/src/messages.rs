@@ -83,6 +83,26 @@ pub struct TransitionBatch {
     pub lease: u32,
 }
 
+/// A transition batch whose blobs do not have the lengths it claims.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BatchShapeError {
+    /// A blob of another length than its transitions need.
+    #[error("{field} has {got} bytes, {want} expected for {transitions} transitions")]
+    Length {
+        /// The blob.
+        field: &'static str,
+        /// Its length in bytes.
+        got: usize,
+        /// The length its transitions need.
+        want: usize,
+        /// Transitions in the batch.
+        transitions: usize,
+    },
+    /// Transitions with observations of no value.
+    #[error("obs_dim is 0")]
+    NoObservation,
+}
+
 impl TransitionBatch {
     /// Transitions in the batch.
     pub fn len(&self) -> usize {
@@ -94,7 +114,7 @@ impl TransitionBatch {
     }
     /// Checks that every blob has the length the batch claims, with observations of
     /// `bytes_per_value` bytes a value (4: f32; 1: image bytes).
-    pub fn check_shapes(&self, bytes_per_value: usize) -> Result<(), String> {
+    pub fn check_shapes(&self, bytes_per_value: usize) -> Result<(), BatchShapeError> {
         let n = self.len();
         let d = self.obs_dim as usize;
         let checks = [
@@ -110,13 +130,16 @@ impl TransitionBatch {
         ];
         for (name, got, want) in checks {
             if got != want {
-                return Err(format!(
-                    "{name} has {got} bytes, {want} expected for {n} transitions"
-                ));
+                return Err(BatchShapeError::Length {
+                    field: name,
+                    got,
+                    want,
+                    transitions: n,
+                });
             }
         }
         if d == 0 && n > 0 {
-            return Err("obs_dim is 0".into());
+            return Err(BatchShapeError::NoObservation);
         }
         Ok(())
     }

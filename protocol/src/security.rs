@@ -22,7 +22,8 @@ use std::path::{Path, PathBuf};
 use serde_json::{Value, json};
 
 use crate::access::{self, IDENTITIES, ROUTER};
-use crate::credentials;
+use crate::credentials::{self, CredentialsError};
+use crate::file_error::FileError;
 
 /// The CA's certificate.
 pub const CA: &str = "ca.pem";
@@ -32,6 +33,54 @@ pub const ROUTER_CONFIG: &str = "zenohd.json5";
 pub const SCHEME: &str = "tls";
 /// Where the router config listens, unless told otherwise.
 pub const ROUTER_LISTEN: &str = "tls/0.0.0.0:7447";
+
+/// Why a security folder could not be made, or does not serve a process. Each message names the
+/// folder or the file.
+#[derive(Debug, thiserror::Error)]
+pub enum SecurityError {
+    /// A file or the folder could not be made, read or written.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// The password dictionary could not be made or read.
+    #[error(transparent)]
+    Credentials(#[from] CredentialsError),
+    /// A file that a process of identity `who` needs is not in the folder.
+    #[error(
+        "security folder {}: no {} for the {who} (make the folder with `bpa keys init DIR` and \
+         copy it, or that file, to this host)",
+        dir.display(),
+        file.display()
+    )]
+    Missing {
+        /// The security folder.
+        dir: PathBuf,
+        /// The missing file.
+        file: PathBuf,
+        /// The identity that needs it.
+        who: String,
+    },
+    /// rcgen could not make or sign a certificate.
+    #[error("making certificates: {0}")]
+    Certificates(#[from] rcgen::Error),
+    /// A setting that zenoh refuses.
+    #[error("zenoh config {key}: {message}")]
+    Config {
+        /// The config key.
+        key: &'static str,
+        /// zenoh's reason.
+        message: String,
+    },
+    /// The router config could not be written as JSON.
+    #[error("{ROUTER_CONFIG}: {0}")]
+    RouterConfig(serde_json::Error),
+}
+
+/// For callers that still report errors as text.
+impl From<SecurityError> for String {
+    fn from(e: SecurityError) -> String {
+        e.to_string()
+    }
+}
 
 /// `who`'s certificate in the folder.
 pub fn certificate(dir: &Path, who: &str) -> PathBuf {
@@ -47,17 +96,16 @@ pub fn private_key(dir: &Path, who: &str) -> PathBuf {
 /// `0600`), else kept as it is: a resumed experiment's processes, and every host it was copied
 /// to, keep the first keys (each process checks its own files when it joins, [`check`]).
 /// Returns the folder as an absolute path.
-pub fn ensure(dir: &Path) -> Result<PathBuf, String> {
+pub fn ensure(dir: &Path) -> Result<PathBuf, SecurityError> {
     let fresh = !dir.join(CA).exists();
     if fresh {
         credentials::ensure(dir)?;
         make_certificates(dir)?;
     }
-    let dir = std::fs::canonicalize(dir)
-        .map_err(|e| format!("security folder {}: {e}", dir.display()))?;
+    let dir = std::fs::canonicalize(dir).map_err(FileError::at("security folder", dir))?;
     if fresh {
         let text = serde_json::to_string_pretty(&router_config(&dir, ROUTER_LISTEN)?)
-            .map_err(|e| format!("{ROUTER_CONFIG}: {e}"))?;
+            .map_err(SecurityError::RouterConfig)?;
         write_file(&dir.join(ROUTER_CONFIG), &text, 0o600)?;
     }
     Ok(dir)
@@ -66,61 +114,61 @@ pub fn ensure(dir: &Path) -> Result<PathBuf, String> {
 /// Whether the folder holds what a process of identity `who` needs: the CA, `who`'s
 /// certificate and key, and `who`'s password; an error that names what is missing. A host
 /// needs only the files of the roles it runs.
-pub fn check(dir: &Path, who: &str) -> Result<(), String> {
+pub fn check(dir: &Path, who: &str) -> Result<(), SecurityError> {
     for needed in [dir.join(CA), certificate(dir, who), private_key(dir, who)] {
         if !needed.exists() {
-            return Err(format!(
-                "security folder {}: no {} for the {who} (make the folder with `bpa keys init \
-                 DIR` and copy it, or that file, to this host)",
-                dir.display(),
-                needed.display()
-            ));
+            return Err(SecurityError::Missing {
+                dir: dir.to_path_buf(),
+                file: needed,
+                who: who.to_string(),
+            });
         }
     }
-    credentials::password(&dir.join(credentials::DICTIONARY), who).map(|_| ())
+    credentials::password(&dir.join(credentials::DICTIONARY), who)?;
+    Ok(())
 }
 
-fn write_file(path: &Path, text: &str, mode: u32) -> Result<(), String> {
+fn write_file(path: &Path, text: &str, mode: u32) -> Result<(), SecurityError> {
     let mut file = std::fs::OpenOptions::new()
         .write(true)
         .create(true)
         .truncate(true)
         .mode(mode)
         .open(path)
-        .map_err(|e| format!("creating {}: {e}", path.display()))?;
+        .map_err(FileError::at("creating", path))?;
     file.write_all(text.as_bytes())
         .and_then(|()| file.sync_all())
-        .map_err(|e| format!("writing {}: {e}", path.display()))?;
+        .map_err(FileError::at("writing", path))?;
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
-        .map_err(|e| format!("restricting {}: {e}", path.display()))
+        .map_err(FileError::at("restricting", path))?;
+    Ok(())
 }
 
 /// A fresh CA, and a certificate signed by it for every identity (ECDSA P-256).
-fn make_certificates(dir: &Path) -> Result<(), String> {
+fn make_certificates(dir: &Path) -> Result<(), SecurityError> {
     use rcgen::{
         BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer,
         KeyPair, KeyUsagePurpose,
     };
-    let err = |e: rcgen::Error| format!("making certificates: {e}");
-    let ca_key = KeyPair::generate().map_err(err)?;
-    let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(err)?;
+    let ca_key = KeyPair::generate()?;
+    let mut ca = CertificateParams::new(Vec::<String>::new())?;
     ca.distinguished_name
         .push(DnType::CommonName, "BPA experiment CA");
     ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
     ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-    let ca_cert = ca.self_signed(&ca_key).map_err(err)?;
+    let ca_cert = ca.self_signed(&ca_key)?;
     write_file(&dir.join(CA), &ca_cert.pem(), 0o644)?;
     let issuer = Issuer::new(ca, ca_key);
     for who in IDENTITIES {
-        let key = KeyPair::generate().map_err(err)?;
-        let mut params = CertificateParams::new(vec![who.to_string()]).map_err(err)?;
+        let key = KeyPair::generate()?;
+        let mut params = CertificateParams::new(vec![who.to_string()])?;
         params.distinguished_name.push(DnType::CommonName, who);
         params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
         params.extended_key_usages = vec![
             ExtendedKeyUsagePurpose::ServerAuth,
             ExtendedKeyUsagePurpose::ClientAuth,
         ];
-        let cert = params.signed_by(&key, &issuer).map_err(err)?;
+        let cert = params.signed_by(&key, &issuer)?;
         write_file(&private_key(dir, who), &key.serialize_pem(), 0o600)?;
         write_file(&certificate(dir, who), &cert.pem(), 0o644)?;
     }
@@ -129,7 +177,7 @@ fn make_certificates(dir: &Path) -> Result<(), String> {
 
 /// What a process of identity `who` adds to its zenoh config: user `who`, mutual TLS with
 /// `who`'s certificate, the access rules. `dir` must be absolute for a config used elsewhere.
-pub fn settings(dir: &Path, who: &str) -> Result<Vec<(&'static str, Value)>, String> {
+pub fn settings(dir: &Path, who: &str) -> Result<Vec<(&'static str, Value)>, SecurityError> {
     check(dir, who)?;
     let path = |p: PathBuf| Value::String(p.display().to_string());
     let dictionary = dir.join(credentials::DICTIONARY);
@@ -162,18 +210,21 @@ pub fn settings(dir: &Path, who: &str) -> Result<Vec<(&'static str, Value)>, Str
 }
 
 /// Applies [`settings`] to `config`.
-pub fn apply(config: &mut zenoh::Config, dir: &Path, who: &str) -> Result<(), String> {
+pub fn apply(config: &mut zenoh::Config, dir: &Path, who: &str) -> Result<(), SecurityError> {
     for (key, value) in settings(dir, who)? {
         config
             .insert_json5(key, &value.to_string())
-            .map_err(|e| format!("zenoh config {key}: {e}"))?;
+            .map_err(|e| SecurityError::Config {
+                key,
+                message: e.to_string(),
+            })?;
     }
     Ok(())
 }
 
 /// A whole router config (json5 is a superset of this JSON): router mode, listening on
 /// `listen`, as the `router` identity, multicast scouting off.
-pub fn router_config(dir: &Path, listen: &str) -> Result<Value, String> {
+pub fn router_config(dir: &Path, listen: &str) -> Result<Value, SecurityError> {
     let mut config = json!({
         "mode": "router",
         "listen": { "endpoints": [listen] },
@@ -216,7 +267,7 @@ mod tests {
         let config = zenoh::Config::from_file(&path).expect("zenoh reads the router config");
         assert_eq!(config.get_json("mode").unwrap(), "\"router\"");
         std::fs::remove_file(private_key(&abs, "advisor")).unwrap();
-        let e = check(&abs, "advisor").unwrap_err();
+        let e = check(&abs, "advisor").unwrap_err().to_string();
         assert!(
             e.contains("advisor-key.pem") && e.contains("bpa keys init"),
             "{e}"

@@ -64,9 +64,54 @@ pub struct SessionArgs {
     pub identity: Option<String>,
 }
 
+/// Why session settings are refused before anything is opened ([`SessionArgs::validate`],
+/// [`SessionArgs::check_security`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SettingsError {
+    /// A mode zenoh does not have.
+    #[error("mode `{0}` must be peer, client or router")]
+    Mode(String),
+    /// An endpoint without a link scheme.
+    #[error("endpoint `{0}` must look like tcp/HOST:PORT")]
+    Endpoint(String),
+    /// Both a security folder and `insecure`.
+    #[error("`secure` and `insecure` together: choose one")]
+    SecureAndInsecure,
+    /// A secure experiment's endpoint that is not TLS.
+    #[error(
+        "endpoint `{0}`: a secure experiment's endpoints are tls/HOST:PORT (or pass --insecure)"
+    )]
+    NotTls(String),
+    /// A TLS endpoint without the experiment's keys.
+    #[error(
+        "endpoint `{0}` needs the experiment's keys: give --secure DIR (made by `bpa keys init \
+         DIR`), or use tcp/ endpoints with --insecure"
+    )]
+    NeedsKeys(String),
+    /// Listening beyond loopback with neither keys nor `insecure`.
+    #[error(
+        "listening on `{0}` without --secure would let anyone who reaches it join: give --secure \
+         DIR (made by `bpa keys init DIR`), or --insecure on a network you trust"
+    )]
+    OpenListener(String),
+}
+
+/// For callers that still report errors as text.
+impl From<SettingsError> for String {
+    fn from(e: SettingsError) -> String {
+        e.to_string()
+    }
+}
+
 /// Why a session could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
+    /// The settings are refused.
+    #[error("zenoh config: {0}")]
+    Settings(#[from] SettingsError),
+    /// The security folder does not serve this process.
+    #[error("zenoh config: {0}")]
+    Security(#[from] crate::security::SecurityError),
     /// The settings do not make a valid zenoh config.
     #[error("zenoh config: {0}")]
     Config(String),
@@ -77,26 +122,26 @@ pub enum SessionError {
 
 impl SessionArgs {
     /// Checks the settings before anything is opened.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SettingsError> {
         if let Some(mode) = &self.mode
             && !["peer", "client", "router"].contains(&mode.as_str())
         {
-            return Err(format!("mode `{mode}` must be peer, client or router"));
+            return Err(SettingsError::Mode(mode.clone()));
         }
         for e in self.listen.iter().chain(&self.connect) {
             if !e.contains('/') {
-                return Err(format!("endpoint `{e}` must look like tcp/HOST:PORT"));
+                return Err(SettingsError::Endpoint(e.clone()));
             }
         }
         if self.secure.is_some() && self.insecure {
-            return Err("`secure` and `insecure` together: choose one".into());
+            return Err(SettingsError::SecureAndInsecure);
         }
         Ok(())
     }
 
     /// Whether these settings keep strangers out: with `secure`, every endpoint is TLS;
     /// without it, nothing listens beyond loopback unless `insecure` says so.
-    pub fn check_security(&self) -> Result<(), String> {
+    pub fn check_security(&self) -> Result<(), SettingsError> {
         if self.secure.is_some() {
             if let Some(e) = self
                 .listen
@@ -104,10 +149,7 @@ impl SessionArgs {
                 .chain(&self.connect)
                 .find(|e| e.split('/').next() != Some(crate::security::SCHEME))
             {
-                return Err(format!(
-                    "endpoint `{e}`: a secure experiment's endpoints are tls/HOST:PORT \
-                     (or pass --insecure)"
-                ));
+                return Err(SettingsError::NotTls(e.clone()));
             }
         } else if let Some(e) = self
             .listen
@@ -115,18 +157,11 @@ impl SessionArgs {
             .chain(&self.connect)
             .find(|e| e.split('/').next() == Some(crate::security::SCHEME))
         {
-            return Err(format!(
-                "endpoint `{e}` needs the experiment's keys: give --secure DIR (made by \
-                 `bpa keys init DIR`), or use tcp/ endpoints with --insecure"
-            ));
+            return Err(SettingsError::NeedsKeys(e.clone()));
         } else if !self.insecure
             && let Some(e) = self.listen.iter().find(|e| !is_loopback(e))
         {
-            return Err(format!(
-                "listening on `{e}` without --secure would let anyone who reaches it join: \
-                 give --secure DIR (made by `bpa keys init DIR`), or --insecure on a network \
-                 you trust"
-            ));
+            return Err(SettingsError::OpenListener(e.clone()));
         }
         Ok(())
     }
@@ -184,8 +219,8 @@ impl SessionArgs {
 
     /// The zenoh config these arguments describe.
     pub fn to_config(&self) -> Result<zenoh::Config, SessionError> {
-        self.validate().map_err(SessionError::Config)?;
-        self.check_security().map_err(SessionError::Config)?;
+        self.validate()?;
+        self.check_security()?;
         let cfg_err = |e: zenoh::Error| SessionError::Config(e.to_string());
         let mut config = match &self.config_file {
             Some(path) => zenoh::Config::from_file(path)
@@ -230,7 +265,7 @@ impl SessionArgs {
             let who = self.identity.as_deref().ok_or_else(|| {
                 SessionError::Config("a security folder given, but no identity to join as".into())
             })?;
-            crate::security::apply(&mut config, dir, who).map_err(SessionError::Config)?;
+            crate::security::apply(&mut config, dir, who)?;
         }
         Ok(config)
     }
@@ -355,7 +390,8 @@ mod tests {
         );
         let e = open("tcp/0.0.0.0:7447", false, false)
             .check_security()
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--secure") && e.contains("--insecure"), "{e}");
         assert!(
             open("tcp/10.0.0.1:7447", false, true)
@@ -369,12 +405,14 @@ mod tests {
         );
         let e = open("tcp/10.0.0.1:7447", true, false)
             .check_security()
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("tls/"), "{e}");
         assert!(open("tls/10.0.0.1:7447", true, true).validate().is_err());
         let e = open("tls/10.0.0.1:7447", false, true)
             .check_security()
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--secure"), "{e}");
     }
 }
