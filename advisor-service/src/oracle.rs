@@ -1,71 +1,84 @@
-//! Oracles: what the advisor knows. The scripted CartPole expert is a linear state-feedback
-//! controller (bang-bang on the sign of `K · s`), which balances CartPole-v1 for 500 steps;
-//! the other choice is a trained policy loaded from a learner checkpoint (the authors'
-//! teacher-agent setup).
+//! Oracles: what the advisor knows. The default is the environment's expert
+//! (`bpa_envs::expert`: the CartPole state feedback, the navigation planner); the other choice
+//! is a trained policy loaded from a learner checkpoint (the authors' teacher-agent setup).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::prelude::Device;
 
-use bpa_qnet::{GreedyPolicy, NetShape, QNet};
-
-/// Gains on `[x, x_dot, theta, theta_dot]`: keep the pole up first, the cart centred second.
-pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
-
-/// The scripted expert's action for a CartPole state: 1 pushes right, 0 left.
-pub fn cartpole_expert(state: &[f64]) -> usize {
-    let u: f64 = CARTPOLE_GAINS.iter().zip(state).map(|(k, s)| k * s).sum();
-    usize::from(u > 0.0)
-}
+use bpa_envs::expert::{Expert, ViewError};
+use bpa_qnet::{GreedyPolicy, NetError, NetShape, QNet};
 
 /// What the advisor consults for the right action.
 pub enum Oracle {
-    /// [`cartpole_expert`].
-    Expert,
-    /// The navigation planner, on the advisor's view `[x, y, heading, …]`.
-    Planner(crate::planner::Planner),
+    /// The environment's expert, on the advisor's view.
+    Expert(Box<dyn Expert>),
     /// The greedy action of a trained Q-network.
     Policy(GreedyPolicy),
 }
 
+/// Why an oracle could not be loaded or could not judge a state.
+#[derive(Debug, thiserror::Error)]
+pub enum OracleError {
+    /// The checkpoint file could not be read.
+    #[error("{}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's reason.
+        source: std::io::Error,
+    },
+    /// The checkpoint is not a network of the shape asked for.
+    #[error("{}: {source}", path.display())]
+    Load {
+        /// The file.
+        path: PathBuf,
+        /// Why it does not load.
+        source: NetError,
+    },
+    /// The expert cannot read the state.
+    #[error(transparent)]
+    View(#[from] ViewError),
+    /// The policy cannot act on the state.
+    #[error(transparent)]
+    Policy(#[from] NetError),
+}
+
+/// For callers that still report errors as text.
+impl From<OracleError> for String {
+    fn from(e: OracleError) -> String {
+        e.to_string()
+    }
+}
+
 impl Oracle {
     /// Loads a policy checkpoint (`checkpoints/<run>.bpk`) of a network with `shape`.
-    pub fn from_checkpoint(path: &Path, shape: &NetShape) -> Result<Self, String> {
-        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    pub fn from_checkpoint(path: &Path, shape: &NetShape) -> Result<Self, OracleError> {
+        let bytes = std::fs::read(path).map_err(|source| OracleError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let load = |source| OracleError::Load {
+            path: path.to_path_buf(),
+            source,
+        };
         let device = Device::flex();
         let net = QNet::new(shape, &device)
             .and_then(|net| net.load_bytes(&bytes))
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(load)?;
         GreedyPolicy::new(net, shape.obs_dim)
             .map(Oracle::Policy)
-            .map_err(|e| format!("{}: {e}", path.display()))
+            .map_err(load)
     }
 
     /// The oracle's action in a state (the advisor's view of it); an error when the state does
     /// not fit the oracle.
-    pub fn action(&self, state: &[f64]) -> Result<usize, String> {
+    pub fn action(&self, state: &[f64]) -> Result<usize, OracleError> {
         match self {
-            Oracle::Expert => match state {
-                [_, _, _, _] => Ok(cartpole_expert(state)),
-                _ => Err(format!(
-                    "the CartPole expert takes 4 values, not {}",
-                    state.len()
-                )),
-            },
-            Oracle::Planner(p) => match state {
-                [x, y, heading, ..] => Ok(p.action(bpa_envs::navigation::Pose2 {
-                    x: *x as f32,
-                    y: *y as f32,
-                    heading: *heading as f32,
-                })),
-                _ => Err(format!(
-                    "the planner takes a pose, not {} values",
-                    state.len()
-                )),
-            },
+            Oracle::Expert(expert) => Ok(expert.action(state)?),
             Oracle::Policy(policy) => {
                 let s: Vec<f32> = state.iter().map(|&v| v as f32).collect();
-                policy.greedy(&s).map_err(String::from)
+                Ok(policy.greedy(&s)?)
             }
         }
     }
@@ -90,18 +103,23 @@ mod tests {
         for k in 0..20 {
             let s = [k as f64 * 0.01, -0.02, (k as f64 - 10.0) * 0.01, 0.05];
             let want = greedy_actions(&net, &s.map(|v| v as f32), 4, &device).unwrap()[0];
-            assert_eq!(oracle.action(&s), Ok(want));
+            assert_eq!(oracle.action(&s).unwrap(), want);
         }
         assert!(
             oracle.action(&[0.1, 0.2]).is_err(),
             "a state of the wrong size"
         );
-        assert!(Oracle::Expert.action(&[0.0; 5]).is_err());
+        assert!(
+            Oracle::Expert(Box::new(bpa_envs::expert::CartPoleExpert))
+                .action(&[0.0; 5])
+                .is_err()
+        );
         let wrong = NetShape::mlp(4, vec![16], 2);
         assert!(Oracle::from_checkpoint(&path, &wrong).is_err());
         let missing = Oracle::from_checkpoint(&dir.join("none.bpk"), &shape)
             .err()
-            .unwrap();
+            .unwrap()
+            .to_string();
         assert!(missing.contains("none.bpk"), "{missing}");
         let _ = std::fs::remove_dir_all(&dir);
     }

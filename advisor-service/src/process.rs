@@ -16,16 +16,12 @@ use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, encode};
 
-use bpa_envs::navigation::Layout;
-use bpa_protocol::plan::EnvKind;
+use bpa_envs::expert::{expert_of, expert_visits};
 
 use crate::desk::{Desk, SharedDesk, lock};
-use crate::fit::{
-    ClusterCount, cartpole_oracle_states, fit_generalisation, navigation_oracle_views, project,
-};
+use crate::fit::{ClusterCount, fit_generalisation, project};
 use crate::kmeans::Elbow;
 use crate::oracle::Oracle;
-use crate::planner::Planner;
 use crate::ppr::PprTable;
 use crate::ppr_outbox::PprOutbox;
 use crate::profile::Profile;
@@ -46,21 +42,25 @@ pub struct Fitted {
     pub feature_names: Vec<String>,
 }
 
-/// The oracle the advisor of `plan` judges states with: the scripted CartPole expert or a
-/// checkpoint policy, the navigation planner. `bpa report` asks it about the states of PPR
-/// reuses (the PPR accuracy), long after the runs.
+/// The oracle the advisor of `plan` judges states with: the environment's expert, or a
+/// checkpoint policy where the advisor's view is the observation. `bpa report` asks it about the
+/// states of PPR reuses (the PPR accuracy), long after the runs.
 pub fn oracle_of(plan: &Plan) -> Result<Oracle> {
-    let c = &plan.config;
-    match c.env.kind {
-        EnvKind::Cartpole => cartpole_oracle(plan),
-        EnvKind::Navigation => {
-            if c.advice.oracle != "expert" {
-                bail!("advice.oracle: navigation's oracle is the planner (`expert`)");
-            }
-            let layout = Layout::load(&c.env.layout).map_err(|e| anyhow!("env.layout: {e}"))?;
-            Ok(Oracle::Planner(Planner::new(&layout)))
-        }
+    let a = &plan.config.advice;
+    let env = &plan.config.env;
+    if a.oracle == "expert" {
+        return Ok(Oracle::Expert(expert_of(env)?));
     }
+    if !env.kind.view_is_observation() {
+        bail!(
+            "advice.oracle: {kind}'s advisor sees another view than its agent observes, so its \
+             oracle is its expert (`expert`), not a policy",
+            kind = env.kind.name()
+        );
+    }
+    let shape = bpa_qnet::NetShape::mlp(env.obs_dim(), a.oracle_hidden.clone(), env.num_actions());
+    Oracle::from_checkpoint(std::path::Path::new(&a.oracle), &shape)
+        .map_err(|e| anyhow!("advice.oracle: {e}"))
 }
 
 /// Builds the advisor for every advised run of `plan`: the fitted clusters and one
@@ -75,34 +75,14 @@ pub fn build(
     let view_names = c.env.advisor_view_names();
     let view_dim = view_names.len();
     let started = std::time::Instant::now();
-    let (views, oracle) = match c.env.kind {
-        EnvKind::Cartpole => (
-            cartpole_oracle_states(
-                a.fit_states,
-                a.fit_noise,
-                c.env.angle_threshold_deg,
-                c.env.max_steps,
-                FIT_SEED,
-            ),
-            cartpole_oracle(plan)?,
-        ),
-        EnvKind::Navigation => {
-            let layout = Layout::load(&c.env.layout).map_err(|e| anyhow!("env.layout: {e}"))?;
-            let decide_within_m = bpa_envs::decide::clearance(&c.env);
-            let views = navigation_oracle_views(
-                &layout,
-                a.fit_states,
-                a.fit_noise,
-                c.env.max_steps,
-                decide_within_m,
-                FIT_SEED,
-            );
-            if a.oracle != "expert" {
-                bail!("advice.oracle: navigation's oracle is the planner (`expert`)");
-            }
-            (views, Oracle::Planner(Planner::new(&layout)))
-        }
-    };
+    let oracle = oracle_of(plan)?;
+    let views = expert_visits(
+        expert_of(&c.env)?.as_ref(),
+        &c.env,
+        a.fit_states,
+        a.fit_noise,
+        FIT_SEED,
+    )?;
     let visited = started.elapsed();
     let features = c.cluster_features();
     let states = project(&views, view_dim, &features);
@@ -177,18 +157,6 @@ pub fn build(
                 .collect(),
         },
     ))
-}
-
-/// The CartPole oracle the experiment names: the scripted expert or a checkpoint.
-fn cartpole_oracle(plan: &Plan) -> Result<Oracle> {
-    let a = &plan.config.advice;
-    if a.oracle == "expert" {
-        return Ok(Oracle::Expert);
-    }
-    let env = &plan.config.env;
-    let shape = bpa_qnet::NetShape::mlp(env.obs_dim(), a.oracle_hidden.clone(), env.num_actions());
-    Oracle::from_checkpoint(std::path::Path::new(&a.oracle), &shape)
-        .map_err(|e| anyhow!("advice.oracle: {e}"))
 }
 
 /// What the advisor says about itself at exit.

@@ -384,7 +384,12 @@ mod tests {
             centroids: vec![vec![0.0, 0.0, -0.1, 0.0], vec![0.0, 0.0, 0.1, 0.0]],
             sse: 0.0,
         };
-        let mut core = AdvisorCore::new(4, 2, clusters, crate::oracle::Oracle::Expert);
+        let mut core = AdvisorCore::new(
+            4,
+            2,
+            clusters,
+            crate::oracle::Oracle::Expert(Box::new(bpa_envs::expert::CartPoleExpert)),
+        );
         let optimistic = Profile::named("optimistic").unwrap();
         core.serve(
             0,

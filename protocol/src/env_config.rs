@@ -81,6 +81,30 @@ pub enum DecideRule {
 }
 
 impl EnvConfig {
+    /// gymnasium's CartPole-v1 (a 12° angle limit) with a step limit of `max_steps`: what
+    /// `bpa eval` plays without a plan.
+    pub fn cartpole(max_steps: u32) -> EnvConfig {
+        EnvConfig {
+            kind: EnvKind::Cartpole,
+            max_steps,
+            angle_threshold_deg: 12.0,
+            layout: default_layout(),
+            observation: NavObservationConfig::default(),
+            decide: DecideRule::default(),
+            obstacle_distance_m: None,
+        }
+    }
+
+    /// The robot on `layout`, seeing images and deciding every step, with a step limit of
+    /// `max_steps`: what `bpa eval` plays without a plan.
+    pub fn navigation(layout: &str, max_steps: u32) -> EnvConfig {
+        EnvConfig {
+            kind: EnvKind::Navigation,
+            layout: layout.to_string(),
+            ..EnvConfig::cartpole(max_steps)
+        }
+    }
+
     /// One line for a report: the environment and its settings.
     pub fn describe(&self) -> String {
         match self.kind {

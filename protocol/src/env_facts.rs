@@ -20,6 +20,15 @@ pub const NAV_SENSOR_RANGE_M: f32 = 5.0;
 /// Navigation actions: straight, turn left, turn right (paper 4.2).
 pub const NAV_ACTIONS: usize = 3;
 
+/// What a report compares an environment's runs with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PaperComparison {
+    /// The authors' own CartPole logs (the repository's `Code/agent/` runs).
+    AuthorsLogs,
+    /// The paper's robot interaction table (section 5.2).
+    NavigationTable,
+}
+
 impl EnvKind {
     /// Actions the agent chooses among.
     pub fn num_actions(self) -> usize {
@@ -34,6 +43,39 @@ impl EnvKind {
         match self {
             EnvKind::Cartpole => &["x", "x_dot", "theta", "theta_dot"],
             EnvKind::Navigation => &["x", "y", "heading", "left_sensor", "right_sensor"],
+        }
+    }
+
+    /// Whether the advisor's view of a state is the agent's observation (CartPole), so that a
+    /// trained policy can be the oracle (`advice.oracle` a checkpoint). Navigation's advisor
+    /// sees the pose and the sensors, its agent an image: its oracle is the planner.
+    pub fn view_is_observation(self) -> bool {
+        match self {
+            EnvKind::Cartpole => true,
+            EnvKind::Navigation => false,
+        }
+    }
+
+    /// Whether an episode can reach a goal, so that the report plays each run's final policy
+    /// greedily and counts the goals reached (navigation). CartPole's episodes only end.
+    pub fn has_goal(self) -> bool {
+        match self {
+            EnvKind::Cartpole => false,
+            EnvKind::Navigation => true,
+        }
+    }
+
+    /// Whether `dqn.stored_reward = "paper"` (the authors' rewrite: -1 when the pole falls, +2
+    /// at the step limit) applies: CartPole's only.
+    pub fn has_paper_reward(self) -> bool {
+        self == EnvKind::Cartpole
+    }
+
+    /// What the report sets this environment's runs beside.
+    pub fn paper_comparison(self) -> PaperComparison {
+        match self {
+            EnvKind::Cartpole => PaperComparison::AuthorsLogs,
+            EnvKind::Navigation => PaperComparison::NavigationTable,
         }
     }
 

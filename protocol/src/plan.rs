@@ -303,7 +303,7 @@ impl ExperimentConfig {
             .map_err(|(f, m)| field_error(f, &m))?;
         self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
         check(
-            self.env.kind == EnvKind::Cartpole || self.dqn.stored_reward == StoredReward::Env,
+            self.env.kind.has_paper_reward() || self.dqn.stored_reward == StoredReward::Env,
             "dqn.stored_reward",
             "\"paper\" is the authors' CartPole rewrite (-1 when the pole falls, +2 at the step \
              limit); navigation stores its own rewards: set \"env\"",

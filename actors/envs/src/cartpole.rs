@@ -117,4 +117,24 @@ impl Environment for CartPole {
     fn reached_limit(&self) -> bool {
         self.steps >= self.max_steps
     }
+
+    fn expert_view(&self, out: &mut Vec<f64>) {
+        out.clear();
+        out.extend_from_slice(&self.state);
+    }
+
+    fn succeeded(&self, last: &StepOutcome) -> bool {
+        last.truncated
+    }
+}
+
+/// Gains of the scripted expert on `[x, x_dot, theta, theta_dot]`: keep the pole up first, the
+/// cart centred second (ours).
+pub const CARTPOLE_GAINS: [f64; 4] = [0.1, 0.5, 10.0, 2.0];
+
+/// The scripted expert's action in a CartPole state: a linear state feedback, bang-bang on the
+/// sign of `K · s` (1 pushes right, 0 left). It balances CartPole-v1 for 500 steps.
+pub fn cartpole_expert(state: &[f64]) -> usize {
+    let u: f64 = CARTPOLE_GAINS.iter().zip(state).map(|(k, s)| k * s).sum();
+    usize::from(u > 0.0)
 }

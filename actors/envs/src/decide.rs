@@ -100,6 +100,14 @@ impl Environment for NearObstacle {
     fn reached_limit(&self) -> bool {
         self.nav.reached_limit()
     }
+
+    fn collisions(&self) -> u64 {
+        Environment::collisions(&self.nav)
+    }
+
+    fn navigation(&self) -> Option<&Navigation> {
+        Some(&self.nav)
+    }
 }
 
 #[cfg(test)]

@@ -51,6 +51,33 @@ pub trait Environment: Send {
     fn step(&mut self, action: usize) -> StepOutcome;
     /// Whether the episode has used its step limit.
     fn reached_limit(&self) -> bool;
+    /// What the environment's expert ([`crate::expert`]) reads of the state: the advisor's view
+    /// unless the environment keeps it more precisely (CartPole's state is f64).
+    fn expert_view(&self, out: &mut Vec<f64>) {
+        let mut view = Vec::new();
+        self.advisor_view(&mut view);
+        out.clear();
+        out.extend(view.iter().map(|&v| f64::from(v)));
+    }
+    /// Whether the episode that `last` ended was a success: the goal reached (a terminal state)
+    /// unless the environment says otherwise (CartPole: the pole held to the step limit).
+    fn succeeded(&self, last: &StepOutcome) -> bool {
+        last.terminated
+    }
+    /// Collisions in the episode so far (0 where nothing can collide).
+    fn collisions(&self) -> u64 {
+        0
+    }
+    /// The robot navigation underneath, for what draws its frames (`bpa render`).
+    fn navigation(&self) -> Option<&Navigation> {
+        None
+    }
+}
+
+/// Checks that the environment `config` names can be built (its layout loads); the error
+/// names the field.
+pub fn check(config: &EnvConfig) -> Result<(), EnvError> {
+    make_env(config).map(drop)
 }
 
 /// Why the environment an experiment names could not be built.
@@ -59,6 +86,9 @@ pub enum EnvError {
     /// `env.layout` does not load.
     #[error("env.layout: {0}")]
     Layout(#[from] LayoutError),
+    /// An expert given states of another environment.
+    #[error(transparent)]
+    Expert(#[from] crate::expert::ViewError),
 }
 
 /// For callers that still report errors as text.

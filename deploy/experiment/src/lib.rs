@@ -153,10 +153,10 @@ fn check_config(file: &Path, config: &ExperimentConfig) -> Result<(), ConfigErro
         }
     }
     // What needs the other crates: the layout must load, the convolutions must fit the image.
-    if config.env.kind == bpa_protocol::plan::EnvKind::Navigation {
-        bpa_envs::navigation::Layout::load(&config.env.layout)
-            .map_err(|e| field_error(file, "env.layout", e))?;
-    }
+    bpa_envs::env::check(&config.env).map_err(|e| match e {
+        bpa_envs::env::EnvError::Layout(e) => field_error(file, "env.layout", e),
+        e => field_error(file, "env", e),
+    })?;
     bpa_qnet::NetShape::of_config(config)
         .conv_output()
         .map_err(|e| field_error(file, "dqn.conv_layers", e))?;

@@ -325,7 +325,7 @@ pub fn summarise_run(plan: &Plan, out: &Path, index: usize) -> Result<RunSummary
 /// is logged: the rest of the report is still written).
 fn greedy_successes(plan: &Plan, out: &Path, run: &str) -> Option<u32> {
     let policy = checkpoints_dir(out).join(format!("{run}.bpk"));
-    if plan.config.env.kind != bpa_protocol::plan::EnvKind::Navigation || !policy.exists() {
+    if !plan.config.env.kind.has_goal() || !policy.exists() {
         return None;
     }
     match crate::eval::evaluate(&policy, EVAL_EPISODES) {

@@ -6,13 +6,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow, bail};
 use burn::prelude::Device;
 
-use bpa_advisor::oracle::cartpole_expert;
-use bpa_advisor::planner::Planner;
-use bpa_envs::cartpole::CartPole;
-use bpa_envs::decide::{NearObstacle, clearance};
-use bpa_envs::env::Environment;
-use bpa_envs::navigation::{Layout, NavObservation, Navigation, Pose2};
-use bpa_protocol::plan::{EnvConfig, EnvKind, NavObservationConfig, Plan};
+use bpa_envs::env::{EnvError, Environment, make_env};
+use bpa_envs::expert::{Expert, expert_of};
+use bpa_envs::navigation::{Layout, Pose2};
+use bpa_protocol::plan::{EnvConfig, Plan};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 use bpa_qnet::{GreedyPolicy, NetShape, QNet};
 
@@ -89,72 +86,35 @@ pub struct RenderArgs {
 }
 
 enum Policy {
-    Oracle(Option<Planner>),
+    /// The environment's expert.
+    Oracle(Box<dyn Expert>),
     Network(GreedyPolicy),
-}
-
-/// An environment to evaluate in, with what the oracle needs of it (one per command: its size
-/// does not matter).
-#[allow(clippy::large_enum_variant)]
-enum EvalEnv {
-    Cart(CartPole),
-    Nav(Navigation),
-    /// The robot that decides only near obstacles (`env.decide = "near-obstacle"`).
-    Decide(NearObstacle),
-}
-
-impl EvalEnv {
-    fn env(&mut self) -> &mut dyn Environment {
-        match self {
-            EvalEnv::Cart(c) => c,
-            EvalEnv::Nav(n) => n,
-            EvalEnv::Decide(d) => d,
-        }
-    }
-
-    fn navigation(&self) -> Option<&Navigation> {
-        match self {
-            EvalEnv::Cart(_) => None,
-            EvalEnv::Nav(n) => Some(n),
-            EvalEnv::Decide(d) => Some(d.navigation()),
-        }
-    }
-
-    /// The environment of `config`, on `layout` (a name or file) for `max_steps`.
-    fn of(config: &EnvConfig, layout: &str, max_steps: u32) -> Result<EvalEnv> {
-        Ok(match config.kind {
-            EnvKind::Cartpole => {
-                EvalEnv::Cart(CartPole::new(config.angle_threshold_deg, max_steps))
-            }
-            EnvKind::Navigation => {
-                let layout = Layout::load(layout).map_err(|e| anyhow!("--layout: {e}"))?;
-                let observation = match config.observation {
-                    NavObservationConfig::Image => NavObservation::Image,
-                    NavObservationConfig::Sensors => NavObservation::Sensors,
-                };
-                let nav = Navigation::new(layout, observation, max_steps);
-                match clearance(config) {
-                    Some(clear_m) => EvalEnv::Decide(NearObstacle::new(nav, clear_m)),
-                    None => EvalEnv::Nav(nav),
-                }
-            }
-        })
-    }
 }
 
 /// Without --layout and --max-steps, the oracle runs on `rooms` for 500 steps.
 const ORACLE_LAYOUT: &str = "rooms";
 const ORACLE_MAX_STEPS: u32 = 500;
 
-fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
+/// The environment of `config` and its expert, with an error that names the flag.
+fn env_and_expert(config: &EnvConfig) -> Result<(Box<dyn Environment>, Box<dyn Expert>)> {
+    let flag = |e: EnvError| match e {
+        EnvError::Layout(e) => anyhow!("--layout: {e}"),
+        e => anyhow!("--env: {e}"),
+    };
+    Ok((
+        make_env(config).map_err(flag)?,
+        expert_of(config).map_err(flag)?,
+    ))
+}
+
+fn setup(args: &PolicyArgs) -> Result<(Box<dyn Environment>, Policy)> {
     if let Some(plan_path) = &args.plan {
         let plan: Plan = load_plan(plan_path)
             .with_context(|| format!("--plan: reading {}", plan_path.display()))?;
         let Some(run) = &args.run else {
             if args.policy == "oracle" {
-                let env = plan_env(&plan, args)?;
-                let planner = env.navigation().map(|n| Planner::new(n.layout()));
-                return Ok((env, Policy::Oracle(planner)));
+                let (env, expert) = env_and_expert(&plan_env(&plan, args))?;
+                return Ok((env, Policy::Oracle(expert)));
             }
             bail!("--plan: name the run whose policy plays with --run (or give --policy oracle)");
         };
@@ -172,21 +132,14 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
     }
     if args.policy == "oracle" {
         let max_steps = args.max_steps.unwrap_or(ORACLE_MAX_STEPS);
-        return Ok(match args.env {
-            EnvChoice::Cartpole => (
-                EvalEnv::Cart(CartPole::new(12.0, max_steps)),
-                Policy::Oracle(None),
-            ),
+        let config = match args.env {
+            EnvChoice::Cartpole => EnvConfig::cartpole(max_steps),
             EnvChoice::Navigation => {
-                let name = args.layout.as_deref().unwrap_or(ORACLE_LAYOUT);
-                let layout = Layout::load(name).map_err(|e| anyhow!("--layout: {e}"))?;
-                let planner = Planner::new(&layout);
-                (
-                    EvalEnv::Nav(Navigation::new(layout, NavObservation::Image, max_steps)),
-                    Policy::Oracle(Some(planner)),
-                )
+                EnvConfig::navigation(args.layout.as_deref().unwrap_or(ORACLE_LAYOUT), max_steps)
             }
-        });
+        };
+        let (env, expert) = env_and_expert(&config)?;
+        return Ok((env, Policy::Oracle(expert)));
     }
     let checkpoint = Path::new(&args.policy);
     let plan_path = checkpoint
@@ -200,15 +153,22 @@ fn setup(args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
 }
 
 /// The environment of `plan`, with the layout and step limit `args` may override.
-fn plan_env(plan: &Plan, args: &PolicyArgs) -> Result<EvalEnv> {
-    let config = &plan.config.env;
+fn plan_env(plan: &Plan, args: &PolicyArgs) -> EnvConfig {
+    let mut config = plan.config.env.clone();
     // the layout the policy learnt on, unless another is asked for
-    let layout = args.layout.as_deref().unwrap_or(&config.layout);
-    EvalEnv::of(config, layout, args.max_steps.unwrap_or(config.max_steps))
+    if let Some(layout) = &args.layout {
+        config.layout = layout.clone();
+    }
+    config.max_steps = args.max_steps.unwrap_or(config.max_steps);
+    config
 }
 
 /// The network saved at `checkpoint` playing in `plan`'s environment.
-fn network_setup(plan: &Plan, checkpoint: &Path, args: &PolicyArgs) -> Result<(EvalEnv, Policy)> {
+fn network_setup(
+    plan: &Plan,
+    checkpoint: &Path,
+    args: &PolicyArgs,
+) -> Result<(Box<dyn Environment>, Policy)> {
     let shape = NetShape::of_plan(plan);
     let bytes = std::fs::read(checkpoint)
         .with_context(|| format!("--policy: reading {}", checkpoint.display()))?;
@@ -216,7 +176,7 @@ fn network_setup(plan: &Plan, checkpoint: &Path, args: &PolicyArgs) -> Result<(E
     let net = QNet::new(&shape, &device)
         .and_then(|net| net.load_bytes(&bytes))
         .map_err(|e| anyhow!("--policy {}: {e}", checkpoint.display()))?;
-    let env = plan_env(plan, args)?;
+    let (env, _) = env_and_expert(&plan_env(plan, args))?;
     let obs_dim = shape.obs_dim;
     Ok((
         env,
@@ -225,16 +185,15 @@ fn network_setup(plan: &Plan, checkpoint: &Path, args: &PolicyArgs) -> Result<(E
 }
 
 impl Policy {
-    fn act(&self, env: &mut EvalEnv, obs: &mut Vec<f32>) -> Result<usize> {
-        match (self, env) {
-            (Policy::Oracle(_), EvalEnv::Cart(c)) => Ok(cartpole_expert(&c.state())),
-            (Policy::Oracle(Some(planner)), e) => {
-                Ok(e.navigation().map_or(0, |n| planner.action(n.pose())))
+    fn act(&self, env: &dyn Environment, view: &mut Vec<f64>, obs: &mut Vec<f32>) -> Result<usize> {
+        match self {
+            Policy::Oracle(expert) => {
+                env.expert_view(view);
+                expert.action(view).map_err(|e| anyhow!("the oracle: {e}"))
             }
-            (Policy::Oracle(None), _) => Ok(0),
-            (Policy::Network(policy), e) => {
-                obs.resize(e.env().obs_dim(), 0.0);
-                e.env().observe(obs);
+            Policy::Network(policy) => {
+                obs.resize(env.obs_dim(), 0.0);
+                env.observe(obs);
                 policy.greedy(obs).map_err(|e| anyhow!("the policy: {e}"))
             }
         }
@@ -265,37 +224,31 @@ pub struct EvalReport {
 fn run_episodes(
     args: &PolicyArgs,
     episodes: u32,
-    mut frame: impl FnMut(u32, &EvalEnv),
+    mut frame: impl FnMut(u32, &dyn Environment),
 ) -> Result<EvalReport> {
     let (mut env, policy) = setup(args)?;
     let mut rng = Rng::new(derive_seed(args.seed, SeedStream::Eval, 0));
-    let mut obs = Vec::new();
+    let (mut view, mut obs) = (Vec::new(), Vec::new());
     let (mut successes, mut collisions, mut steps, mut reward) = (0u32, 0u64, 0u64, 0.0);
     let mut decisions = 0u64;
     for _ in 0..episodes {
-        env.env().reset(&mut rng);
+        env.reset(&mut rng);
         let mut t = 0;
-        frame(t, &env);
+        frame(t, env.as_ref());
         loop {
-            let action = policy.act(&mut env, &mut obs)?;
-            let out = env.env().step(action);
+            let action = policy.act(env.as_ref(), &mut view, &mut obs)?;
+            let out = env.step(action);
             t += out.steps;
             decisions += 1;
             reward += out.reward;
-            frame(t, &env);
+            frame(t, env.as_ref());
             if out.terminated || out.truncated {
-                let success = match &env {
-                    EvalEnv::Cart(_) => out.truncated,
-                    EvalEnv::Nav(_) | EvalEnv::Decide(_) => out.terminated,
-                };
-                successes += u32::from(success);
+                successes += u32::from(env.succeeded(&out));
                 break;
             }
         }
         steps += u64::from(t);
-        if let Some(n) = env.navigation() {
-            collisions += u64::from(n.collisions);
-        }
+        collisions += env.collisions();
     }
     let n = f64::from(episodes.max(1));
     Ok(EvalReport {

@@ -4,6 +4,7 @@
 
 use std::fmt::Write as _;
 
+use bpa_protocol::env_facts::PaperComparison;
 use bpa_protocol::plan::Plan;
 
 use crate::eval::EVAL_EPISODES;
@@ -30,7 +31,7 @@ pub(crate) fn markdown(plan: &Plan, s: &Summary) -> String {
     if !s.authors_reference.is_empty() {
         authors_section(&mut md, plan, s);
     }
-    if plan.config.env.kind == bpa_protocol::plan::EnvKind::Navigation {
+    if plan.config.env.kind.paper_comparison() == PaperComparison::NavigationTable {
         paper_navigation_section(&mut md, plan, s);
     }
     processes(&mut md, s);

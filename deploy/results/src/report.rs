@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
+use bpa_protocol::env_facts::PaperComparison;
 use bpa_protocol::human_config::HUMAN_ADVISOR;
 use bpa_protocol::plan::{NO_ADVISOR, Plan};
 
@@ -189,11 +190,11 @@ pub fn write_all(
         configurations,
         runs,
         processes,
-        authors_reference: match plan.config.env.kind {
-            bpa_protocol::plan::EnvKind::Cartpole => {
+        authors_reference: match plan.config.env.kind.paper_comparison() {
+            PaperComparison::AuthorsLogs => {
                 crate::reference::authors_table().context("the authors' CartPole logs")?
             }
-            _ => Vec::new(),
+            PaperComparison::NavigationTable => Vec::new(),
         },
     };
     let json = serde_json::to_string_pretty(&summary)?;

@@ -6,6 +6,7 @@
 //! above, or the sensor vector; the robot never observes its position.
 
 pub mod layout;
+pub mod planner;
 pub mod render;
 
 use rapier2d::prelude::*;
@@ -326,6 +327,14 @@ impl Environment for Navigation {
 
     fn reached_limit(&self) -> bool {
         self.steps >= self.max_steps
+    }
+
+    fn collisions(&self) -> u64 {
+        u64::from(self.collisions)
+    }
+
+    fn navigation(&self) -> Option<&Navigation> {
+        Some(self)
     }
 }
 

@@ -3,14 +3,14 @@
 
 use std::path::PathBuf;
 
-use bpa_advisor::oracle::cartpole_expert;
 use bpa_envs::cartpole::CartPole;
+use bpa_envs::cartpole::cartpole_expert;
 
 fn fixture() -> PathBuf {
     match std::env::var_os("BPA_CARTPOLE_FIXTURE") {
         Some(p) => PathBuf::from(p),
         None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("../tests/fixtures/cartpole_v1_transitions.csv"),
+            .join("../../tests/fixtures/cartpole_v1_transitions.csv"),
     }
 }
 

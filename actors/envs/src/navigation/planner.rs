@@ -6,9 +6,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use bpa_envs::navigation::{
-    Layout, Pose2, ROBOT_RADIUS, STRAIGHT, TURN_DEG, TURN_LEFT, TURN_RIGHT, wrap_angle,
-};
+use super::{Layout, Pose2, ROBOT_RADIUS, STRAIGHT, TURN_DEG, TURN_LEFT, TURN_RIGHT, wrap_angle};
 
 /// Grid cell side, m.
 const CELL: f32 = 0.1;
@@ -192,9 +190,9 @@ impl Planner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bpa_envs::env::Environment;
-    use bpa_envs::navigation::layout::BUILT_IN;
-    use bpa_envs::navigation::{NavObservation, Navigation};
+    use crate::env::Environment;
+    use crate::navigation::layout::BUILT_IN;
+    use crate::navigation::{NavObservation, Navigation};
     use bpa_protocol::rng::Rng;
 
     #[test]
