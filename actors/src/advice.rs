@@ -444,7 +444,8 @@ impl<'a> AdviceClient<'a> {
                 continue;
             }
             if let Err(e) = apply_to_run(&mut self.replicas, key_run, &update) {
-                self.rejects.reject("ppr", &key, Reason::RunMismatch, &e);
+                self.rejects
+                    .reject("ppr", &key, Reason::RunMismatch, &e.to_string());
             }
         }
         // The models still missing, each asked for until it comes.
@@ -507,7 +508,8 @@ impl<'a> AdviceClient<'a> {
                 continue; // another k's model
             }
             if let Err(e) = replica.set_model(model) {
-                self.rejects.reject("clusters", &key, Reason::BadModel, &e);
+                self.rejects
+                    .reject("clusters", &key, Reason::BadModel, &e.to_string());
                 break;
             }
         }

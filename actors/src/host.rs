@@ -10,7 +10,7 @@ use bpa_protocol::inbox::decode_sample;
 use bpa_protocol::messages::PolicyWeights;
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::{Reason, Rejects};
-use bpa_qnet::{GreedyPolicy, NetShape, QNet};
+use bpa_qnet::{GreedyPolicy, NetError, NetShape, QNet};
 
 use crate::stream::{Greedy, Stream};
 
@@ -35,8 +35,8 @@ impl RunPolicy {
 }
 
 impl Greedy for RunPolicy {
-    fn greedy(&mut self, obs: &[f32]) -> Result<usize, String> {
-        self.policy.greedy(obs).map_err(String::from)
+    fn greedy(&mut self, obs: &[f32]) -> Result<usize, NetError> {
+        self.policy.greedy(obs)
     }
 }
 /// The streams this process hosts and the policy of each run they belong to.
@@ -58,8 +58,7 @@ impl Host {
             .slots
             .iter()
             .map(|&(run, actor)| Stream::new(plan, run, actor))
-            .collect::<Result<Vec<_>, String>>()
-            .map_err(anyhow::Error::msg)?;
+            .collect::<Result<Vec<_>, _>>()?;
         for s in &mut streams {
             s.lease = assignment.lease_of(s.run);
         }
@@ -77,8 +76,7 @@ impl Host {
                     episodes: vec![0; plan.config.actors.per_run as usize],
                 })
             })
-            .collect::<Result<Vec<_>, String>>()
-            .map_err(anyhow::Error::msg)?;
+            .collect::<Result<Vec<_>, NetError>>()?;
         Ok(Host {
             streams,
             run_ids,

@@ -49,27 +49,26 @@ impl PprReplica {
     }
 
     /// Takes the advisor's cluster model; refuses one for another view or a ragged one.
-    pub fn set_model(&mut self, model: &ClusterModel) -> Result<(), String> {
-        let values = f32s_of(&model.centroids).ok_or("centroids blob is not f32s")?;
+    pub fn set_model(&mut self, model: &ClusterModel) -> Result<(), ReplicaError> {
+        let values = f32s_of(&model.centroids).ok_or(ReplicaError::CentroidsBlob)?;
         if model.obs_dim as usize != self.dim {
-            return Err(format!(
-                "obs_dim {} but this run's advisor view has {}",
-                model.obs_dim, self.dim
-            ));
+            return Err(ReplicaError::ObsDim {
+                got: model.obs_dim,
+                want: self.dim,
+            });
         }
         let features: Vec<usize> = model.features.iter().map(|&f| f as usize).collect();
         if features.is_empty() || features.iter().any(|&f| f >= self.dim) {
-            return Err(format!(
-                "features {features:?} are not indices into {} values",
-                self.dim
-            ));
+            return Err(ReplicaError::Features {
+                features,
+                dim: self.dim,
+            });
         }
         if values.is_empty() || values.len() % features.len() != 0 {
-            return Err(format!(
-                "{} values are not whole centroids of {}",
-                values.len(),
-                features.len()
-            ));
+            return Err(ReplicaError::Ragged {
+                values: values.len(),
+                features: features.len(),
+            });
         }
         self.centroids = values;
         self.features = features;
@@ -168,18 +167,61 @@ pub fn apply_to_run(
     replicas: &mut std::collections::BTreeMap<u32, PprReplica>,
     key_run: u32,
     update: &PprUpdate,
-) -> Result<(), String> {
+) -> Result<(), ReplicaError> {
     if update.run != key_run {
-        return Err(format!(
-            "message says run {} on run {key_run}'s key",
-            update.run
-        ));
+        return Err(ReplicaError::OtherRun {
+            said: update.run,
+            key: key_run,
+        });
     }
     let replica = replicas
         .get_mut(&key_run)
-        .ok_or_else(|| format!("run {key_run} keeps no PPR replica here"))?;
+        .ok_or(ReplicaError::NoReplica(key_run))?;
     replica.apply(update);
     Ok(())
+}
+
+/// A cluster model or a PPR update the replica refuses (nothing changes).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReplicaError {
+    /// Centroids whose blob is not whole f32 values.
+    #[error("centroids blob is not f32s")]
+    CentroidsBlob,
+    /// A model of another advisor view.
+    #[error("obs_dim {got} but this run's advisor view has {want}")]
+    ObsDim {
+        /// The model's.
+        got: u32,
+        /// The run's.
+        want: usize,
+    },
+    /// Features that are not indices into the view.
+    #[error("features {features:?} are not indices into {dim} values")]
+    Features {
+        /// The model's features.
+        features: Vec<usize>,
+        /// Values in the view.
+        dim: usize,
+    },
+    /// Centroid values that are not whole centroids.
+    #[error("{values} values are not whole centroids of {features}")]
+    Ragged {
+        /// Values received.
+        values: usize,
+        /// Features a centroid has.
+        features: usize,
+    },
+    /// An update that names another run than its key.
+    #[error("message says run {said} on run {key}'s key")]
+    OtherRun {
+        /// The run the message names.
+        said: u32,
+        /// The run of its key.
+        key: u32,
+    },
+    /// An update for a run this process keeps no replica of.
+    #[error("run {0} keeps no PPR replica here")]
+    NoReplica(u32),
 }
 
 #[cfg(test)]
@@ -271,7 +313,12 @@ mod tests {
             features: vec![0, 1],
             centroids: f32_blob(&[0.0; 6]),
         };
-        assert!(r.set_model(&bad).unwrap_err().contains("obs_dim 3"));
+        assert!(
+            r.set_model(&bad)
+                .unwrap_err()
+                .to_string()
+                .contains("obs_dim 3")
+        );
         let ragged = ClusterModel {
             obs_dim: 2,
             features: vec![0, 1],
@@ -283,7 +330,12 @@ mod tests {
             features: vec![0, 2],
             centroids: f32_blob(&[0.0; 4]),
         };
-        assert!(r.set_model(&outside).unwrap_err().contains("features"));
+        assert!(
+            r.set_model(&outside)
+                .unwrap_err()
+                .to_string()
+                .contains("features")
+        );
         assert_eq!(r.cluster_of(&[0.9, 0.0]), Some(1));
     }
 
@@ -299,7 +351,9 @@ mod tests {
                 probability: 0.8,
             }],
         };
-        let err = apply_to_run(&mut replicas, 0, &update(1)).unwrap_err();
+        let err = apply_to_run(&mut replicas, 0, &update(1))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("run 1 on run 0"), "{err}");
         assert!(
             replicas.values().all(PprReplica::is_empty),

@@ -11,7 +11,8 @@ use bpa_protocol::plan::{AgentKind, EpsilonConfig, Plan, StoredReward};
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
 use crate::epsilon::epsilon;
-use bpa_envs::env::{Environment, make_env};
+use bpa_envs::env::{EnvError, Environment, make_env};
+use bpa_qnet::NetError;
 
 /// Where a stream stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -96,12 +97,26 @@ pub struct Stream {
 /// A greedy policy to consult: returns the action for an observation, or why it has none.
 pub trait Greedy {
     /// The greedy action for `obs`.
-    fn greedy(&mut self, obs: &[f32]) -> Result<usize, String>;
+    fn greedy(&mut self, obs: &[f32]) -> Result<usize, NetError>;
+}
+
+/// Why a stream could not be made or could not step.
+#[derive(Debug, thiserror::Error)]
+pub enum StreamError {
+    /// The plan's environment could not be built.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// The policy could not act on the observation.
+    #[error(transparent)]
+    Policy(#[from] NetError),
+    /// A kept (PPR) action the environment does not have.
+    #[error("kept action {0} is out of range")]
+    KeptAction(usize),
 }
 
 impl Stream {
     /// Stream `actor` of run `run` of `plan`, before its first episode.
-    pub fn new(plan: &Plan, run: u32, actor: u32) -> Result<Self, String> {
+    pub fn new(plan: &Plan, run: u32, actor: u32) -> Result<Self, StreamError> {
         let spec = &plan.runs[run as usize];
         let env = make_env(&plan.config.env)?;
         let dim = env.obs_dim();
@@ -254,7 +269,7 @@ impl Stream {
     }
 
     /// What the person advising this stream is shown of the current step (human runs).
-    pub fn step_view(&self, policy: &mut dyn Greedy) -> Result<StepView, String> {
+    pub fn step_view(&self, policy: &mut dyn Greedy) -> Result<StepView, StreamError> {
         let (touching, frame) = self.env.shown();
         Ok(StepView {
             episode: self.episodes_done,
@@ -273,13 +288,13 @@ impl Stream {
     }
 
     /// A reuse-first step: the kept `reuse` is taken without asking, and counts as a reuse.
-    pub fn step_reusing(&mut self, reuse: PprReuse) -> Result<Option<EpisodeStats>, String> {
+    pub fn step_reusing(&mut self, reuse: PprReuse) -> Result<Option<EpisodeStats>, StreamError> {
         if self.state != StreamState::Running {
             return Ok(None);
         }
         let action = usize::from(reuse.action);
         if action >= self.env.num_actions() {
-            return Err(format!("kept action {action} is out of range"));
+            return Err(StreamError::KeptAction(action));
         }
         self.refresh_epsilon();
         self.count_reuse(reuse.action);
@@ -297,7 +312,7 @@ impl Stream {
         policy: &mut dyn Greedy,
         advice: Option<Advice>,
         kept: Option<PprReuse>,
-    ) -> Result<Option<EpisodeStats>, String> {
+    ) -> Result<Option<EpisodeStats>, StreamError> {
         if self.state != StreamState::Running {
             return Ok(None);
         }
@@ -347,7 +362,7 @@ impl Stream {
 
     /// Plays `action`: the environment steps, the transition is kept, and at an episode's end
     /// its stats come back.
-    fn act(&mut self, action: usize) -> Result<Option<EpisodeStats>, String> {
+    fn act(&mut self, action: usize) -> Result<Option<EpisodeStats>, StreamError> {
         let outcome = self.env.step(action);
         self.env.observe(&mut self.next_obs);
         self.total_steps += 1;

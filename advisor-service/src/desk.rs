@@ -22,7 +22,7 @@ use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::{Reason, Rejects};
 use bpa_protocol::{Keys, decode, encode};
 
-use crate::human_relay::{HumanRelay, Outcome, publish_record};
+use crate::human_relay::{HumanRelay, Outcome, RelayError, publish_record};
 use crate::ppr_outbox::PprQueue;
 use crate::process::AdvisorReport;
 use crate::service::AdvisorCore;
@@ -123,7 +123,7 @@ impl Desk {
                     && let Some(advisor) = self.core.run_mut(run)
                 {
                     let fresh = advisor.fresh_state(spec.seed);
-                    advisor.restore(fresh).map_err(anyhow::Error::msg)?;
+                    advisor.restore(fresh)?;
                 }
             }
             None => bail!("rolling run {run} back to episode {episode} needs --out"),
@@ -206,7 +206,8 @@ impl Desk {
                 Some(reply)
             }
             Err(e) => {
-                self.rejects.reject("advice", key, Reason::Refused, &e);
+                self.rejects
+                    .reject("advice", key, Reason::Refused, &e.to_string());
                 None
             }
         }
@@ -232,16 +233,22 @@ impl Desk {
             return Ok(());
         }
         if self.core.is_human(q.run) {
-            let asked = self.core.judge(&q).and_then(|judged| {
-                self.relay
-                    .ask(&self.session, &self.keys, &self.plan, query, &q, judged)
-            });
+            let asked = self
+                .core
+                .judge(&q)
+                .map_err(RelayError::from)
+                .and_then(|judged| {
+                    self.relay
+                        .ask(&self.session, &self.keys, &self.plan, query, &q, judged)
+                });
             match asked {
                 Ok(()) => {
                     self.report.queries += 1;
                     *self.report.asked.entry(q.run).or_default() += q.envs.len() as u64;
                 }
-                Err(e) => self.rejects.reject("advice", &key, Reason::Refused, &e),
+                Err(e) => self
+                    .rejects
+                    .reject("advice", &key, Reason::Refused, &e.to_string()),
             }
             return Ok(());
         }

@@ -59,6 +59,31 @@ pub struct HumanRelay {
     waiting: BTreeMap<u32, Waiting>,
 }
 
+/// Why a human run's query could not be put to its person.
+#[derive(Debug, thiserror::Error)]
+pub enum RelayError {
+    /// The query was refused before it reached the relay.
+    #[error(transparent)]
+    Query(#[from] crate::service::QueryError),
+    /// A query without the step to show.
+    #[error("a human run's query carries nothing to show its person")]
+    NothingShown,
+    /// A query of several states (a person is asked one at a time).
+    #[error("a human run's query has {0} states, not 1")]
+    States(usize),
+    /// The question could not be encoded.
+    #[error(transparent)]
+    Encode(#[from] bpa_protocol::EncodeError),
+    /// zenoh refused the question.
+    #[error("asking the human node on {key}: {message}")]
+    Ask {
+        /// The human node's key.
+        key: String,
+        /// zenoh's reason.
+        message: String,
+    },
+}
+
 impl HumanRelay {
     /// Whether any query waits for an answer.
     pub fn is_waiting(&self) -> bool {
@@ -75,16 +100,10 @@ impl HumanRelay {
         query: Query,
         q: &AdviceQuery,
         judged: Vec<Judged>,
-    ) -> Result<(), String> {
-        let shown = q
-            .shown
-            .clone()
-            .ok_or("a human run's query carries nothing to show its person")?;
+    ) -> Result<(), RelayError> {
+        let shown = q.shown.clone().ok_or(RelayError::NothingShown)?;
         let [j] = judged[..] else {
-            return Err(format!(
-                "a human run's query has {} states, not 1",
-                judged.len()
-            ));
+            return Err(RelayError::States(judged.len()));
         };
         let ask = HumanQuery {
             run: q.run,
@@ -93,14 +112,17 @@ impl HumanRelay {
             cluster: j.cluster as u32,
             shown: shown.clone(),
         };
-        let payload = encode(&ask).map_err(|e| e.to_string())?;
+        let payload = encode(&ask)?;
         let key = keys.run_channel(&plan.runs[q.run as usize].name, Channel::Human);
         let replies = session
             .get(&key)
             .payload(payload)
             .timeout(HUMAN_NODE_TIMEOUT)
             .wait()
-            .map_err(|e| format!("asking the human node on {key}: {e}"))?;
+            .map_err(|e| RelayError::Ask {
+                key: key.clone(),
+                message: e.to_string(),
+            })?;
         self.waiting.insert(
             q.run,
             Waiting {

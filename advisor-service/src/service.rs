@@ -17,7 +17,7 @@ use bpa_protocol::messages::{
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
 use crate::kmeans::Clusters;
-use crate::oracle::Oracle;
+use crate::oracle::{Oracle, OracleError};
 use crate::ppr::{Entry, PprTable};
 use crate::profile::Profile;
 
@@ -104,12 +104,12 @@ impl RunAdvisor {
     }
 
     /// Takes up a checkpoint's state; an error when it is of another kind of run.
-    pub fn restore(&mut self, state: RunAdvisorState) -> Result<(), String> {
+    pub fn restore(&mut self, state: RunAdvisorState) -> Result<(), OtherKindOfRun> {
         match (&mut self.ppr, state.ppr) {
             (Some(table), Some(entries)) => table.restore(entries),
             (None, None) => {}
-            (Some(_), None) => return Err("saved for a run without a PPR table".into()),
-            (None, Some(_)) => return Err("saved for a run with a PPR table".into()),
+            (Some(_), None) => return Err(OtherKindOfRun { with_table: false }),
+            (None, Some(_)) => return Err(OtherKindOfRun { with_table: true }),
         }
         self.rng = state.rng;
         self.steps = state.steps;
@@ -234,29 +234,27 @@ impl AdvisorCore {
 
     /// Each state's cluster and oracle action; an error says why the query is refused. Changes
     /// nothing.
-    pub fn judge(&self, query: &AdviceQuery) -> Result<Vec<Judged>, String> {
+    pub fn judge(&self, query: &AdviceQuery) -> Result<Vec<Judged>, QueryError> {
         let d = self.obs_dim;
         if query.obs_dim as usize != d {
-            return Err(format!(
-                "obs_dim {} but the advisor's environment has {d}",
-                query.obs_dim
-            ));
+            return Err(QueryError::ObsDim {
+                got: query.obs_dim,
+                want: d,
+            });
         }
-        let states = f32s_of(&query.states).ok_or("states blob is not f32s")?;
+        let states = f32s_of(&query.states).ok_or(QueryError::StatesBlob)?;
         if states.len() != query.envs.len() * d {
-            return Err(format!(
-                "{} values for {} states of {d}",
-                states.len(),
-                query.envs.len()
-            ));
+            return Err(QueryError::Count {
+                values: states.len(),
+                states: query.envs.len(),
+                dim: d,
+            });
         }
-        if let Some((i, v)) = states.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(format!(
-                "states[{i}] is {v}, not a number the oracle can judge"
-            ));
+        if let Some((index, &value)) = states.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(QueryError::NonFinite { index, value });
         }
         let Some(run) = self.runs.get(&query.run) else {
-            return Err(format!("run {} is not served here", query.run));
+            return Err(QueryError::NotServed(query.run));
         };
         let model = self.model_of(run);
         states
@@ -264,10 +262,7 @@ impl AdvisorCore {
             .zip(&query.envs)
             .map(|(s, &env)| {
                 let state: Vec<f64> = s.iter().map(|&v| f64::from(v)).collect();
-                let oracle = self
-                    .oracle
-                    .action(&state)
-                    .map_err(|e| format!("the oracle: {e}"))?;
+                let oracle = self.oracle.action(&state)?;
                 let projected: Vec<f64> = self.features.iter().map(|&f| state[f]).collect();
                 Ok(Judged {
                     env,
@@ -280,16 +275,14 @@ impl AdvisorCore {
 
     /// Answers one query of a simulated run; an error says why the query is refused (nothing
     /// changes then).
-    pub fn answer(&mut self, query: &AdviceQuery) -> Result<AdviceReply, String> {
+    pub fn answer(&mut self, query: &AdviceQuery) -> Result<AdviceReply, QueryError> {
         let judged = self.judge(query)?;
         let actions = self.actions;
         let run = self
             .runs
             .get_mut(&query.run)
-            .ok_or_else(|| format!("run {} is not served here", query.run))?;
-        let profile = run
-            .profile
-            .ok_or_else(|| format!("run {} is advised by a person", query.run))?;
+            .ok_or(QueryError::NotServed(query.run))?;
+        let profile = run.profile.ok_or(QueryError::Human(query.run))?;
         let given: Vec<Option<usize>> = judged
             .iter()
             .map(|j| profile.advise(&mut run.rng, j.oracle, actions))
@@ -370,6 +363,58 @@ impl AdvisorCore {
             held: false,
         }
     }
+}
+
+/// Why an advice query is refused (nothing changes then).
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
+    /// States of another size than the advisor's view.
+    #[error("obs_dim {got} but the advisor's environment has {want}")]
+    ObsDim {
+        /// The query's.
+        got: u32,
+        /// The advisor's.
+        want: usize,
+    },
+    /// A states blob that is not whole f32 values.
+    #[error("states blob is not f32s")]
+    StatesBlob,
+    /// Another number of values than the states the query names.
+    #[error("{values} values for {states} states of {dim}")]
+    Count {
+        /// Values in the blob.
+        values: usize,
+        /// States the query names.
+        states: usize,
+        /// Values a state has.
+        dim: usize,
+    },
+    /// A value that is NaN or infinite.
+    #[error("states[{index}] is {value}, not a number the oracle can judge")]
+    NonFinite {
+        /// Where in the blob.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
+    /// A run this advisor does not serve.
+    #[error("run {0} is not served here")]
+    NotServed(u32),
+    /// A person's run, which the simulated advisor does not answer.
+    #[error("run {0} is advised by a person")]
+    Human(u32),
+    /// The oracle could not judge a state.
+    #[error("the oracle: {0}")]
+    Oracle(#[from] OracleError),
+}
+
+/// A run advisor's checkpoint of another kind of run: with a PPR table where the run keeps
+/// none, or the other way round.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("saved for a run {} a PPR table", if *with_table { "with" } else { "without" })]
+pub struct OtherKindOfRun {
+    /// Whether the checkpoint has a table.
+    pub with_table: bool,
 }
 
 #[cfg(test)]
@@ -538,7 +583,7 @@ mod tests {
         q.envs = vec![0, 1];
         assert!(core.answer(&q).is_err());
         assert!(core.answer(&query(9, 0, 0.1)).is_err());
-        let err = core.answer(&query(0, 0, f32::NAN)).unwrap_err();
+        let err = core.answer(&query(0, 0, f32::NAN)).unwrap_err().to_string();
         assert!(err.contains("is NaN"), "{err}");
         assert!(core.run(0).unwrap().ppr().unwrap().is_empty());
     }

@@ -173,7 +173,7 @@ pub fn main(cli: Cli) -> Result<()> {
         Command::Report { dir } => {
             let plan = results_plan(&dir)?;
             let summary = bpa_results::report::write_all(&plan, &dir, f64::NAN, Vec::new())?;
-            println!(
+            bpa_protocol::outln!(
                 "rewrote {} ({} runs)",
                 dir.join("report.md").display(),
                 summary.runs.len()
@@ -242,7 +242,7 @@ fn run_actor(a: ActorArgs) -> Result<()> {
         }
         _ => {
             let id = a.id.clone().unwrap_or_else(bpa_actors::pool::actor_id);
-            eprintln!("joining the actor pool of `{}` as {id}", plan.config.name);
+            bpa_protocol::errln!("joining the actor pool of `{}` as {id}", plan.config.name);
             let r = bpa_actors::pool::join(&plan, &session, &id, a.max_runs);
             (id, r)
         }
@@ -349,6 +349,10 @@ fn run_human(a: HumanArgs) -> Result<()> {
         token,
         allow_remote: a.allow_remote,
         follow_launcher: !a.standalone,
+        // A node that `bpa run` started reads the results folder's plan.json.
+        results: (a.role.plan.file_name() == Some(std::ffi::OsStr::new("plan.json")))
+            .then(|| a.role.plan.parent().map(std::path::Path::to_path_buf))
+            .flatten(),
     };
     let result = bpa_human::node::run(&plan, &session, &options);
     let _ = session.close().wait();
@@ -379,7 +383,7 @@ fn keys_init(dir: &Path, router_listen: &str) -> Result<()> {
     let config = serde_json::to_string_pretty(&config)?;
     std::fs::write(dir.join(security::ROUTER_CONFIG), config)
         .with_context(|| format!("writing {}", dir.join(security::ROUTER_CONFIG).display()))?;
-    println!(
+    bpa_protocol::outln!(
         "keys for every role in {d} (a CA, a certificate and a password each).\n\
          copy the folder to every host (scp -rp {d} HOST:{d}), then give each process \
          --secure {d} and tls/ endpoints; a stock router: zenohd -c {d}/{r}",
@@ -420,14 +424,17 @@ fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOp
 }
 
 fn print_results(dir: &Path, summary: &bpa_results::report::Summary) {
-    println!("results: {}", dir.display());
+    bpa_protocol::outln!("results: {}", dir.display());
     for c in &summary.configurations {
-        println!(
+        bpa_protocol::outln!(
             "  {:<36} final avg-100 {:>6.1} ± {:<5.1} mean reward {:>6.1}",
-            c.configuration, c.final_average_100_mean, c.final_average_100_std, c.mean_reward
+            c.configuration,
+            c.final_average_100_mean,
+            c.final_average_100_std,
+            c.mean_reward
         );
     }
-    println!(
+    bpa_protocol::outln!(
         "  wall time {:.1} s; report: {}",
         summary.wall_seconds,
         dir.join("report.md").display()

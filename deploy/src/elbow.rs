@@ -69,19 +69,19 @@ pub fn main(args: &ElbowArgs) -> Result<()> {
     let dim = header.len();
     let (curve, fits) = elbow(&states, dim, args.k_max, args.seed)?;
     if args.json {
-        println!(
+        bpa_protocol::outln!(
             "{}",
             serde_json::json!({ "k": curve.k, "sse": curve.sse, "knee": curve.knee })
         );
     } else {
-        println!("{:>3}  {:>14}", "k", "SSE");
+        bpa_protocol::outln!("{:>3}  {:>14}", "k", "SSE");
         for (k, sse) in curve.k.iter().zip(&curve.sse) {
-            println!(
+            bpa_protocol::outln!(
                 "{k:>3}  {sse:>14.3}{}",
                 if *k == curve.knee { "  <- knee" } else { "" }
             );
         }
-        println!(
+        bpa_protocol::outln!(
             "knee: k = {} ({} states of {dim} values)",
             curve.knee,
             states.len() / dim
@@ -117,7 +117,7 @@ pub fn main(args: &ElbowArgs) -> Result<()> {
             &format!("k-means, k = {}", curve.knee),
         )?;
         if !args.json {
-            println!(
+            bpa_protocol::outln!(
                 "wrote {} and {}",
                 dir.join("elbow.png").display(),
                 dir.join("clusters.png").display()

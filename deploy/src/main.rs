@@ -31,12 +31,12 @@ fn main() -> std::process::ExitCode {
             if e.downcast_ref::<bpa_launch::launcher::Interrupted>()
                 .is_some() =>
         {
-            eprintln!("{e}");
+            bpa_protocol::errln!("{e}");
             // The shell's code for a SIGINT.
             std::process::ExitCode::from(130)
         }
         Err(e) => {
-            eprintln!("error: {e:#}");
+            bpa_protocol::errln!("error: {e:#}");
             std::process::ExitCode::FAILURE
         }
     }

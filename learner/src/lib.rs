@@ -1,7 +1,7 @@
 //! The learner: replay buffers and DQN updates, one set per run, and the learner process that
 //! feeds them from zenoh.
 //!
-//! Owns: the update ([`dqn`]) with its optimisers (Adam with burn's formula in [`adam`], Keras's two Nadams in [`nadam`], both one pass per parameter),
+//! Owns: the update ([`dqn`], its errors in [`dqn_error`]) with its optimisers (Adam with burn's formula in [`adam`], Keras's two Nadams in [`nadam`], both one pass per parameter),
 //! replay ([`replay`]), the per-run training schedule ([`trainer`]), the workers that train the
 //! runs on every core ([`shard`]) and the process loop ([`process`]) that feeds them; runs are
 //! checkpointed through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
@@ -12,6 +12,7 @@
 
 pub mod adam;
 pub mod dqn;
+pub mod dqn_error;
 #[cfg(test)]
 mod keras_fixture;
 pub mod nadam;

@@ -71,11 +71,12 @@ impl EnvKind {
         self == EnvKind::Cartpole
     }
 
-    /// What the report sets this environment's runs beside.
-    pub fn paper_comparison(self) -> PaperComparison {
+    /// What the report sets this environment's runs beside (`None`: an environment the paper
+    /// did not run).
+    pub fn paper_comparison(self) -> Option<PaperComparison> {
         match self {
-            EnvKind::Cartpole => PaperComparison::AuthorsLogs,
-            EnvKind::Navigation => PaperComparison::NavigationTable,
+            EnvKind::Cartpole => Some(PaperComparison::AuthorsLogs),
+            EnvKind::Navigation => Some(PaperComparison::NavigationTable),
         }
     }
 

@@ -6,6 +6,7 @@
 //! Must not depend on burn, environments or the launcher: every process links it.
 //!
 //! Modules:
+//! - [`console`]: terminal lines that never panic on a closed pipe (`outln!`, `errln!`).
 //! - [`codec`]: `encode` / `decode` with typed errors (version, kind, truncated, trailing, size).
 //! - [`messages`]: the message types, by channel.
 //! - [`keys`]: the key space `bpa/<experiment>/<run>/<channel>`.
@@ -32,6 +33,7 @@
 pub mod access;
 pub mod checkpoint;
 pub mod codec;
+pub mod console;
 pub mod credentials;
 pub mod dqn_config;
 pub mod env_config;

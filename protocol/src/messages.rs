@@ -263,6 +263,10 @@ impl Message for EpisodeStats {
 
 // ---- control: launcher -> everyone ------------------------------------------------------------
 
+/// The reason a `Stop` gives when the experiment ran to its end (any other reason: it stopped
+/// early); the human page tells its person "finished" on this one only.
+pub const EVERY_RUN_FINISHED: &str = "every run finished";
+
 /// What the launcher tells every process of the experiment (on `control`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Control {

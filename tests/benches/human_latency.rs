@@ -119,6 +119,7 @@ fn bench_human(steps: usize) -> Result<serde_json::Value> {
         token: token.clone(),
         allow_remote: false,
         follow_launcher: false,
+        results: None,
     };
     let human_plan = plan.clone();
     let human =

@@ -31,6 +31,10 @@ pub struct RunSlot {
     open: Option<(Query, HumanQuery)>,
     /// The step on show as the page draws it, for pages that open later.
     frame: Option<String>,
+    /// Steps the person advised the oracle's own action on (their accuracy's numerator).
+    pub agreed: u64,
+    /// How the session ended, for pages that open before the node exits.
+    ended: Option<String>,
     pages: Vec<(u64, PageTx)>,
 }
 
@@ -52,6 +56,27 @@ impl RunSlot {
             "advised": self.seat.advised,
             "episode": episode,
             "step": step,
+        })
+    }
+
+    /// What the page shows when the session ends: whether every run finished (else the
+    /// experiment stopped early, `reason` says why), the person's figures as the report counts
+    /// them, and the results folder.
+    pub fn end_json(
+        &self,
+        finished: bool,
+        reason: &str,
+        results: Option<&str>,
+    ) -> serde_json::Value {
+        serde_json::json!({
+            "type": "end",
+            "run": self.name,
+            "finished": finished,
+            "reason": reason,
+            "answered": self.seat.answered,
+            "advised": self.seat.advised,
+            "agreed": self.agreed,
+            "results": results,
         })
     }
 
@@ -90,6 +115,8 @@ impl Shared {
                 seat: Seat::new(&plan.config.human),
                 open: None,
                 frame: None,
+                agreed: 0,
+                ended: None,
                 pages: Vec::new(),
             })
             .collect();
@@ -157,6 +184,9 @@ impl Shared {
         run.pages.push((id, tx));
         let status = run.status_json(env).to_string();
         run.tell_pages(&status);
+        if let Some(end) = run.ended.clone() {
+            run.tell_pages(&end);
+        }
         drop(hub);
         self.wake.notify_one();
         id
@@ -187,6 +217,17 @@ impl Shared {
         self.wake.notify_one();
     }
 
+    /// The session is over: every page of every run is told how it ended
+    /// ([`RunSlot::end_json`]), and so is any page that opens before the node exits.
+    pub fn end(&self, finished: bool, reason: &str, results: Option<&str>) {
+        let mut hub = self.lock();
+        for run in &mut hub.runs {
+            let end = run.end_json(finished, reason, results).to_string();
+            run.tell_pages(&end);
+            run.ended = Some(end);
+        }
+    }
+
     /// Answers what the seats decided (outside the lock: zenoh is never called under it);
     /// returns when to look again.
     pub fn drive(&self) -> Instant {
@@ -204,6 +245,7 @@ impl Shared {
                     Decision::Hold => (true, None, None),
                     Decision::Answer { action, latency_ms } => (false, action, latency_ms),
                 };
+                run.agreed += u64::from(action.is_some_and(|a| a == q.oracle));
                 let answer = HumanAnswer {
                     run: q.run,
                     episode: q.shown.episode,

@@ -17,6 +17,9 @@ use bpa_protocol::rejects::Rejects;
 
 use crate::hub::Shared;
 
+/// How long the node waits, once the session ended, for its pages to be sent the end.
+const PAGES_HEAR_THE_END: Duration = Duration::from_millis(300);
+
 /// How `bpa human` serves its page.
 pub struct NodeOptions {
     /// Where the page listens.
@@ -27,6 +30,8 @@ pub struct NodeOptions {
     pub allow_remote: bool,
     /// End when the launcher goes away (a node started by `bpa run`).
     pub follow_launcher: bool,
+    /// The experiment's results folder, which the page names when the session ends.
+    pub results: Option<std::path::PathBuf>,
 }
 
 /// What the human node says about itself at exit.
@@ -101,7 +106,7 @@ pub fn run(plan: &Plan, session: &zenoh::Session, options: &NodeOptions) -> Resu
         .map_err(|e| anyhow!("declaring the human node's token: {e}"))?;
     let url = crate::web::url(bound, &options.token);
     tracing::info!("human node ready: {url}");
-    eprintln!("advise the human runs at {url}");
+    bpa_protocol::errln!("advise the human runs at {url}");
     let mut rejects = Rejects::default();
     let stop_reason = loop {
         if let Some((reason, _)) = poll_end(&control, &mut rejects) {
@@ -113,6 +118,14 @@ pub fn run(plan: &Plan, session: &zenoh::Session, options: &NodeOptions) -> Resu
         std::thread::sleep(Duration::from_millis(50));
     };
     drop(queryables);
+    // The pages hear how the session ended before the sockets close with the server.
+    let results = options.results.as_ref().map(|p| p.display().to_string());
+    shared.end(
+        stop_reason == bpa_protocol::messages::EVERY_RUN_FINISHED,
+        &stop_reason,
+        results.as_deref(),
+    );
+    std::thread::sleep(PAGES_HEAR_THE_END);
     runtime.shutdown_timeout(Duration::from_millis(500));
     let hub = shared.lock();
     let mut rejected = rejects.to_map();

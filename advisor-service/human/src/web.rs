@@ -41,7 +41,7 @@ pub async fn bind(
                 "{what}: {addr} is not a loopback address; pass --allow-remote to serve the page to other machines"
             );
         }
-        eprintln!(
+        bpa_protocol::errln!(
             "warning: {what} listens on {addr}: any machine that can reach it and knows the token can use it"
         );
     }

@@ -355,7 +355,7 @@ pub(crate) fn start_services(
         };
         let token = [(TOKEN_ENV, options.token.as_str())];
         children.push(spawner.spawn("human", &args, Vec::new(), &token)?);
-        eprintln!(
+        bpa_protocol::errln!(
             "advise the human runs at {}",
             bpa_human::web::url(options.human_http, &options.token)
         );
@@ -507,7 +507,7 @@ pub(crate) fn shut_down<'a>(
                 _ => {
                     let _ = c.child.kill();
                     let _ = c.child.wait();
-                    eprintln!(
+                    bpa_protocol::errln!(
                         "the {} process did not stop within {grace:?} and was killed",
                         c.role
                     );

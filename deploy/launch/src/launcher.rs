@@ -157,7 +157,7 @@ pub fn resume_experiment(
     apply_actor_processes(&mut plan, options)?;
     let take = crate::resume::choose(&plan, dir);
     for why in &take.refused {
-        eprintln!("passed over: {why}");
+        bpa_protocol::errln!("passed over: {why}");
     }
     crate::resume::roll_back(&plan, dir, &take, Default::default())?;
     bpa_results::restarts::record_restart(
@@ -170,7 +170,7 @@ pub fn resume_experiment(
             episodes_replayed: take.replayed(),
         },
     )?;
-    eprintln!(
+    bpa_protocol::errln!(
         "resuming {}: {} of {} runs from a checkpoint, {} recorded episodes to play again",
         plan.config.name,
         take.points.runs.len(),

@@ -113,7 +113,7 @@ pub(crate) fn record(
         if progress {
             let _ = multi.println(line);
         } else {
-            eprintln!("{line}");
+            bpa_protocol::errln!("{line}");
         }
     }
     Ok(run.done && run.log.rows < plan.config.episodes)

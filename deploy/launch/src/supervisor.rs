@@ -169,7 +169,7 @@ impl<'p> Supervisor<'p> {
         let board = dashboard::Shared::new(plan);
         if let Some(addr) = options.dashboard {
             let url = dashboard::serve(board.clone(), addr, &options.token, options.allow_remote)?;
-            eprintln!("dashboard: {url}");
+            bpa_protocol::errln!("dashboard: {url}");
         }
         let spawner = Spawner::new(&out, &session_args)?;
         let resume = resuming.then(|| resume::resume_file(&out));
@@ -265,7 +265,7 @@ impl<'p> Supervisor<'p> {
         let (plan, out) = (self.plan, &self.out);
         let take = resume::choose(plan, out);
         for why in &take.refused {
-            eprintln!("passed over: {why}");
+            bpa_protocol::errln!("passed over: {why}");
         }
         let leases = plan
             .runs
@@ -286,7 +286,7 @@ impl<'p> Supervisor<'p> {
             },
         )?;
         let wait = plan.config.supervise.backoff(self.restarts);
-        eprintln!(
+        bpa_protocol::errln!(
             "the {} process died ({}); restart {} of {} in {wait:?}: every run rolls back to its checkpoint ({} recorded episodes to play again)",
             died.role,
             died.status,
@@ -330,7 +330,7 @@ impl<'p> Supervisor<'p> {
                 &self.plan.config.supervise,
                 &self.out,
             )? {
-                eprintln!("{line}");
+                bpa_protocol::errln!("{line}");
             }
             for role in self
                 .respawns
@@ -438,7 +438,7 @@ impl<'p> Supervisor<'p> {
         let mut refused = Vec::new();
         let (episode, keep, had) = resume::choose_run(plan, out, i, &mut refused);
         for why in &refused {
-            eprintln!("passed over: {why}");
+            bpa_protocol::errln!("passed over: {why}");
         }
         resume::cut_run(plan, out, i, episode, keep)?;
         self.runs[i].bar.finish_and_clear();
@@ -462,7 +462,7 @@ impl<'p> Supervisor<'p> {
                 episodes_replayed: had.saturating_sub(keep),
             },
         )?;
-        eprintln!(
+        bpa_protocol::errln!(
             "the pool actor {actor} went away: {name} rolls back to episode {episode} ({} recorded episodes to play again) for the next actor",
             had.saturating_sub(keep)
         );
@@ -519,7 +519,7 @@ impl<'p> Supervisor<'p> {
         let result = result
             .and_then(|()| wait_for_actors(&mut children, || pool.answer(&all_done, &mut rejects)));
         let reason = match &result {
-            Ok(()) => "every run finished".to_string(),
+            Ok(()) => bpa_protocol::messages::EVERY_RUN_FINISHED.to_string(),
             Err(e) => format!("aborted: {e}"),
         };
         let _ = control

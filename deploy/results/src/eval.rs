@@ -285,9 +285,9 @@ pub fn eval_main(args: &EvalArgs) -> Result<()> {
     }
     let report = run_episodes(&args.run, args.episodes, |_, _| {})?;
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        bpa_protocol::outln!("{}", serde_json::to_string(&report)?);
     } else {
-        println!(
+        bpa_protocol::outln!(
             "{} episodes: success rate {:.1} %, {} collisions, mean steps {:.1} ({:.1} decisions), \
              mean reward {:.2}",
             report.episodes,
@@ -327,7 +327,7 @@ pub fn render_main(args: &RenderArgs) -> Result<()> {
         frames.push(last);
     }
     crate::strip::plot_frames(&args.out, &frames)?;
-    println!(
+    bpa_protocol::outln!(
         "{}: {} frames of an episode of {} steps (reward {:.1}, {})",
         args.out.display(),
         frames.len(),

@@ -9,6 +9,7 @@
 //!   section; [`future_work`]: its section on reuse-first
 //!   agents and the number of clusters; [`reference`](mod@reference): the authors' CartPole logs, summarised
 //!   like ours; [`seed_stats`]: collapsed and never-learnt runs, bootstrap intervals.
+//! - [`label_layout`]: point labels placed apart, with leader lines where they had to move.
 //! - [`plot`]: `rewards.png`, `elbow.png`, `clusters.png`; [`plot_points`]: `questions.png`,
 //!   `accuracy.png`.
 //! - [`eval`]: `bpa eval` and `bpa render` (policies run without learning); [`strip`]: the
@@ -20,6 +21,7 @@ pub mod advice_log;
 pub mod episodes;
 pub mod eval;
 pub mod future_work;
+pub mod label_layout;
 pub mod markdown;
 pub mod plot;
 pub mod plot_points;

@@ -31,7 +31,7 @@ pub(crate) fn markdown(plan: &Plan, s: &Summary) -> String {
     if !s.authors_reference.is_empty() {
         authors_section(&mut md, plan, s);
     }
-    if plan.config.env.kind.paper_comparison() == PaperComparison::NavigationTable {
+    if plan.config.env.kind.paper_comparison() == Some(PaperComparison::NavigationTable) {
         paper_navigation_section(&mut md, plan, s);
     }
     processes(&mut md, s);

@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::{Result, anyhow};
 use plotters::prelude::*;
 
+use crate::label_layout::{PixelBox, place_labels};
 use crate::plot::{COLOURS, register_font};
 
 /// One configuration: `x` and `y` as (mean, standard deviation) over its seeds.
@@ -79,16 +80,63 @@ pub fn plot_questions(path: &Path, points: &[Point]) -> Result<()> {
             .map_err(|e| anyhow!("{e}"))?
             .label(*group)
             .legend(move |(x, y)| Circle::new((x + 8, y), 5, colour.filled()));
-        chart
-            .draw_series(members.iter().map(|p| {
-                EmptyElement::at((p.x.0, p.y.0))
-                    + Text::new(
-                        p.label.trim_start_matches(group).trim().to_string(),
-                        (8, -14),
-                        ("sans-serif", 12).into_font().color(&colour),
-                    )
-            }))
-            .map_err(|e| anyhow!("{e}"))?;
+    }
+    // Labels last, placed apart: configurations of one agent can sit a few pixels from each
+    // other, and a label must cover neither another label nor a point.
+    let font = ("sans-serif", 12).into_font();
+    let texts: Vec<String> = points
+        .iter()
+        .map(|p| {
+            p.label
+                .trim_start_matches(p.group.as_str())
+                .trim()
+                .to_string()
+        })
+        .collect();
+    let marks: Vec<(i32, i32)> = points
+        .iter()
+        .map(|p| chart.backend_coord(&(p.x.0, p.y.0)))
+        .collect();
+    let sizes = texts
+        .iter()
+        .map(|t| {
+            root.estimate_text_size(t, &TextStyle::from(font.clone()))
+                .map(|(w, h)| (w as i32, h as i32))
+                .map_err(|e| anyhow!("{e}"))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let (xs, ys) = chart.plotting_area().get_pixel_range();
+    // The legend goes in the lower right corner: a box of one line per group.
+    let legend_h = 22 * groups.len() as i32 + 16;
+    let legend = PixelBox {
+        x: xs.end - 190,
+        y: ys.end - legend_h - 10,
+        w: 190,
+        h: legend_h + 10,
+    };
+    let placed = place_labels(&marks, &sizes, &[legend], xs, ys);
+    for (((p, text), mark), spot) in points.iter().zip(&texts).zip(&marks).zip(&placed) {
+        let g = groups.iter().position(|g| *g == p.group).unwrap_or(0);
+        let colour = COLOURS[g % COLOURS.len()];
+        let b = spot.at;
+        if spot.leader {
+            // From the point to the nearest point of the label's box.
+            let end = (mark.0.clamp(b.x, b.x + b.w), mark.1.clamp(b.y, b.y + b.h));
+            root.draw(&PathElement::new(vec![*mark, end], colour.stroke_width(1)))
+                .map_err(|e| anyhow!("{e}"))?;
+        }
+        // A pale ground, so that grid lines and error bars do not cut through the text.
+        root.draw(&Rectangle::new(
+            [(b.x - 1, b.y - 1), (b.x + b.w + 1, b.y + b.h + 1)],
+            WHITE.mix(0.85).filled(),
+        ))
+        .map_err(|e| anyhow!("{e}"))?;
+        root.draw(&Text::new(
+            text.clone(),
+            (b.x, b.y),
+            font.clone().color(&colour),
+        ))
+        .map_err(|e| anyhow!("{e}"))?;
     }
     crate::plot::legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present()

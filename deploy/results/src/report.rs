@@ -191,10 +191,10 @@ pub fn write_all(
         runs,
         processes,
         authors_reference: match plan.config.env.kind.paper_comparison() {
-            PaperComparison::AuthorsLogs => {
+            Some(PaperComparison::AuthorsLogs) => {
                 crate::reference::authors_table().context("the authors' CartPole logs")?
             }
-            PaperComparison::NavigationTable => Vec::new(),
+            _ => Vec::new(),
         },
     };
     let json = serde_json::to_string_pretty(&summary)?;

@@ -115,7 +115,7 @@ pub fn main(args: &BenchArgs) -> Result<()> {
 
 fn print_report(value: &serde_json::Value, as_json: bool) -> Result<()> {
     if as_json {
-        println!("{}", serde_json::to_string_pretty(value)?);
+        bpa_protocol::outln!("{}", serde_json::to_string_pretty(value)?);
     } else {
         print_text(value);
     }
@@ -125,10 +125,10 @@ fn print_report(value: &serde_json::Value, as_json: bool) -> Result<()> {
 fn print_text(value: &serde_json::Value) {
     if let Some(map) = value.as_object() {
         for (section, figures) in map {
-            println!("{section}:");
+            bpa_protocol::outln!("{section}:");
             if let Some(f) = figures.as_object() {
                 for (k, v) in f {
-                    println!("  {k:<44} {v}");
+                    bpa_protocol::outln!("  {k:<44} {v}");
                 }
             }
         }
