@@ -1,6 +1,7 @@
 //! The actor process: hosts the environment streams of its assignment, keeps a copy of each
 //! run's policy, publishes transitions and episode stats, and follows the weights.
 
+use std::collections::BTreeSet;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -15,6 +16,7 @@ use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::Control;
 use bpa_protocol::plan::{ActorAssignment, Plan};
 use bpa_protocol::rejects::Rejects;
+use bpa_protocol::shards::Shard;
 use bpa_protocol::{Keys, encode};
 
 use crate::advice::{AdviceClient, Answer, Want};
@@ -154,7 +156,11 @@ struct Channels<'s> {
     weights_rx: mpsc::Receiver<Sample>,
     _weight_subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     control: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    /// The tokens of every learner shard.
     learner: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    /// The learner shards that serve this process's runs: only theirs are waited for and watched.
+    learner_shards: BTreeSet<u32>,
+    keys: Keys,
     /// Per stream: its run's transitions and stats.
     transitions: Vec<zenoh::pubsub::Publisher<'s>>,
     stats: Vec<zenoh::pubsub::Publisher<'s>>,
@@ -183,7 +189,7 @@ impl<'s> Channels<'s> {
             .map_err(|e| anyhow::anyhow!("subscribing to control: {e}"))?;
         let learner = session
             .liveliness()
-            .declare_subscriber(keys.alive(Role::Learner))
+            .declare_subscriber(keys.alive_shards(Role::Learner))
             .history(true)
             .with(FifoChannel::new(16))
             .wait()
@@ -205,37 +211,64 @@ impl<'s> Channels<'s> {
             .iter()
             .map(|s| publish(Channel::Stats, s.run))
             .collect::<Result<Vec<_>>>()?;
+        let count = plan.config.shards.learner;
+        let learner_shards = host
+            .run_ids
+            .iter()
+            .map(|&run| Shard::of_run(run, count).index)
+            .collect();
         Ok(Channels {
             weights_rx,
             _weight_subscribers: subscribers,
             control,
             learner,
+            learner_shards,
+            keys: keys.clone(),
             transitions,
             stats,
         })
     }
 }
 
-/// Waits until the learner's liveliness token appears.
+/// The learner shard whose token `s` is, when it serves this process's runs.
+fn our_shard(channels: &Channels, s: &Sample) -> Option<u32> {
+    channels
+        .keys
+        .shard_of_token(Role::Learner, s.key_expr().as_str())
+        .filter(|i| channels.learner_shards.contains(i))
+}
+
+/// Waits until the token of every learner shard that serves this process's runs appears.
 fn wait_for_learner(
     channels: &Channels,
     plan: &Plan,
     deadline: Instant,
     wait: Duration,
 ) -> Result<()> {
-    loop {
+    let mut seen = BTreeSet::new();
+    while seen != channels.learner_shards {
         if Instant::now() > deadline {
+            let missing: Vec<String> = channels
+                .learner_shards
+                .difference(&seen)
+                .map(|i| format!("{i}/{}", plan.config.shards.learner))
+                .collect();
             bail!(
-                "no learner for experiment `{}` appeared within {wait:?}",
-                plan.config.name
+                "no learner for experiment `{}` appeared within {wait:?} (learner shards not seen: {})",
+                plan.config.name,
+                missing.join(", ")
             );
         }
         if let Ok(Some(s)) = channels.learner.recv_timeout(Duration::from_millis(100))
-            && s.kind() == SampleKind::Put
+            && let Some(i) = our_shard(channels, &s)
         {
-            return Ok(());
+            match s.kind() {
+                SampleKind::Put => seen.insert(i),
+                SampleKind::Delete => seen.remove(&i),
+            };
         }
     }
+    Ok(())
 }
 
 /// Fetches each run's current weights from the learner's queryable, asking again until a record
@@ -412,7 +445,9 @@ fn play(
 fn learner_left(channels: &Channels) -> bool {
     let mut left = false;
     while let Ok(Some(s)) = channels.learner.try_recv() {
-        left = s.kind() == SampleKind::Delete;
+        if our_shard(channels, &s).is_some() {
+            left = s.kind() == SampleKind::Delete;
+        }
     }
     left
 }
@@ -428,7 +463,7 @@ fn await_restart(channels: &Channels, rejects: &mut Rejects) -> Result<Option<(S
             return Ok(Some(end));
         }
         while let Ok(Some(s)) = channels.learner.try_recv() {
-            if s.kind() == SampleKind::Put {
+            if s.kind() == SampleKind::Put && our_shard(channels, &s).is_some() {
                 return Ok(None);
             }
         }

@@ -53,7 +53,7 @@ fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
     // of another network (4-16-2, not the preset's 4-24-24-2), every later one the right one.
     let _token = learner
         .liveliness()
-        .declare_token(keys.alive(Role::Learner))
+        .declare_token(keys.alive_shard(Role::Learner, 0))
         .wait()
         .unwrap();
     let device = Device::flex();

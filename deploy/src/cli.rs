@@ -7,6 +7,7 @@ use clap::{Args, Parser, Subcommand};
 use zenoh::Wait;
 
 use bpa_protocol::keys::Role;
+use bpa_protocol::shards::Shard;
 
 use bpa_experiment::load_plan;
 use bpa_launch::launcher::{RunOptions, peak_rss_mb, results_plan, run_experiment};
@@ -116,6 +117,10 @@ pub struct LaunchFlags {
     /// than the runs].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub learner_workers: Option<u32>,
+    /// Learner processes that share the runs, run index modulo N (overrides `[shards]
+    /// learner`; `bpa resume` keeps the experiment's own).
+    #[arg(long, value_name = "N")]
+    pub learner_shards: Option<u32>,
     /// Which roles to start here (comma separated); the others are started by hand. `human`
     /// starts only when the grid has human runs.
     #[arg(long, default_value = "learner,actors,advisor,human", value_delimiter = ',', value_parser = ["learner", "actors", "advisor", "human"])]
@@ -191,6 +196,7 @@ pub fn main(cli: Cli) -> Result<()> {
 /// `bpa learner`: the learner process, its report at exit.
 fn run_learner(a: LearnerArgs) -> Result<()> {
     let plan = load_plan(&a.role.plan)?;
+    let shard = learner_shard(a.shard.as_deref(), &plan)?;
     let session = a.role.open_session(&plan, Role::Learner.name())?;
     let options = bpa_learner::process::LearnerOptions {
         checkpoint_dir: a.checkpoints,
@@ -198,6 +204,7 @@ fn run_learner(a: LearnerArgs) -> Result<()> {
         prune: !a.service.no_prune,
         follow_launcher: !a.service.standalone,
         workers: a.workers.map(|w| w as usize),
+        shard,
     };
     let result = bpa_learner::process::run(&plan, &session, &options);
     let _ = session.close().wait();
@@ -393,6 +400,26 @@ fn keys_init(dir: &Path, router_listen: &str) -> Result<()> {
     Ok(())
 }
 
+/// The learner shard `--shard` names, checked against the experiment's `[shards] learner`.
+fn learner_shard(given: Option<&str>, plan: &bpa_protocol::plan::Plan) -> Result<Shard> {
+    let count = plan.config.shards.learner;
+    let shard = match given {
+        Some(text) => Shard::parse(text)?,
+        None if count == 1 => Shard::default(),
+        None => bail!(
+            "experiment `{}` has {count} learner shards: give --shard I/{count}",
+            plan.config.name
+        ),
+    };
+    if shard.count != count {
+        bail!(
+            "--shard {shard}: experiment `{}` has {count} learner shard(s) (`[shards] learner`): give I/{count}",
+            plan.config.name
+        );
+    }
+    Ok(shard)
+}
+
 /// The resume points a restarted learner or advisor was handed (none: everything from zero).
 fn read_resume(path: Option<&std::path::Path>) -> Result<bpa_protocol::checkpoint::ResumePoints> {
     path.map(bpa_protocol::checkpoint::ResumePoints::read)
@@ -418,6 +445,7 @@ fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOp
         allow_remote: a.allow_remote,
         actor_processes: a.actor_processes,
         learner_workers: a.learner_workers,
+        learner_shards: a.learner_shards,
         overwrite: false,
         progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
     })

@@ -3,7 +3,7 @@
 //!
 //! Owns: the update ([`dqn`], its errors in [`dqn_error`]) with its optimisers (Adam with burn's formula in [`adam`], Keras's two Nadams in [`nadam`], both one pass per parameter),
 //! replay ([`replay`]), the per-run training schedule ([`trainer`]), the workers that train the
-//! runs on every core ([`shard`]) and the process loop ([`process`]) that feeds them; runs are
+//! runs on every core ([`worker`]) and the process loop ([`process`]) that feeds them; runs are
 //! checkpointed through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
 //! the protocol and `bpa-qnet`; never on the environments, the actors, the advisor or the
 //! launcher.
@@ -19,5 +19,5 @@ pub mod nadam;
 pub mod process;
 pub mod replay;
 pub mod saver;
-pub mod shard;
 pub mod trainer;
+pub mod worker;

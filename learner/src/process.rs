@@ -3,13 +3,15 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Mutex;
-use std::sync::mpsc::{self, SyncSender};
+use std::sync::mpsc::{self, Receiver, SyncSender};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use zenoh::Wait;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
+use zenoh::sample::Sample;
 
 use bpa_protocol::Keys;
 use bpa_protocol::checkpoint::{self, CheckpointKind, ResumePoints};
@@ -17,12 +19,18 @@ use bpa_protocol::inbox::{LauncherWatch, poll_rollbacks};
 use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::{Reason, Rejects};
+use bpa_protocol::shards::Shard;
 
 use bpa_qnet::NetShape;
 
 use crate::saver::Saver;
-use crate::shard::{RunState, Shard, ShardReport, Work};
 use crate::trainer::RunTrainer;
+use crate::worker::{RunState, Work, Worker, WorkerReport};
+
+/// Transition samples and weight queries waiting for the process loop; a full queue holds
+/// zenoh's callback (and the senders) back.
+const TRANSITIONS_QUEUE: usize = 1024;
+const QUERIES_QUEUE: usize = 256;
 
 /// Work waiting for one learner worker; a full queue holds the process loop back.
 const WORK_QUEUE: usize = 256;
@@ -71,11 +79,13 @@ pub struct LearnerOptions {
     pub follow_launcher: bool,
     /// Worker threads that train runs (`None`: one per core); never more than the runs.
     pub workers: Option<usize>,
+    /// The runs this process serves: shard `I/N` of the plan's (`--shard`; 0/1: every run).
+    pub shard: Shard,
 }
 
 /// Serves every run of `plan` on `session` until a `Stop` control (or the launcher vanishes):
 /// build each run's trainer, declare the channels, start the workers (one per core, each owning
-/// some of the runs: [`crate::shard`]), then hand each run's transitions to its worker and answer
+/// some of the runs: [`crate::worker`]), then hand each run's transitions to its worker and answer
 /// weight queries; at the end, write the checkpoints.
 pub fn run(
     plan: &Plan,
@@ -84,44 +94,77 @@ pub fn run(
 ) -> Result<LearnerReport> {
     let keys = Keys::new(&plan.config.name)?;
     let mut report = LearnerReport::default();
-    let mut states = Vec::with_capacity(plan.runs.len());
-    for r in &plan.runs {
+    // The runs of this shard, by their position in the plan.
+    let served: Vec<usize> = (0..plan.runs.len())
+        .filter(|&i| options.shard.owns(plan.runs[i].index))
+        .collect();
+    if served.is_empty() {
+        anyhow::bail!(
+            "learner shard {} serves no run of the {} in `{}`",
+            options.shard,
+            plan.runs.len(),
+            plan.config.name
+        );
+    }
+    let mut states = Vec::with_capacity(served.len());
+    for &i in &served {
+        let r = &plan.runs[i];
         let trainer = build_trainer(plan, r, options.resume.episode_of(&r.name), options)?;
         if trainer.episodes() > 0 {
             report.resumed_at.insert(r.name.clone(), trainer.episodes());
         }
-        states.push(RunState::new(trainer, options.resume.lease_of(&r.name))?);
+        states.push((i, RunState::new(trainer, options.resume.lease_of(&r.name))?));
     }
     let saver = options.checkpoint_dir.as_ref().map(|dir| {
         let keep = options.prune.then_some(plan.config.checkpoint.keep);
         Saver::start(dir.clone(), keep)
     });
-    let publishers = plan
-        .runs
+    let publishers = served
         .iter()
-        .map(|r| {
+        .map(|&i| {
             session
-                .declare_publisher(keys.run_channel(&r.name, Channel::Weights))
+                .declare_publisher(keys.run_channel(&plan.runs[i].name, Channel::Weights))
                 .congestion_control(CongestionControl::Block)
                 .wait()
+                .map(|p| (i, p))
         })
-        .collect::<Result<Vec<_>, _>>()
+        .collect::<Result<BTreeMap<_, _>, _>>()
         .map_err(|e| anyhow::anyhow!("declaring weight publishers: {e}"))?;
-    let transitions = session
-        .declare_subscriber(keys.all_runs(Channel::Transitions))
-        .with(FifoChannel::new(1024))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to transitions: {e}"))?;
+    // One subscriber and one queryable per run served, all feeding one queue each: a shard
+    // hears only its own runs' traffic.
+    let (transitions_tx, transitions) = mpsc::sync_channel::<Sample>(TRANSITIONS_QUEUE);
+    let (queries_tx, queries) = mpsc::sync_channel::<Query>(QUERIES_QUEUE);
+    let mut declared = Vec::with_capacity(served.len());
+    let mut answering = Vec::with_capacity(served.len());
+    for &i in &served {
+        let name = &plan.runs[i].name;
+        let tx = transitions_tx.clone();
+        declared.push(
+            session
+                .declare_subscriber(keys.run_channel(name, Channel::Transitions))
+                .callback(move |s| {
+                    let _ = tx.send(s);
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to transitions: {e}"))?,
+        );
+        let tx = queries_tx.clone();
+        answering.push(
+            session
+                .declare_queryable(keys.run_channel(name, Channel::Weights))
+                .callback(move |q| {
+                    let _ = tx.send(q);
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring the weights queryable: {e}"))?,
+        );
+    }
+    drop((transitions_tx, queries_tx));
     let control = session
         .declare_subscriber(keys.control())
         .with(FifoChannel::new(64))
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to control: {e}"))?;
-    let queries = session
-        .declare_queryable(keys.all_runs(Channel::Weights))
-        .with(FifoChannel::new(256))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the weights queryable: {e}"))?;
     let mut launcher = LauncherWatch::declare(session, &keys, options.follow_launcher)
         .map_err(|e| anyhow::anyhow!("watching the launcher: {e}"))?;
     let index_of: BTreeMap<&str, usize> = plan
@@ -131,25 +174,28 @@ pub fn run(
         .map(|(i, r)| (r.name.as_str(), i))
         .collect();
     let latest: Vec<Mutex<Vec<u8>>> = plan.runs.iter().map(|_| Mutex::new(Vec::new())).collect();
-    let workers = worker_count(options.workers, plan.runs.len());
-    let mut shards: Vec<BTreeMap<usize, RunState>> =
+    let workers = worker_count(options.workers, served.len());
+    let mut by_worker: Vec<BTreeMap<usize, RunState>> =
         (0..workers).map(|_| BTreeMap::new()).collect();
-    for (i, state) in states.into_iter().enumerate() {
-        shards[i % workers].insert(i, state);
+    // The k-th run served goes to worker k mod `workers`.
+    let mut worker_of = vec![None; plan.runs.len()];
+    for (k, (i, state)) in states.into_iter().enumerate() {
+        by_worker[k % workers].insert(i, state);
+        worker_of[i] = Some(k % workers);
     }
 
     let _alive = session
         .liveliness()
-        .declare_token(keys.alive(Role::Learner))
+        .declare_token(keys.alive_shard(Role::Learner, options.shard.index))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the learner token: {e}"))?;
     let mut rejects = Rejects::default();
-    let outcome = std::thread::scope(|scope| -> Result<Vec<ShardReport>> {
+    let outcome = std::thread::scope(|scope| -> Result<Vec<WorkerReport>> {
         let mut senders = Vec::with_capacity(workers);
         let mut handles = Vec::with_capacity(workers);
-        for (w, runs) in shards.into_iter().enumerate() {
+        for (w, runs) in by_worker.into_iter().enumerate() {
             let (tx, rx) = mpsc::sync_channel::<Work>(WORK_QUEUE);
-            let shard = Shard {
+            let worker = Worker {
                 plan,
                 options,
                 runs,
@@ -170,16 +216,17 @@ pub fn run(
             handles.push(
                 std::thread::Builder::new()
                     .name(format!("learner-{w}"))
-                    .spawn_scoped(scope, move || pool.install(|| shard.serve(rx)))
+                    .spawn_scoped(scope, move || pool.install(|| worker.serve(rx)))
                     .map_err(|e| anyhow::anyhow!("starting learner worker {w}: {e}"))?,
             );
         }
-        tracing::info!(runs = plan.runs.len(), workers, "learner ready");
+        tracing::info!(runs = served.len(), shard = %options.shard, workers, "learner ready");
         let fed = feed(
             Inbound {
                 plan,
                 keys: &keys,
                 index_of: &index_of,
+                worker_of: &worker_of,
                 latest: &latest,
                 transitions: &transitions,
                 control: &control,
@@ -192,11 +239,11 @@ pub fn run(
             &mut report,
         );
         drop(senders);
-        let mut shard_reports = Vec::with_capacity(workers);
+        let mut worker_reports = Vec::with_capacity(workers);
         let mut first_error = fed.err();
         for handle in handles {
             match handle.join() {
-                Ok(Ok(r)) => shard_reports.push(r),
+                Ok(Ok(r)) => worker_reports.push(r),
                 Ok(Err(e)) => {
                     first_error.get_or_insert(e);
                 }
@@ -207,20 +254,21 @@ pub fn run(
         }
         match first_error {
             Some(e) => Err(e),
-            None => Ok(shard_reports),
+            None => Ok(worker_reports),
         }
     });
-    let shard_reports = outcome?;
+    let worker_reports = outcome?;
     let mut runs: BTreeMap<usize, RunState> = BTreeMap::new();
-    for r in shard_reports {
+    for r in worker_reports {
         report.transitions += r.transitions;
         rejects.absorb(r.rejects);
         runs.extend(r.runs);
     }
-    let trainers: Vec<RunTrainer> = runs.into_values().map(|s| s.trainer).collect();
-    for (r, t) in plan.runs.iter().zip(&trainers) {
+    let trainers: Vec<(usize, RunTrainer)> =
+        runs.into_iter().map(|(i, s)| (i, s.trainer)).collect();
+    for (i, t) in &trainers {
         report.consumed.insert(
-            r.name.clone(),
+            plan.runs[*i].name.clone(),
             t.actors().iter().map(|a| a.transitions).sum(),
         );
     }
@@ -252,10 +300,12 @@ struct Inbound<'a> {
     plan: &'a Plan,
     keys: &'a Keys,
     index_of: &'a BTreeMap<&'a str, usize>,
+    /// The worker of each run served, by position in the plan (`None`: another shard's).
+    worker_of: &'a [Option<usize>],
     latest: &'a [Mutex<Vec<u8>>],
-    transitions: &'a zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
-    control: &'a zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
-    queries: &'a zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
+    transitions: &'a Receiver<Sample>,
+    control: &'a zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    queries: &'a Receiver<Query>,
 }
 
 /// The process loop: controls, weight queries, and each transitions sample to the worker of its
@@ -263,7 +313,7 @@ struct Inbound<'a> {
 fn feed(
     inbound: Inbound<'_>,
     workers: &[SyncSender<Work>],
-    handles: &[std::thread::ScopedJoinHandle<'_, Result<ShardReport>>],
+    handles: &[std::thread::ScopedJoinHandle<'_, Result<WorkerReport>>],
     launcher: &mut LauncherWatch,
     rejects: &mut Rejects,
     report: &mut LearnerReport,
@@ -272,15 +322,17 @@ fn feed(
         plan,
         keys,
         index_of,
+        worker_of,
         latest,
         transitions,
         control,
         queries,
     } = inbound;
-    let owner = |i: usize| &workers[i % workers.len()];
-    let hand = |i: usize, work: Work| {
+    // Only runs served here reach `hand` (their keys are the only ones subscribed to).
+    let hand = |i: usize, work: Work| match worker_of.get(i).copied().flatten() {
         // A worker that hung up stopped on an error, which its join reports.
-        owner(i).send(work).is_ok()
+        Some(w) => workers[w].send(work).is_ok(),
+        None => true,
     };
     let mut first_batch: Option<Instant> = None;
     // After a stop, transitions still in flight (an actor sends its last batch before its last
@@ -308,6 +360,9 @@ fn feed(
                 );
                 continue;
             };
+            if worker_of[i].is_none() {
+                continue; // another shard's run
+            }
             report.rollbacks += 1;
             if !hand(
                 i,
@@ -327,7 +382,7 @@ fn feed(
             report.stop_reason = reason;
             return Ok(());
         }
-        while let Ok(Some(query)) = queries.try_recv() {
+        while let Ok(query) = queries.try_recv() {
             answer(&query, keys, index_of, latest, rejects);
         }
         let wait = if stopping.is_some() {
@@ -335,7 +390,7 @@ fn feed(
         } else {
             Duration::from_millis(5)
         };
-        let Ok(Some(sample)) = transitions.recv_timeout(wait) else {
+        let Ok(sample) = transitions.recv_timeout(wait) else {
             if stopping.is_some() {
                 return Ok(());
             }
@@ -411,12 +466,13 @@ pub(crate) fn build_trainer(
 
 fn finish(
     plan: &Plan,
-    trainers: &[RunTrainer],
+    trainers: &[(usize, RunTrainer)],
     options: &LearnerOptions,
     mut report: LearnerReport,
     rejects: Rejects,
 ) -> Result<LearnerReport> {
-    for (run, t) in plan.runs.iter().zip(trainers) {
+    for (i, t) in trainers {
+        let run = &plan.runs[*i];
         report.updates.insert(run.name.clone(), t.dqn().updates());
         if let Some(dir) = &options.checkpoint_dir {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

@@ -7,7 +7,7 @@
 //! | identity | puts | answers (queryable and reply) | liveliness token |
 //! |---|---|---|---|
 //! | launcher | `control` | `leases` | `alive/launcher` |
-//! | learner | `<run>/weights` | `<run>/weights` | `alive/learner` |
+//! | learner | `<run>/weights` | `<run>/weights` | `alive/learner/<shard>` |
 //! | advisor | `<run>/ppr`, `<run>/advice-log` | `<run>/advice`, `advice-round`, `clusters` | `alive/advisor` |
 //! | actor | `<run>/transitions`, `<run>/stats` | — | `alive/actor/<id>` |
 //! | human | — | `<run>/human` | `alive/human` |
@@ -60,7 +60,7 @@ fn grants() -> Vec<Grant> {
             who: Role::Learner.name(),
             puts: vec![run(Channel::Weights)],
             answers: vec![run(Channel::Weights)],
-            tokens: vec![k.alive(Role::Learner)],
+            tokens: vec![k.alive_shards(Role::Learner)],
         },
         Grant {
             who: Role::Advisor.name(),
@@ -207,7 +207,8 @@ mod tests {
         assert!(may("launcher", "put", "bpa/*/control"));
         assert!(!may("advisor", "put", "bpa/*/control"));
         assert!(may("actor", "liveliness_token", "bpa/*/alive/actor/*"));
-        assert!(!may("actor", "liveliness_token", "bpa/*/alive/learner"));
+        assert!(!may("actor", "liveliness_token", "bpa/*/alive/learner/*"));
+        assert!(may("learner", "liveliness_token", "bpa/*/alive/learner/*"));
         for who in IDENTITIES {
             assert!(may(who, "declare_subscriber", "bpa/**"), "{who} reads");
         }

@@ -182,6 +182,25 @@ impl Keys {
         format!("{ROOT}/{}/alive/{}", self.experiment, role.name())
     }
 
+    /// `bpa/<exp>/alive/<role>/<shard>`: the liveliness token of one shard of a sharded role
+    /// (the learner, [`crate::shards`]).
+    pub fn alive_shard(&self, role: Role, shard: u32) -> String {
+        format!("{}/{shard}", self.alive(role))
+    }
+
+    /// `bpa/<exp>/alive/<role>/*`: every shard's token.
+    pub fn alive_shards(&self, role: Role) -> String {
+        format!("{}/*", self.alive(role))
+    }
+
+    /// The shard in a token key of [`Keys::alive_shard`].
+    pub fn shard_of_token(&self, role: Role, key: &str) -> Option<u32> {
+        key.strip_prefix(&self.alive(role))?
+            .strip_prefix('/')?
+            .parse()
+            .ok()
+    }
+
     /// `bpa/<exp>/leases`: the launcher's queryable that hands runs to joining actors.
     pub fn leases(&self) -> String {
         format!("{ROOT}/{}/leases", self.experiment)
@@ -237,6 +256,15 @@ mod tests {
         assert_eq!(k.control(), "bpa/smoke/control");
         assert_eq!(k.clusters(), "bpa/smoke/clusters");
         assert_eq!(k.alive(Role::Learner), "bpa/smoke/alive/learner");
+        assert_eq!(k.alive_shard(Role::Learner, 1), "bpa/smoke/alive/learner/1");
+        assert_eq!(
+            k.shard_of_token(Role::Learner, &k.alive_shard(Role::Learner, 3)),
+            Some(3)
+        );
+        assert_eq!(
+            k.shard_of_token(Role::Learner, &k.alive(Role::Learner)),
+            None
+        );
         assert_eq!(k.run_of("bpa/smoke/r1/stats"), Some("r1"));
         assert_eq!(k.run_of("bpa/other/r1/stats"), None);
         assert_eq!(k.run_of("bpa/smoke/r1/nonsense"), None);

@@ -24,6 +24,7 @@
 //! - [`access`]: who may put, answer and announce what (zenoh's access control, generated).
 //! - [`security`]: the security folder (CA, a certificate and a password per identity, router config).
 //! - [`credentials`]: the `user:password` dictionary in it.
+//! - [`shards`]: how the learner's runs are divided among processes (`[shards]`, `--shard I/N`).
 //! - [`session`]: opening a zenoh session from the embedded default or from endpoints / a file.
 //! - [`inbox`]: decoding received samples (rejects counted) and the shared `Stop` check.
 //! - [`rejects`]: counting and logging malformed messages without ever ending a receive loop.
@@ -50,6 +51,7 @@ pub mod rejects;
 pub mod rng;
 pub mod security;
 pub mod session;
+pub mod shards;
 
 pub use codec::{DecodeError, EncodeError, Message, MessageKind, PROTOCOL_VERSION, decode, encode};
 pub use keys::Keys;

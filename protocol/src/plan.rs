@@ -113,6 +113,9 @@ pub struct ExperimentConfig {
     /// The `[zenoh]` table: every process's session settings (flags override them).
     #[serde(default)]
     pub zenoh: SessionArgs,
+    /// `[shards]`: how many learner processes share the runs.
+    #[serde(default)]
+    pub shards: crate::shards::ShardsConfig,
 }
 
 /// The advisor name of runs that take no advice (baseline agents).
@@ -302,6 +305,9 @@ impl ExperimentConfig {
             .check()
             .map_err(|(f, m)| field_error(f, &m))?;
         self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
+        self.shards
+            .check(self.expand_runs().len())
+            .map_err(|(f, m)| field_error(f, &m))?;
         check(
             self.env.kind.has_paper_reward() || self.dqn.stored_reward == StoredReward::Env,
             "dqn.stored_reward",

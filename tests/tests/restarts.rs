@@ -47,6 +47,11 @@ fn clean() -> &'static Vec<String> {
 }
 
 fn start(out: &Path, name: &str) -> (PathBuf, Child) {
+    start_with(out, name, &[])
+}
+
+/// `bpa run` with `extra` flags.
+fn start_with(out: &Path, name: &str, extra: &[&str]) -> (PathBuf, Child) {
     let file = write_experiment(out, name, &body());
     let child = bpa()
         .arg("run")
@@ -54,6 +59,7 @@ fn start(out: &Path, name: &str) -> (PathBuf, Child) {
         .arg("--out")
         .arg(out)
         .arg("--no-progress")
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         // Its own process group, so that one test can kill the launcher's whole group.
@@ -192,6 +198,38 @@ fn a_killed_actor_is_started_again_and_only_its_runs_roll_back() {
     assert!(
         (2..=RUNS.len() + 1).contains(&restarts.len()),
         "its death and one entry per run it held: {restarts:?}"
+    );
+}
+
+#[test]
+fn a_killed_learner_shard_is_restarted_and_every_run_equals_a_clean_run() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    clean();
+    let out = scratch("restart-shard");
+    let (dir, child) = start_with(&out, "restart-shard", &["--learner-shards", "2"]);
+    wait_for_rows(&dir, 25);
+    // Shard 1 of 2 serves the run of index 1, the persistent one.
+    let shard = processes_of(&dir, "learner")
+        .into_iter()
+        .map(|(pid, _)| pid)
+        .find(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .is_ok_and(|c| c.split(|&b| b == 0).any(|a| a == b"1/2"))
+        })
+        .expect("learner shard 1/2");
+    kill9(shard);
+    let err = finish_ok(child);
+    assert!(
+        err.contains("the learner-1 process died") && err.contains("restart 1 of 2"),
+        "{err}"
+    );
+    assert_complete_and_equal(&dir);
+    let restarts = summary(&dir)["restarts"].clone();
+    assert!(
+        restarts
+            .as_array()
+            .is_some_and(|r| r.iter().all(|r| r["process"] == "learner-1")),
+        "{restarts}"
     );
 }
 

@@ -14,6 +14,7 @@ use anyhow::{Context, Result, bail};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::session::SessionArgs;
+use bpa_protocol::shards::Shard;
 
 use crate::launcher::{RunOptions, peak_rss_mb};
 use crate::role_args::{
@@ -309,22 +310,38 @@ pub(crate) fn start_services(
     let mut children = Vec::new();
     let resume = resume.map(Path::to_path_buf);
     if options.spawn_learner {
+        let shards = plan.config.shards.learner.max(1);
+        // The cores the learner would take, shared among its shards on this machine.
         let workers = options
             .learner_workers
-            .unwrap_or_else(|| default_learner_workers(plan, options));
-        let args = LearnerArgs {
-            role: spawner.role_args("learner"),
-            checkpoints: Some(bpa_results::episodes::checkpoints_dir(out)),
-            service: ServiceFlags {
-                resume: resume.clone(),
-                // The launcher prunes the checkpoints (boundaries the learner and the advisor
-                // share).
-                no_prune: true,
-                standalone: false,
-            },
-            workers: Some(workers),
-        };
-        children.push(spawner.spawn("learner", &args, Vec::new(), &[])?);
+            .unwrap_or_else(|| (default_learner_workers(plan, options) / shards).max(1));
+        for index in 0..shards {
+            // One shard keeps the name `learner` (logs/learner.json); several are learner-I.
+            let name = match shards {
+                1 => "learner".to_string(),
+                _ => format!("learner-{index}"),
+            };
+            let args = LearnerArgs {
+                role: spawner.role_args(&name),
+                checkpoints: Some(bpa_results::episodes::checkpoints_dir(out)),
+                service: ServiceFlags {
+                    resume: resume.clone(),
+                    // The launcher prunes the checkpoints (boundaries the learner and the
+                    // advisor share).
+                    no_prune: true,
+                    standalone: false,
+                },
+                workers: Some(workers),
+                shard: (shards > 1).then(|| {
+                    Shard {
+                        index,
+                        count: shards,
+                    }
+                    .to_string()
+                }),
+            };
+            children.push(spawner.spawn(&name, &args, Vec::new(), &[])?);
+        }
     }
     let advised = plan
         .runs

@@ -62,6 +62,8 @@ pub struct RunOptions {
     pub actor_processes: Option<u32>,
     /// The learner's worker threads (`bpa learner --workers`; default: one per core).
     pub learner_workers: Option<u32>,
+    /// Override of `[shards] learner`.
+    pub learner_shards: Option<u32>,
     /// Replace an existing results folder.
     pub overwrite: bool,
     /// Draw progress bars (else one line per finished run).
@@ -85,6 +87,7 @@ impl RunOptions {
             allow_remote: false,
             actor_processes: None,
             learner_workers: None,
+            learner_shards: None,
             overwrite: false,
             progress: false,
         })
@@ -105,6 +108,13 @@ pub fn peak_rss_mb() -> f64 {
 /// folder.
 pub fn run_experiment(mut plan: Plan, options: &RunOptions) -> Result<(PathBuf, Summary)> {
     apply_actor_processes(&mut plan, options)?;
+    if let Some(n) = options.learner_shards {
+        plan.config.shards.learner = n;
+        plan.config
+            .shards
+            .check(plan.runs.len())
+            .map_err(|(_, m)| anyhow::anyhow!("--learner-shards {n}: {m}"))?;
+    }
     check_session(&options.session)?;
     let out = prepare_results(&plan, options)?;
     run_plan(&plan, out, options, false)
@@ -155,6 +165,14 @@ pub fn resume_experiment(
     options: &RunOptions,
 ) -> Result<(PathBuf, Summary)> {
     apply_actor_processes(&mut plan, options)?;
+    if let Some(n) = options.learner_shards
+        && n != plan.config.shards.learner
+    {
+        bail!(
+            "--learner-shards {n}: a resumed experiment keeps the learner shards it started with ({})",
+            plan.config.shards.learner
+        );
+    }
     let take = crate::resume::choose(&plan, dir);
     for why in &take.refused {
         bpa_protocol::errln!("passed over: {why}");

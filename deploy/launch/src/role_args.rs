@@ -142,6 +142,10 @@ pub struct LearnerArgs {
     /// do not depend on it.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub workers: Option<u32>,
+    /// Serve shard I of N of the runs: those whose index is I modulo N (N: the experiment's
+    /// `[shards] learner`; needed when it is above 1).
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
 }
 
 /// `bpa advisor`.
@@ -324,6 +328,7 @@ mod tests {
                 standalone: false,
             },
             workers: Some(3),
+            shard: Some("1/2".into()),
         });
         let text: Vec<_> = learner.iter().map(|a| a.to_string_lossy()).collect();
         assert_eq!(
@@ -334,6 +339,7 @@ mod tests {
             "--checkpoints",
             "--no-prune",
             "--workers",
+            "--shard",
             "--report",
             "--secure",
         ] {

@@ -157,9 +157,10 @@ mod tests {
                 assert!(!a.at.overlaps(&mark, 0), "label {i} covers point {j}");
             }
         }
-        // A lone point keeps its label at the old spot, up and to the right, with no leader.
+        // A lone point keeps its label beside it, to the right and a little up, with no leader.
         let lone = place_labels(&[(400, 300)], &[(60, 14)], &[], 0..900, 0..600);
         assert!(!lone[0].leader);
-        assert!(lone[0].at.x > 400 && lone[0].at.y + lone[0].at.h <= 300);
+        let at = lone[0].at;
+        assert!(at.x > 400 && at.x < 420 && at.y < 300 - at.h / 2, "{at:?}");
     }
 }

@@ -75,7 +75,7 @@ impl RunState {
 }
 
 /// What a worker did, handed back when it stops.
-pub struct ShardReport {
+pub struct WorkerReport {
     /// Its runs.
     pub runs: BTreeMap<usize, RunState>,
     /// Transitions taken in.
@@ -85,7 +85,7 @@ pub struct ShardReport {
 }
 
 /// A worker's runs and what it shares with the process loop.
-pub struct Shard<'a> {
+pub struct Worker<'a> {
     /// The experiment.
     pub plan: &'a Plan,
     /// How the learner runs.
@@ -94,18 +94,18 @@ pub struct Shard<'a> {
     pub runs: BTreeMap<usize, RunState>,
     /// Every run's latest encoded weights message (the process loop answers queries from it).
     pub latest: &'a [Mutex<Vec<u8>>],
-    /// Each run's weights publisher.
-    pub publishers: &'a [zenoh::pubsub::Publisher<'a>],
+    /// The weights publisher of each run this learner serves, by index.
+    pub publishers: &'a BTreeMap<usize, zenoh::pubsub::Publisher<'a>>,
     /// The checkpoint writer, when checkpoints are written.
     pub saver: Option<SaverHandle>,
     /// Bytes per observation value (4: f32; 1: image bytes).
     pub bytes_per_value: usize,
 }
 
-impl Shard<'_> {
+impl Worker<'_> {
     /// Takes work until the process loop hangs up; an error (a checkpoint that cannot be
     /// written, weights that cannot be published) stops the worker, and the process with it.
-    pub fn serve(mut self, work: Receiver<Work>) -> Result<ShardReport> {
+    pub fn serve(mut self, work: Receiver<Work>) -> Result<WorkerReport> {
         let mut rejects = Rejects::default();
         let mut transitions = 0u64;
         for i in self.runs.keys().copied().collect::<Vec<_>>() {
@@ -145,7 +145,7 @@ impl Shard<'_> {
                 Err(RecvTimeoutError::Disconnected) => break,
             }
         }
-        Ok(ShardReport {
+        Ok(WorkerReport {
             runs: self.runs,
             transitions,
             rejects,
@@ -298,7 +298,9 @@ impl Shard<'_> {
     /// Publishes run `i`'s current weights.
     fn publish(&mut self, i: usize) -> Result<()> {
         let message = self.refresh(i)?;
-        self.publishers[i]
+        self.publishers
+            .get(&i)
+            .ok_or_else(|| anyhow!("run {i} is not served by this learner"))?
             .put(message)
             .wait()
             .map_err(|e| anyhow!("publishing weights of {}: {e}", self.plan.runs[i].name))

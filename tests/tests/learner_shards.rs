@@ -1,0 +1,129 @@
+//! The learner split into shards by run (`--learner-shards N`: shard I serves the runs whose
+//! index is I modulo N) gives every run the episodes one learner gives it, on an advised CartPole
+//! grid and on the navigation smoke grid; a bad shard is refused, naming what is wrong.
+
+use bpa_tests as common;
+
+use std::path::Path;
+
+use common::*;
+
+/// The run names of a results folder.
+fn runs_of(results: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(results.join("runs"))
+        .expect("the runs folder")
+        .map(|e| {
+            e.expect("an entry")
+                .file_name()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    names.sort();
+    names
+}
+
+fn same_episodes_with_one_and_two_shards(file: &Path, name: &str) {
+    let (one, two) = (scratch(&format!("{name}-1")), scratch(&format!("{name}-2")));
+    run_ok(file, &one, &["--no-progress"]);
+    run_ok(file, &two, &["--no-progress", "--learner-shards", "2"]);
+    let (one, two) = (one.join(name), two.join(name));
+    let runs = runs_of(&one);
+    assert!(runs.len() >= 2, "{runs:?}");
+    assert_eq!(runs, runs_of(&two));
+    for run in &runs {
+        assert_eq!(
+            episodes_without_wall(&one, run),
+            episodes_without_wall(&two, run),
+            "{run}: one learner and two shards differ"
+        );
+    }
+    // Each shard reported its own runs only, and every run was taken in by one of them.
+    let reports: Vec<serde_json::Value> = (0..2)
+        .map(|i| {
+            let path = two.join(format!("logs/learner-{i}.json"));
+            let text = std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            serde_json::from_str(&text).expect("a learner report")
+        })
+        .collect();
+    let mut served: Vec<String> = reports
+        .iter()
+        .flat_map(|r| {
+            r["consumed"]
+                .as_object()
+                .expect("consumed")
+                .keys()
+                .cloned()
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    served.sort();
+    assert_eq!(served, runs, "every run served by exactly one shard");
+}
+
+#[test]
+fn two_learner_shards_give_the_episodes_of_one_on_cartpole() {
+    let out = scratch("shards-grid");
+    let file = write_experiment(
+        &out,
+        "shards-cartpole",
+        "preset = \"paper\"\nepisodes = 25\nwarmup_episodes = 0\nseeds = [0, 1]\n\
+         [grid]\nagents = [\"baseline\", \"persistent\"]\nadvisors = [\"realistic\"]\n",
+    );
+    same_episodes_with_one_and_two_shards(&file, "shards-cartpole");
+}
+
+#[test]
+fn two_learner_shards_give_the_episodes_of_one_on_navigation() {
+    same_episodes_with_one_and_two_shards(&experiment("navigation-smoke.toml"), "navigation-smoke");
+}
+
+#[test]
+fn a_bad_shard_is_refused_naming_what_is_wrong() {
+    let out = scratch("shards-bad");
+    let file = experiment("cartpole-baseline-smoke.toml");
+    let run = |extra: &[&str]| {
+        let output = bpa()
+            .arg("run")
+            .arg(&file)
+            .arg("--out")
+            .arg(&out)
+            .arg("--no-progress")
+            .args(extra)
+            .output()
+            .expect("starting bpa");
+        (
+            output.status.code(),
+            String::from_utf8_lossy(&output.stderr).into_owned(),
+        )
+    };
+    // The smoke grid has 3 runs.
+    let (code, err) = run(&["--learner-shards", "4"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("--learner-shards 4") && err.contains("3 runs"),
+        "{err}"
+    );
+    let (code, err) = run(&["--learner-shards", "0"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("--learner-shards 0"), "{err}");
+    for (shard, says) in [
+        ("2/2", "I must be below N"),
+        ("1/3", "has 1 learner shard"),
+        ("x", "I/N"),
+    ] {
+        let output = bpa()
+            .args(["learner"])
+            .arg(&file)
+            .args(["--shard", shard])
+            .output()
+            .expect("starting bpa learner");
+        let err = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "--shard {shard}: {err}");
+        assert!(
+            err.contains(&format!("--shard {shard}")) && err.contains(says),
+            "{err}"
+        );
+    }
+}
