@@ -119,47 +119,12 @@ pub fn run(
         let keep = options.prune.then_some(plan.config.checkpoint.keep);
         Saver::start(dir.clone(), keep)
     });
-    let publishers = served
-        .iter()
-        .map(|&i| {
-            session
-                .declare_publisher(keys.run_channel(&plan.runs[i].name, Channel::Weights))
-                .congestion_control(CongestionControl::Block)
-                .wait()
-                .map(|p| (i, p))
-        })
-        .collect::<Result<BTreeMap<_, _>, _>>()
-        .map_err(|e| anyhow::anyhow!("declaring weight publishers: {e}"))?;
-    // One subscriber and one queryable per run served, all feeding one queue each: a shard
-    // hears only its own runs' traffic.
-    let (transitions_tx, transitions) = mpsc::sync_channel::<Sample>(TRANSITIONS_QUEUE);
-    let (queries_tx, queries) = mpsc::sync_channel::<Query>(QUERIES_QUEUE);
-    let mut declared = Vec::with_capacity(served.len());
-    let mut answering = Vec::with_capacity(served.len());
-    for &i in &served {
-        let name = &plan.runs[i].name;
-        let tx = transitions_tx.clone();
-        declared.push(
-            session
-                .declare_subscriber(keys.run_channel(name, Channel::Transitions))
-                .callback(move |s| {
-                    let _ = tx.send(s);
-                })
-                .wait()
-                .map_err(|e| anyhow::anyhow!("subscribing to transitions: {e}"))?,
-        );
-        let tx = queries_tx.clone();
-        answering.push(
-            session
-                .declare_queryable(keys.run_channel(name, Channel::Weights))
-                .callback(move |q| {
-                    let _ = tx.send(q);
-                })
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring the weights queryable: {e}"))?,
-        );
-    }
-    drop((transitions_tx, queries_tx));
+    let Served {
+        publishers,
+        transitions,
+        queries,
+        ..
+    } = &Served::declare(session, &keys, plan, &served)?;
     let control = session
         .declare_subscriber(keys.control())
         .with(FifoChannel::new(64))
@@ -200,7 +165,7 @@ pub fn run(
                 options,
                 runs,
                 latest: &latest,
-                publishers: &publishers,
+                publishers,
                 saver: saver.as_ref().map(Saver::handle),
                 bytes_per_value: if plan.config.env.image_obs() { 1 } else { 4 },
             };
@@ -228,9 +193,9 @@ pub fn run(
                 index_of: &index_of,
                 worker_of: &worker_of,
                 latest: &latest,
-                transitions: &transitions,
+                transitions,
                 control: &control,
-                queries: &queries,
+                queries,
             },
             &senders,
             &handles,
@@ -293,6 +258,68 @@ fn worker_count(asked: Option<usize>, runs: usize) -> usize {
 /// The threads of each worker's pool: the cores shared out, at least one.
 fn threads_per_worker(workers: usize) -> usize {
     (cores() / workers.max(1)).max(1)
+}
+
+/// What a learner shard declares for the runs it serves, one of each per run: a weights
+/// publisher, and a transitions subscriber and a weights queryable that feed one queue each. A
+/// shard hears only its own runs' traffic.
+struct Served<'s> {
+    /// Each served run's weights publisher, by its position in the plan.
+    publishers: BTreeMap<usize, zenoh::pubsub::Publisher<'s>>,
+    transitions: Receiver<Sample>,
+    queries: Receiver<Query>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    _queryables: Vec<zenoh::query::Queryable<()>>,
+}
+
+impl<'s> Served<'s> {
+    /// Declares everything for the runs at positions `served` of `plan`.
+    fn declare(
+        session: &'s zenoh::Session,
+        keys: &Keys,
+        plan: &Plan,
+        served: &[usize],
+    ) -> Result<Self> {
+        let (transitions_tx, transitions) = mpsc::sync_channel::<Sample>(TRANSITIONS_QUEUE);
+        let (queries_tx, queries) = mpsc::sync_channel::<Query>(QUERIES_QUEUE);
+        let mut out = Served {
+            publishers: BTreeMap::new(),
+            transitions,
+            queries,
+            _subscribers: Vec::with_capacity(served.len()),
+            _queryables: Vec::with_capacity(served.len()),
+        };
+        for &i in served {
+            let name = &plan.runs[i].name;
+            let weights = keys.run_channel(name, Channel::Weights);
+            let publisher = session
+                .declare_publisher(weights.clone())
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring the weights publisher of {name}: {e}"))?;
+            out.publishers.insert(i, publisher);
+            let tx = transitions_tx.clone();
+            let subscriber = session
+                .declare_subscriber(keys.run_channel(name, Channel::Transitions))
+                .callback(move |s| {
+                    // A closed queue: the learner is stopping, and nothing more is taken in.
+                    let _ = tx.send(s);
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to the transitions of {name}: {e}"))?;
+            out._subscribers.push(subscriber);
+            let tx = queries_tx.clone();
+            let queryable = session
+                .declare_queryable(weights)
+                .callback(move |q| {
+                    let _ = tx.send(q);
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring the weights queryable of {name}: {e}"))?;
+            out._queryables.push(queryable);
+        }
+        Ok(out)
+    }
 }
 
 /// What the process loop reads from zenoh.
