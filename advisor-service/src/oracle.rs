@@ -44,13 +44,6 @@ pub enum OracleError {
     Policy(#[from] NetError),
 }
 
-/// For callers that still report errors as text.
-impl From<OracleError> for String {
-    fn from(e: OracleError) -> String {
-        e.to_string()
-    }
-}
-
 impl Oracle {
     /// Loads a policy checkpoint (`checkpoints/<run>.bpk`) of a network with `shape`.
     pub fn from_checkpoint(path: &Path, shape: &NetShape) -> Result<Self, OracleError> {

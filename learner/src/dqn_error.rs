@@ -62,13 +62,6 @@ pub enum DqnError {
     },
 }
 
-/// For callers that still report errors as text.
-impl From<DqnError> for String {
-    fn from(e: DqnError) -> String {
-        e.to_string()
-    }
-}
-
 /// A function that names `what` when burn cannot hand a tensor's values back, for `map_err`.
 pub(crate) fn read_error<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> DqnError {
     move |e| DqnError::Read {

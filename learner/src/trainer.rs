@@ -115,13 +115,6 @@ pub enum TrainerError {
     Encode(postcard::Error),
 }
 
-/// For callers that still report errors as text.
-impl From<TrainerError> for String {
-    fn from(e: TrainerError) -> String {
-        e.to_string()
-    }
-}
-
 /// A transition batch that does not fit the run it was sent to.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum BatchError {

@@ -65,13 +65,6 @@ pub enum CredentialsError {
     },
 }
 
-/// For callers that still report errors as text.
-impl From<CredentialsError> for String {
-    fn from(e: CredentialsError) -> String {
-        e.to_string()
-    }
-}
-
 /// The dictionary in `dir`: created with a fresh password for every user when missing (the
 /// folder `0700`, the file `0600`), else checked and kept, so that a resumed experiment's
 /// processes share the first launch's credentials.

@@ -232,7 +232,7 @@ impl GridConfig {
             "must list at least one agent kind",
         )?;
         for advisor in &self.advisors {
-            check_chunk(advisor).map_err(|m| field_error("grid.advisors", m))?;
+            check_chunk(advisor).map_err(|m| field_error("grid.advisors", m.to_string()))?;
         }
         let advised = self.agents.iter().any(|a| *a != AgentKind::Baseline);
         check(

@@ -28,10 +28,3 @@ impl FileError {
         }
     }
 }
-
-/// For callers that still report errors as text.
-impl From<FileError> for String {
-    fn from(e: FileError) -> String {
-        e.to_string()
-    }
-}

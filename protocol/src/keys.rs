@@ -67,13 +67,6 @@ pub const CLUSTERS_K: &str = "k";
 #[error("`{0}` must be non-empty and use only letters, digits, `-`, `_` and `.` (not first)")]
 pub struct BadChunk(pub String);
 
-/// For callers that still report errors as text.
-impl From<BadChunk> for String {
-    fn from(e: BadChunk) -> String {
-        e.to_string()
-    }
-}
-
 /// Checks that `chunk` can stand as one chunk of a key expression and of a file name.
 pub fn check_chunk(chunk: &str) -> Result<(), BadChunk> {
     let ok = !chunk.is_empty()

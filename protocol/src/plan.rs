@@ -250,7 +250,7 @@ impl ExperimentConfig {
             "dqn.conv_layers",
             "convolutions need image observations (env.kind = \"navigation\", observation = \"image\")",
         )?;
-        check_chunk(&self.name).map_err(|m| field_error("name", m))?;
+        check_chunk(&self.name).map_err(|m| field_error("name", m.to_string()))?;
         check(self.episodes > 0, "episodes", "must be at least 1")?;
         check(
             !self.seeds.is_empty(),
@@ -304,7 +304,9 @@ impl ExperimentConfig {
         self.supervise
             .check()
             .map_err(|(f, m)| field_error(f, &m))?;
-        self.zenoh.validate().map_err(|m| field_error("zenoh", m))?;
+        self.zenoh
+            .validate()
+            .map_err(|m| field_error("zenoh", m.to_string()))?;
         self.shards
             .check(self.expand_runs().len())
             .map_err(|(f, m)| field_error(f, &m))?;

@@ -75,13 +75,6 @@ pub enum SecurityError {
     RouterConfig(serde_json::Error),
 }
 
-/// For callers that still report errors as text.
-impl From<SecurityError> for String {
-    fn from(e: SecurityError) -> String {
-        e.to_string()
-    }
-}
-
 /// `who`'s certificate in the folder.
 pub fn certificate(dir: &Path, who: &str) -> PathBuf {
     dir.join(format!("{who}.pem"))

@@ -96,13 +96,6 @@ pub enum SettingsError {
     OpenListener(String),
 }
 
-/// For callers that still report errors as text.
-impl From<SettingsError> for String {
-    fn from(e: SettingsError) -> String {
-        e.to_string()
-    }
-}
-
 /// Why a session could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {

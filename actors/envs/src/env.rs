@@ -91,13 +91,6 @@ pub enum EnvError {
     Expert(#[from] crate::expert::ViewError),
 }
 
-/// For callers that still report errors as text.
-impl From<EnvError> for String {
-    fn from(e: EnvError) -> String {
-        e.to_string()
-    }
-}
-
 /// Builds the environment an experiment names (with its decision rule); an error names the bad
 /// field.
 pub fn make_env(config: &EnvConfig) -> Result<Box<dyn Environment>, EnvError> {

@@ -154,12 +154,12 @@ fn check_config(file: &Path, config: &ExperimentConfig) -> Result<(), ConfigErro
     }
     // What needs the other crates: the layout must load, the convolutions must fit the image.
     bpa_envs::env::check(&config.env).map_err(|e| match e {
-        bpa_envs::env::EnvError::Layout(e) => field_error(file, "env.layout", e),
-        e => field_error(file, "env", e),
+        bpa_envs::env::EnvError::Layout(e) => field_error(file, "env.layout", e.to_string()),
+        e => field_error(file, "env", e.to_string()),
     })?;
     bpa_qnet::NetShape::of_config(config)
         .conv_output()
-        .map_err(|e| field_error(file, "dqn.conv_layers", e))?;
+        .map_err(|e| field_error(file, "dqn.conv_layers", e.to_string()))?;
     Ok(())
 }
 

@@ -95,15 +95,19 @@ enum Policy {
 const ORACLE_LAYOUT: &str = "rooms";
 const ORACLE_MAX_STEPS: u32 = 500;
 
-/// The environment of `config` and its expert, with an error that names the flag.
-fn env_and_expert(config: &EnvConfig) -> Result<(Box<dyn Environment>, Box<dyn Expert>)> {
-    let flag = |e: EnvError| match e {
+/// An environment error, named by the flag that chose what failed.
+fn flag_error(e: EnvError) -> anyhow::Error {
+    match e {
         EnvError::Layout(e) => anyhow!("--layout: {e}"),
         e => anyhow!("--env: {e}"),
-    };
+    }
+}
+
+/// The environment of `config` and its expert.
+fn env_and_expert(config: &EnvConfig) -> Result<(Box<dyn Environment>, Box<dyn Expert>)> {
     Ok((
-        make_env(config).map_err(flag)?,
-        expert_of(config).map_err(flag)?,
+        make_env(config).map_err(flag_error)?,
+        expert_of(config).map_err(flag_error)?,
     ))
 }
 
@@ -176,7 +180,7 @@ fn network_setup(
     let net = QNet::new(&shape, &device)
         .and_then(|net| net.load_bytes(&bytes))
         .map_err(|e| anyhow!("--policy {}: {e}", checkpoint.display()))?;
-    let (env, _) = env_and_expert(&plan_env(plan, args))?;
+    let env = make_env(&plan_env(plan, args)).map_err(flag_error)?;
     let obs_dim = shape.obs_dim;
     Ok((
         env,

@@ -38,10 +38,3 @@ pub enum NetError {
     #[error("{0}")]
     Tensor(String),
 }
-
-/// For callers that still report errors as text.
-impl From<NetError> for String {
-    fn from(e: NetError) -> String {
-        e.to_string()
-    }
-}

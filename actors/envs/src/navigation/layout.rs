@@ -92,13 +92,6 @@ pub enum LayoutError {
     },
 }
 
-/// For callers that still report errors as text.
-impl From<LayoutError> for String {
-    fn from(e: LayoutError) -> String {
-        e.to_string()
-    }
-}
-
 impl Layout {
     /// A built-in layout by name, or a layout file by path.
     pub fn load(name_or_path: &str) -> Result<Layout, LayoutError> {
