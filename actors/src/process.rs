@@ -11,7 +11,7 @@ use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 
-use bpa_protocol::inbox::{poll_control, poll_end};
+use bpa_protocol::inbox::poll_control;
 use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::Control;
 use bpa_protocol::plan::{ActorAssignment, Plan};
@@ -368,38 +368,25 @@ fn play(
 ) -> Result<ActorReport> {
     let mut report = ActorReport::default();
     let mut last_flush = vec![Instant::now(); host.streams.len()];
+    let mut gone = BTreeSet::new();
     loop {
         let mut restart = false;
-        let mut rolled_back = 0;
-        let stopped = poll_control(&channels.control, rejects, |c| match c {
-            Control::EndRun { run } => {
-                for s in host.streams.iter_mut().filter(|s| s.run == run) {
-                    s.end();
-                }
-            }
-            // Another actor takes the run up from its checkpoint: this one lets it go.
-            Control::Rollback { run, lease, .. } => {
-                for s in host
-                    .streams
-                    .iter_mut()
-                    .filter(|s| s.run == run && s.lease != lease && !s.abandoned)
-                {
-                    s.abandon();
-                    rolled_back += 1;
-                }
-            }
-            Control::Restart { .. } => restart = true,
-            Control::Stop { .. } => {}
+        let stopped = poll_control(&channels.control, rejects, |c| {
+            follow_control(host, c, &mut report.rolled_back, &mut restart)
         });
-        report.rolled_back += rolled_back;
         if let Some(reason) = stopped {
             report.stop_reason = reason;
             report.restart = restart;
             return Ok(report);
         }
-        if learner_left(channels)
-            && let Some(end) = await_restart(channels, rejects)?
-        {
+        if let Some(end) = follow_learner(
+            plan,
+            channels,
+            host,
+            &mut gone,
+            rejects,
+            &mut report.rolled_back,
+        )? {
             (report.stop_reason, report.restart) = end;
             return Ok(report);
         }
@@ -431,7 +418,7 @@ fn play(
             .all(|s| s.state == StreamState::Finished)
         {
             (report.stop_reason, report.restart) =
-                wait_until_taken_in(plan, keys, host, channels, rejects)?;
+                wait_until_taken_in(plan, keys, host, channels, &mut gone, rejects, &mut report)?;
             return Ok(report);
         }
         if !stepped && let Ok(sample) = channels.weights_rx.recv_timeout(Duration::from_millis(20))
@@ -441,35 +428,92 @@ fn play(
     }
 }
 
-/// Whether the learner's liveliness token went (and did not come back since).
-fn learner_left(channels: &Channels) -> bool {
-    let mut left = false;
-    while let Ok(Some(s)) = channels.learner.try_recv() {
-        if our_shard(channels, &s).is_some() {
-            left = s.kind() == SampleKind::Delete;
-        }
-    }
-    left
-}
-
-/// The learner's token went: a launcher that supervises it says `Restart` (the stop reason and
-/// `true`: an actor of the pool asks for runs again) or `Stop`; `None`: the token came back
-/// (zenoh re-routed it while peers linked up) and play goes on. Neither within
-/// [`RESTART_WAIT`] is an error.
-fn await_restart(channels: &Channels, rejects: &mut Rejects) -> Result<Option<(String, bool)>> {
-    let until = Instant::now() + RESTART_WAIT;
-    while Instant::now() < until {
-        if let Some(end) = poll_end(&channels.control, rejects) {
-            return Ok(Some(end));
-        }
-        while let Ok(Some(s)) = channels.learner.try_recv() {
-            if s.kind() == SampleKind::Put && our_shard(channels, &s).is_some() {
-                return Ok(None);
+/// What a control message other than `Stop` does to the streams: `EndRun` ends a run solved
+/// early; `Rollback` lets go of a run that another lease plays from its checkpoint (an actor of
+/// the pool that died held it, or its learner shard was restarted), counted in `rolled_back`;
+/// `Restart` sets `restart`.
+fn follow_control(host: &mut Host, c: Control, rolled_back: &mut u64, restart: &mut bool) {
+    match c {
+        Control::EndRun { run } => {
+            for s in host.streams.iter_mut().filter(|s| s.run == run) {
+                s.end();
             }
         }
-        std::thread::sleep(Duration::from_millis(20));
+        Control::Rollback { run, lease, .. } => {
+            for s in host
+                .streams
+                .iter_mut()
+                .filter(|s| s.run == run && s.lease != lease && !s.abandoned)
+            {
+                s.abandon();
+                *rolled_back += 1;
+            }
+        }
+        Control::Restart { .. } => *restart = true,
+        Control::Stop { .. } => {}
     }
-    bail!("the learner went away, and no launcher restarted it within {RESTART_WAIT:?}")
+}
+
+/// Takes in the learner shards' token changes: `gone` holds the shards of this process's runs
+/// whose token went and has not come back.
+fn learner_tokens(channels: &Channels, gone: &mut BTreeSet<u32>) {
+    while let Ok(Some(s)) = channels.learner.try_recv() {
+        if let Some(i) = our_shard(channels, &s) {
+            match s.kind() {
+                SampleKind::Delete => gone.insert(i),
+                SampleKind::Put => gone.remove(&i),
+            };
+        }
+    }
+}
+
+/// Whether a stream this process still plays needs a learner shard in `gone`.
+fn needs_gone_shard(plan: &Plan, host: &Host, gone: &BTreeSet<u32>) -> bool {
+    let count = plan.config.shards.learner;
+    !gone.is_empty()
+        && host
+            .streams
+            .iter()
+            .any(|s| !s.abandoned && gone.contains(&Shard::of_run(s.run, count).index))
+}
+
+/// Follows the tokens of the learner shards that serve this process's runs. While one that a
+/// stream needs is gone, it waits for what a supervising launcher does about it: `Restart` of
+/// every process or `Stop` (returned: the reason, and whether it is a `Restart`), or the shard
+/// restarted alone with its runs rolled back (`Rollback`: this process lets them go and plays
+/// on). `None`: play goes on (the token came back, as when zenoh re-routes it while peers link
+/// up, or no stream needs it any more). Neither within [`RESTART_WAIT`] is an error.
+fn follow_learner(
+    plan: &Plan,
+    channels: &Channels,
+    host: &mut Host,
+    gone: &mut BTreeSet<u32>,
+    rejects: &mut Rejects,
+    rolled_back: &mut u64,
+) -> Result<Option<(String, bool)>> {
+    learner_tokens(channels, gone);
+    let until = Instant::now() + RESTART_WAIT;
+    while needs_gone_shard(plan, host, gone) {
+        if Instant::now() > until {
+            let shards: Vec<String> = gone
+                .iter()
+                .map(|i| format!("{i}/{}", plan.config.shards.learner))
+                .collect();
+            bail!(
+                "the learner went away (shards {}), and no launcher restarted it within {RESTART_WAIT:?}",
+                shards.join(", ")
+            );
+        }
+        let mut restart = false;
+        if let Some(reason) = poll_control(&channels.control, rejects, |c| {
+            follow_control(host, c, rolled_back, &mut restart)
+        }) {
+            return Ok(Some((reason, restart)));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        learner_tokens(channels, gone);
+    }
+    Ok(None)
 }
 
 /// Every episode is played: waits until the learner has taken in every transition this process
@@ -480,12 +524,17 @@ fn wait_until_taken_in(
     keys: &Keys,
     host: &mut Host,
     channels: &Channels,
+    gone: &mut BTreeSet<u32>,
     rejects: &mut Rejects,
+    report: &mut ActorReport,
 ) -> Result<(String, bool)> {
     let until = Instant::now() + TAKEN_IN_WAIT;
     while (0..host.streams.len()).any(|i| !host.all_taken_in(i)) {
-        if let Some(end) = poll_end(&channels.control, rejects) {
-            return Ok(end);
+        let mut restart = false;
+        if let Some(reason) = poll_control(&channels.control, rejects, |c| {
+            follow_control(host, c, &mut report.rolled_back, &mut restart)
+        }) {
+            return Ok((reason, restart));
         }
         if Instant::now() > until {
             let left: u64 = (0..host.streams.len()).map(|i| host.unconsumed(i)).sum();
@@ -497,8 +546,8 @@ fn wait_until_taken_in(
                 false,
             ));
         }
-        if learner_left(channels)
-            && let Some(end) = await_restart(channels, rejects)?
+        if let Some(end) =
+            follow_learner(plan, channels, host, gone, rejects, &mut report.rolled_back)?
         {
             return Ok(end);
         }

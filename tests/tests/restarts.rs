@@ -202,7 +202,7 @@ fn a_killed_actor_is_started_again_and_only_its_runs_roll_back() {
 }
 
 #[test]
-fn a_killed_learner_shard_is_restarted_and_every_run_equals_a_clean_run() {
+fn a_killed_learner_shard_is_restarted_alone_and_every_run_equals_a_clean_run() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     clean();
     let out = scratch("restart-shard");
@@ -220,17 +220,34 @@ fn a_killed_learner_shard_is_restarted_and_every_run_equals_a_clean_run() {
     kill9(shard);
     let err = finish_ok(child);
     assert!(
-        err.contains("the learner-1 process died") && err.contains("restart 1 of 2"),
+        err.contains("the learner-1 process died")
+            && err.contains("restart 1 of 2")
+            && err.contains("learner-1-r1 takes its place"),
         "{err}"
     );
-    assert_complete_and_equal(&dir);
-    let restarts = summary(&dir)["restarts"].clone();
     assert!(
-        restarts
-            .as_array()
-            .is_some_and(|r| r.iter().all(|r| r["process"] == "learner-1")),
-        "{restarts}"
+        !err.contains("every run rolls back"),
+        "the other shard played on: {err}"
     );
+    assert_complete_and_equal(&dir);
+    // One restart, of that shard alone: only its run rolled back.
+    let restarts = summary(&dir)["restarts"].clone();
+    let entries = restarts.as_array().expect("restarts");
+    assert_eq!(entries.len(), 1, "{restarts}");
+    assert_eq!(entries[0]["process"], "learner-1", "{restarts}");
+    let resumed: Vec<&String> = entries[0]["resumed_at"]
+        .as_object()
+        .expect("resumed_at")
+        .keys()
+        .collect();
+    assert_eq!(
+        resumed,
+        [RUNS[1]],
+        "only shard 1's run rolls back: {restarts}"
+    );
+    // The successor took the shard's runs up from their resume points.
+    let log = std::fs::read_to_string(dir.join("logs/learner-1-r1.log")).unwrap_or_default();
+    assert!(dir.join("resume-learner-1.json").exists() && !log.is_empty());
 }
 
 #[test]

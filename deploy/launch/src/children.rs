@@ -14,13 +14,12 @@ use anyhow::{Context, Result, bail};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::session::SessionArgs;
-use bpa_protocol::shards::Shard;
 
 use crate::launcher::{RunOptions, peak_rss_mb};
 use crate::role_args::{
-    ActorArgs, AdvisorArgs, HumanArgs, LearnerArgs, RoleArgs, ServiceFlags, ZenohFlags,
-    command_line,
+    ActorArgs, AdvisorArgs, HumanArgs, RoleArgs, ServiceFlags, ZenohFlags, command_line,
 };
+use crate::shard_restarts::{learner_name, spawn_learner};
 use bpa_results::report::ProcessReport;
 
 /// The environment variable a launcher hands its human node the token in (not on the
@@ -51,7 +50,7 @@ pub(crate) struct ChildProc {
     /// An actor of the pool: it leases its runs, and one that crashed is started again alone.
     pub(crate) pool: bool,
     /// Crashed, and started again under another name.
-    replaced: bool,
+    pub(crate) replaced: bool,
     pub(crate) exited: Option<(ExitStatus, Instant)>,
 }
 
@@ -61,7 +60,7 @@ impl ChildProc {
         self.pool || !self.runs.is_empty()
     }
 
-    fn poll(&mut self) -> Result<Option<(ExitStatus, Instant)>> {
+    pub(crate) fn poll(&mut self) -> Result<Option<(ExitStatus, Instant)>> {
         if self.exited.is_none()
             && let Some(status) = self.child.try_wait()?
         {
@@ -72,7 +71,7 @@ impl ChildProc {
 }
 
 /// Killed by a signal, or a panic, rather than an error it reported.
-fn crashed(status: ExitStatus) -> bool {
+pub(crate) fn crashed(status: ExitStatus) -> bool {
     status.signal().is_some() || status.code() == Some(PANIC_EXIT_CODE)
 }
 
@@ -108,7 +107,7 @@ impl Spawner {
 
     /// The arguments every child takes: the plan, its exit report (`logs/<role>.json`), the
     /// launcher's zenoh settings for children.
-    fn role_args(&self, role: &str) -> RoleArgs {
+    pub(crate) fn role_args(&self, role: &str) -> RoleArgs {
         RoleArgs {
             plan: self.plan_path.clone(),
             report: Some(self.report_of(role)),
@@ -119,7 +118,7 @@ impl Spawner {
     /// Starts `role` (the process's name: `learner`, `advisor`, `actor-3`; its first word is the
     /// subcommand) with `args`, its arguments as [`command_line`] writes them, and the
     /// environment variables `envs`. Its log goes to `logs/<role>.log`.
-    fn spawn<T: clap::Args + serde::Serialize>(
+    pub(crate) fn spawn<T: clap::Args + serde::Serialize>(
         &self,
         role: &str,
         args: &T,
@@ -310,37 +309,18 @@ pub(crate) fn start_services(
     let mut children = Vec::new();
     let resume = resume.map(Path::to_path_buf);
     if options.spawn_learner {
-        let shards = plan.config.shards.learner.max(1);
-        // The cores the learner would take, shared among its shards on this machine.
-        let workers = options
-            .learner_workers
-            .unwrap_or_else(|| (default_learner_workers(plan, options) / shards).max(1));
-        for index in 0..shards {
-            // One shard keeps the name `learner` (logs/learner.json); several are learner-I.
-            let name = match shards {
-                1 => "learner".to_string(),
-                _ => format!("learner-{index}"),
-            };
-            let args = LearnerArgs {
-                role: spawner.role_args(&name),
-                checkpoints: Some(bpa_results::episodes::checkpoints_dir(out)),
-                service: ServiceFlags {
-                    resume: resume.clone(),
-                    // The launcher prunes the checkpoints (boundaries the learner and the
-                    // advisor share).
-                    no_prune: true,
-                    standalone: false,
-                },
-                workers: Some(workers),
-                shard: (shards > 1).then(|| {
-                    Shard {
-                        index,
-                        count: shards,
-                    }
-                    .to_string()
-                }),
-            };
-            children.push(spawner.spawn(&name, &args, Vec::new(), &[])?);
+        let count = plan.config.shards.learner.max(1);
+        for index in 0..count {
+            let name = learner_name(index, count);
+            children.push(spawn_learner(
+                plan,
+                out,
+                options,
+                spawner,
+                index,
+                &name,
+                resume.clone(),
+            )?);
         }
     }
     let advised = plan

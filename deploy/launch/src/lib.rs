@@ -6,6 +6,7 @@
 //!   run's progress bar and `episodes.csv` as episodes come in.
 //! - [`children`]: the child processes, one per role, as this same binary: starting them,
 //!   noticing one that died, stopping them.
+//! - [`shard_restarts`]: the learner shards, and one that crashed started again alone.
 //! - [`pool`]: the actor pool's run leases.
 //! - [`resume`]: which checkpoint each run takes up again, and its CSVs cut back to match.
 //! - [`role_args`]: the command line of each role a launcher starts, parsed and written by the
@@ -21,4 +22,5 @@ pub mod pool;
 pub mod progress;
 pub mod resume;
 pub mod role_args;
+pub mod shard_restarts;
 pub mod supervisor;

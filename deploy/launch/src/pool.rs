@@ -212,6 +212,18 @@ impl LeaseBook {
         freed
     }
 
+    /// Run `i` of the pool moves on to a new lease (returned) and is free: its learner shard
+    /// was restarted, and what its actor still sends under the old lease must not count.
+    pub fn renew(&mut self, i: usize) -> u32 {
+        if let Some(holder) = self.holders.get_mut(i)
+            && *holder != Holder::Fixed
+        {
+            *holder = Holder::Free;
+            self.leases[i] += 1;
+        }
+        self.lease(i)
+    }
+
     /// Every run of the pool moves on to a new lease (a restart of every process: what pool
     /// actors still send of before it must not count); they claim again. Fixed runs keep theirs:
     /// their actors were stopped and are started afresh.
@@ -258,6 +270,12 @@ mod tests {
             "a done run stays done"
         );
         assert!(book.claim("d", 5, &[true, true, true]).finished);
+        assert_eq!(book.renew(1), 1, "a renewed run has a new lease");
+        assert_eq!(
+            book.claim("e", 5, &done).runs,
+            vec![LeasedRun { run: 1, lease: 1 }]
+        );
+        assert_eq!(book.renew(2), 0, "a fixed run keeps its lease");
     }
 
     #[test]

@@ -7,7 +7,8 @@
 //!    `Supervisor::supervise` records every episode as it comes in until every run is done.
 //!    A child that crashed restarts the experiment's processes (`Supervisor::restart_all`:
 //!    every run rolls back to its checkpoint), up to `[supervise] max_restarts`; a pool actor
-//!    that went away rolls back only the runs it held.
+//!    that went away rolls back only the runs it held, and a crashed learner shard is started
+//!    again alone with only its runs rolled back (`Supervisor::restart_shard`).
 //! 3. [`Supervisor::finish`]: the actors finish, `Stop`, the children exit, the report is
 //!    written.
 
@@ -41,6 +42,7 @@ use crate::launcher::{Interrupted, RunOptions, SECURITY_DIR};
 use crate::pool::Pool;
 use crate::progress::{RunProgress, record, run_progress, run_progress_of};
 use crate::resume;
+use crate::shard_restarts::{DeadShard, ShardRestarts};
 
 /// How long the advice log may trail the last episode's stats.
 const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
@@ -77,6 +79,7 @@ pub struct Supervisor<'p> {
     fixed: Vec<bool>,
     pool: Pool,
     respawns: Respawns,
+    shard_restarts: ShardRestarts,
     children: Vec<ChildProc>,
     runs: Vec<RunProgress>,
 }
@@ -204,6 +207,7 @@ impl<'p> Supervisor<'p> {
             fixed,
             pool,
             respawns: Respawns::default(),
+            shard_restarts: ShardRestarts::default(),
             children,
             runs: Vec::new(),
         })
@@ -252,6 +256,7 @@ impl<'p> Supervisor<'p> {
             })?)
             .wait();
         self.pool.book.renew_all(&self.fixed);
+        self.shard_restarts = ShardRestarts::default();
         shut_down(self.children.iter_mut().filter(|c| !c.pool), RESTART_GRACE);
         self.children.retain(|c| c.pool);
         let runs = std::mem::take(&mut self.runs);
@@ -332,10 +337,27 @@ impl<'p> Supervisor<'p> {
             )? {
                 bpa_protocol::errln!("{line}");
             }
-            for role in self
+            let (plan, supervise) = (self.plan, &self.plan.config.supervise);
+            for dead in self.shard_restarts.notice(
+                plan,
+                &mut self.children,
+                &self.fixed,
+                &mut self.restarts,
+                supervise,
+            )? {
+                self.restart_shard(&dead, &done)?;
+            }
+            let mut started = self
                 .respawns
-                .start_due(self.plan, &mut self.children, &self.spawner)?
-            {
+                .start_due(plan, &mut self.children, &self.spawner)?;
+            started.extend(self.shard_restarts.start_due(
+                plan,
+                &self.out,
+                self.options,
+                &mut self.children,
+                &self.spawner,
+            )?);
+            for role in started {
                 self.board.process(&role, "running".into());
             }
             let checked = check_children(&mut self.children, &done);
@@ -431,9 +453,10 @@ impl<'p> Supervisor<'p> {
         Ok(())
     }
 
-    /// The pool actor `actor` that held run `i` went away: the run goes back to its checkpoint
-    /// (its CSVs cut to match) and to the next actor that asks, under `lease`.
-    fn roll_back_run(&mut self, i: usize, lease: u32, actor: &str) -> Result<()> {
+    /// Run `i` goes back to its checkpoint (its CSVs cut to match, its progress bar redrawn)
+    /// under `lease`, and `Rollback` says so to every process. Returns the episode it resumes
+    /// at and the recorded episodes to play again.
+    fn rewind_run(&mut self, i: usize, lease: u32) -> Result<(u64, u64)> {
         let (plan, out) = (self.plan, &self.out);
         let mut refused = Vec::new();
         let (episode, keep, had) = resume::choose_run(plan, out, i, &mut refused);
@@ -451,20 +474,88 @@ impl<'p> Supervisor<'p> {
             })?)
             .wait()
             .map_err(|e| anyhow::anyhow!("publishing control: {e}"))?;
-        let name = &plan.runs[i].name;
+        Ok((episode, had.saturating_sub(keep)))
+    }
+
+    /// The pool actor `actor` that held run `i` went away: the run goes back to its checkpoint
+    /// and to the next actor that asks, under `lease`.
+    fn roll_back_run(&mut self, i: usize, lease: u32, actor: &str) -> Result<()> {
+        let (episode, replayed) = self.rewind_run(i, lease)?;
+        let name = &self.plan.runs[i].name;
         record_restart(
-            out,
+            &self.out,
             Restart {
-                after_seconds: 0.0,
+                after_seconds: self.started.elapsed().as_secs_f64(),
                 process: actor.to_string(),
                 status: "its liveliness token went".into(),
                 resumed_at: [(name.clone(), episode)].into_iter().collect(),
-                episodes_replayed: had.saturating_sub(keep),
+                episodes_replayed: replayed,
             },
         )?;
         bpa_protocol::errln!(
-            "the pool actor {actor} went away: {name} rolls back to episode {episode} ({} recorded episodes to play again) for the next actor",
-            had.saturating_sub(keep)
+            "the pool actor {actor} went away: {name} rolls back to episode {episode} ({replayed} recorded episodes to play again) for the next actor"
+        );
+        Ok(())
+    }
+
+    /// A learner shard crashed: its runs that are not done roll back to their checkpoints
+    /// under new leases (their actors let them go; the pool hands them out again), the others'
+    /// runs play on, and its successor is started after the back-off with the resume points
+    /// of every run it serves.
+    fn restart_shard(&mut self, dead: &DeadShard, done: &[bool]) -> Result<()> {
+        let plan = self.plan;
+        let shard = bpa_protocol::shards::Shard {
+            index: dead.index,
+            count: plan.config.shards.learner,
+        };
+        let mut points = bpa_protocol::checkpoint::ResumePoints::default();
+        let mut rolled = std::collections::BTreeMap::new();
+        let mut replayed = 0;
+        for (i, run) in plan.runs.iter().enumerate() {
+            if !shard.owns(run.index) {
+                continue;
+            }
+            let episode = if done[i] {
+                resume::choose_run(plan, &self.out, i, &mut Vec::new()).0
+            } else {
+                let lease = self.pool.book.renew(i);
+                let (episode, again) = self.rewind_run(i, lease)?;
+                rolled.insert(run.name.clone(), episode);
+                replayed += again;
+                episode
+            };
+            if episode > 0 {
+                points.runs.insert(run.name.clone(), episode);
+            }
+            points
+                .leases
+                .insert(run.name.clone(), self.pool.book.lease(i));
+        }
+        let supervise = &plan.config.supervise;
+        let (next, wait) =
+            self.shard_restarts
+                .schedule(&self.out, dead, &points, self.restarts, supervise)?;
+        record_restart(
+            &self.out,
+            Restart {
+                after_seconds: self.started.elapsed().as_secs_f64(),
+                process: dead.role.clone(),
+                status: dead.status.clone(),
+                resumed_at: rolled.clone(),
+                episodes_replayed: replayed,
+            },
+        )?;
+        bpa_protocol::errln!(
+            "the {} process died ({}); restart {} of {}: {next} takes its place in {wait:?}, and only its runs roll back to their checkpoints ({}; {replayed} recorded episodes to play again)",
+            dead.role,
+            dead.status,
+            self.restarts,
+            supervise.max_restarts,
+            rolled
+                .iter()
+                .map(|(run, e)| format!("{run} to episode {e}"))
+                .collect::<Vec<_>>()
+                .join(", ")
         );
         Ok(())
     }

@@ -1,0 +1,190 @@
+//! Learner shards the launcher starts (`[shards] learner`, `--learner-shards`), and one that
+//! crashed started again alone: its runs roll back to their checkpoints (the supervisor's
+//! `Rollback`, a new lease each) while the other shards' runs play on. Its successor takes the
+//! resume points of those runs from `resume-learner-<I>.json`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Result;
+
+use bpa_protocol::checkpoint::ResumePoints;
+use bpa_protocol::persist_config::SuperviseConfig;
+use bpa_protocol::plan::Plan;
+use bpa_protocol::shards::Shard;
+
+use crate::children::{ChildProc, Spawner, crashed, default_learner_workers};
+use crate::launcher::RunOptions;
+use crate::role_args::{LearnerArgs, ServiceFlags};
+
+/// The process name of learner shard `index` of `count`: `learner` when there is one (its
+/// report is `logs/learner.json`), else `learner-<index>`.
+pub(crate) fn learner_name(index: u32, count: u32) -> String {
+    match count {
+        0 | 1 => "learner".to_string(),
+        _ => format!("learner-{index}"),
+    }
+}
+
+/// Which shard a child of this name is (a successor `learner-1-r2` is shard 1), when the
+/// learner is sharded.
+fn shard_of_name(role: &str, count: u32) -> Option<u32> {
+    let rest = role.strip_prefix("learner-")?;
+    let index = rest.split("-r").next()?.parse::<u32>().ok()?;
+    (count > 1 && index < count).then_some(index)
+}
+
+/// Where the resume points of learner shard `index`'s successor are written.
+pub(crate) fn shard_resume_file(out: &Path, index: u32) -> PathBuf {
+    out.join(format!("resume-learner-{index}.json"))
+}
+
+/// Starts learner shard `index` as the process `name`, taking up the runs of `resume` when
+/// given. The cores the learner would take are shared among the shards on this machine.
+pub(crate) fn spawn_learner(
+    plan: &Plan,
+    out: &Path,
+    options: &RunOptions,
+    spawner: &Spawner,
+    index: u32,
+    name: &str,
+    resume: Option<PathBuf>,
+) -> Result<ChildProc> {
+    let count = plan.config.shards.learner.max(1);
+    let workers = options
+        .learner_workers
+        .unwrap_or_else(|| (default_learner_workers(plan, options) / count).max(1));
+    let args = LearnerArgs {
+        role: spawner.role_args(name),
+        checkpoints: Some(bpa_results::episodes::checkpoints_dir(out)),
+        service: ServiceFlags {
+            resume,
+            // The launcher prunes the checkpoints (boundaries the learner and the advisor
+            // share).
+            no_prune: true,
+            standalone: false,
+        },
+        workers: Some(workers),
+        shard: (count > 1).then(|| Shard { index, count }.to_string()),
+    };
+    spawner.spawn(name, &args, Vec::new(), &[])
+}
+
+/// A learner shard that crashed, to be restarted alone.
+pub(crate) struct DeadShard {
+    /// The shard's index.
+    pub(crate) index: u32,
+    /// Its process's name.
+    pub(crate) role: String,
+    /// How it ended.
+    pub(crate) status: String,
+}
+
+/// Learner shards that crashed and whose successors are due.
+#[derive(Default)]
+pub(crate) struct ShardRestarts {
+    /// (shard, successor's name, resume points, when it starts).
+    due: Vec<(u32, String, PathBuf, Instant)>,
+}
+
+impl ShardRestarts {
+    /// Learner shards that crashed while `restarts` is below `max_restarts` and that serve no
+    /// run of `fixed` (a human run's actor is not of the pool: a shard of one restarts every
+    /// process instead). Each is marked replaced and counted in `restarts`.
+    pub(crate) fn notice(
+        &mut self,
+        plan: &Plan,
+        children: &mut [ChildProc],
+        fixed: &[bool],
+        restarts: &mut u32,
+        supervise: &SuperviseConfig,
+    ) -> Result<Vec<DeadShard>> {
+        let count = plan.config.shards.learner;
+        let mut dead = Vec::new();
+        for c in children.iter_mut().filter(|c| !c.pool && !c.replaced) {
+            let Some(index) = shard_of_name(&c.role, count) else {
+                continue;
+            };
+            let Some((status, _)) = c.poll()? else {
+                continue;
+            };
+            let shard = Shard { index, count };
+            let serves_fixed = (0..fixed.len()).any(|i| fixed[i] && shard.owns(i as u32));
+            if !crashed(status) || serves_fixed || *restarts >= supervise.max_restarts {
+                continue;
+            }
+            *restarts += 1;
+            c.replaced = true;
+            dead.push(DeadShard {
+                index,
+                role: c.role.clone(),
+                status: status.to_string(),
+            });
+        }
+        Ok(dead)
+    }
+
+    /// Schedules the successor of `dead` (restart number `restart`) after the back-off, taking
+    /// up `points`; returns its name and the wait.
+    pub(crate) fn schedule(
+        &mut self,
+        out: &Path,
+        dead: &DeadShard,
+        points: &ResumePoints,
+        restart: u32,
+        supervise: &SuperviseConfig,
+    ) -> Result<(String, std::time::Duration)> {
+        let path = shard_resume_file(out, dead.index);
+        points.write(&path).map_err(anyhow::Error::msg)?;
+        let slot = dead.role.split("-r").next().unwrap_or(&dead.role);
+        let name = format!("{slot}-r{restart}");
+        let wait = supervise.backoff(restart);
+        self.due
+            .push((dead.index, name.clone(), path, Instant::now() + wait));
+        Ok((name, wait))
+    }
+
+    /// Starts the successors whose time has come; returns their names.
+    pub(crate) fn start_due(
+        &mut self,
+        plan: &Plan,
+        out: &Path,
+        options: &RunOptions,
+        children: &mut Vec<ChildProc>,
+        spawner: &Spawner,
+    ) -> Result<Vec<String>> {
+        let now = Instant::now();
+        let mut started = Vec::new();
+        for (index, name, resume, _) in self.due.iter().filter(|d| d.3 <= now) {
+            children.push(spawn_learner(
+                plan,
+                out,
+                options,
+                spawner,
+                *index,
+                name,
+                Some(resume.clone()),
+            )?);
+            started.push(name.clone());
+        }
+        self.due.retain(|d| d.3 > now);
+        Ok(started)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shard_and_its_successors_are_known_by_name() {
+        assert_eq!(learner_name(0, 1), "learner");
+        assert_eq!(learner_name(1, 3), "learner-1");
+        assert_eq!(shard_of_name("learner-1", 3), Some(1));
+        assert_eq!(shard_of_name("learner-1-r2", 3), Some(1));
+        assert_eq!(shard_of_name("learner", 3), None);
+        assert_eq!(shard_of_name("learner-3", 3), None, "no such shard");
+        assert_eq!(shard_of_name("learner-0", 1), None, "not sharded");
+        assert_eq!(shard_of_name("actor-0", 2), None);
+    }
+}
