@@ -1,6 +1,6 @@
-//! The actor's side of advice: one advice round per step (a single query carrying every stream
-//! of every simulated advised run in this process, under one deadline; a human run's query goes
-//! on its own key beside it), and the PPR replicas of its persistent runs, fed by the advisor's
+//! The actor's side of advice: one advice round per step (a single query per advisor shard,
+//! carrying every stream of the simulated advised runs of this process it serves, all under one
+//! deadline; a human run's query goes on its own key beside them), and the PPR replicas of its persistent runs, fed by the advisor's
 //! updates.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -22,6 +22,7 @@ use bpa_protocol::messages::{
 };
 use bpa_protocol::plan::{AgentKind, Plan};
 use bpa_protocol::rejects::{Reason, Rejects};
+use bpa_protocol::shards::Shard;
 use bpa_protocol::{Keys, encode};
 
 use crate::replica::{PprReplica, apply_to_run};
@@ -85,8 +86,11 @@ pub struct AdviceClient<'a> {
     model_requests: BTreeMap<Option<u32>, FifoChannelHandler<Reply>>,
     /// The model each replica's run places states with.
     model_of: BTreeMap<u32, Option<u32>>,
-    /// The advisor's advice-round queryable, when this process hosts a simulated advised run.
-    round: Option<zenoh::query::Querier<'a>>,
+    /// A querier of the advice-round queryable of each advisor shard that serves a simulated
+    /// advised run of this process.
+    rounds: BTreeMap<u32, zenoh::query::Querier<'a>>,
+    /// Advisor shards, `[shards] advisor`.
+    advisor_shards: u32,
     /// The reuse-first runs among them: their replicas keep what their own replies stored.
     reuse_first: BTreeSet<u32>,
     /// Probability of freshly stored advice.
@@ -114,20 +118,21 @@ impl<'a> AdviceClient<'a> {
             .filter(|&r| spec(r).agent != AgentKind::Baseline && spec(r).is_human())
             .collect();
         let deadline = Duration::from_millis(plan.config.advice.deadline_ms);
-        let simulated = run_ids
+        let advisor_shards = plan.config.shards.advisor.max(1);
+        let simulated: BTreeSet<u32> = run_ids
             .iter()
-            .any(|&r| spec(r).agent != AgentKind::Baseline && !spec(r).is_human());
-        let round = if simulated {
-            Some(
-                session
-                    .declare_querier(keys.advice_round())
-                    .timeout(deadline)
-                    .wait()
-                    .map_err(|e| anyhow!("declaring the advice-round querier: {e}"))?,
-            )
-        } else {
-            None
-        };
+            .filter(|&&r| spec(r).agent != AgentKind::Baseline && !spec(r).is_human())
+            .map(|&r| Shard::of_run(r, advisor_shards).index)
+            .collect();
+        let mut rounds = BTreeMap::new();
+        for shard in simulated {
+            let querier = session
+                .declare_querier(keys.advice_round(shard))
+                .timeout(deadline)
+                .wait()
+                .map_err(|e| anyhow!("declaring the advice-round querier of shard {shard}: {e}"))?;
+            rounds.insert(shard, querier);
+        }
         let (tx, ppr_rx) = mpsc::channel();
         let mut replicas = BTreeMap::new();
         let mut subscribers = Vec::new();
@@ -165,7 +170,8 @@ impl<'a> AdviceClient<'a> {
             _ppr_subscribers: subscribers,
             model_requests: BTreeMap::new(),
             model_of: run_ids.iter().map(|&r| (r, spec(r).clusters)).collect(),
-            round,
+            rounds,
+            advisor_shards,
             reuse_first,
             ppr_initial: plan.config.advice.ppr_initial,
         })
@@ -198,13 +204,15 @@ impl<'a> AdviceClient<'a> {
                 by_run.entry(w.run).or_default().push(i);
             }
         }
-        let mut round = Vec::new();
+        // Each advisor shard's round: the queries of the runs it serves.
+        let mut rounds: BTreeMap<u32, Vec<AdviceQuery>> = BTreeMap::new();
         let mut members_of = BTreeMap::new();
         let mut human_in_flight = Vec::new();
         for (run, members) in by_run {
             let query = self.query_of(run, &members, wants);
             if !self.human_runs.contains(&run) {
-                round.push(query);
+                let shard = Shard::of_run(run, self.advisor_shards).index;
+                rounds.entry(shard).or_default().push(query);
                 members_of.insert(run, members);
                 continue;
             }
@@ -223,29 +231,28 @@ impl<'a> AdviceClient<'a> {
                 Err(e) => tracing::warn!("asking for advice on {key}: {e}"),
             }
         }
-        let round_in_flight = match (&self.round, round.is_empty()) {
-            (Some(querier), false) => {
-                let sent = encode(&AdviceRound { queries: round })
-                    .map_err(|e| anyhow!("{e}"))
-                    .and_then(|payload| {
-                        querier
-                            .get()
-                            .payload(payload)
-                            .wait()
-                            .map_err(|e| anyhow!("{e}"))
-                    });
-                match sent {
-                    Ok(replies) => Some(replies),
-                    Err(e) => {
-                        tracing::warn!("asking for an advice round: {e}");
-                        None
-                    }
-                }
+        // Every shard's round is in flight before any reply is waited for.
+        let mut rounds_in_flight = Vec::with_capacity(rounds.len());
+        for (shard, queries) in rounds {
+            let Some(querier) = self.rounds.get(&shard) else {
+                continue;
+            };
+            let sent = encode(&AdviceRound { queries })
+                .map_err(|e| anyhow!("{e}"))
+                .and_then(|payload| {
+                    querier
+                        .get()
+                        .payload(payload)
+                        .wait()
+                        .map_err(|e| anyhow!("{e}"))
+                });
+            match sent {
+                Ok(replies) => rounds_in_flight.push((shard, replies)),
+                Err(e) => tracing::warn!("asking advisor shard {shard} for an advice round: {e}"),
             }
-            _ => None,
-        };
-        if let Some(replies) = round_in_flight {
-            let key = self.keys.advice_round();
+        }
+        for (shard, replies) in rounds_in_flight {
+            let key = self.keys.advice_round(shard);
             while let Ok(reply) = replies.recv() {
                 let Ok(sample) = reply.result() else { continue };
                 let Some(r) =

@@ -118,7 +118,7 @@ pub fn run(
     let view_dim = plan.config.env.advisor_view_names().len();
     let mut advisor = AdviceClient::declare(session, plan, &host.run_ids, view_dim)?;
     if advisor.advises_any() {
-        wait_for_advisor(session, &keys)?;
+        wait_for_advisor(session, &keys, plan, &host.run_ids)?;
     }
     if advisor.has_reuse_first() && !advisor.wait_for_model(MODEL_WAIT) {
         tracing::warn!(
@@ -334,24 +334,48 @@ fn fetch_first_weights(
     Ok(true)
 }
 
-/// Waits for the advisor's token (it fits its clusters first); without one, advised runs go on
-/// without advice until one answers.
-fn wait_for_advisor(session: &zenoh::Session, keys: &Keys) -> Result<()> {
+/// Waits for the tokens of the advisor shards that serve this process's advised runs (each
+/// fits its clusters first); without them, advised runs go on without advice until one answers.
+fn wait_for_advisor(
+    session: &zenoh::Session,
+    keys: &Keys,
+    plan: &Plan,
+    runs: &[u32],
+) -> Result<()> {
+    let count = plan.config.shards.advisor.max(1);
+    let wanted: BTreeSet<u32> = runs
+        .iter()
+        .filter(|&&r| plan.runs[r as usize].agent != bpa_protocol::plan::AgentKind::Baseline)
+        .map(|&r| Shard::of_run(r, count).index)
+        .collect();
     let until = Instant::now() + ADVISOR_WAIT;
+    let mut seen = BTreeSet::new();
     while Instant::now() < until {
         let tokens = session
             .liveliness()
-            .get(keys.alive(Role::Advisor))
+            .get(keys.alive_shards(Role::Advisor))
             .timeout(Duration::from_millis(500))
             .wait()
             .map_err(|e| anyhow::anyhow!("looking for the advisor: {e}"))?;
-        if tokens.recv().is_ok_and(|r| r.result().is_ok()) {
+        while let Ok(reply) = tokens.recv() {
+            if let Ok(sample) = reply.result()
+                && let Some(i) = keys.shard_of_token(Role::Advisor, sample.key_expr().as_str())
+            {
+                seen.insert(i);
+            }
+        }
+        if wanted.is_subset(&seen) {
             return Ok(());
         }
         std::thread::sleep(Duration::from_millis(100));
     }
+    let missing: Vec<String> = wanted
+        .difference(&seen)
+        .map(|i| format!("{i}/{count}"))
+        .collect();
     tracing::warn!(
-        "no advisor within {ADVISOR_WAIT:?}: advised runs go on without advice until one answers"
+        "no advisor within {ADVISOR_WAIT:?} (shards not seen: {}): advised runs go on without advice until one answers",
+        missing.join(", ")
     );
     Ok(())
 }

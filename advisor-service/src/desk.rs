@@ -113,6 +113,10 @@ impl Desk {
     /// A pool actor died: run `run` goes back to its checkpoint at `episode`, under `lease`;
     /// nothing to do when that lease is already in force (its first query came first).
     pub fn roll_back(&mut self, run: u32, episode: u64, lease: u32) -> Result<()> {
+        // A baseline run, or another advisor shard's.
+        if !self.core.serves(run) {
+            return Ok(());
+        }
         if self.leases.get(&run).is_some_and(|&known| known >= lease) {
             return Ok(());
         }

@@ -64,10 +64,19 @@ pub struct PprOutbox {
 }
 
 impl PprOutbox {
-    /// A publisher for each persistent run of `plan`.
-    pub fn declare(session: &zenoh::Session, keys: &Keys, plan: &Plan) -> Result<Self> {
+    /// A publisher for each persistent run of `plan` that `serves`.
+    pub fn declare(
+        session: &zenoh::Session,
+        keys: &Keys,
+        plan: &Plan,
+        serves: impl Fn(u32) -> bool,
+    ) -> Result<Self> {
         let mut publishers = BTreeMap::new();
-        for run in plan.runs.iter().filter(|r| r.agent.keeps_advice()) {
+        for run in plan
+            .runs
+            .iter()
+            .filter(|r| r.agent.keeps_advice() && serves(r.index))
+        {
             let publisher = session
                 .declare_publisher(keys.run_channel(&run.name, Channel::Ppr))
                 .congestion_control(CongestionControl::Block)

@@ -14,6 +14,7 @@ use bpa_protocol::inbox::{LauncherWatch, poll_rollbacks};
 use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::plan::{AgentKind, Plan, PprStores};
 use bpa_protocol::rejects::{Reason, Rejects};
+use bpa_protocol::shards::Shard;
 use bpa_protocol::{Keys, encode};
 
 use bpa_envs::expert::{expert_of, expert_visits};
@@ -191,11 +192,13 @@ const PPR_PUBLISH_EVERY: Duration = Duration::from_millis(20);
 pub fn run(
     plan: &Plan,
     session: &zenoh::Session,
-    core: AdvisorCore,
+    mut core: AdvisorCore,
+    shard: Shard,
     follow_launcher: bool,
     saving: Option<crate::saving::Saving>,
     resume: &bpa_protocol::checkpoint::ResumePoints,
 ) -> Result<AdvisorReport> {
+    core.keep_shard(shard);
     let keys = Keys::new(&plan.config.name)?;
     // The experiment's model, and one per k of a `[grid] clusters` axis (`?k=`).
     let mut cluster_models = BTreeMap::new();
@@ -208,7 +211,14 @@ pub fn run(
             cluster_models.insert(Some(k), encode(&model)?);
         }
     }
-    let ppr = PprOutbox::declare(session, &keys, plan)?;
+    let ppr = PprOutbox::declare(session, &keys, plan, |run| core.serves(run))?;
+    // A human run's queries come on the run's own key: one queryable per run served.
+    let run_keys: Vec<String> = plan
+        .runs
+        .iter()
+        .filter(|r| r.agent != AgentKind::Baseline && core.serves(r.index))
+        .map(|r| keys.run_channel(&r.name, Channel::Advice))
+        .collect();
     let desk: SharedDesk = Arc::new(Mutex::new(Desk::new(
         plan,
         session,
@@ -218,24 +228,36 @@ pub fn run(
         resume,
     )));
     let (tx, incoming) = std::sync::mpsc::sync_channel(1024);
-    let _queries = session
-        .declare_queryable(keys.all_runs(Channel::Advice))
-        .callback(move |q| {
-            let _ = tx.send(q);
-        })
-        .wait()
-        .map_err(|e| anyhow!("declaring the advice queryable: {e}"))?;
+    let mut _queries = Vec::with_capacity(run_keys.len());
+    for key in run_keys {
+        let tx = tx.clone();
+        _queries.push(
+            session
+                .declare_queryable(&key)
+                .callback(move |q| {
+                    let _ = tx.send(q);
+                })
+                .wait()
+                .map_err(|e| anyhow!("declaring the advice queryable {key}: {e}"))?,
+        );
+    }
     let round_desk = desk.clone();
     let rounds = session
-        .declare_queryable(keys.advice_round())
+        .declare_queryable(keys.advice_round(shard.index))
         .callback(move |q| crate::desk::serve_round(&round_desk, q))
         .wait()
         .map_err(|e| anyhow!("declaring the advice-round queryable: {e}"))?;
-    let cluster_queries = session
-        .declare_queryable(keys.clusters())
-        .with(FifoChannel::new(64))
-        .wait()
-        .map_err(|e| anyhow!("declaring the clusters queryable: {e}"))?;
+    // Every shard fits the same model (the fit is seeded); shard 0 serves it.
+    let cluster_queries = match shard.index {
+        0 => Some(
+            session
+                .declare_queryable(keys.clusters())
+                .with(FifoChannel::new(64))
+                .wait()
+                .map_err(|e| anyhow!("declaring the clusters queryable: {e}"))?,
+        ),
+        _ => None,
+    };
     let control = session
         .declare_subscriber(keys.control())
         .with(FifoChannel::new(64))
@@ -245,10 +267,10 @@ pub fn run(
         .map_err(|e| anyhow!("watching the launcher: {e}"))?;
     let _alive = session
         .liveliness()
-        .declare_token(keys.alive(Role::Advisor))
+        .declare_token(keys.alive_shard(Role::Advisor, shard.index))
         .wait()
         .map_err(|e| anyhow!("declaring the advisor token: {e}"))?;
-    tracing::info!("advisor ready");
+    tracing::info!(shard = %shard, "advisor ready");
     // What this thread refused (cluster queries, control, PPR updates that did not encode).
     let mut rejects = Rejects::default();
     let mut rollbacks = Vec::new();
@@ -274,7 +296,7 @@ pub fn run(
         if let Some(reason) = launcher.gone() {
             break reason;
         }
-        while let Ok(Some(q)) = cluster_queries.try_recv() {
+        while let Some(Ok(Some(q))) = cluster_queries.as_ref().map(|c| c.try_recv()) {
             answer_clusters(&q, &cluster_models, &mut rejects);
         }
         match incoming.recv_timeout(wait) {

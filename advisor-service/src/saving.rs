@@ -38,7 +38,7 @@ pub fn load_clusters(root: &Path) -> Result<Clusters> {
     })
 }
 
-/// Takes each advised run of `resume` up at its checkpoint; a missing or corrupt one is an
+/// Takes each advised run of `resume` that `core` serves up at its checkpoint; a missing or corrupt one is an
 /// error that names the file (the launcher chose the episode from files it read whole).
 pub fn restore_runs(
     core: &mut AdvisorCore,
@@ -48,6 +48,9 @@ pub fn restore_runs(
 ) -> Result<()> {
     let total = plan.run_episodes_in_all();
     for run in plan.runs.iter().filter(|r| r.agent != AgentKind::Baseline) {
+        if !core.serves(run.index) {
+            continue; // another advisor shard's
+        }
         let at = resume.episode_of(&run.name);
         if at == 0 || at >= total {
             continue;

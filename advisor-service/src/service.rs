@@ -182,6 +182,16 @@ impl AdvisorCore {
         self.runs.insert(run, advisor);
     }
 
+    /// Keeps only the runs `shard` serves (an advisor shard, [`bpa_protocol::shards`]).
+    pub fn keep_shard(&mut self, shard: bpa_protocol::shards::Shard) {
+        self.runs.retain(|&run, _| shard.owns(run));
+    }
+
+    /// Whether `run` is served here.
+    pub fn serves(&self, run: u32) -> bool {
+        self.runs.contains_key(&run)
+    }
+
     /// The advisor of `run`.
     pub fn run(&self, run: u32) -> Option<&RunAdvisor> {
         self.runs.get(&run)

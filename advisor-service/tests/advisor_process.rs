@@ -79,6 +79,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
             &thread_plan,
             &server,
             core,
+            bpa_protocol::shards::Shard::default(),
             false,
             None,
             &Default::default(),
@@ -91,7 +92,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     loop {
         let tokens = client
             .liveliness()
-            .get(keys.alive(Role::Advisor))
+            .get(keys.alive_shard(Role::Advisor, 0))
             .timeout(Duration::from_millis(200))
             .wait()
             .unwrap();
@@ -140,7 +141,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     let round = |queries: Vec<AdviceQuery>| encode(&AdviceRound { queries }).unwrap();
     let both: AdviceRoundReply = ask_on(
         &client,
-        &keys.advice_round(),
+        &keys.advice_round(0),
         round(vec![query(0, 2), query(1, 1)]),
     )
     .expect("a round's reply");
@@ -169,7 +170,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     };
     let rolled: AdviceRoundReply = ask_on(
         &client,
-        &keys.advice_round(),
+        &keys.advice_round(0),
         round(vec![newer, query(0, 0)]),
     )
     .expect("a round's reply");
@@ -187,7 +188,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     };
     let partial: AdviceRoundReply = ask_on(
         &client,
-        &keys.advice_round(),
+        &keys.advice_round(0),
         round(vec![stale, query(0, 0)]),
     )
     .expect("a round's reply");
@@ -196,7 +197,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
         vec![0]
     );
     assert!(
-        ask_on::<AdviceRoundReply>(&client, &keys.advice_round(), b"garbage".to_vec()).is_none()
+        ask_on::<AdviceRoundReply>(&client, &keys.advice_round(0), b"garbage".to_vec()).is_none()
     );
 
     client

@@ -66,6 +66,13 @@ pub enum Command {
     /// Make the keys of an experiment that spans several hosts.
     #[command(subcommand)]
     Keys(KeysCommand),
+    /// Connect once to HOST:PORT (the launcher's check that every node of a Slurm job reaches
+    /// it).
+    #[command(hide = true)]
+    Reach {
+        /// HOST:PORT
+        addr: String,
+    },
 }
 
 #[derive(Subcommand)]
@@ -93,6 +100,10 @@ pub struct RunArgs {
     /// Replace the experiment's existing results folder.
     #[arg(long)]
     pub overwrite: bool,
+    /// Take the experiment up where it stopped when OUT/NAME already holds it (as `bpa resume
+    /// OUT/NAME` does), else start it: what a Slurm job submitted again, or requeued, does.
+    #[arg(long, conflicts_with = "overwrite")]
+    pub resume: bool,
     #[command(flatten)]
     pub launch: LaunchFlags,
 }
@@ -121,6 +132,10 @@ pub struct LaunchFlags {
     /// learner`; `bpa resume` keeps the experiment's own).
     #[arg(long, value_name = "N")]
     pub learner_shards: Option<u32>,
+    /// Advisor processes that share the runs, run index modulo M (overrides `[shards]
+    /// advisor`; `bpa resume` keeps the experiment's own).
+    #[arg(long, value_name = "M")]
+    pub advisor_shards: Option<u32>,
     /// Which roles to start here (comma separated); the others are started by hand. `human`
     /// starts only when the grid has human runs.
     #[arg(long, default_value = "learner,actors,advisor,human", value_delimiter = ',', value_parser = ["learner", "actors", "advisor", "human"])]
@@ -141,6 +156,12 @@ pub struct LaunchFlags {
     /// No progress bars (one line per finished run instead).
     #[arg(long)]
     pub no_progress: bool,
+    /// Run across the nodes of the Slurm job this runs in (deploy/slurm/bpa.sbatch): the
+    /// launcher here, learner and advisor shards spread over the nodes and actors of the pool on
+    /// every node, each an `srun` step; endpoints from `scontrol`. The results folder must be
+    /// on a file system every node shares.
+    #[arg(long)]
+    pub slurm: bool,
     #[command(flatten)]
     pub zenoh: ZenohFlags,
 }
@@ -154,15 +175,39 @@ fn write_report(path: Option<&Path>, report: ProcessReport) -> Result<()> {
 }
 
 pub fn main(cli: Cli) -> Result<()> {
+    let role = matches!(
+        cli.command,
+        Command::Learner(_) | Command::Actor(_) | Command::Advisor(_) | Command::Human(_)
+    );
+    if role && std::env::var_os(bpa_launch::children::SUPERVISED_ENV).is_some() {
+        // A SIGTERM to every process of an experiment at once (scancel, a shutdown) reaches its
+        // launcher too, which stops the roles in order, so that they keep what they hold and
+        // report; a role whose launcher is gone stops by itself (it follows its token).
+        // SAFETY: signal(2) with SIG_IGN installs no handler code; nothing else here changes
+        // SIGTERM's disposition.
+        unsafe { libc::signal(libc::SIGTERM, libc::SIG_IGN) };
+    }
     match cli.command {
         Command::Run(a) => {
             let plan = load_plan(&a.experiment)?;
+            let started = a.out.join(&plan.config.name);
+            if a.resume && started.join("plan.json").exists() {
+                let plan = results_plan(&started)?;
+                let options = run_options(&a.launch, &plan)?;
+                let (dir, summary) =
+                    bpa_launch::launcher::resume_experiment(&started, plan, &options)?;
+                print_results(&dir, &summary);
+                return Ok(());
+            }
             let mut options = run_options(&a.launch, &plan)?;
             options.out = a.out;
             options.overwrite = a.overwrite;
             let (dir, summary) = run_experiment(plan, &options)?;
             print_results(&dir, &summary);
             Ok(())
+        }
+        Command::Reach { addr } => {
+            bpa_launch::slurm_reach::reach(&addr, bpa_launch::slurm_reach::REACH_TIMEOUT)
         }
         Command::Resume(a) => {
             let plan = results_plan(&a.dir)?;
@@ -196,7 +241,7 @@ pub fn main(cli: Cli) -> Result<()> {
 /// `bpa learner`: the learner process, its report at exit.
 fn run_learner(a: LearnerArgs) -> Result<()> {
     let plan = load_plan(&a.role.plan)?;
-    let shard = learner_shard(a.shard.as_deref(), &plan)?;
+    let shard = shard_of(a.shard.as_deref(), Role::Learner, &plan)?;
     let session = a.role.open_session(&plan, Role::Learner.name())?;
     let options = bpa_learner::process::LearnerOptions {
         checkpoint_dir: a.checkpoints,
@@ -212,7 +257,7 @@ fn run_learner(a: LearnerArgs) -> Result<()> {
     write_report(
         a.role.report.as_deref(),
         ProcessReport {
-            role: "learner".into(),
+            role: shard.process_name(Role::Learner.name()),
             rejected: r.rejected,
             peak_rss_mb: peak_rss_mb(),
             stop_reason: r.stop_reason,
@@ -277,6 +322,7 @@ fn run_actor(a: ActorArgs) -> Result<()> {
 /// advisor process, its report at exit.
 fn run_advisor(a: AdvisorArgs) -> Result<()> {
     let plan = load_plan(&a.role.plan)?;
+    let shard = shard_of(a.shard.as_deref(), Role::Advisor, &plan)?;
     let resume = read_resume(a.service.resume.as_deref())?;
     let root = a
         .out
@@ -296,9 +342,11 @@ fn run_advisor(a: AdvisorArgs) -> Result<()> {
     };
     let refit = saved.is_none();
     let (mut core, fitted) = bpa_advisor::process::build(&plan, saved)?;
+    core.keep_shard(shard);
     let mut saving = None;
     if let (Some(dir), Some(root)) = (&a.out, &root) {
-        if refit {
+        // Every shard fits the same model (the fit is seeded); shard 0 writes it.
+        if refit && shard.index == 0 {
             bpa_results::report::write_advisor_fit(dir, &fitted)?;
             bpa_advisor::saving::save_clusters(root, core.clusters())?;
         }
@@ -315,6 +363,7 @@ fn run_advisor(a: AdvisorArgs) -> Result<()> {
         &plan,
         &session,
         core,
+        shard,
         !a.service.standalone,
         saving,
         &resume,
@@ -324,7 +373,7 @@ fn run_advisor(a: AdvisorArgs) -> Result<()> {
     write_report(
         a.role.report.as_deref(),
         ProcessReport {
-            role: "advisor".into(),
+            role: shard.process_name(Role::Advisor.name()),
             rejected: r.rejected,
             peak_rss_mb: peak_rss_mb(),
             stop_reason: r.stop_reason,
@@ -401,19 +450,24 @@ fn keys_init(dir: &Path, router_listen: &str) -> Result<()> {
 }
 
 /// The learner shard `--shard` names, checked against the experiment's `[shards] learner`.
-fn learner_shard(given: Option<&str>, plan: &bpa_protocol::plan::Plan) -> Result<Shard> {
-    let count = plan.config.shards.learner;
+fn shard_of(given: Option<&str>, role: Role, plan: &bpa_protocol::plan::Plan) -> Result<Shard> {
+    let shards = &plan.config.shards;
+    let count = match role {
+        Role::Advisor => shards.advisor,
+        _ => shards.learner,
+    };
+    let name = role.name();
     let shard = match given {
         Some(text) => Shard::parse(text)?,
         None if count == 1 => Shard::default(),
         None => bail!(
-            "experiment `{}` has {count} learner shards: give --shard I/{count}",
+            "experiment `{}` has {count} {name} shards: give --shard I/{count}",
             plan.config.name
         ),
     };
     if shard.count != count {
         bail!(
-            "--shard {shard}: experiment `{}` has {count} learner shard(s) (`[shards] learner`): give I/{count}",
+            "--shard {shard}: experiment `{}` has {count} {name} shard(s) (`[shards] {name}`): give I/{count}",
             plan.config.name
         );
     }
@@ -446,6 +500,11 @@ fn run_options(a: &LaunchFlags, plan: &bpa_protocol::plan::Plan) -> Result<RunOp
         actor_processes: a.actor_processes,
         learner_workers: a.learner_workers,
         learner_shards: a.learner_shards,
+        advisor_shards: a.advisor_shards,
+        slurm: match a.slurm {
+            true => Some(bpa_launch::slurm::Allocation::from_env()?),
+            false => None,
+        },
         overwrite: false,
         progress: !a.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
     })

@@ -8,7 +8,7 @@
 //! |---|---|---|---|
 //! | launcher | `control` | `leases` | `alive/launcher` |
 //! | learner | `<run>/weights` | `<run>/weights` | `alive/learner/<shard>` |
-//! | advisor | `<run>/ppr`, `<run>/advice-log` | `<run>/advice`, `advice-round`, `clusters` | `alive/advisor` |
+//! | advisor | `<run>/ppr`, `<run>/advice-log` | `<run>/advice`, `advice-round/<shard>`, `clusters` | `alive/advisor/<shard>` |
 //! | actor | `<run>/transitions`, `<run>/stats` | — | `alive/actor/<id>` |
 //! | human | — | `<run>/human` | `alive/human` |
 //! | router | everything: it forwards the others' traffic | | |
@@ -65,8 +65,8 @@ fn grants() -> Vec<Grant> {
         Grant {
             who: Role::Advisor.name(),
             puts: vec![run(Channel::Ppr), run(Channel::AdviceLog)],
-            answers: vec![run(Channel::Advice), k.advice_round(), k.clusters()],
-            tokens: vec![k.alive(Role::Advisor)],
+            answers: vec![run(Channel::Advice), k.advice_rounds(), k.clusters()],
+            tokens: vec![k.alive_shards(Role::Advisor)],
         },
         Grant {
             who: ACTOR,
@@ -200,8 +200,9 @@ mod tests {
         assert!(may("learner", "reply", "bpa/*/*/weights"));
         assert!(!may("actor", "put", "bpa/*/*/weights"));
         assert!(!may("actor", "reply", "bpa/*/*/advice"));
-        assert!(!may("actor", "declare_queryable", "bpa/*/advice-round"));
-        assert!(may("advisor", "declare_queryable", "bpa/*/advice-round"));
+        assert!(!may("actor", "declare_queryable", "bpa/*/advice-round/*"));
+        assert!(may("advisor", "declare_queryable", "bpa/*/advice-round/*"));
+        assert!(may("advisor", "liveliness_token", "bpa/*/alive/advisor/*"));
         assert!(may("advisor", "put", "bpa/*/*/ppr"));
         assert!(!may("human", "put", "bpa/*/*/ppr"));
         assert!(may("launcher", "put", "bpa/*/control"));

@@ -10,7 +10,12 @@
 //! | `bpa/<exp>/<run>/human` | human node (queryable) | [`HumanQuery`](crate::messages::HumanQuery) → [`HumanAnswer`](crate::messages::HumanAnswer) |
 //! | `bpa/<exp>/<run>/advice-log` | advisor service (human runs) | [`AdviceRecord`](crate::messages::AdviceRecord) |
 //! | `bpa/<exp>/control` | launcher | [`Control`](crate::messages::Control) |
-//! | `bpa/<exp>/alive/<role>` | every process (liveliness token) | presence |
+//! | `bpa/<exp>/advice-round/<shard>` | advisor shard (queryable) | [`AdviceRound`](crate::messages::AdviceRound) → [`AdviceRoundReply`](crate::messages::AdviceRoundReply) |
+//! | `bpa/<exp>/clusters` | advisor shard 0 (queryable) | [`ClusterModel`](crate::messages::ClusterModel) |
+//! | `bpa/<exp>/leases` | launcher (queryable) | [`LeaseRequest`](crate::messages::LeaseRequest) → [`LeaseGrant`](crate::messages::LeaseGrant) |
+//! | `bpa/<exp>/alive/<role>` | launcher, human node (liveliness token) | presence |
+//! | `bpa/<exp>/alive/<role>/<shard>` | learner and advisor shards (liveliness token) | presence |
+//! | `bpa/<exp>/alive/actor/<id>` | actor of the pool (liveliness token) | its leases |
 
 /// The per-run channels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -148,10 +153,15 @@ impl Keys {
         format!("{ROOT}/{}/*/{}", self.experiment, channel.name())
     }
 
-    /// `bpa/<exp>/advice-round`: the advisor's queryable for advice rounds (every simulated
-    /// advised run of an actor process in one query).
-    pub fn advice_round(&self) -> String {
-        format!("{ROOT}/{}/advice-round", self.experiment)
+    /// `bpa/<exp>/advice-round/<shard>`: advisor shard `shard`'s queryable for advice rounds
+    /// (every simulated advised run of an actor process that the shard serves, in one query).
+    pub fn advice_round(&self, shard: u32) -> String {
+        format!("{ROOT}/{}/advice-round/{shard}", self.experiment)
+    }
+
+    /// `bpa/<exp>/advice-round/*`: every advisor shard's round queryable.
+    pub fn advice_rounds(&self) -> String {
+        format!("{ROOT}/{}/advice-round/*", self.experiment)
     }
 
     /// `bpa/<exp>/control`
@@ -176,7 +186,7 @@ impl Keys {
     }
 
     /// `bpa/<exp>/alive/<role>/<shard>`: the liveliness token of one shard of a sharded role
-    /// (the learner, [`crate::shards`]).
+    /// (the learner, the advisor: [`crate::shards`]).
     pub fn alive_shard(&self, role: Role, shard: u32) -> String {
         format!("{}/{shard}", self.alive(role))
     }

@@ -1,5 +1,5 @@
 //! How the learner's and the advisor's runs are divided among processes (`[shards]`,
-//! `bpa learner --shard I/N`): shard `I` of `N` serves the runs whose index is `I` modulo `N`,
+//! `bpa learner --shard I/N`, `bpa advisor --shard I/M`): shard `I` of `N` serves the runs whose index is `I` modulo `N`,
 //! the same on every host. Each shard declares its own liveliness token
 //! (`alive/<role>/<I>`), so an actor waits for, and watches, the shards of its own runs only.
 
@@ -16,11 +16,17 @@ pub struct ShardsConfig {
     /// Learner processes (`bpa run --learner-shards N`); 1: one learner serves every run.
     #[serde(default = "one")]
     pub learner: u32,
+    /// Advisor processes (`bpa run --advisor-shards M`); 1: one advisor serves every run.
+    #[serde(default = "one")]
+    pub advisor: u32,
 }
 
 impl Default for ShardsConfig {
     fn default() -> Self {
-        ShardsConfig { learner: one() }
+        ShardsConfig {
+            learner: one(),
+            advisor: one(),
+        }
     }
 }
 
@@ -28,17 +34,21 @@ impl ShardsConfig {
     /// At least one shard, and no more than there are runs (a shard with no run would serve
     /// nothing); an error names the field.
     pub fn check(&self, runs: usize) -> Result<(), (&'static str, String)> {
-        if self.learner == 0 {
-            return Err(("shards.learner", "must be at least 1".into()));
-        }
-        if self.learner as usize > runs.max(1) {
-            return Err((
-                "shards.learner",
-                format!(
-                    "{} shards for {runs} runs: a shard would serve no run (at most {runs})",
-                    self.learner
-                ),
-            ));
+        for (field, count) in [
+            ("shards.learner", self.learner),
+            ("shards.advisor", self.advisor),
+        ] {
+            if count == 0 {
+                return Err((field, "must be at least 1".into()));
+            }
+            if count as usize > runs.max(1) {
+                return Err((
+                    field,
+                    format!(
+                        "{count} shards for {runs} runs: a shard would serve no run (at most {runs})"
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -81,6 +91,15 @@ impl Shard {
     /// Whether this shard serves the run with index `run`.
     pub fn owns(&self, run: u32) -> bool {
         run % self.count.max(1) == self.index
+    }
+
+    /// The process name of this shard of `role` (`learner`, `advisor`): the role's own name
+    /// when it is not sharded, else `<role>-<index>`.
+    pub fn process_name(&self, role: &str) -> String {
+        match self.count {
+            0 | 1 => role.to_string(),
+            _ => format!("{role}-{}", self.index),
+        }
     }
 
     /// Parses `I/N` (shard `I` of `N`, from 0).
@@ -131,9 +150,19 @@ mod tests {
             let e = Shard::parse(bad).unwrap_err().to_string();
             assert!(e.starts_with(&format!("--shard {bad}:")), "{e}");
         }
-        assert!(ShardsConfig { learner: 0 }.check(4).is_err());
-        let e = ShardsConfig { learner: 5 }.check(4).unwrap_err();
+        let shards = |learner, advisor| ShardsConfig { learner, advisor };
+        assert!(shards(0, 1).check(4).is_err());
+        let e = shards(5, 1).check(4).unwrap_err();
         assert_eq!(e.0, "shards.learner");
-        assert!(ShardsConfig { learner: 4 }.check(4).is_ok());
+        let e = shards(1, 0).check(4).unwrap_err();
+        assert_eq!(e.0, "shards.advisor");
+        let e = shards(2, 5).check(4).unwrap_err();
+        assert_eq!(e.0, "shards.advisor");
+        assert!(shards(4, 4).check(4).is_ok());
+        assert_eq!(
+            Shard { index: 1, count: 2 }.process_name("advisor"),
+            "advisor-1"
+        );
+        assert_eq!(Shard::default().process_name("learner"), "learner");
     }
 }

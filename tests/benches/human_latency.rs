@@ -107,6 +107,7 @@ fn bench_human(steps: usize) -> Result<serde_json::Value> {
             &advisor_plan,
             &advisor_session,
             core,
+            bpa_protocol::shards::Shard::default(),
             false,
             None,
             &Default::default(),

@@ -9,6 +9,7 @@
 
 pub mod browser;
 pub mod human;
+pub mod slurm_cluster;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};

@@ -48,7 +48,7 @@ fn ctrl_c_stops_every_process_and_writes_the_report_of_what_finished() {
         "children stopped promptly"
     );
     assert!(
-        err.contains("interrupted (Ctrl-C)") && err.contains(&dir.display().to_string()),
+        err.contains("interrupted (Ctrl-C or SIGTERM)") && err.contains(&dir.display().to_string()),
         "{err}"
     );
     assert!(!err.contains("was killed"), "{err}");
@@ -58,6 +58,9 @@ fn ctrl_c_stops_every_process_and_writes_the_report_of_what_finished() {
     for role in ["learner", "advisor", "actor-0"] {
         let report = std::fs::read_to_string(dir.join(format!("logs/{role}.json")))
             .unwrap_or_else(|e| panic!("{role} wrote no report: {e}"));
-        assert!(report.contains("interrupted (Ctrl-C)"), "{role}: {report}");
+        assert!(
+            report.contains("interrupted (Ctrl-C or SIGTERM)"),
+            "{role}: {report}"
+        );
     }
 }

@@ -16,15 +16,18 @@ use bpa_protocol::rejects::Rejects;
 use bpa_protocol::session::SessionArgs;
 
 use crate::launcher::{RunOptions, peak_rss_mb};
-use crate::role_args::{
-    ActorArgs, AdvisorArgs, HumanArgs, RoleArgs, ServiceFlags, ZenohFlags, command_line,
-};
-use crate::shard_restarts::{learner_name, spawn_learner};
+use crate::role_args::{ActorArgs, HumanArgs, RoleArgs, ZenohFlags, command_line};
+use crate::shard_restarts::{advisor_name, learner_name, spawn_advisor, spawn_learner};
+use crate::slurm::{Allocation, Node, endpoint_on};
 use bpa_results::report::ProcessReport;
 
 /// The environment variable a launcher hands its human node the token in (not on the
 /// command line, where other users of the machine could read it).
 pub const TOKEN_ENV: &str = "BPA_HUMAN_TOKEN";
+
+/// Set in the environment of every child a launcher starts: such a role leaves stopping to its
+/// launcher and ignores SIGTERM (`bpa learner`, `actor`, `advisor` and `human` look for it).
+pub const SUPERVISED_ENV: &str = "BPA_SUPERVISED";
 
 /// How long a finished actor's last stats may take to arrive.
 const STATS_GRACE: Duration = Duration::from_secs(10);
@@ -33,6 +36,8 @@ const STATS_GRACE: Duration = Duration::from_secs(10);
 const ACTOR_FINISH_GRACE: Duration = Duration::from_secs(330);
 /// The exit code of a Rust process that panicked.
 const PANIC_EXIT_CODE: i32 = 101;
+/// Exit codes above this are 128 + the signal that killed a process (a shell's, `srun`'s).
+const SIGNAL_EXIT_BASE: i32 = 128;
 /// How long children get to exit after `Stop`.
 pub(crate) const EXIT_GRACE: Duration = Duration::from_secs(30);
 /// How long they get after `Restart`. Less: what they hold is thrown away (every run rolls back
@@ -70,9 +75,13 @@ impl ChildProc {
     }
 }
 
-/// Killed by a signal, or a panic, rather than an error it reported.
+/// Killed by a signal, or a panic, rather than an error it reported. An `srun` step killed by
+/// a signal exits with 128 + the signal, as a shell reports it.
 pub(crate) fn crashed(status: ExitStatus) -> bool {
-    status.signal().is_some() || status.code() == Some(PANIC_EXIT_CODE)
+    status.signal().is_some()
+        || status
+            .code()
+            .is_some_and(|c| c == PANIC_EXIT_CODE || c > SIGNAL_EXIT_BASE)
 }
 
 fn tail(path: &Path, lines: usize) -> String {
@@ -88,16 +97,46 @@ pub(crate) struct Spawner {
     logs: PathBuf,
     /// The children's zenoh settings ([`SessionArgs::for_children`]).
     session: SessionArgs,
+    /// `--slurm`: the job's nodes (each child an `srun` step on its node), and the learner
+    /// shards (the layout of [`Allocation::node_of`]).
+    slurm: Option<(Allocation, u32)>,
 }
 
 impl Spawner {
-    pub(crate) fn new(out: &Path, session: &SessionArgs) -> Result<Self> {
+    pub(crate) fn new(
+        out: &Path,
+        session: &SessionArgs,
+        plan: &Plan,
+        slurm: Option<&Allocation>,
+    ) -> Result<Self> {
         Ok(Spawner {
             exe: std::env::current_exe().context("locating the bpa binary")?,
             plan_path: out.join("plan.json"),
             logs: out.join("logs"),
             session: session.for_children(),
+            slurm: slurm.map(|a| (a.clone(), plan.config.shards.learner)),
         })
+    }
+
+    /// The node of the Slurm job that child `role` runs on (`--slurm`).
+    fn node_of(&self, role: &str) -> Option<&Node> {
+        self.slurm
+            .as_ref()
+            .map(|(a, shards)| a.node_of(role, *shards))
+    }
+
+    /// The zenoh settings of child `role`: the launcher's for children; on another node of a
+    /// Slurm job, listening on that node's address instead (on ports of its own).
+    fn session_of(&self, role: &str) -> SessionArgs {
+        let mut session = self.session.clone();
+        if let Some(node) = self.node_of(role) {
+            session.listen = session
+                .listen
+                .iter()
+                .map(|l| endpoint_on(l, &node.addr))
+                .collect();
+        }
+        session
     }
 
     /// Where the child `role` writes its exit report: `logs/<role>.json`.
@@ -111,7 +150,7 @@ impl Spawner {
         RoleArgs {
             plan: self.plan_path.clone(),
             report: Some(self.report_of(role)),
-            zenoh: ZenohFlags::of(&self.session),
+            zenoh: ZenohFlags::of(&self.session_of(role)),
         }
     }
 
@@ -127,7 +166,15 @@ impl Spawner {
     ) -> Result<ChildProc> {
         let log = self.logs.join(format!("{role}.log"));
         let report = self.report_of(role);
-        let mut cmd = Command::new(&self.exe);
+        let mut cmd = match self.slurm.as_ref().zip(self.node_of(role)) {
+            Some(((allocation, _), node)) => {
+                bpa_protocol::errln!("{role}: an srun step on {} ({})", node.name, node.addr);
+                let mut srun = Command::new("srun");
+                srun.args(allocation.srun_args(node, role)).arg(&self.exe);
+                srun
+            }
+            None => Command::new(&self.exe),
+        };
         cmd.arg(role.split('-').next().unwrap_or(role))
             .args(command_line(args)?);
         let child = cmd
@@ -138,6 +185,7 @@ impl Spawner {
                 "RUST_LOG",
                 std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
             )
+            .env(SUPERVISED_ENV, "1")
             .envs(envs.iter().copied())
             // Their own process group: a terminal's Ctrl-C reaches the launcher only, which
             // stops them in order (and a child whose launcher vanished exits by itself).
@@ -191,7 +239,7 @@ pub(crate) fn fixed_runs(plan: &Plan, options: &RunOptions) -> Vec<bool> {
 /// The learner's workers when `--learner-workers` is not given. With an image network the
 /// updates are the experiment's cost (a CNN update takes about 40 ms of a core, an MLP's 0.2 ms),
 /// so the learner takes every core. With an MLP, sync runs go at the actors' pace, so it takes
-/// the cores the launcher's other children leave (one per actor process, one for the advisor),
+/// the cores the launcher's other children leave (one per actor process, one per advisor shard),
 /// at least 1. Measured on 2 cores (docs/ARCHITECTURE.md, *The learner's workers*).
 pub(crate) fn default_learner_workers(plan: &Plan, options: &RunOptions) -> u32 {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
@@ -207,7 +255,11 @@ pub(crate) fn default_learner_workers(plan: &Plan, options: &RunOptions) -> u32 
         .runs
         .iter()
         .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
-    let advisor = u32::from(options.spawn_advisor && advised);
+    let advisor = if options.spawn_advisor && advised {
+        plan.config.shards.advisor.max(1)
+    } else {
+        0
+    };
     cores.saturating_sub(actors + advisor).max(1)
 }
 
@@ -328,17 +380,19 @@ pub(crate) fn start_services(
         .iter()
         .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
     if options.spawn_advisor && advised {
-        let args = AdvisorArgs {
-            role: spawner.role_args("advisor"),
-            out: Some(out.to_path_buf()),
-            service: ServiceFlags {
-                resume: resume.clone(),
-                // The launcher prunes checkpoints when it runs the learner too.
-                no_prune: options.spawn_learner,
-                standalone: false,
-            },
-        };
-        children.push(spawner.spawn("advisor", &args, Vec::new(), &[])?);
+        let count = plan.config.shards.advisor.max(1);
+        for index in 0..count {
+            let name = advisor_name(index, count);
+            children.push(spawn_advisor(
+                plan,
+                out,
+                options,
+                spawner,
+                index,
+                &name,
+                resume.clone(),
+            )?);
+        }
     }
     if options.spawn_human && plan.human_runs().next().is_some() {
         let args = HumanArgs {

@@ -27,7 +27,7 @@ impl std::fmt::Display for Interrupted {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "interrupted (Ctrl-C): every process was stopped; what finished is in {} (report.md, summary.json); go on with: bpa resume {}",
+            "interrupted (Ctrl-C or SIGTERM): every process was stopped; what finished is in {} (report.md, summary.json); go on with: bpa resume {} (in a Slurm job: submit it again with --resume)",
             self.dir.display(),
             self.dir.display()
         )
@@ -64,6 +64,10 @@ pub struct RunOptions {
     pub learner_workers: Option<u32>,
     /// Override of `[shards] learner`.
     pub learner_shards: Option<u32>,
+    /// Override of `[shards] advisor`.
+    pub advisor_shards: Option<u32>,
+    /// `--slurm`: the Slurm job whose nodes the roles run on, each an `srun` step.
+    pub slurm: Option<crate::slurm::Allocation>,
     /// Replace an existing results folder.
     pub overwrite: bool,
     /// Draw progress bars (else one line per finished run).
@@ -88,6 +92,8 @@ impl RunOptions {
             actor_processes: None,
             learner_workers: None,
             learner_shards: None,
+            advisor_shards: None,
+            slurm: None,
             overwrite: false,
             progress: false,
         })
@@ -108,25 +114,38 @@ pub fn peak_rss_mb() -> f64 {
 /// folder.
 pub fn run_experiment(mut plan: Plan, options: &RunOptions) -> Result<(PathBuf, Summary)> {
     apply_actor_processes(&mut plan, options)?;
-    if let Some(n) = options.learner_shards {
-        plan.config.shards.learner = n;
-        plan.config
-            .shards
-            .check(plan.runs.len())
-            .map_err(|(_, m)| anyhow::anyhow!("--learner-shards {n}: {m}"))?;
+    let shards = &mut plan.config.shards;
+    for (flag, given, learner) in [
+        ("--learner-shards", options.learner_shards, true),
+        ("--advisor-shards", options.advisor_shards, false),
+    ] {
+        if let Some(n) = given {
+            match learner {
+                true => shards.learner = n,
+                false => shards.advisor = n,
+            }
+            shards
+                .check(plan.runs.len())
+                .map_err(|(_, m)| anyhow::anyhow!("{flag} {n}: {m}"))?;
+        }
     }
     check_session(&options.session)?;
     let out = prepare_results(&plan, options)?;
     run_plan(&plan, out, options, false)
 }
 
-/// `--actor-processes` over the plan's `actors.processes`.
+/// `--actor-processes` over the plan's `actors.processes`; in a Slurm job, at least one actor
+/// of the pool per node.
 fn apply_actor_processes(plan: &mut Plan, options: &RunOptions) -> Result<()> {
     if let Some(n) = options.actor_processes {
         if n == 0 {
             bail!("--actor-processes must be at least 1");
         }
         plan.config.actors.processes = n;
+    }
+    if let Some(allocation) = &options.slurm {
+        let actors = &mut plan.config.actors.processes;
+        *actors = crate::slurm::pool_actors(*actors, allocation.nodes.len());
     }
     Ok(())
 }
@@ -165,13 +184,16 @@ pub fn resume_experiment(
     options: &RunOptions,
 ) -> Result<(PathBuf, Summary)> {
     apply_actor_processes(&mut plan, options)?;
-    if let Some(n) = options.learner_shards
-        && n != plan.config.shards.learner
-    {
-        bail!(
-            "--learner-shards {n}: a resumed experiment keeps the learner shards it started with ({})",
-            plan.config.shards.learner
-        );
+    let shards = plan.config.shards;
+    for (flag, given, count) in [
+        ("--learner-shards", options.learner_shards, shards.learner),
+        ("--advisor-shards", options.advisor_shards, shards.advisor),
+    ] {
+        if let Some(n) = given
+            && n != count
+        {
+            bail!("{flag} {n}: a resumed experiment keeps the shards it started with ({count})");
+        }
     }
     let take = crate::resume::choose(&plan, dir);
     for why in &take.refused {

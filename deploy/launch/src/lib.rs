@@ -7,6 +7,8 @@
 //! - [`children`]: the child processes, one per role, as this same binary: starting them,
 //!   noticing one that died, stopping them.
 //! - [`shard_restarts`]: the learner shards, and one that crashed started again alone.
+//! - [`slurm`]: `--slurm`: the job's nodes, and which node each role's `srun` step runs on;
+//!   [`slurm_reach`]: every node reaches the launcher before a role starts.
 //! - [`pool`]: the actor pool's run leases.
 //! - [`resume`]: which checkpoint each run takes up again, and its CSVs cut back to match.
 //! - [`role_args`]: the command line of each role a launcher starts, parsed and written by the
@@ -23,4 +25,6 @@ pub mod progress;
 pub mod resume;
 pub mod role_args;
 pub mod shard_restarts;
+pub mod slurm;
+pub mod slurm_reach;
 pub mod supervisor;

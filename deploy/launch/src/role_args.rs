@@ -163,6 +163,10 @@ pub struct AdvisorArgs {
     #[command(flatten)]
     #[serde(flatten)]
     pub service: ServiceFlags,
+    /// Serve shard I of M of the runs: those whose index is I modulo M (M: the experiment's
+    /// `[shards] advisor`; needed when it is above 1). Shard 0 also serves the cluster model.
+    #[arg(long, value_name = "I/M")]
+    pub shard: Option<String>,
 }
 
 /// `bpa human`.
@@ -355,6 +359,7 @@ mod tests {
                 no_prune: false,
                 standalone: true,
             },
+            shard: Some("1/2".into()),
         });
         round_trip(&HumanArgs {
             role: role(true),

@@ -9,21 +9,24 @@ use std::time::Instant;
 use anyhow::Result;
 
 use bpa_protocol::checkpoint::ResumePoints;
+use bpa_protocol::keys::Role;
 use bpa_protocol::persist_config::SuperviseConfig;
 use bpa_protocol::plan::Plan;
 use bpa_protocol::shards::Shard;
 
 use crate::children::{ChildProc, Spawner, crashed, default_learner_workers};
 use crate::launcher::RunOptions;
-use crate::role_args::{LearnerArgs, ServiceFlags};
+use crate::role_args::{AdvisorArgs, LearnerArgs, ServiceFlags};
 
 /// The process name of learner shard `index` of `count`: `learner` when there is one (its
 /// report is `logs/learner.json`), else `learner-<index>`.
 pub(crate) fn learner_name(index: u32, count: u32) -> String {
-    match count {
-        0 | 1 => "learner".to_string(),
-        _ => format!("learner-{index}"),
-    }
+    Shard { index, count }.process_name(Role::Learner.name())
+}
+
+/// The process name of advisor shard `index` of `count`: `advisor`, or `advisor-<index>`.
+pub(crate) fn advisor_name(index: u32, count: u32) -> String {
+    Shard { index, count }.process_name(Role::Advisor.name())
 }
 
 /// Which shard a child of this name is (a successor `learner-1-r2` is shard 1), when the
@@ -65,6 +68,32 @@ pub(crate) fn spawn_learner(
             standalone: false,
         },
         workers: Some(workers),
+        shard: (count > 1).then(|| Shard { index, count }.to_string()),
+    };
+    spawner.spawn(name, &args, Vec::new(), &[])
+}
+
+/// Starts advisor shard `index` as the process `name`, taking up the runs of `resume` when
+/// given.
+pub(crate) fn spawn_advisor(
+    plan: &Plan,
+    out: &Path,
+    options: &RunOptions,
+    spawner: &Spawner,
+    index: u32,
+    name: &str,
+    resume: Option<PathBuf>,
+) -> Result<ChildProc> {
+    let count = plan.config.shards.advisor.max(1);
+    let args = AdvisorArgs {
+        role: spawner.role_args(name),
+        out: Some(out.to_path_buf()),
+        service: ServiceFlags {
+            resume,
+            // The launcher prunes checkpoints when it runs the learner too.
+            no_prune: options.spawn_learner,
+            standalone: false,
+        },
         shard: (count > 1).then(|| Shard { index, count }.to_string()),
     };
     spawner.spawn(name, &args, Vec::new(), &[])

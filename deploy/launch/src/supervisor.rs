@@ -28,7 +28,7 @@ use bpa_protocol::keys::{Channel, Role};
 use bpa_protocol::messages::{AdviceRecord, Control, EpisodeStats};
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::{Reason, Rejects};
-use bpa_protocol::session::{SessionArgs, free_loopback_port};
+use bpa_protocol::session::SessionArgs;
 use bpa_protocol::{Keys, encode};
 use bpa_results::report::{Summary, write_all};
 use bpa_results::restarts::{Restart, record_restart};
@@ -103,7 +103,13 @@ fn launcher_session(out: &Path, options: &RunOptions) -> Result<SessionArgs> {
         } else {
             "tcp"
         };
-        args.listen = vec![format!("{scheme}/127.0.0.1:{}", free_loopback_port()?)];
+        // In a Slurm job, on the address the job's other nodes reach this one at.
+        let host = match &options.slurm {
+            Some(allocation) => allocation.nodes[0].addr.clone(),
+            None => "127.0.0.1".to_string(),
+        };
+        let port = free_port(&host)?;
+        args.listen = vec![format!("{scheme}/{host}:{port}")];
     }
     let who = if args.mode.as_deref() == Some("router") {
         bpa_protocol::access::ROUTER
@@ -113,7 +119,15 @@ fn launcher_session(out: &Path, options: &RunOptions) -> Result<SessionArgs> {
     Ok(args.as_identity(who))
 }
 
-/// Sets the flag on the first Ctrl-C (SIGINT), from a thread of its own.
+/// A free TCP port on `host` (an address or a name of this machine).
+fn free_port(host: &str) -> Result<u16> {
+    let listener = std::net::TcpListener::bind((host, 0))
+        .map_err(|e| anyhow::anyhow!("finding a free port on {host}: {e}"))?;
+    Ok(listener.local_addr()?.port())
+}
+
+/// Sets the flag on the first Ctrl-C (SIGINT) or SIGTERM (what `scancel` and a shutdown send),
+/// from a thread of its own.
 fn watch_ctrl_c() -> Arc<AtomicBool> {
     let flag = Arc::new(AtomicBool::new(false));
     let set = flag.clone();
@@ -122,7 +136,18 @@ fn watch_ctrl_c() -> Arc<AtomicBool> {
         .build()
         .map(|rt| {
             std::thread::spawn(move || {
-                if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+                let stopped = rt.block_on(async {
+                    let Ok(mut term) =
+                        tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    else {
+                        return tokio::signal::ctrl_c().await.is_ok();
+                    };
+                    tokio::select! {
+                        c = tokio::signal::ctrl_c() => c.is_ok(),
+                        t = term.recv() => t.is_some(),
+                    }
+                });
+                if stopped {
                     set.store(true, Ordering::SeqCst);
                 }
             })
@@ -174,7 +199,10 @@ impl<'p> Supervisor<'p> {
             let url = dashboard::serve(board.clone(), addr, &options.token, options.allow_remote)?;
             bpa_protocol::errln!("dashboard: {url}");
         }
-        let spawner = Spawner::new(&out, &session_args)?;
+        let spawner = Spawner::new(&out, &session_args, plan, options.slurm.as_ref())?;
+        if let Some(allocation) = &options.slurm {
+            crate::slurm_reach::check(allocation, &session_args)?;
+        }
         let resume = resuming.then(|| resume::resume_file(&out));
         let multi = MultiProgress::with_draw_target(if options.progress {
             ProgressDrawTarget::stderr()
@@ -311,7 +339,7 @@ impl<'p> Supervisor<'p> {
         let mut last_prune = Instant::now();
         while self.runs.iter().any(|r| !r.done) {
             if self.interrupted.load(Ordering::SeqCst) {
-                bail!("interrupted (Ctrl-C)");
+                bail!("interrupted (Ctrl-C or SIGTERM)");
             }
             while let Ok(Some(sample)) = self.advice_log.try_recv() {
                 self.log_advice(&sample)?;

@@ -490,6 +490,7 @@ fn bench_advice() -> Result<serde_json::Value> {
             &thread_plan,
             &server,
             core,
+            bpa_protocol::shards::Shard::default(),
             false,
             None,
             &Default::default(),
@@ -502,7 +503,7 @@ fn bench_advice() -> Result<serde_json::Value> {
     loop {
         let tokens = client
             .liveliness()
-            .get(keys.alive(Role::Advisor))
+            .get(keys.alive_shard(Role::Advisor, 0))
             .wait()
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         if tokens.recv().is_ok() {
