@@ -201,28 +201,31 @@ fn a_killed_actor_is_started_again_and_only_its_runs_roll_back() {
     );
 }
 
-#[test]
-fn a_killed_learner_shard_is_restarted_alone_and_every_run_equals_a_clean_run() {
+/// Kills shard 1 of 2 of `role` (`learner`, `advisor`: it serves the run of index 1, the
+/// persistent one) mid-run: only it restarts, only its run rolls back, and the experiment equals
+/// a clean run.
+fn killed_shard_restarts_alone(role: &str) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     clean();
-    let out = scratch("restart-shard");
-    let (dir, child) = start_with(&out, "restart-shard", &["--learner-shards", "2"]);
+    let name = format!("restart-{role}-shard");
+    let out = scratch(&name);
+    let flag = format!("--{role}-shards");
+    let (dir, child) = start_with(&out, &name, &[flag.as_str(), "2"]);
     wait_for_rows(&dir, 25);
-    // Shard 1 of 2 serves the run of index 1, the persistent one.
-    let shard = processes_of(&dir, "learner")
+    let shard = processes_of(&dir, role)
         .into_iter()
         .map(|(pid, _)| pid)
         .find(|pid| {
             std::fs::read(format!("/proc/{pid}/cmdline"))
                 .is_ok_and(|c| c.split(|&b| b == 0).any(|a| a == b"1/2"))
         })
-        .expect("learner shard 1/2");
+        .unwrap_or_else(|| panic!("{role} shard 1/2"));
     kill9(shard);
     let err = finish_ok(child);
     assert!(
-        err.contains("the learner-1 process died")
+        err.contains(&format!("the {role}-1 process died"))
             && err.contains("restart 1 of 2")
-            && err.contains("learner-1-r1 takes its place"),
+            && err.contains(&format!("{role}-1-r1 takes its place")),
         "{err}"
     );
     assert!(
@@ -234,7 +237,7 @@ fn a_killed_learner_shard_is_restarted_alone_and_every_run_equals_a_clean_run() 
     let restarts = summary(&dir)["restarts"].clone();
     let entries = restarts.as_array().expect("restarts");
     assert_eq!(entries.len(), 1, "{restarts}");
-    assert_eq!(entries[0]["process"], "learner-1", "{restarts}");
+    assert_eq!(entries[0]["process"], format!("{role}-1"), "{restarts}");
     let resumed: Vec<&String> = entries[0]["resumed_at"]
         .as_object()
         .expect("resumed_at")
@@ -246,8 +249,19 @@ fn a_killed_learner_shard_is_restarted_alone_and_every_run_equals_a_clean_run() 
         "only shard 1's run rolls back: {restarts}"
     );
     // The successor took the shard's runs up from their resume points.
-    let log = std::fs::read_to_string(dir.join("logs/learner-1-r1.log")).unwrap_or_default();
-    assert!(dir.join("resume-learner-1.json").exists() && !log.is_empty());
+    let log =
+        std::fs::read_to_string(dir.join(format!("logs/{role}-1-r1.log"))).unwrap_or_default();
+    assert!(dir.join(format!("resume-{role}-1.json")).exists() && !log.is_empty());
+}
+
+#[test]
+fn a_killed_learner_shard_is_restarted_alone_and_every_run_equals_a_clean_run() {
+    killed_shard_restarts_alone("learner");
+}
+
+#[test]
+fn a_killed_advisor_shard_is_restarted_alone_and_every_run_equals_a_clean_run() {
+    killed_shard_restarts_alone("advisor");
 }
 
 #[test]

@@ -1,7 +1,8 @@
-//! Learner shards the launcher starts (`[shards] learner`, `--learner-shards`), and one that
-//! crashed started again alone: its runs roll back to their checkpoints (the supervisor's
-//! `Rollback`, a new lease each) while the other shards' runs play on. Its successor takes the
-//! resume points of those runs from `resume-learner-<I>.json`.
+//! The learner and advisor shards the launcher starts (`[shards]`, `--learner-shards`,
+//! `--advisor-shards`), and one that crashed started again alone: its runs roll back to their
+//! checkpoints (the supervisor's `Rollback`, a new lease each: the learner and the advisor take
+//! them back to the same boundary) while the other shards' runs play on. Its successor takes the
+//! resume points of those runs from `resume-<role>-<I>.json`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -29,17 +30,29 @@ pub(crate) fn advisor_name(index: u32, count: u32) -> String {
     Shard { index, count }.process_name(Role::Advisor.name())
 }
 
-/// Which shard a child of this name is (a successor `learner-1-r2` is shard 1), when the
-/// learner is sharded.
-fn shard_of_name(role: &str, count: u32) -> Option<u32> {
-    let rest = role.strip_prefix("learner-")?;
-    let index = rest.split("-r").next()?.parse::<u32>().ok()?;
-    (count > 1 && index < count).then_some(index)
+/// The shard count of a sharded role.
+pub(crate) fn shard_count(plan: &Plan, role: Role) -> u32 {
+    match role {
+        Role::Advisor => plan.config.shards.advisor,
+        _ => plan.config.shards.learner,
+    }
+    .max(1)
 }
 
-/// Where the resume points of learner shard `index`'s successor are written.
-pub(crate) fn shard_resume_file(out: &Path, index: u32) -> PathBuf {
-    out.join(format!("resume-learner-{index}.json"))
+/// Which shard of which role a child of this name is (a successor `learner-1-r2` is learner
+/// shard 1), when that role is sharded.
+fn shard_of_name(plan: &Plan, name: &str) -> Option<(Role, u32)> {
+    [Role::Learner, Role::Advisor].into_iter().find_map(|role| {
+        let rest = name.strip_prefix(role.name())?.strip_prefix('-')?;
+        let index = rest.split("-r").next()?.parse::<u32>().ok()?;
+        let count = shard_count(plan, role);
+        (count > 1 && index < count).then_some((role, index))
+    })
+}
+
+/// Where the resume points of `role` shard `index`'s successor are written.
+pub(crate) fn shard_resume_file(out: &Path, role: Role, index: u32) -> PathBuf {
+    out.join(format!("resume-{}-{index}.json", role.name()))
 }
 
 /// Starts learner shard `index` as the process `name`, taking up the runs of `resume` when
@@ -99,27 +112,29 @@ pub(crate) fn spawn_advisor(
     spawner.spawn(name, &args, Vec::new(), &[])
 }
 
-/// A learner shard that crashed, to be restarted alone.
+/// A learner or advisor shard that crashed, to be restarted alone.
 pub(crate) struct DeadShard {
-    /// The shard's index.
-    pub(crate) index: u32,
+    /// Which role.
+    pub(crate) role: Role,
+    /// The shard: its index and the role's count.
+    pub(crate) shard: Shard,
     /// Its process's name.
-    pub(crate) role: String,
+    pub(crate) process: String,
     /// How it ended.
     pub(crate) status: String,
 }
 
-/// Learner shards that crashed and whose successors are due.
+/// Shards that crashed and whose successors are due.
 #[derive(Default)]
 pub(crate) struct ShardRestarts {
-    /// (shard, successor's name, resume points, when it starts).
-    due: Vec<(u32, String, PathBuf, Instant)>,
+    /// (role, shard, successor's name, resume points, when it starts).
+    due: Vec<(Role, u32, String, PathBuf, Instant)>,
 }
 
 impl ShardRestarts {
-    /// Learner shards that crashed while `restarts` is below `max_restarts` and that serve no
-    /// run of `fixed` (a human run's actor is not of the pool: a shard of one restarts every
-    /// process instead). Each is marked replaced and counted in `restarts`.
+    /// Learner and advisor shards that crashed while `restarts` is below `max_restarts` and that
+    /// serve no run of `fixed` (a human run's actor is not of the pool: a shard of one restarts
+    /// every process instead). Each is marked replaced and counted in `restarts`.
     pub(crate) fn notice(
         &mut self,
         plan: &Plan,
@@ -128,16 +143,18 @@ impl ShardRestarts {
         restarts: &mut u32,
         supervise: &SuperviseConfig,
     ) -> Result<Vec<DeadShard>> {
-        let count = plan.config.shards.learner;
         let mut dead = Vec::new();
         for c in children.iter_mut().filter(|c| !c.pool && !c.replaced) {
-            let Some(index) = shard_of_name(&c.role, count) else {
+            let Some((role, index)) = shard_of_name(plan, &c.role) else {
                 continue;
             };
             let Some((status, _)) = c.poll()? else {
                 continue;
             };
-            let shard = Shard { index, count };
+            let shard = Shard {
+                index,
+                count: shard_count(plan, role),
+            };
             let serves_fixed = (0..fixed.len()).any(|i| fixed[i] && shard.owns(i as u32));
             if !crashed(status) || serves_fixed || *restarts >= supervise.max_restarts {
                 continue;
@@ -145,8 +162,9 @@ impl ShardRestarts {
             *restarts += 1;
             c.replaced = true;
             dead.push(DeadShard {
-                index,
-                role: c.role.clone(),
+                role,
+                shard,
+                process: c.role.clone(),
                 status: status.to_string(),
             });
         }
@@ -163,13 +181,18 @@ impl ShardRestarts {
         restart: u32,
         supervise: &SuperviseConfig,
     ) -> Result<(String, std::time::Duration)> {
-        let path = shard_resume_file(out, dead.index);
+        let path = shard_resume_file(out, dead.role, dead.shard.index);
         points.write(&path).map_err(anyhow::Error::msg)?;
-        let slot = dead.role.split("-r").next().unwrap_or(&dead.role);
+        let slot = dead.process.split("-r").next().unwrap_or(&dead.process);
         let name = format!("{slot}-r{restart}");
         let wait = supervise.backoff(restart);
-        self.due
-            .push((dead.index, name.clone(), path, Instant::now() + wait));
+        self.due.push((
+            dead.role,
+            dead.shard.index,
+            name.clone(),
+            path,
+            Instant::now() + wait,
+        ));
         Ok((name, wait))
     }
 
@@ -184,19 +207,16 @@ impl ShardRestarts {
     ) -> Result<Vec<String>> {
         let now = Instant::now();
         let mut started = Vec::new();
-        for (index, name, resume, _) in self.due.iter().filter(|d| d.3 <= now) {
-            children.push(spawn_learner(
-                plan,
-                out,
-                options,
-                spawner,
-                *index,
-                name,
-                Some(resume.clone()),
-            )?);
+        for (role, index, name, resume, _) in self.due.iter().filter(|d| d.4 <= now) {
+            let spawn = match role {
+                Role::Advisor => spawn_advisor,
+                _ => spawn_learner,
+            };
+            let resume = Some(resume.clone());
+            children.push(spawn(plan, out, options, spawner, *index, name, resume)?);
             started.push(name.clone());
         }
-        self.due.retain(|d| d.3 > now);
+        self.due.retain(|d| d.4 > now);
         Ok(started)
     }
 }
@@ -207,13 +227,27 @@ mod tests {
 
     #[test]
     fn a_shard_and_its_successors_are_known_by_name() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/cartpole-paper.toml");
+        let mut plan = bpa_experiment::load_plan(&path).unwrap();
+        plan.config.shards.learner = 3;
+        plan.config.shards.advisor = 2;
         assert_eq!(learner_name(0, 1), "learner");
         assert_eq!(learner_name(1, 3), "learner-1");
-        assert_eq!(shard_of_name("learner-1", 3), Some(1));
-        assert_eq!(shard_of_name("learner-1-r2", 3), Some(1));
-        assert_eq!(shard_of_name("learner", 3), None);
-        assert_eq!(shard_of_name("learner-3", 3), None, "no such shard");
-        assert_eq!(shard_of_name("learner-0", 1), None, "not sharded");
-        assert_eq!(shard_of_name("actor-0", 2), None);
+        assert_eq!(advisor_name(1, 2), "advisor-1");
+        let of = |name| shard_of_name(&plan, name);
+        assert_eq!(of("learner-1"), Some((Role::Learner, 1)));
+        assert_eq!(of("learner-1-r2"), Some((Role::Learner, 1)));
+        assert_eq!(of("advisor-1-r3"), Some((Role::Advisor, 1)));
+        assert_eq!(of("learner"), None);
+        assert_eq!(of("learner-3"), None, "no such shard");
+        assert_eq!(of("advisor-2"), None, "no such shard");
+        assert_eq!(of("actor-0"), None);
+        assert_eq!(of("actor-human-1"), None);
+        plan.config.shards.advisor = 1;
+        assert_eq!(shard_of_name(&plan, "advisor-0"), None, "not sharded");
+        assert_eq!(
+            shard_resume_file(Path::new("r"), Role::Advisor, 1),
+            Path::new("r/resume-advisor-1.json")
+        );
     }
 }

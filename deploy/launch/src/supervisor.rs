@@ -8,7 +8,8 @@
 //!    A child that crashed restarts the experiment's processes (`Supervisor::restart_all`:
 //!    every run rolls back to its checkpoint), up to `[supervise] max_restarts`; a pool actor
 //!    that went away rolls back only the runs it held, and a crashed learner shard is started
-//!    again alone with only its runs rolled back (`Supervisor::restart_shard`).
+//!    again alone with only its runs rolled back (`Supervisor::restart_shard`), and so is an
+//!    advisor shard.
 //! 3. [`Supervisor::finish`]: the actors finish, `Stop`, the children exit, the report is
 //!    written.
 
@@ -526,21 +527,17 @@ impl<'p> Supervisor<'p> {
         Ok(())
     }
 
-    /// A learner shard crashed: its runs that are not done roll back to their checkpoints
-    /// under new leases (their actors let them go; the pool hands them out again), the others'
-    /// runs play on, and its successor is started after the back-off with the resume points
-    /// of every run it serves.
+    /// A learner or advisor shard crashed: its runs that are not done roll back to their
+    /// checkpoints under new leases (their actors let them go, the other role takes them back to
+    /// the same boundary, the pool hands them out again), the others' runs play on, and its
+    /// successor is started after the back-off with the resume points of every run it serves.
     fn restart_shard(&mut self, dead: &DeadShard, done: &[bool]) -> Result<()> {
         let plan = self.plan;
-        let shard = bpa_protocol::shards::Shard {
-            index: dead.index,
-            count: plan.config.shards.learner,
-        };
         let mut points = bpa_protocol::checkpoint::ResumePoints::default();
         let mut rolled = std::collections::BTreeMap::new();
         let mut replayed = 0;
         for (i, run) in plan.runs.iter().enumerate() {
-            if !shard.owns(run.index) {
+            if !dead.shard.owns(run.index) {
                 continue;
             }
             let episode = if done[i] {
@@ -567,7 +564,7 @@ impl<'p> Supervisor<'p> {
             &self.out,
             Restart {
                 after_seconds: self.started.elapsed().as_secs_f64(),
-                process: dead.role.clone(),
+                process: dead.process.clone(),
                 status: dead.status.clone(),
                 resumed_at: rolled.clone(),
                 episodes_replayed: replayed,
@@ -575,7 +572,7 @@ impl<'p> Supervisor<'p> {
         )?;
         bpa_protocol::errln!(
             "the {} process died ({}); restart {} of {}: {next} takes its place in {wait:?}, and only its runs roll back to their checkpoints ({}; {replayed} recorded episodes to play again)",
-            dead.role,
+            dead.process,
             dead.status,
             self.restarts,
             supervise.max_restarts,
