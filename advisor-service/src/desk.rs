@@ -217,6 +217,15 @@ impl Desk {
         }
     }
 
+    /// Whether `run` takes advice, from an advisor shard other than this one when this one
+    /// does not serve it.
+    fn serves_elsewhere(&self, run: u32) -> bool {
+        self.plan
+            .runs
+            .iter()
+            .any(|r| r.index == run && r.agent != bpa_protocol::plan::AgentKind::Baseline)
+    }
+
     /// A query on one run's key: a human run's goes to its person, a simulated run's is
     /// answered at once.
     pub fn on_run_query(&mut self, query: Query) -> Result<()> {
@@ -224,6 +233,13 @@ impl Desk {
         let Some(q) = decode_query::<AdviceQuery>(&query, &key, &mut self.rejects) else {
             return Ok(());
         };
+        // Another advisor shard's run (every shard hears every run's key): its shard answers.
+        if self.keys.run_of(&key).and_then(|r| self.index_of.get(r)) == Some(&q.run)
+            && !self.core.serves(q.run)
+            && self.serves_elsewhere(q.run)
+        {
+            return Ok(());
+        }
         if self.keys.run_of(&key).and_then(|r| self.index_of.get(r)) != Some(&q.run) {
             self.rejects.reject(
                 "advice",

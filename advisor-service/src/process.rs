@@ -212,13 +212,6 @@ pub fn run(
         }
     }
     let ppr = PprOutbox::declare(session, &keys, plan, |run| core.serves(run))?;
-    // A human run's queries come on the run's own key: one queryable per run served.
-    let run_keys: Vec<String> = plan
-        .runs
-        .iter()
-        .filter(|r| r.agent != AgentKind::Baseline && core.serves(r.index))
-        .map(|r| keys.run_channel(&r.name, Channel::Advice))
-        .collect();
     let desk: SharedDesk = Arc::new(Mutex::new(Desk::new(
         plan,
         session,
@@ -228,19 +221,15 @@ pub fn run(
         resume,
     )));
     let (tx, incoming) = std::sync::mpsc::sync_channel(1024);
-    let mut _queries = Vec::with_capacity(run_keys.len());
-    for key in run_keys {
-        let tx = tx.clone();
-        _queries.push(
-            session
-                .declare_queryable(&key)
-                .callback(move |q| {
-                    let _ = tx.send(q);
-                })
-                .wait()
-                .map_err(|e| anyhow!("declaring the advice queryable {key}: {e}"))?,
-        );
-    }
+    // One queryable for every run's key (a human run's queries come there); a query about
+    // another advisor shard's run is left to that shard (`Desk::on_run_query`).
+    let _queries = session
+        .declare_queryable(keys.all_runs(Channel::Advice))
+        .callback(move |q| {
+            let _ = tx.send(q);
+        })
+        .wait()
+        .map_err(|e| anyhow!("declaring the advice queryable: {e}"))?;
     let round_desk = desk.clone();
     let rounds = session
         .declare_queryable(keys.advice_round(shard.index))

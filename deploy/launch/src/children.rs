@@ -11,13 +11,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 
+use bpa_protocol::keys::Role;
 use bpa_protocol::plan::Plan;
 use bpa_protocol::rejects::Rejects;
 use bpa_protocol::session::SessionArgs;
 
 use crate::launcher::{RunOptions, peak_rss_mb};
 use crate::role_args::{ActorArgs, HumanArgs, RoleArgs, ZenohFlags, command_line};
-use crate::shard_restarts::{advisor_name, learner_name, spawn_advisor, spawn_learner};
+use crate::shard_restarts::ShardSite;
 use crate::slurm::{Allocation, Node, endpoint_on};
 use bpa_results::report::ProcessReport;
 
@@ -359,40 +360,21 @@ pub(crate) fn start_services(
     resume: Option<&Path>,
 ) -> Result<Vec<ChildProc>> {
     let mut children = Vec::new();
-    let resume = resume.map(Path::to_path_buf);
-    if options.spawn_learner {
-        let count = plan.config.shards.learner.max(1);
-        for index in 0..count {
-            let name = learner_name(index, count);
-            children.push(spawn_learner(
-                plan,
-                out,
-                options,
-                spawner,
-                index,
-                &name,
-                resume.clone(),
-            )?);
-        }
-    }
     let advised = plan
         .runs
         .iter()
         .any(|r| r.agent != bpa_protocol::plan::AgentKind::Baseline);
+    let site = ShardSite {
+        plan,
+        out,
+        options,
+        spawner,
+    };
+    if options.spawn_learner {
+        children.extend(site.spawn_all(Role::Learner, resume)?);
+    }
     if options.spawn_advisor && advised {
-        let count = plan.config.shards.advisor.max(1);
-        for index in 0..count {
-            let name = advisor_name(index, count);
-            children.push(spawn_advisor(
-                plan,
-                out,
-                options,
-                spawner,
-                index,
-                &name,
-                resume.clone(),
-            )?);
-        }
+        children.extend(site.spawn_all(Role::Advisor, resume)?);
     }
     if options.spawn_human && plan.human_runs().next().is_some() {
         let args = HumanArgs {

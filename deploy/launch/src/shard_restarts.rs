@@ -19,17 +19,6 @@ use crate::children::{ChildProc, Spawner, crashed, default_learner_workers};
 use crate::launcher::RunOptions;
 use crate::role_args::{AdvisorArgs, LearnerArgs, ServiceFlags};
 
-/// The process name of learner shard `index` of `count`: `learner` when there is one (its
-/// report is `logs/learner.json`), else `learner-<index>`.
-pub(crate) fn learner_name(index: u32, count: u32) -> String {
-    Shard { index, count }.process_name(Role::Learner.name())
-}
-
-/// The process name of advisor shard `index` of `count`: `advisor`, or `advisor-<index>`.
-pub(crate) fn advisor_name(index: u32, count: u32) -> String {
-    Shard { index, count }.process_name(Role::Advisor.name())
-}
-
 /// The shard count of a sharded role.
 pub(crate) fn shard_count(plan: &Plan, role: Role) -> u32 {
     match role {
@@ -55,61 +44,81 @@ pub(crate) fn shard_resume_file(out: &Path, role: Role, index: u32) -> PathBuf {
     out.join(format!("resume-{}-{index}.json", role.name()))
 }
 
-/// Starts learner shard `index` as the process `name`, taking up the runs of `resume` when
-/// given. The cores the learner would take are shared among the shards on this machine.
-pub(crate) fn spawn_learner(
-    plan: &Plan,
-    out: &Path,
-    options: &RunOptions,
-    spawner: &Spawner,
-    index: u32,
-    name: &str,
-    resume: Option<PathBuf>,
-) -> Result<ChildProc> {
-    let count = plan.config.shards.learner.max(1);
-    let workers = options
-        .learner_workers
-        .unwrap_or_else(|| (default_learner_workers(plan, options) / count).max(1));
-    let args = LearnerArgs {
-        role: spawner.role_args(name),
-        checkpoints: Some(bpa_results::episodes::checkpoints_dir(out)),
-        service: ServiceFlags {
-            resume,
-            // The launcher prunes the checkpoints (boundaries the learner and the advisor
-            // share).
-            no_prune: true,
-            standalone: false,
-        },
-        workers: Some(workers),
-        shard: (count > 1).then(|| Shard { index, count }.to_string()),
-    };
-    spawner.spawn(name, &args, Vec::new(), &[])
+/// What starting a shard needs: the plan, the results folder, the options, the spawner.
+pub(crate) struct ShardSite<'a> {
+    pub(crate) plan: &'a Plan,
+    pub(crate) out: &'a Path,
+    pub(crate) options: &'a RunOptions,
+    pub(crate) spawner: &'a Spawner,
 }
 
-/// Starts advisor shard `index` as the process `name`, taking up the runs of `resume` when
-/// given.
-pub(crate) fn spawn_advisor(
-    plan: &Plan,
-    out: &Path,
-    options: &RunOptions,
-    spawner: &Spawner,
-    index: u32,
-    name: &str,
-    resume: Option<PathBuf>,
-) -> Result<ChildProc> {
-    let count = plan.config.shards.advisor.max(1);
-    let args = AdvisorArgs {
-        role: spawner.role_args(name),
-        out: Some(out.to_path_buf()),
-        service: ServiceFlags {
-            resume,
-            // The launcher prunes checkpoints when it runs the learner too.
-            no_prune: options.spawn_learner,
-            standalone: false,
-        },
-        shard: (count > 1).then(|| Shard { index, count }.to_string()),
-    };
-    spawner.spawn(name, &args, Vec::new(), &[])
+impl ShardSite<'_> {
+    /// Starts shard `index` of `role` as the process `name`, taking up the runs of `resume`
+    /// when given.
+    pub(crate) fn spawn(
+        &self,
+        role: Role,
+        index: u32,
+        name: &str,
+        resume: Option<PathBuf>,
+    ) -> Result<ChildProc> {
+        match role {
+            Role::Advisor => self.spawn_advisor(index, name, resume),
+            _ => self.spawn_learner(index, name, resume),
+        }
+    }
+
+    /// Every shard of `role`, under its plain name (`learner`, `advisor-1`).
+    pub(crate) fn spawn_all(&self, role: Role, resume: Option<&Path>) -> Result<Vec<ChildProc>> {
+        let count = shard_count(self.plan, role);
+        (0..count)
+            .map(|index| {
+                let name = Shard { index, count }.process_name(role.name());
+                self.spawn(role, index, &name, resume.map(Path::to_path_buf))
+            })
+            .collect()
+    }
+
+    /// A learner shard. The cores the learner would take are shared among the shards on this
+    /// machine.
+    fn spawn_learner(&self, index: u32, name: &str, resume: Option<PathBuf>) -> Result<ChildProc> {
+        let (plan, options) = (self.plan, self.options);
+        let count = shard_count(plan, Role::Learner);
+        let workers = options
+            .learner_workers
+            .unwrap_or_else(|| (default_learner_workers(plan, options) / count).max(1));
+        let args = LearnerArgs {
+            role: self.spawner.role_args(name),
+            checkpoints: Some(bpa_results::episodes::checkpoints_dir(self.out)),
+            service: ServiceFlags {
+                resume,
+                // The launcher prunes the checkpoints (boundaries the learner and the advisor
+                // share).
+                no_prune: true,
+                standalone: false,
+            },
+            workers: Some(workers),
+            shard: (count > 1).then(|| Shard { index, count }.to_string()),
+        };
+        self.spawner.spawn(name, &args, Vec::new(), &[])
+    }
+
+    /// An advisor shard.
+    fn spawn_advisor(&self, index: u32, name: &str, resume: Option<PathBuf>) -> Result<ChildProc> {
+        let count = shard_count(self.plan, Role::Advisor);
+        let args = AdvisorArgs {
+            role: self.spawner.role_args(name),
+            out: Some(self.out.to_path_buf()),
+            service: ServiceFlags {
+                resume,
+                // The launcher prunes checkpoints when it runs the learner too.
+                no_prune: self.options.spawn_learner,
+                standalone: false,
+            },
+            shard: (count > 1).then(|| Shard { index, count }.to_string()),
+        };
+        self.spawner.spawn(name, &args, Vec::new(), &[])
+    }
 }
 
 /// A learner or advisor shard that crashed, to be restarted alone.
@@ -199,21 +208,13 @@ impl ShardRestarts {
     /// Starts the successors whose time has come; returns their names.
     pub(crate) fn start_due(
         &mut self,
-        plan: &Plan,
-        out: &Path,
-        options: &RunOptions,
+        site: &ShardSite,
         children: &mut Vec<ChildProc>,
-        spawner: &Spawner,
     ) -> Result<Vec<String>> {
         let now = Instant::now();
         let mut started = Vec::new();
         for (role, index, name, resume, _) in self.due.iter().filter(|d| d.4 <= now) {
-            let spawn = match role {
-                Role::Advisor => spawn_advisor,
-                _ => spawn_learner,
-            };
-            let resume = Some(resume.clone());
-            children.push(spawn(plan, out, options, spawner, *index, name, resume)?);
+            children.push(site.spawn(*role, *index, name, Some(resume.clone()))?);
             started.push(name.clone());
         }
         self.due.retain(|d| d.4 > now);
@@ -231,9 +232,6 @@ mod tests {
         let mut plan = bpa_experiment::load_plan(&path).unwrap();
         plan.config.shards.learner = 3;
         plan.config.shards.advisor = 2;
-        assert_eq!(learner_name(0, 1), "learner");
-        assert_eq!(learner_name(1, 3), "learner-1");
-        assert_eq!(advisor_name(1, 2), "advisor-1");
         let of = |name| shard_of_name(&plan, name);
         assert_eq!(of("learner-1"), Some((Role::Learner, 1)));
         assert_eq!(of("learner-1-r2"), Some((Role::Learner, 1)));

@@ -43,7 +43,7 @@ use crate::launcher::{Interrupted, RunOptions, SECURITY_DIR};
 use crate::pool::Pool;
 use crate::progress::{RunProgress, record, run_progress, run_progress_of};
 use crate::resume;
-use crate::shard_restarts::{DeadShard, ShardRestarts};
+use crate::shard_restarts::{DeadShard, ShardRestarts, ShardSite};
 
 /// How long the advice log may trail the last episode's stats.
 const ADVICE_LOG_GRACE: Duration = Duration::from_secs(2);
@@ -379,13 +379,13 @@ impl<'p> Supervisor<'p> {
             let mut started = self
                 .respawns
                 .start_due(plan, &mut self.children, &self.spawner)?;
-            started.extend(self.shard_restarts.start_due(
+            let site = ShardSite {
                 plan,
-                &self.out,
-                self.options,
-                &mut self.children,
-                &self.spawner,
-            )?);
+                out: &self.out,
+                options: self.options,
+                spawner: &self.spawner,
+            };
+            started.extend(self.shard_restarts.start_due(&site, &mut self.children)?);
             for role in started {
                 self.board.process(&role, "running".into());
             }
