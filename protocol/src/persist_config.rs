@@ -28,6 +28,22 @@ impl Default for CheckpointConfig {
     }
 }
 
+/// The `[results]` table: what the launcher writes besides the CSV files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ResultsConfig {
+    /// TensorBoard event files of every run under `tensorboard/<run>/`, written as episodes
+    /// end (`tensorboard --logdir results/`).
+    pub tensorboard: bool,
+}
+
+impl Default for ResultsConfig {
+    fn default() -> Self {
+        // Ours: on; its cost on the CartPole paper grid is in benches/RESULTS.md.
+        ResultsConfig { tensorboard: true }
+    }
+}
+
 /// The `[supervise]` table: restarts after a crash.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

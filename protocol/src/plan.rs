@@ -113,9 +113,12 @@ pub struct ExperimentConfig {
     /// The `[zenoh]` table: every process's session settings (flags override them).
     #[serde(default)]
     pub zenoh: SessionArgs,
-    /// `[shards]`: how many learner processes share the runs.
+    /// `[shards]`: how many learner and advisor processes share the runs.
     #[serde(default)]
     pub shards: crate::shards::ShardsConfig,
+    /// `[results]`: what the launcher writes besides the CSV files (TensorBoard event files).
+    #[serde(default)]
+    pub results: crate::persist_config::ResultsConfig,
 }
 
 /// The advisor name of runs that take no advice (baseline agents).

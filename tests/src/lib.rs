@@ -34,6 +34,50 @@ pub fn bpa_path() -> PathBuf {
     path
 }
 
+/// The Python of a venv under the target folder with `tensorboard` from PyPI (the real reader),
+/// made on first use. One that cannot be made fails the test, saying why.
+pub fn tensorboard_python() -> PathBuf {
+    let venv = profile_dir()
+        .parent()
+        .expect("the target folder")
+        .join("tensorboard-venv");
+    let python = venv.join("bin/python");
+    let ready = |p: &Path| {
+        Command::new(p)
+            .args(["-c", "import tensorboard"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !ready(&python) {
+        let made = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .output()
+            .expect("running python3 -m venv");
+        assert!(
+            made.status.success(),
+            "python3 -m venv {}: {made:?}",
+            venv.display()
+        );
+        let pip = Command::new(venv.join("bin/pip"))
+            .args(["install", "--quiet", "tensorboard==2.22.0"])
+            .output()
+            .expect("running pip");
+        assert!(
+            pip.status.success(),
+            "installing tensorboard from PyPI into {}: {}",
+            venv.display(),
+            String::from_utf8_lossy(&pip.stderr)
+        );
+    }
+    assert!(
+        ready(&python),
+        "{} cannot import tensorboard",
+        python.display()
+    );
+    python
+}
+
 /// A command that runs the `bpa` binary.
 pub fn bpa() -> Command {
     Command::new(bpa_path())

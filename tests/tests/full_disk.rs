@@ -53,8 +53,12 @@ fn a_full_disk_stops_the_run_at_the_first_failed_write_and_names_the_file() {
         .expect("starting bpa");
     let err = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success(), "{err}");
+    // The first write that fails is named: a row of episodes.csv, or the same episode in the
+    // run's TensorBoard event file (`[results] tensorboard`, on by default).
     assert!(
-        err.contains("episodes.csv (the rows before it are intact)")
+        (err.contains("episodes.csv (the rows before it are intact)")
+            || (err.contains("events.out.tfevents")
+                && err.contains("(the events before it are intact)")))
             && err.contains("No space left on device"),
         "the first failed write is named: {err}"
     );

@@ -249,6 +249,13 @@ fn prepare_results(plan: &Plan, options: &RunOptions) -> Result<PathBuf> {
     }
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    if plan.config.results.tensorboard {
+        // Before any process starts: a folder that cannot be made stops nothing half-way.
+        let events = out.join("tensorboard");
+        std::fs::create_dir_all(&events).with_context(|| {
+            format!("creating {} (the TensorBoard event files; `[results] tensorboard = false` turns them off)", events.display())
+        })?;
+    }
     std::fs::write(out.join("plan.json"), serde_json::to_string_pretty(plan)?)
         .context("writing plan.json")?;
     std::fs::write(

@@ -1,6 +1,6 @@
 //! What the launcher shows and records of each run as its episodes come in: a progress bar,
-//! `episodes.csv` (and a human run's `advice.csv`), the running average, and whether the run is
-//! done (all its episodes, or solved under `stop_when_solved`).
+//! `episodes.csv` (and a human run's `advice.csv`), its TensorBoard events, the running average,
+//! and whether the run is done (all its episodes, or solved under `stop_when_solved`).
 
 use std::path::Path;
 
@@ -11,6 +11,7 @@ use bpa_protocol::messages::EpisodeStats;
 use bpa_protocol::plan::Plan;
 use bpa_results::advice_log::AdviceLog;
 use bpa_results::episodes::{AVERAGE_WINDOW, EpisodeLog};
+use bpa_results::tensorboard::RunEvents;
 
 /// One run, as the launcher follows it.
 pub(crate) struct RunProgress {
@@ -22,6 +23,8 @@ pub(crate) struct RunProgress {
     pub(crate) rewards: Vec<f64>,
     pub(crate) bar: ProgressBar,
     pub(crate) done: bool,
+    /// TensorBoard event files (`[results] tensorboard`).
+    pub(crate) events: Option<RunEvents>,
 }
 
 /// A progress bar and an episode log per run.
@@ -67,7 +70,12 @@ pub(crate) fn run_progress_of(
     let solved = plan.config.stop_when_solved
         && rewards.len() >= AVERAGE_WINDOW
         && average.is_some_and(|a| a >= plan.config.solved_at);
+    let events = match plan.config.results.tensorboard {
+        true => Some(RunEvents::open(out, &spec.name, log.rows)?),
+        false => None,
+    };
     Ok(RunProgress {
+        events,
         done: log.rows >= plan.config.episodes || solved,
         log,
         advice: if spec.is_human() {
@@ -92,10 +100,14 @@ pub(crate) fn record(
     if !s.recorded || run.done {
         return Ok(false);
     }
+    let index = run.log.rows;
     run.log.append(s)?;
     run.rewards.push(s.reward);
     let window = &run.rewards[run.rewards.len().saturating_sub(AVERAGE_WINDOW)..];
     let avg = window.iter().sum::<f64>() / window.len() as f64;
+    if let Some(events) = &mut run.events {
+        events.episode(index, s, avg)?;
+    }
     run.average = Some(avg);
     run.bar.set_position(run.log.rows);
     run.bar.set_message(format!("avg100 {avg:>6.1}"));

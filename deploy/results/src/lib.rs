@@ -5,6 +5,7 @@
 //!   per-configuration figures.
 //! - [`advice_log`]: a human run's `advice.csv` and the person measured as an advisor.
 //! - [`restarts`]: `restarts.json`, the record of restarts.
+//! - [`tensorboard`]: each run's TensorBoard event files (`tensorboard/<run>/`), as episodes end.
 //! - [`report`]: `summary.json` and the report's files; [`markdown`]: `report.md`, section by
 //!   section; [`future_work`]: its section on reuse-first
 //!   agents and the number of clusters; [`reference`](mod@reference): the authors' CartPole logs, summarised
@@ -30,3 +31,4 @@ pub mod report;
 pub mod restarts;
 pub mod seed_stats;
 pub mod strip;
+pub mod tensorboard;
