@@ -18,6 +18,7 @@
 pub mod checkpoint;
 pub mod floor;
 pub mod navigation;
+pub mod tensorboard;
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -40,7 +41,7 @@ use bpa_qnet::{GreedyPolicy, NetShape, QNet, greedy_actions};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// cartpole, transport, learner, advice, navigation, checkpoint, all, or floor (the
+    /// cartpole, transport, learner, advice, navigation, checkpoint, tensorboard, all, or floor (the
     /// compute floor of a finished experiment beside its wall time; needs --results). A
     /// person's key-to-actor latency is `cargo bench -p bpa-tests --bench human_latency`.
     #[arg(default_value = "all")]
@@ -57,6 +58,10 @@ pub struct BenchArgs {
     /// Transitions per actor process in the transport benchmark.
     #[arg(long, default_value_t = 4_000_000)]
     pub transitions: u64,
+    /// `bench tensorboard`: the grid wall time its cost is a share of (the CartPole paper
+    /// grid's, measured on 2 cores).
+    #[arg(long, default_value_t = 39.5)]
+    pub grid_seconds: f64,
     /// Where the transport benchmark writes its (throw-away) results.
     #[arg(long, default_value = "target/bench-results")]
     pub out: PathBuf,
@@ -81,11 +86,12 @@ pub fn main(args: &BenchArgs) -> Result<()> {
             "advice",
             "navigation",
             "checkpoint",
+            "tensorboard",
         ]
         .contains(&args.what.as_str())
     {
         anyhow::bail!(
-            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, checkpoint, all or floor",
+            "unknown benchmark `{}`: cartpole, transport, learner, advice, navigation, checkpoint, tensorboard, all or floor",
             args.what
         );
     }
@@ -106,6 +112,12 @@ pub fn main(args: &BenchArgs) -> Result<()> {
     }
     if all || args.what == "checkpoint" {
         report.insert("checkpoint".into(), checkpoint::bench_checkpoint()?);
+    }
+    if all || args.what == "tensorboard" {
+        report.insert(
+            "tensorboard".into(),
+            tensorboard::bench_tensorboard(args.grid_seconds)?,
+        );
     }
     if all || args.what == "transport" {
         report.insert("transport".into(), bench_transport(args)?);
