@@ -245,7 +245,8 @@ pub fn assert_finishes(child: &mut Child, limit: std::time::Duration) {
 }
 
 /// Processes of `role` (`bpa <role> <dir>/plan.json …`) running for the experiment in `dir`:
-/// each pid with its `--id` (the role's name when it has none).
+/// each pid with its `--id` (a pool actor), else its process name (its `--report` file's stem,
+/// `learner-1`), else the role.
 pub fn processes_of(dir: &Path, role: &str) -> Vec<(u32, String)> {
     let plan = dir.join("plan.json").display().to_string();
     let mut found = Vec::new();
@@ -261,11 +262,19 @@ pub fn processes_of(dir: &Path, role: &str) -> Vec<(u32, String)> {
             .map(|a| String::from_utf8_lossy(a).into_owned())
             .collect();
         if args.get(1).map(String::as_str) == Some(role) && args.get(2) == Some(&plan) {
-            let id = args
-                .iter()
-                .position(|a| a == "--id")
-                .and_then(|i| args.get(i + 1))
+            // A pool actor's id; else the process's name, its report's (`logs/learner-1.json`).
+            let flag = |name: &str| {
+                args.iter()
+                    .position(|a| a == name)
+                    .and_then(|i| args.get(i + 1))
+            };
+            let id = flag("--id")
                 .cloned()
+                .or_else(|| {
+                    flag("--report")
+                        .and_then(|r| Path::new(r).file_stem())
+                        .map(|s| s.to_string_lossy().into_owned())
+                })
                 .unwrap_or_else(|| role.to_string());
             found.push((pid, id));
         }

@@ -2,8 +2,10 @@
 //! the experiment must still finish exactly as a run that was never interrupted (`wall_ms`
 //! aside), with every kill in `restarts.json`. Each schedule kills at least 10 times over the
 //! three roles: once in the first second, once just as a checkpoint file appears, the rest at
-//! random gaps, each kill after the launcher has recorded the one before. A failure prints the
-//! schedule's seed: `BPA_CHAOS_SEED=<seed> cargo test --release --test chaos` replays it.
+//! random gaps, each kill after the launcher has recorded the one before. A schedule on a grid
+//! with two learner and two advisor shards kills one shard at a time (each restarted alone). A
+//! failure prints the schedule's seed: `BPA_CHAOS_SEED=<seed> cargo test --release --test chaos`
+//! replays it.
 
 use bpa_tests as common;
 
@@ -15,9 +17,13 @@ use common::*;
 
 /// Roles a schedule kills, each at least this often (10 kills in all).
 const KILLS: [(&str, usize); 3] = [("advisor", 3), ("learner", 3), ("actor", 4)];
-/// The seeds of the CartPole schedules, and of the navigation one.
+/// The seeds of the CartPole schedules, of the navigation one, and of the sharded one.
 const CARTPOLE_SEEDS: [u64; 3] = [11, 23, 37];
 const NAVIGATION_SEED: u64 = 5;
+const SHARDED_SEED: u64 = 41;
+/// The sharded schedule's experiment: two shards of the learner and of the advisor, so that a
+/// kill of either role takes one shard of it (restarted alone).
+const SHARDS: [&str; 4] = ["--learner-shards", "2", "--advisor-shards", "2"];
 
 fn cartpole_body() -> String {
     "preset = \"paper\"\nepisodes = 500\nwarmup_episodes = 2\nseeds = [0, 1]\n\
@@ -183,9 +189,9 @@ fn play(seed: u64, dir: &Path, child: &mut Child) -> Kills {
 /// One experiment at a time: the comparison needs every advice query answered in time.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// Runs `body` once cleanly and once under each schedule; every run's episodes must equal the
-/// clean run's, and `restarts.json` must name every kill.
-fn chaos(name: &str, body: &str, seeds: &[u64]) {
+/// Runs `body` once cleanly and once under each schedule (with `flags` to `bpa run`); every
+/// run's episodes must equal the clean run's, and `restarts.json` must name every kill.
+fn chaos(name: &str, body: &str, seeds: &[u64], flags: &[&str]) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch(&format!("chaos-{name}"));
     let clean_file = write_experiment(&out, &format!("{name}-clean"), body);
@@ -212,6 +218,7 @@ fn chaos(name: &str, body: &str, seeds: &[u64]) {
             .arg("--out")
             .arg(&out)
             .arg("--no-progress")
+            .args(flags)
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
@@ -268,10 +275,15 @@ fn chaos(name: &str, body: &str, seeds: &[u64]) {
 
 #[test]
 fn cartpole_grids_killed_at_random_finish_as_clean_runs() {
-    chaos("cartpole", &cartpole_body(), &CARTPOLE_SEEDS);
+    chaos("cartpole", &cartpole_body(), &CARTPOLE_SEEDS, &[]);
+}
+
+#[test]
+fn a_sharded_cartpole_grid_killed_at_random_finishes_as_a_clean_run() {
+    chaos("sharded", &cartpole_body(), &[SHARDED_SEED], &SHARDS);
 }
 
 #[test]
 fn a_navigation_grid_killed_at_random_finishes_as_a_clean_run() {
-    chaos("navigation", &navigation_body(), &[NAVIGATION_SEED]);
+    chaos("navigation", &navigation_body(), &[NAVIGATION_SEED], &[]);
 }
