@@ -124,6 +124,24 @@ pub fn run_ok(file: &Path, out: &Path, extra: &[&str]) -> Output {
     output
 }
 
+/// `bpa run FILE --out OUT --no-progress EXTRA` that is expected to fail: its exit code and
+/// its stderr.
+pub fn run_failing(file: &Path, out: &Path, extra: &[&str]) -> (Option<i32>, String) {
+    let output = bpa()
+        .arg("run")
+        .arg(file)
+        .arg("--out")
+        .arg(out)
+        .arg("--no-progress")
+        .args(extra)
+        .output()
+        .expect("starting bpa");
+    (
+        output.status.code(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
 /// `episodes.csv` of a run without its `wall_ms` column.
 pub fn episodes_without_wall(results: &Path, run: &str) -> String {
     let path = results.join("runs").join(run).join("episodes.csv");

@@ -43,16 +43,8 @@ fn a_full_disk_stops_the_run_at_the_first_failed_write_and_names_the_file() {
          [checkpoint]\nevery_episodes = 1000000\n",
     );
     let started = Instant::now();
-    let output = bpa()
-        .arg("run")
-        .arg(&file)
-        .arg("--out")
-        .arg(&small)
-        .arg("--no-progress")
-        .output()
-        .expect("starting bpa");
-    let err = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "{err}");
+    let (code, err) = run_failing(&file, &small, &[]);
+    assert_ne!(code, Some(0), "{err}");
     // The first write that fails is named: a row of episodes.csv, or the same episode in the
     // run's TensorBoard event file (`[results] tensorboard`, on by default).
     assert!(

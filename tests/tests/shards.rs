@@ -131,21 +131,7 @@ fn two_learner_and_advisor_shards_give_the_episodes_of_one_on_navigation() {
 fn a_bad_shard_is_refused_naming_what_is_wrong() {
     let out = scratch("shards-bad");
     let file = experiment("cartpole-baseline-smoke.toml");
-    let run = |extra: &[&str]| {
-        let output = bpa()
-            .arg("run")
-            .arg(&file)
-            .arg("--out")
-            .arg(&out)
-            .arg("--no-progress")
-            .args(extra)
-            .output()
-            .expect("starting bpa");
-        (
-            output.status.code(),
-            String::from_utf8_lossy(&output.stderr).into_owned(),
-        )
-    };
+    let run = |extra: &[&str]| run_failing(&file, &out, extra);
     // The smoke grid has 3 runs.
     let (code, err) = run(&["--learner-shards", "4"]);
     assert_eq!(code, Some(1), "{err}");

@@ -163,16 +163,8 @@ fn tensorboard_off_writes_none_and_an_unwritable_folder_is_named() {
     );
     std::fs::create_dir_all(out.join("tb-blocked")).unwrap();
     std::fs::write(out.join("tb-blocked/tensorboard"), "not a folder").unwrap();
-    let output = bpa()
-        .arg("run")
-        .arg(&file)
-        .arg("--out")
-        .arg(&out)
-        .arg("--no-progress")
-        .output()
-        .expect("starting bpa");
-    let err = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "{err}");
+    let (code, err) = run_failing(&file, &out, &[]);
+    assert_ne!(code, Some(0), "{err}");
     assert!(
         err.contains("creating")
             && err.contains("tb-blocked/tensorboard (the TensorBoard event files"),
