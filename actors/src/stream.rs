@@ -404,6 +404,8 @@ impl Stream {
             decisions: self.ep_decisions,
             interactions: self.ep_interactions,
             reuses: self.ep_reuses,
+            succeeded: self.env.succeeded(&outcome),
+            collisions: u32::try_from(self.env.collisions()).unwrap_or(u32::MAX),
             epsilon: self.ep_epsilon,
             wall_ms: self.ep_started.elapsed().as_millis() as u64,
             lease: self.lease,

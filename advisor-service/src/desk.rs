@@ -105,6 +105,11 @@ impl Desk {
         }
     }
 
+    /// The advisor's work (its runs, their tables).
+    pub fn core(&self) -> &AdvisorCore {
+        &self.core
+    }
+
     /// Whether a person's answer is awaited (the advisor's thread then looks every millisecond).
     pub fn waits_on_a_person(&self) -> bool {
         self.relay.is_waiting()

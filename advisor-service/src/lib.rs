@@ -16,6 +16,7 @@ pub mod desk;
 pub mod fit;
 pub mod human_relay;
 pub mod kmeans;
+pub mod metrics_outbox;
 pub mod oracle;
 pub mod ppr;
 pub mod ppr_outbox;

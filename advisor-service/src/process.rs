@@ -22,6 +22,7 @@ use bpa_envs::expert::{expert_of, expert_visits};
 use crate::desk::{Desk, SharedDesk, lock};
 use crate::fit::{ClusterCount, fit_generalisation, project};
 use crate::kmeans::Elbow;
+use crate::metrics_outbox::{METRICS_EVERY, MetricsOutbox};
 use crate::oracle::Oracle;
 use crate::ppr::PprTable;
 use crate::ppr_outbox::PprOutbox;
@@ -212,6 +213,7 @@ pub fn run(
         }
     }
     let ppr = PprOutbox::declare(session, &keys, plan, |run| core.serves(run))?;
+    let mut metrics = MetricsOutbox::declare(session, &keys, plan, |run| core.serves(run))?;
     let desk: SharedDesk = Arc::new(Mutex::new(Desk::new(
         plan,
         session,
@@ -268,7 +270,7 @@ pub fn run(
         if let Some(reason) = poll_rollbacks(&control, &mut rejects, &mut rollbacks) {
             break reason;
         }
-        let (due, wait) = {
+        let (due, wait, scalars) = {
             let mut desk = lock(&desk);
             if let Some(e) = desk.failed.take() {
                 return Err(e);
@@ -279,9 +281,14 @@ pub fn run(
             desk.poll_human()?;
             // Waiting on a person: look at their answers every millisecond.
             let wait = Duration::from_millis(if desk.waits_on_a_person() { 1 } else { 5 });
-            (desk.ppr.take_due(PPR_PUBLISH_EVERY), wait)
+            let scalars = match metrics.due(METRICS_EVERY) {
+                true => metrics.changed(desk.core()),
+                false => Vec::new(),
+            };
+            (desk.ppr.take_due(PPR_PUBLISH_EVERY), wait, scalars)
         };
         ppr_updates += ppr.publish(due, &mut rejects)?;
+        metrics.publish(scalars)?;
         if let Some(reason) = launcher.gone() {
             break reason;
         }
@@ -301,6 +308,10 @@ pub fn run(
     }
     let due = desk.ppr.take_due(Duration::ZERO);
     ppr_updates += ppr.publish(due, &mut rejects)?;
+    if metrics.due(Duration::ZERO) {
+        let last = metrics.changed(desk.core());
+        metrics.publish(last)?;
+    }
     let mut report = std::mem::take(&mut desk.report);
     rejects.absorb(std::mem::take(&mut desk.rejects));
     report.ppr_updates += ppr_updates;

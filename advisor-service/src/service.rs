@@ -11,8 +11,8 @@
 use std::collections::BTreeMap;
 
 use bpa_protocol::messages::{
-    Advice, AdviceQuery, AdviceReply, ClusterModel, PprEntry, PprReuse, PprUpdate, f32_blob,
-    f32s_of,
+    Advice, AdviceQuery, AdviceReply, AdvisorMetrics, ClusterModel, PprEntry, PprReuse, PprUpdate,
+    f32_blob, f32s_of,
 };
 use bpa_protocol::rng::{Rng, SeedStream, derive_seed};
 
@@ -83,6 +83,26 @@ impl RunAdvisor {
     /// The run's PPR table (persistent runs).
     pub fn ppr(&self) -> Option<&PprTable> {
         self.ppr.as_ref()
+    }
+
+    /// What TensorBoard shows of the run (`advice/…`): the states answered, and its PPR
+    /// table's entries, all of them and those still above 0 at the run's step.
+    pub fn metrics(&self, run: u32) -> AdvisorMetrics {
+        let (entries, live) = self.ppr.as_ref().map_or((0, 0), |t| {
+            let now = self.steps.saturating_sub(1);
+            let live = t
+                .entries()
+                .iter()
+                .filter(|(_, e)| t.probability(e, now) > 0.0)
+                .count();
+            (t.len(), live)
+        });
+        AdvisorMetrics {
+            run,
+            answers: self.steps,
+            ppr_entries: u32::try_from(entries).unwrap_or(u32::MAX),
+            ppr_live: u32::try_from(live).unwrap_or(u32::MAX),
+        }
     }
 
     /// What a checkpoint keeps: the generator, the step counter and the PPR entries.
@@ -200,6 +220,11 @@ impl AdvisorCore {
     /// The advisor of `run`, to change.
     pub fn run_mut(&mut self, run: u32) -> Option<&mut RunAdvisor> {
         self.runs.get_mut(&run)
+    }
+
+    /// Every run served here, by index.
+    pub fn runs(&self) -> impl Iterator<Item = (u32, &RunAdvisor)> {
+        self.runs.iter().map(|(&run, advisor)| (run, advisor))
     }
 
     /// The fitted clusters.

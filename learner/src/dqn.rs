@@ -156,6 +156,9 @@ pub struct Dqn {
     optimizer: Optimizer,
     updates: u64,
     minibatch: Minibatch,
+    /// The mean over the last update's batch of each state's largest Q-value (NaN before the
+    /// first update), for `train/mean_max_q`.
+    last_mean_max_q: f32,
 }
 
 impl Dqn {
@@ -176,12 +179,19 @@ impl Dqn {
             optimizer,
             updates: 0,
             minibatch: Minibatch::default(),
+            last_mean_max_q: f32::NAN,
         })
     }
 
     /// Gradient updates made.
     pub fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// The mean over the last update's batch of each state's largest Q-value (NaN before the
+    /// first update).
+    pub fn last_mean_max_q(&self) -> f32 {
+        self.last_mean_max_q
     }
 
     /// Its whole state (both networks with their parameter ids, the optimiser, the update
@@ -399,6 +409,12 @@ impl Dqn {
                 &self.train_device,
             )),
         }; // [b, actions]
+        let q_read: Vec<f32> = q_all
+            .clone()
+            .into_data()
+            .try_into_vec()
+            .map_err(read_error("the Q-values"))?;
+        self.last_mean_max_q = mean_max(&q_read, q_all.dims()[1]);
         let (q, y) = match targets {
             Targets::TakenAction { actions, values } => {
                 let actions = Tensor::<2, Int>::from_data(
@@ -525,6 +541,19 @@ impl ModuleMapper for BlendParams {
             target.mul_scalar(1.0 - tau).add(online.mul_scalar(tau))
         })
     }
+}
+
+/// The mean over rows of `actions` values of each row's largest.
+fn mean_max(q: &[f32], actions: usize) -> f32 {
+    let rows = q.len() / actions.max(1);
+    if rows == 0 {
+        return f32::NAN;
+    }
+    let sum: f64 = q
+        .chunks_exact(actions)
+        .map(|row| f64::from(row.iter().copied().fold(f32::NEG_INFINITY, f32::max)))
+        .sum();
+    (sum / rows as f64) as f32
 }
 
 #[cfg(test)]
@@ -675,6 +704,44 @@ mod tests {
             );
             keras_fixture::assert_matches(&dqn.online, &call.after, &format!("call {k}"));
         }
+    }
+
+    /// `train/mean_max_q`: the batch's largest Q-values as the network had them before the
+    /// step, averaged (NaN before any update).
+    #[test]
+    fn the_mean_max_q_is_that_of_the_updated_batch_before_its_step() {
+        let shape = NetShape::mlp(4, vec![8], 3);
+        let config = DqnConfig {
+            update: UpdateRule::KerasFit,
+            fit_sample: FitSample::Transitions(16),
+            ..plain_config(vec![8], 16, 64)
+        };
+        let mut dqn = Dqn::new(&shape, &config, 7).unwrap();
+        assert!(dqn.last_mean_max_q().is_nan());
+        let rows = Minibatch {
+            states: (0..64).map(|k| (k as f32 * 0.37).sin()).collect(),
+            actions: (0..16).map(|k| k % 3).collect(),
+            rewards: vec![1.0; 16],
+            next_states: (0..64).map(|k| (k as f32 * 0.11).cos()).collect(),
+            not_done: vec![1.0; 16],
+        };
+        let q = dqn.q_values(&rows.states, 4).unwrap();
+        let want: f32 = q
+            .chunks(3)
+            .map(|r| r.iter().copied().fold(f32::MIN, f32::max))
+            .sum::<f32>()
+            / 16.0;
+        let order: Vec<usize> = (0..16).collect();
+        dqn.fit_epoch(&rows, 4, &order).unwrap();
+        let got = dqn.last_mean_max_q();
+        assert!(
+            (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+            "{got} against {want}"
+        );
+        // The step moved the network: the next batch's figure is its own.
+        assert_ne!(dqn.q_values(&rows.states, 4).unwrap(), q);
+        assert!((mean_max(&[1.0, -2.0, 0.5, 3.0], 2) - 2.0).abs() < 1e-6);
+        assert!(mean_max(&[], 2).is_nan());
     }
 
     #[test]

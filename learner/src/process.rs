@@ -121,6 +121,7 @@ pub fn run(
     });
     let Served {
         publishers,
+        metrics,
         transitions,
         queries,
         ..
@@ -166,6 +167,7 @@ pub fn run(
                 runs,
                 latest: &latest,
                 publishers,
+                metrics,
                 saver: saver.as_ref().map(Saver::handle),
                 bytes_per_value: if plan.config.env.image_obs() { 1 } else { 4 },
             };
@@ -266,6 +268,8 @@ fn threads_per_worker(workers: usize) -> usize {
 struct Served<'s> {
     /// Each served run's weights publisher, by its position in the plan.
     publishers: BTreeMap<usize, zenoh::pubsub::Publisher<'s>>,
+    /// Each served run's training-scalars publisher (`[results] tensorboard`; empty without).
+    metrics: BTreeMap<usize, zenoh::pubsub::Publisher<'s>>,
     transitions: Receiver<Sample>,
     queries: Receiver<Query>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
@@ -284,6 +288,7 @@ impl<'s> Served<'s> {
         let (queries_tx, queries) = mpsc::sync_channel::<Query>(QUERIES_QUEUE);
         let mut out = Served {
             publishers: BTreeMap::new(),
+            metrics: BTreeMap::new(),
             transitions,
             queries,
             _subscribers: Vec::with_capacity(served.len()),
@@ -298,6 +303,16 @@ impl<'s> Served<'s> {
                 .wait()
                 .map_err(|e| anyhow::anyhow!("declaring the weights publisher of {name}: {e}"))?;
             out.publishers.insert(i, publisher);
+            if plan.config.results.tensorboard {
+                let metrics = session
+                    .declare_publisher(keys.run_channel(name, Channel::TrainMetrics))
+                    .congestion_control(CongestionControl::Block)
+                    .wait()
+                    .map_err(|e| {
+                        anyhow::anyhow!("declaring the training-scalars publisher of {name}: {e}")
+                    })?;
+                out.metrics.insert(i, metrics);
+            }
             let tx = transitions_tx.clone();
             let subscriber = session
                 .declare_subscriber(keys.run_channel(name, Channel::Transitions))

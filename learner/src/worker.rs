@@ -13,7 +13,9 @@ use zenoh::Wait;
 
 use bpa_protocol::encode;
 use bpa_protocol::inbox::decode_sample;
-use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
+use bpa_protocol::messages::{
+    PolicyWeights, TRAIN_METRICS_EVERY_UPDATES, TrainMetrics, TransitionBatch,
+};
 use bpa_protocol::plan::{Plan, Schedule, WeightsEvery};
 use bpa_protocol::rejects::{Reason, Rejects};
 
@@ -96,6 +98,8 @@ pub struct Worker<'a> {
     pub latest: &'a [Mutex<Vec<u8>>],
     /// The weights publisher of each run this learner serves, by index.
     pub publishers: &'a BTreeMap<usize, zenoh::pubsub::Publisher<'a>>,
+    /// The training-scalars publisher of each run (`[results] tensorboard`; empty without).
+    pub metrics: &'a BTreeMap<usize, zenoh::pubsub::Publisher<'a>>,
     /// The checkpoint writer, when checkpoints are written.
     pub saver: Option<SaverHandle>,
     /// Bytes per observation value (4: f32; 1: image bytes).
@@ -126,6 +130,7 @@ impl Worker<'_> {
                         }
                     }
                     transitions += consumed.transitions as u64;
+                    self.report_training(i, &consumed)?;
                     if self.publish_due(i, &consumed)? {
                         self.publish(i)?;
                     }
@@ -230,6 +235,35 @@ impl Worker<'_> {
                 Ok(None)
             }
         }
+    }
+
+    /// Run `i`'s training scalars, when its updates passed a multiple of
+    /// [`TRAIN_METRICS_EVERY_UPDATES`] in `consumed` (the launcher writes them for TensorBoard).
+    fn report_training(&mut self, i: usize, consumed: &Consumed) -> Result<()> {
+        let (Some(publisher), Some(state)) = (self.metrics.get(&i), self.runs.get(&i)) else {
+            return Ok(());
+        };
+        let dqn = state.trainer.dqn();
+        let after = dqn.updates();
+        let before = after.saturating_sub(consumed.updates);
+        if consumed.updates == 0
+            || before / TRAIN_METRICS_EVERY_UPDATES == after / TRAIN_METRICS_EVERY_UPDATES
+        {
+            return Ok(());
+        }
+        let message = encode(&TrainMetrics {
+            run: self.plan.runs[i].index,
+            updates: after,
+            loss: state.trainer.last_loss(),
+            mean_max_q: dqn.last_mean_max_q(),
+            learning_rate: dqn.learning_rate(),
+        })?;
+        publisher.put(message).wait().map_err(|e| {
+            anyhow!(
+                "publishing the training scalars of {}: {e}",
+                self.plan.runs[i].name
+            )
+        })
     }
 
     /// Sync: weights go out at every episode end (the actor waits for that version), and with

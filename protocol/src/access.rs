@@ -7,8 +7,8 @@
 //! | identity | puts | answers (queryable and reply) | liveliness token |
 //! |---|---|---|---|
 //! | launcher | `control` | `leases` | `alive/launcher` |
-//! | learner | `<run>/weights` | `<run>/weights` | `alive/learner/<shard>` |
-//! | advisor | `<run>/ppr`, `<run>/advice-log` | `<run>/advice`, `advice-round/<shard>`, `clusters` | `alive/advisor/<shard>` |
+//! | learner | `<run>/weights`, `<run>/train-metrics` | `<run>/weights` | `alive/learner/<shard>` |
+//! | advisor | `<run>/ppr`, `<run>/advice-log`, `<run>/advisor-metrics` | `<run>/advice`, `advice-round/<shard>`, `clusters` | `alive/advisor/<shard>` |
 //! | actor | `<run>/transitions`, `<run>/stats` | — | `alive/actor/<id>` |
 //! | human | — | `<run>/human` | `alive/human` |
 //! | router | everything: it forwards the others' traffic | | |
@@ -58,13 +58,17 @@ fn grants() -> Vec<Grant> {
         },
         Grant {
             who: Role::Learner.name(),
-            puts: vec![run(Channel::Weights)],
+            puts: vec![run(Channel::Weights), run(Channel::TrainMetrics)],
             answers: vec![run(Channel::Weights)],
             tokens: vec![k.alive_shards(Role::Learner)],
         },
         Grant {
             who: Role::Advisor.name(),
-            puts: vec![run(Channel::Ppr), run(Channel::AdviceLog)],
+            puts: vec![
+                run(Channel::Ppr),
+                run(Channel::AdviceLog),
+                run(Channel::AdvisorMetrics),
+            ],
             answers: vec![run(Channel::Advice), k.advice_rounds(), k.clusters()],
             tokens: vec![k.alive_shards(Role::Advisor)],
         },

@@ -14,8 +14,9 @@ use serde::{Serialize, de::DeserializeOwned};
 /// Bumped whenever the bytes of any message change, or a message is added. Golden-byte tests
 /// pin the current version (3: episodes in weights and advice queries, for restarts; 4: advice
 /// rounds, one query per actor process and step; 5: the states of an episode's PPR reuses in its
-/// stats; 6: decisions, each transition's span of environment steps and an episode's decisions).
-pub const PROTOCOL_VERSION: u16 = 6;
+/// stats; 6: decisions, each transition's span of environment steps and an episode's decisions;
+/// 7: an episode's success and collisions, the learner's and the advisor's TensorBoard scalars).
+pub const PROTOCOL_VERSION: u16 = 7;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"BP";
 /// Envelope length before the postcard body.
@@ -57,6 +58,10 @@ pub enum MessageKind {
     AdviceRound = 14,
     /// `AdviceRoundReply`.
     AdviceRoundReply = 15,
+    /// `TrainMetrics`.
+    TrainMetrics = 16,
+    /// `AdvisorMetrics`.
+    AdvisorMetrics = 17,
 }
 
 impl MessageKind {
@@ -78,6 +83,8 @@ impl MessageKind {
             LeaseGrant,
             AdviceRound,
             AdviceRoundReply,
+            TrainMetrics,
+            AdvisorMetrics,
         ]
         .into_iter()
         .find(|k| *k as u8 == byte)

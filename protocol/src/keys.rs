@@ -9,6 +9,8 @@
 //! | `bpa/<exp>/<run>/ppr` | advisor service | [`PprUpdate`](crate::messages::PprUpdate) |
 //! | `bpa/<exp>/<run>/human` | human node (queryable) | [`HumanQuery`](crate::messages::HumanQuery) → [`HumanAnswer`](crate::messages::HumanAnswer) |
 //! | `bpa/<exp>/<run>/advice-log` | advisor service (human runs) | [`AdviceRecord`](crate::messages::AdviceRecord) |
+//! | `bpa/<exp>/<run>/train-metrics` | learner (`[results] tensorboard`) | [`TrainMetrics`](crate::messages::TrainMetrics) |
+//! | `bpa/<exp>/<run>/advisor-metrics` | advisor service (`[results] tensorboard`) | [`AdvisorMetrics`](crate::messages::AdvisorMetrics) |
 //! | `bpa/<exp>/control` | launcher | [`Control`](crate::messages::Control) |
 //! | `bpa/<exp>/advice-round/<shard>` | advisor shard (queryable) | [`AdviceRound`](crate::messages::AdviceRound) → [`AdviceRoundReply`](crate::messages::AdviceRoundReply) |
 //! | `bpa/<exp>/clusters` | advisor shard 0 (queryable) | [`ClusterModel`](crate::messages::ClusterModel) |
@@ -34,11 +36,15 @@ pub enum Channel {
     Human,
     /// The advisor records what the person advised, for `advice.csv`.
     AdviceLog,
+    /// The learner's training scalars for TensorBoard, learner → launcher.
+    TrainMetrics,
+    /// The advisor's scalars of a run for TensorBoard, advisor → launcher.
+    AdvisorMetrics,
 }
 
 impl Channel {
     /// Every channel.
-    pub const ALL: [Channel; 7] = [
+    pub const ALL: [Channel; 9] = [
         Channel::Transitions,
         Channel::Weights,
         Channel::Stats,
@@ -46,6 +52,8 @@ impl Channel {
         Channel::Ppr,
         Channel::Human,
         Channel::AdviceLog,
+        Channel::TrainMetrics,
+        Channel::AdvisorMetrics,
     ];
 
     /// The channel's key chunk.
@@ -58,6 +66,8 @@ impl Channel {
             Channel::Ppr => "ppr",
             Channel::Human => "human",
             Channel::AdviceLog => "advice-log",
+            Channel::TrainMetrics => "train-metrics",
+            Channel::AdvisorMetrics => "advisor-metrics",
         }
     }
 }

@@ -220,6 +220,10 @@ pub struct EpisodeStats {
     pub interactions: u32,
     /// Steps on which a PPR action was reused.
     pub reuses: u32,
+    /// The episode succeeded: navigation reached the goal, CartPole balanced to the step limit.
+    pub succeeded: bool,
+    /// Navigation: collisions in the episode (0 for CartPole).
+    pub collisions: u32,
     /// ε at the episode's last step.
     pub epsilon: f64,
     /// Wall milliseconds the episode took in the actor (waiting for weights included).
@@ -259,6 +263,48 @@ impl EpisodeStats {
 
 impl Message for EpisodeStats {
     const KIND: MessageKind = MessageKind::EpisodeStats;
+}
+
+// ---- metrics: learner and advisor -> launcher (TensorBoard) ----------------------------------
+
+/// How often a learner reports a run's training scalars: at every update count that is a
+/// multiple of this (with `[results] tensorboard`).
+pub const TRAIN_METRICS_EVERY_UPDATES: u64 = 10;
+
+/// A run's training scalars, as the learner had them after `updates` gradient updates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainMetrics {
+    /// The run's index in the plan.
+    pub run: u32,
+    /// Gradient updates made (the x axis of `train/…`).
+    pub updates: u64,
+    /// The loss of the last update (for `keras-fit`, the mean of its call's slices).
+    pub loss: f32,
+    /// The mean over the last update's batch of the largest Q-value of each state.
+    pub mean_max_q: f32,
+    /// The learning rate the next update takes.
+    pub learning_rate: f64,
+}
+
+impl Message for TrainMetrics {
+    const KIND: MessageKind = MessageKind::TrainMetrics;
+}
+
+/// A run's counts as its advisor has them (sent every few hundred milliseconds while they move).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdvisorMetrics {
+    /// The run's index in the plan.
+    pub run: u32,
+    /// States of the run the advisor answered (the run's PPR clock).
+    pub answers: u64,
+    /// Persistent runs: clusters with an entry in the run's PPR table.
+    pub ppr_entries: u32,
+    /// Persistent runs: entries whose reuse probability is above 0 at the run's step.
+    pub ppr_live: u32,
+}
+
+impl Message for AdvisorMetrics {
+    const KIND: MessageKind = MessageKind::AdvisorMetrics;
 }
 
 // ---- control: launcher -> everyone ------------------------------------------------------------

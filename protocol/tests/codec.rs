@@ -1,4 +1,4 @@
-//! The wire format, pinned: golden bytes of version 6 and the typed decode errors.
+//! The wire format, pinned: golden bytes of version 7 and the typed decode errors.
 
 use bpa_protocol::messages::*;
 use bpa_protocol::{DecodeError, MessageKind, PROTOCOL_VERSION, decode, encode};
@@ -14,6 +14,8 @@ fn stats() -> EpisodeStats {
         decisions: 40,
         interactions: 7,
         reuses: 3,
+        succeeded: true,
+        collisions: 2,
         epsilon: 0.5,
         wall_ms: 12,
         lease: 2,
@@ -23,16 +25,17 @@ fn stats() -> EpisodeStats {
 }
 
 #[test]
-fn golden_bytes_of_version_6() {
-    assert_eq!(PROTOCOL_VERSION, 6);
-    // magic "BP", version 6 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
+fn golden_bytes_of_version_7() {
+    assert_eq!(PROTOCOL_VERSION, 7);
+    // magic "BP", version 7 (LE u16), kind 3, then postcard: varints, bool, f64 LE.
     assert_eq!(
         encode(&stats()).unwrap(),
         [
-            b'B', b'P', 6, 0, 3, // envelope
+            b'B', b'P', 7, 0, 3, // envelope
             2, 1, 0xAC, 0x02, 1, // run, actor, episode 300 (varint), recorded
             0, 0, 0, 0, 0, 0x60, 0x68, 0x40, // reward 195.0
             0xC3, 0x01, 40, 7, 3, // steps 195 (varint), decisions, interactions, reuses
+            1, 2, // succeeded, collisions (new in 7)
             0, 0, 0, 0, 0, 0, 0xE0, 0x3F, // epsilon 0.5
             12,   // wall_ms
             2,    // lease
@@ -47,16 +50,16 @@ fn golden_bytes_of_version_6() {
             reason: "ok".into()
         })
         .unwrap(),
-        [b'B', b'P', 6, 0, 4, 0, 2, b'o', b'k']
+        [b'B', b'P', 7, 0, 4, 0, 2, b'o', b'k']
     );
     // Advice rounds (new in 4): kinds 14 and 15, then the length of their list.
     assert_eq!(
         encode(&AdviceRound { queries: vec![] }).unwrap(),
-        [b'B', b'P', 6, 0, 14, 0]
+        [b'B', b'P', 7, 0, 14, 0]
     );
     assert_eq!(
         encode(&AdviceRoundReply { replies: vec![] }).unwrap(),
-        [b'B', b'P', 6, 0, 15, 0]
+        [b'B', b'P', 7, 0, 15, 0]
     );
     let batch = TransitionBatch {
         run: 0,
@@ -74,7 +77,7 @@ fn golden_bytes_of_version_6() {
     assert_eq!(
         encode(&batch).unwrap(),
         [
-            b'B', b'P', 6, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
+            b'B', b'P', 7, 0, 1, 0, 0, 1, // envelope, run, actor, obs_dim
             4, 0, 0, 0x80, 0x3F, // states: [1.0] as a 4-byte blob
             1, 1, // actions
             4, 0, 0, 0x80, 0xBF, // rewards: [-1.0]
@@ -97,13 +100,47 @@ fn golden_bytes_of_version_6() {
     assert_eq!(
         encode(&weights).unwrap(),
         [
-            b'B', b'P', 6, 0, 2, 1, 9, 80, // envelope, run, version, updates
+            b'B', b'P', 7, 0, 2, 1, 9, 80, // envelope, run, version, updates
             1, 5, // consumed: [5]
             1, 2, // episodes: [2]
             7, // lease
             3, 1, 2, 3, // record
         ]
     );
+    // The TensorBoard scalars (new in 7): kinds 16 and 17.
+    let train = TrainMetrics {
+        run: 1,
+        updates: 130,
+        loss: 0.5,
+        mean_max_q: 2.0,
+        learning_rate: 0.25,
+    };
+    assert_eq!(
+        encode(&train).unwrap(),
+        [
+            b'B', b'P', 7, 0, 16, 1, 0x82, 0x01, // envelope, run, updates 130 (varint)
+            0, 0, 0, 0x3F, 0, 0, 0, 0x40, // loss 0.5, mean_max_q 2.0 (f32 LE)
+            0, 0, 0, 0, 0, 0, 0xD0, 0x3F, // learning_rate 0.25 (f64 LE)
+        ]
+    );
+    let advisor = AdvisorMetrics {
+        run: 3,
+        answers: 300,
+        ppr_entries: 4,
+        ppr_live: 2,
+    };
+    assert_eq!(
+        encode(&advisor).unwrap(),
+        [b'B', b'P', 7, 0, 17, 3, 0xAC, 0x02, 4, 2]
+    );
+    assert_eq!(
+        decode::<TrainMetrics>(&encode(&train).unwrap()).unwrap(),
+        train
+    );
+    assert!(matches!(
+        decode::<TrainMetrics>(&encode(&advisor).unwrap()),
+        Err(DecodeError::WrongKind { got: 17, .. })
+    ));
 }
 
 #[test]
@@ -311,7 +348,7 @@ fn random_bytes_never_panic() {
         let len = rng.below(64) as usize;
         let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         if len >= 5 && rng.chance(0.5) {
-            bytes[..5].copy_from_slice(&[b'B', b'P', 6, 0, 1 + rng.below(7) as u8]);
+            bytes[..5].copy_from_slice(&[b'B', b'P', 7, 0, 1 + rng.below(7) as u8]);
         }
         let _ = decode::<TransitionBatch>(&bytes);
         let _ = decode::<PolicyWeights>(&bytes);

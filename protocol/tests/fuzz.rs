@@ -177,6 +177,8 @@ fn millions_of_mutated_messages_decode_or_fail_without_a_panic() {
         decisions: 40,
         interactions: 7,
         reuses: 3,
+        succeeded: false,
+        collisions: 0,
         epsilon: 0.5,
         wall_ms: 12,
         lease: 2,

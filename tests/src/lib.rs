@@ -10,13 +10,15 @@
 pub mod browser;
 pub mod human;
 pub mod slurm_cluster;
+pub mod tensorboard;
+pub use tensorboard::{read_tensorboard, tensorboard_python};
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 
 /// The folder of the build profile the running test was built in (`target/release`): a test
 /// executable lies in its `deps/`.
-fn profile_dir() -> PathBuf {
+pub(crate) fn profile_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("the test's own path");
     let deps = exe.parent().expect("the test's folder");
     deps.parent().expect("the profile's folder").to_path_buf()
@@ -32,50 +34,6 @@ pub fn bpa_path() -> PathBuf {
         path.display()
     );
     path
-}
-
-/// The Python of a venv under the target folder with `tensorboard` from PyPI (the real reader),
-/// made on first use. One that cannot be made fails the test, saying why.
-pub fn tensorboard_python() -> PathBuf {
-    let venv = profile_dir()
-        .parent()
-        .expect("the target folder")
-        .join("tensorboard-venv");
-    let python = venv.join("bin/python");
-    let ready = |p: &Path| {
-        Command::new(p)
-            .args(["-c", "import tensorboard"])
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if !ready(&python) {
-        let made = Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&venv)
-            .output()
-            .expect("running python3 -m venv");
-        assert!(
-            made.status.success(),
-            "python3 -m venv {}: {made:?}",
-            venv.display()
-        );
-        let pip = Command::new(venv.join("bin/pip"))
-            .args(["install", "--quiet", "tensorboard==2.22.0"])
-            .output()
-            .expect("running pip");
-        assert!(
-            pip.status.success(),
-            "installing tensorboard from PyPI into {}: {}",
-            venv.display(),
-            String::from_utf8_lossy(&pip.stderr)
-        );
-    }
-    assert!(
-        ready(&python),
-        "{} cannot import tensorboard",
-        python.display()
-    );
-    python
 }
 
 /// A command that runs the `bpa` binary.
@@ -99,10 +57,34 @@ pub fn scratch(name: &str) -> PathBuf {
         .parent()
         .expect("the target folder")
         .join("tmp");
+    static SWEPT: std::sync::Once = std::sync::Once::new();
+    SWEPT.call_once(|| sweep_scratch(&root));
     let dir = root.join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch folder");
     dir
+}
+
+/// Removes the scratch folders of test processes that have ended (`<name>-<pid>` with no such
+/// process): a failed test's folder stays to be read until the next test run, and runs on one
+/// machine do not pile up (a navigation chaos folder alone holds half a gigabyte).
+fn sweep_scratch(root: &Path) {
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let pid = name
+            .to_str()
+            .and_then(|n| n.rsplit_once('-'))
+            .and_then(|(_, pid)| pid.parse::<u32>().ok());
+        if let Some(pid) = pid
+            && pid != std::process::id()
+            && !Path::new(&format!("/proc/{pid}")).exists()
+        {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
 }
 
 /// Runs `bpa run FILE --out OUT EXTRA…` and returns its output; panics with stderr on failure.

@@ -106,6 +106,8 @@ fn bad_messages_on_every_channel_are_counted_and_change_nothing() {
         decisions: 500,
         interactions: 0,
         reuses: 0,
+        succeeded: false,
+        collisions: 0,
         epsilon: 0.0,
         wall_ms: 0,
         lease: 0,

@@ -13,6 +13,31 @@ fn rows(csv: &str) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// TensorBoard's `rollout/goal_reached` and `rollout/collisions` of each episode account for
+/// its reward in `episodes.csv`: +1000 at the goal, −100 a collision, the rest turns of −0.1.
+fn check_goal_and_collisions(
+    tags: &std::collections::BTreeMap<String, Vec<(i64, f64)>>,
+    rows: &[Vec<f64>],
+    run: &str,
+) {
+    let (goal, collisions) = (&tags["rollout/goal_reached"], &tags["rollout/collisions"]);
+    assert_eq!(goal.len(), rows.len(), "{run}");
+    assert_eq!(collisions.len(), rows.len(), "{run}");
+    for ((g, c), row) in goal.iter().zip(collisions).zip(rows) {
+        assert!(g.1 == 0.0 || g.1 == 1.0, "{run}: {g:?}");
+        let turns = -(row[1] - 1000.0 * g.1 + 100.0 * c.1);
+        assert!(
+            (-1e-3..=0.1 * row[2] + 1e-3).contains(&turns),
+            "{run} episode {}: reward {}, goal {}, {} collisions in {} steps",
+            g.0,
+            row[1],
+            g.1,
+            c.1,
+            row[2]
+        );
+    }
+}
+
 #[test]
 fn the_navigation_smoke_experiment_runs_every_agent_kind_on_images() {
     let out = scratch("navigation");
@@ -22,6 +47,7 @@ fn the_navigation_smoke_experiment_runs_every_agent_kind_on_images() {
         &["--no-progress"],
     );
     let dir = out.join("navigation-smoke");
+    let events = read_tensorboard(&dir);
     let mut advised = (0.0, 0.0);
     let mut reuses = 0.0;
     for agent in [
@@ -66,6 +92,7 @@ fn the_navigation_smoke_experiment_runs_every_agent_kind_on_images() {
                 decisions_in_run < steps_in_run,
                 "{run}: the robot drove straight by itself at times ({decisions_in_run} decisions in {steps_in_run} steps)"
             );
+            check_goal_and_collisions(&events[&run], &r, &run);
             let ckpt = std::fs::metadata(dir.join(format!("checkpoints/{run}.bpk"))).unwrap();
             assert!(
                 ckpt.len() > 400_000,

@@ -1,7 +1,7 @@
 //! Every run's TensorBoard event files, read back with TensorBoard's own reader
 //! (`event_accumulator` of the `tensorboard` package from PyPI): each episode's reward, ε and
-//! interactions equal `episodes.csv`, and a run rolled back by a killed learner shard shows each
-//! episode once. `[results] tensorboard = false` writes none; a folder that cannot be written is
+//! interactions equal `episodes.csv`, the learner's and the advisor's scalars are there, and a
+//! run rolled back by a killed learner shard shows each episode and each update count once. `[results] tensorboard = false` writes none; a folder that cannot be written is
 //! named at once.
 
 use bpa_tests as common;
@@ -16,22 +16,6 @@ use common::*;
 
 const NAME: &str = "tensorboard-grid";
 const PERSISTENT: &str = "cartpole-persistent-realistic-s0";
-
-/// {run: {tag: [(step, value)]}} as TensorBoard reads the folder.
-fn read_back(dir: &Path) -> BTreeMap<String, BTreeMap<String, Vec<(i64, f64)>>> {
-    let script = repo_root().join("tests/fixtures/tensorboard_scalars.py");
-    let output = std::process::Command::new(tensorboard_python())
-        .arg(script)
-        .arg(dir.join("tensorboard"))
-        .output()
-        .expect("running TensorBoard's reader");
-    assert!(
-        output.status.success(),
-        "TensorBoard's reader failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    serde_json::from_slice(&output.stdout).expect("the reader's JSON")
-}
 
 fn csv_rows(dir: &Path, run: &str) -> Vec<Vec<f64>> {
     let text = std::fs::read_to_string(dir.join("runs").join(run).join("episodes.csv")).unwrap();
@@ -91,9 +75,17 @@ fn tensorboard_reads_every_episode_once_even_after_a_killed_learner_shard() {
     let restarts = summary(&dir)["restarts"].clone();
     assert!(restarts[0]["resumed_at"][PERSISTENT].is_u64(), "{restarts}");
 
-    let events = read_back(&dir);
-    assert_eq!(events.len(), 2, "a folder per run: {:?}", events.keys());
-    for (run, tags) in &events {
+    let events = read_tensorboard(&dir);
+    let folders: Vec<&str> = events.keys().map(String::as_str).collect();
+    let baseline = "cartpole-baseline-none-s0";
+    let train = |run: &str| format!("{run}/train");
+    assert_eq!(
+        folders,
+        [baseline, &train(baseline), PERSISTENT, &train(PERSISTENT)],
+        "a folder per run and one for its learner"
+    );
+    for run in [baseline, PERSISTENT] {
+        let tags = &events[run];
         let rows = csv_rows(&dir, run);
         assert_eq!(rows.len(), 150, "{run}");
         // episode,reward,steps,interactions,reuses,epsilon,wall_ms,decisions
@@ -119,6 +111,10 @@ fn tensorboard_reads_every_episode_once_even_after_a_killed_learner_shard() {
         }
         let mean = &tags["rollout/ep_rew_mean"];
         assert!(tags.contains_key("advice/advised_share"), "{run}");
+        assert!(
+            !tags.contains_key("rollout/goal_reached"),
+            "CartPole has no goal"
+        );
         let last: Vec<f64> = rows[50..].iter().map(|r| r[1]).collect();
         let want = last.iter().sum::<f64>() / last.len() as f64;
         assert!(
@@ -127,12 +123,74 @@ fn tensorboard_reads_every_episode_once_even_after_a_killed_learner_shard() {
             mean[149].1
         );
     }
-    // The rolled-back run has more than one event file: its events past the checkpoint were
-    // written twice, and the reader kept the second.
-    let files = std::fs::read_dir(dir.join("tensorboard").join(PERSISTENT))
-        .unwrap()
-        .count();
-    assert!(files >= 2, "{files} event files");
+    for run in [baseline, PERSISTENT] {
+        check_training(run, &events[&train(run)]);
+    }
+    check_advisor(&events[PERSISTENT]);
+    assert!(
+        !events[baseline].contains_key("advice/answers"),
+        "nobody advises the baseline"
+    );
+    // The rolled-back run has more than one event file in each folder: its events past the
+    // checkpoint were written twice, and the reader kept the second.
+    for folder in [PERSISTENT.to_string(), train(PERSISTENT)] {
+        let files = std::fs::read_dir(dir.join("tensorboard").join(&folder))
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().is_file())
+            .count();
+        assert!(files >= 2, "{folder}: {files} event files");
+    }
+}
+
+/// The learner's scalars: every update count once and in order, one every
+/// `TRAIN_METRICS_EVERY_UPDATES` (a fit of 4 updates crosses a multiple of 10 every 8 or 12),
+/// at the preset's learning rate, finite losses and Q-values.
+fn check_training(run: &str, tags: &BTreeMap<String, Vec<(i64, f64)>>) {
+    let every = bpa_protocol::messages::TRAIN_METRICS_EVERY_UPDATES as i64;
+    for tag in ["train/loss", "train/mean_max_q", "train/learning_rate"] {
+        let points = tags
+            .get(tag)
+            .unwrap_or_else(|| panic!("{run}: no {tag} among {:?}", tags.keys()));
+        assert!(points.len() >= 40, "{run} {tag}: {} points", points.len());
+        assert!(
+            points[0].0 <= 2 * every,
+            "{run} {tag} starts at {}",
+            points[0].0
+        );
+        for w in points.windows(2) {
+            assert!(
+                w[0].0 < w[1].0 && w[1].0 - w[0].0 <= 2 * every,
+                "{run} {tag}: update {} then {}: each once, none missing",
+                w[0].0,
+                w[1].0
+            );
+        }
+        assert!(points.iter().all(|p| p.1.is_finite()), "{run} {tag}");
+    }
+    // The paper preset's Nadam at 0.01, no decay.
+    assert!(
+        tags["train/learning_rate"]
+            .iter()
+            .all(|p| (p.1 - 0.01).abs() < 1e-9),
+        "{run}"
+    );
+}
+
+/// The advisor's counts of the persistent run: at increasing episodes, states answered never
+/// fewer, a table no larger than its clusters, its live entries among them.
+fn check_advisor(tags: &BTreeMap<String, Vec<(i64, f64)>>) {
+    let answers = &tags["advice/answers"];
+    let entries = &tags["advice/ppr_entries"];
+    let live = &tags["advice/ppr_live"];
+    assert!(answers.len() >= 10, "{} points", answers.len());
+    for w in answers.windows(2) {
+        assert!(w[0].0 < w[1].0 && w[0].1 <= w[1].1, "{answers:?}");
+    }
+    assert!(answers.last().unwrap().1 > 1000.0, "{answers:?}");
+    for (e, l) in entries.iter().zip(live) {
+        assert!(e.1 <= 8.0 && l.1 <= e.1, "entries {e:?}, live {l:?}");
+    }
+    assert!(entries.iter().any(|e| e.1 > 0.0), "advice was kept");
 }
 
 fn csv_rows_len(dir: &Path) -> usize {

@@ -71,7 +71,12 @@ pub(crate) fn run_progress_of(
         && rewards.len() >= AVERAGE_WINDOW
         && average.is_some_and(|a| a >= plan.config.solved_at);
     let events = match plan.config.results.tensorboard {
-        true => Some(RunEvents::open(out, &spec.name, log.rows)?),
+        true => Some(RunEvents::open(
+            out,
+            &spec.name,
+            log.rows,
+            plan.config.env.kind == bpa_protocol::env_config::EnvKind::Navigation,
+        )?),
         false => None,
     };
     Ok(RunProgress {

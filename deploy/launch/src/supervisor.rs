@@ -43,6 +43,7 @@ use crate::pool::Pool;
 use crate::progress::{RunProgress, record, run_progress};
 use crate::resume;
 
+mod metrics;
 mod roll_back;
 use crate::shard_restarts::{ShardRestarts, ShardSite};
 
@@ -65,6 +66,8 @@ pub struct Supervisor<'p> {
     stats: SampleSubscriber,
     /// A person's answers of the human runs.
     advice_log: SampleSubscriber,
+    /// The learner's and the advisor's scalars (`[results] tensorboard`).
+    metrics: Option<metrics::MetricsInbox>,
     control: zenoh::pubsub::Publisher<'static>,
     _alive: zenoh::liveliness::LivelinessToken,
     started: Instant,
@@ -183,6 +186,8 @@ impl<'p> Supervisor<'p> {
             .with(FifoChannel::new(4096))
             .wait()
             .map_err(|e| anyhow::anyhow!("subscribing to the advice log: {e}"))?;
+        let metrics =
+            metrics::MetricsInbox::declare(&session, &keys, plan.config.results.tensorboard)?;
         let control = session
             .declare_publisher(keys.control())
             .congestion_control(CongestionControl::Block)
@@ -224,6 +229,7 @@ impl<'p> Supervisor<'p> {
             session,
             stats,
             advice_log,
+            metrics,
             control,
             _alive: alive,
             started,
@@ -289,6 +295,7 @@ impl<'p> Supervisor<'p> {
             if let Ok(Some(sample)) = self.stats.recv_timeout(Duration::from_millis(50)) {
                 self.take_stats(&sample)?;
             }
+            self.take_metrics()?;
             let done: Vec<bool> = self.runs.iter().map(|r| r.done).collect();
             self.pool.answer(&done, &mut self.rejects);
             for id in self.pool.gone(&mut self.rejects) {
@@ -460,18 +467,24 @@ impl<'p> Supervisor<'p> {
             session,
             stats,
             advice_log,
+            metrics,
             control,
             started,
             interrupted,
+            keys,
             mut rejects,
             mut pool,
             mut children,
-            runs,
+            mut runs,
             ..
         } = self;
         let all_done = vec![true; plan.runs.len()];
-        let result = result
+        let mut result = result
             .and_then(|()| wait_for_actors(&mut children, || pool.answer(&all_done, &mut rejects)));
+        // The learner published the last fits' scalars before the weights the actors waited for.
+        if let (Ok(()), Some(inbox)) = (&result, &metrics) {
+            result = inbox.write(&keys, plan, &mut runs, &mut rejects);
+        }
         let reason = match &result {
             Ok(()) => bpa_protocol::messages::EVERY_RUN_FINISHED.to_string(),
             Err(e) => format!("aborted: {e}"),
@@ -484,6 +497,7 @@ impl<'p> Supervisor<'p> {
         // Nothing more is read: children never block on a launcher that no longer drains.
         drop(stats);
         drop(advice_log);
+        drop(metrics);
         shut_down(&mut children, EXIT_GRACE);
         for r in &runs {
             r.bar.finish_and_clear();

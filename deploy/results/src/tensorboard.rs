@@ -7,7 +7,7 @@
 //! A writer opens a new file (`events.out.tfevents.<seconds>.<host>.<pid>.<n>`), whose first
 //! event names the format. [`EventWriter::restart_at`] writes a `SessionLog` START: TensorBoard's
 //! reader then drops what earlier files hold at that step and after (a run rolled back to its
-//! checkpoint shows every episode once).
+//! checkpoint shows every episode once). What a run's files hold, and where: [`RunEvents`].
 
 use std::fs::File;
 use std::io::Write;
@@ -200,81 +200,8 @@ impl EventWriter {
     }
 }
 
-/// Where the event files of `run` go: `<out>/tensorboard/<run>/`.
-pub fn run_events_dir(out: &Path, run: &str) -> PathBuf {
-    out.join("tensorboard").join(run)
-}
-
-/// The per-episode tags, grouped as Stable-Baselines3 and CleanRL users know them.
-pub mod tags {
-    /// The episode's reward.
-    pub const EP_REW: &str = "rollout/ep_rew";
-    /// The average reward of the last 100 episodes (the paper's curve).
-    pub const EP_REW_MEAN: &str = "rollout/ep_rew_mean";
-    /// The episode's environment steps.
-    pub const EP_LEN: &str = "rollout/ep_len";
-    /// ε at the episode's end.
-    pub const EXPLORATION_RATE: &str = "rollout/exploration_rate";
-    /// Decisions on which advice was given.
-    pub const INTERACTIONS: &str = "advice/interactions";
-    /// Steps on which a PPR action was reused.
-    pub const REUSES: &str = "advice/reuses";
-    /// Interactions over decisions.
-    pub const ADVISED_SHARE: &str = "advice/advised_share";
-}
-
-/// One run's event files as the launcher records its episodes.
-pub struct RunEvents {
-    writer: EventWriter,
-}
-
-impl RunEvents {
-    /// A new event file for `run`; `rows` episodes are recorded already (a resume or a
-    /// roll-back): a session START at that step drops what older files hold from there on.
-    pub fn open(out: &Path, run: &str, rows: u64) -> anyhow::Result<RunEvents> {
-        let dir = run_events_dir(out, run);
-        let mut writer = EventWriter::create(&dir).map_err(|e| {
-            anyhow::anyhow!(
-                "creating a TensorBoard event file in {}: {e}",
-                dir.display()
-            )
-        })?;
-        if rows > 0 {
-            writer
-                .restart_at(rows as i64)
-                .map_err(|e| anyhow::anyhow!("writing to {}: {e}", writer.path().display()))?;
-        }
-        Ok(RunEvents { writer })
-    }
-
-    /// Episode `index`'s scalars, written through.
-    pub fn episode(
-        &mut self,
-        index: u64,
-        s: &bpa_protocol::messages::EpisodeStats,
-        average: f64,
-    ) -> anyhow::Result<()> {
-        let share = match s.decisions {
-            0 => 0.0,
-            d => s.interactions as f32 / d as f32,
-        };
-        let values = [
-            (tags::EP_REW, s.reward as f32),
-            (tags::EP_REW_MEAN, average as f32),
-            (tags::EP_LEN, s.steps as f32),
-            (tags::EXPLORATION_RATE, s.epsilon as f32),
-            (tags::INTERACTIONS, s.interactions as f32),
-            (tags::REUSES, s.reuses as f32),
-            (tags::ADVISED_SHARE, share),
-        ];
-        self.writer.scalars(index as i64, &values).map_err(|e| {
-            anyhow::anyhow!(
-                "writing episode {index} to {} (the events before it are intact): {e}",
-                self.writer.path().display()
-            )
-        })
-    }
-}
+mod run_events;
+pub use run_events::{RunEvents, run_events_dir, tags, train_events_dir};
 
 #[cfg(test)]
 mod tests {

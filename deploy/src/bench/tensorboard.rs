@@ -26,7 +26,7 @@ pub fn bench_tensorboard(grid_wall_seconds: f64) -> Result<serde_json::Value> {
         .collect::<Result<Vec<_>>>()?;
     let mut events = names
         .iter()
-        .map(|n| RunEvents::open(&dir, n, 0))
+        .map(|n| RunEvents::open(&dir, n, 0, false))
         .collect::<Result<Vec<_>>>()?;
     let (mut csv, mut tb) = (Duration::ZERO, Duration::ZERO);
     for e in 0..EPISODES {
@@ -40,6 +40,8 @@ pub fn bench_tensorboard(grid_wall_seconds: f64) -> Result<serde_json::Value> {
                 decisions: 10 + (e % 190) as u32,
                 interactions: (e % 7) as u32,
                 reuses: (e % 5) as u32,
+                succeeded: false,
+                collisions: 0,
                 epsilon: 1.0 / (1.0 + e as f64),
                 actor: 0,
                 wall_ms: 0,

@@ -41,6 +41,9 @@ impl Supervisor<'_> {
         // What the stopped processes still sent is dropped: the roll-back cuts it anyway.
         while let Ok(Some(_)) = self.stats.try_recv() {}
         while let Ok(Some(_)) = self.advice_log.try_recv() {}
+        if let Some(metrics) = &self.metrics {
+            metrics.discard();
+        }
         let (plan, out) = (self.plan, &self.out);
         let take = resume::choose(plan, out);
         for why in &take.refused {
