@@ -27,6 +27,7 @@ pub fn epsilon(config: &EpsilonConfig, episode: u64, steps: u64) -> f64 {
             start,
             end,
             steps: span,
+            ..
         } => {
             let frac = (steps as f64 / span as f64).min(1.0);
             start + (end - start) * frac
@@ -75,6 +76,7 @@ mod tests {
             start: 1.0,
             end: 0.05,
             steps: 100,
+            random_before_learning_starts: false,
         };
         assert_eq!(epsilon(&c, 0, 0), 1.0);
         assert!((epsilon(&c, 0, 50) - 0.525).abs() < 1e-12);

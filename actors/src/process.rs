@@ -532,7 +532,15 @@ fn round(
                     .put(encode(&batch)?)
                     .wait()
                     .map_err(|e| anyhow::anyhow!("publishing transitions: {e}"))?;
-                if per_batch && ended.is_none() {
+                // Weights that no training changed are not waited for (nor published): the
+                // stream goes on with the ones it has, which are the learner's.
+                let after = stream.sent();
+                let changes = plan.config.actors.per_run > 1
+                    || plan
+                        .config
+                        .dqn
+                        .may_train(after - batch.len() as u64, after, false);
+                if per_batch && ended.is_none() && changes {
                     stream.wait_for_sent();
                 }
             }

@@ -63,6 +63,11 @@ pub struct Stream {
     seed: u64,
     rng: Rng,
     epsilon: EpsilonConfig,
+    /// The run ends at the episode end where its decisions reach this (0: no budget).
+    step_budget: u64,
+    /// Decisions before which every action is uniformly random (ε = 1; `[epsilon]
+    /// random_before_learning_starts`).
+    random_until: u64,
     stored_reward: StoredReward,
     sync: bool,
     warmup: u64,
@@ -133,6 +138,14 @@ impl Stream {
             seed: derive_seed(spec.seed, SeedStream::Actor, u64::from(actor)),
             rng: Rng::new(0),
             epsilon: plan.config.epsilon.clone(),
+            step_budget: plan.config.step_budget,
+            random_until: match plan.config.epsilon {
+                EpsilonConfig::Linear {
+                    random_before_learning_starts: true,
+                    ..
+                } => plan.config.dqn.learning_starts as u64,
+                _ => 0,
+            },
             stored_reward: plan.config.dqn.stored_reward,
             sync: plan.config.schedule == bpa_protocol::plan::Schedule::Sync,
             warmup: plan.config.warmup_episodes,
@@ -198,7 +211,7 @@ impl Stream {
         self.ep_reuses = 0;
         self.ep_reused_views.clear();
         self.ep_reused_actions.clear();
-        self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
+        self.ep_epsilon = self.epsilon_now();
         self.ep_started = Instant::now();
     }
 
@@ -237,6 +250,11 @@ impl Stream {
         {
             self.state = StreamState::Running;
         }
+    }
+
+    /// Transitions sent to the learner so far.
+    pub fn sent(&self) -> u64 {
+        self.sent
     }
 
     /// A sync stream that sent a batch mid-episode (`actors.weights_every = "batch"`) waits for
@@ -349,7 +367,16 @@ impl Stream {
     /// A linear ε schedule moves with every step (the paper's, with every episode).
     fn refresh_epsilon(&mut self) {
         if matches!(self.epsilon, EpsilonConfig::Linear { .. }) {
-            self.ep_epsilon = epsilon(&self.epsilon, self.episodes_done, self.total_steps);
+            self.ep_epsilon = self.epsilon_now();
+        }
+    }
+
+    /// ε at this step: the schedule's, or 1 before `random_until` decisions.
+    fn epsilon_now(&self) -> f64 {
+        if self.total_steps < self.random_until {
+            1.0
+        } else {
+            epsilon(&self.epsilon, self.episodes_done, self.total_steps)
         }
     }
 
@@ -413,7 +440,8 @@ impl Stream {
             reused_actions: self.ep_reused_actions.clone().into(),
         };
         self.episodes_done += 1;
-        self.state = if self.episodes_done >= self.total_episodes {
+        let spent = self.step_budget > 0 && self.total_steps >= self.step_budget;
+        self.state = if self.episodes_done >= self.total_episodes || spent {
             StreamState::Finished
         } else if self.sync {
             StreamState::Waiting {

@@ -6,6 +6,7 @@ use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
+use bpa_protocol::dqn_config::GradClip;
 use bpa_protocol::plan::{DqnConfig, FitSample, Loss, OptimizerKind, UpdateRule};
 use bpa_protocol::rng::Rng;
 
@@ -24,21 +25,20 @@ enum Optimizer {
 
 impl Optimizer {
     fn of(config: &DqnConfig) -> Self {
+        // Global clipping happens before the optimiser's step (`grad_clip`), not inside it.
+        let per_tensor = match config.grad_clip {
+            GradClip::PerTensor => config.grad_clip_norm,
+            GradClip::GlobalNorm => 0.0,
+        };
         match config.optimizer {
-            OptimizerKind::Adam => {
-                Optimizer::Adam(Adam::new(config.optimizer_epsilon, config.grad_clip_norm))
-            }
+            OptimizerKind::Adam => Optimizer::Adam(Adam::new(config.optimizer_epsilon, per_tensor)),
             OptimizerKind::Nadam | OptimizerKind::NadamLegacy => {
                 let kind = if config.optimizer == OptimizerKind::Nadam {
                     NadamKind::Keras
                 } else {
                     NadamKind::Legacy
                 };
-                Optimizer::Nadam(Nadam::new(
-                    kind,
-                    config.optimizer_epsilon,
-                    config.grad_clip_norm,
-                ))
+                Optimizer::Nadam(Nadam::new(kind, config.optimizer_epsilon, per_tensor))
             }
         }
     }
@@ -105,6 +105,8 @@ pub fn plain_config(hidden: Vec<usize>, batch_size: usize, replay_capacity: usiz
         target_update_every_updates: 100,
         double_dqn: false,
         grad_clip_norm: 0.0,
+        grad_clip: bpa_protocol::dqn_config::GradClip::PerTensor,
+        init: bpa_protocol::dqn_config::Init::GlorotUniform,
         target_tau: 1.0,
         stored_reward: bpa_protocol::plan::StoredReward::Env,
         update: UpdateRule::IndependentMinibatches,
@@ -167,7 +169,7 @@ impl Dqn {
     pub fn new(shape: &NetShape, config: &DqnConfig, seed: u64) -> Result<Self, DqnError> {
         let infer_device = Device::flex();
         let train_device = infer_device.clone().autodiff();
-        let online = QNet::seeded(shape, &train_device, seed)?;
+        let online = QNet::seeded_as(shape, &train_device, seed, config.init)?;
         let target = online.valid();
         let optimizer = Optimizer::of(config);
         Ok(Dqn {
@@ -457,6 +459,13 @@ impl Dqn {
                 .map_err(read_error("the convolutions' gradient"))?;
             self.online
                 .add_conv_grads(pass, states, &dout, &mut grads, &self.infer_device)?;
+        }
+        if self.config.grad_clip == GradClip::GlobalNorm && self.config.grad_clip_norm > 0.0 {
+            crate::grad_clip::clip_global_norm(
+                &self.online,
+                &mut grads,
+                self.config.grad_clip_norm,
+            );
         }
         let online = self.online.clone();
         let lr = self.learning_rate();

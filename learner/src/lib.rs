@@ -1,7 +1,8 @@
 //! The learner: replay buffers and DQN updates, one set per run, and the learner process that
 //! feeds them from zenoh.
 //!
-//! Owns: the update ([`dqn`], its errors in [`dqn_error`]) with its optimisers (Adam with burn's formula in [`adam`], Keras's two Nadams in [`nadam`], both one pass per parameter),
+//! Owns: the update ([`dqn`], its errors in [`dqn_error`]) with its optimisers (Adam with burn's formula in [`adam`], Keras's two Nadams in [`nadam`], both one pass per parameter; clipping by the global norm in
+//! [`grad_clip`]),
 //! replay ([`replay`]), the per-run training schedule ([`trainer`]), the workers that train the
 //! runs on every core ([`worker`]) and the process loop ([`process`]) that feeds them; runs are
 //! checkpointed through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
@@ -13,6 +14,7 @@
 pub mod adam;
 pub mod dqn;
 pub mod dqn_error;
+pub mod grad_clip;
 #[cfg(test)]
 mod keras_fixture;
 pub mod nadam;

@@ -267,18 +267,25 @@ impl Worker<'_> {
     }
 
     /// Sync: weights go out at every episode end (the actor waits for that version), and with
-    /// `actors.weights_every = "batch"` after every batch. Async: when they or the counts of
+    /// `actors.weights_every = "batch"` after every batch that may have trained
+    /// (`DqnConfig::may_train`, which the actor asks too: it waits for no others; with several
+    /// streams per run, after every batch). Async: when they or the counts of
     /// what was taken in changed, at most every ASYNC_PUBLISH_EVERY.
     fn publish_due(&mut self, i: usize, consumed: &Consumed) -> Result<bool> {
-        let schedule = self.plan.config.schedule;
+        let plan = self.plan;
+        let (schedule, config) = (plan.config.schedule, &plan.config);
         let state = self.state(i)?;
         let updates = state.trainer.dqn().updates();
         let (when, published_updates, published_in) = state.last_publish;
+        let after = state.taken_in();
+        let before = after.saturating_sub(consumed.transitions as u64);
         Ok(match schedule {
             Schedule::Sync => {
                 consumed.episodes_ended > 0
-                    || (self.plan.config.actors.weights_every == WeightsEvery::Batch
-                        && consumed.transitions > 0)
+                    || (config.actors.weights_every == WeightsEvery::Batch
+                        && consumed.transitions > 0
+                        && (config.actors.per_run > 1
+                            || config.dqn.may_train(before, after, false)))
             }
             Schedule::Async => {
                 (consumed.updates > 0

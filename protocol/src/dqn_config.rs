@@ -34,6 +34,30 @@ pub enum OptimizerKind {
     NadamLegacy,
 }
 
+/// How the Q-network's initial weights are drawn (from the run's seed, by our own generator).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Init {
+    /// Keras's `Dense` / `Conv2D` default: glorot-uniform kernels, zero biases.
+    #[default]
+    GlorotUniform,
+    /// torch's `nn.Linear` / `nn.Conv2d` default (`kaiming_uniform_(a=√5)` and its bias rule):
+    /// weights and biases uniform in ±1/√fan_in (what Stable-Baselines3's networks start from).
+    TorchDefault,
+}
+
+/// What `grad_clip_norm` bounds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GradClip {
+    /// Each parameter's gradient on its own (burn's `GradientClipping::Norm`).
+    #[default]
+    PerTensor,
+    /// The norm of all gradients together, every one scaled by the same factor (torch's
+    /// `clip_grad_norm_`, which Stable-Baselines3 applies with `max_grad_norm`).
+    GlobalNorm,
+}
+
 /// How one training event turns the replay into gradient steps.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -163,8 +187,15 @@ pub struct DqnConfig {
     pub target_tau: f64,
     /// Double DQN targets (online argmax, target value).
     pub double_dqn: bool,
-    /// Clip each gradient to this L2 norm before the Adam step; 0 = no clipping.
+    /// Clip gradients to this L2 norm before the optimiser's step; 0 = no clipping.
     pub grad_clip_norm: f64,
+    /// Whether `grad_clip_norm` bounds each gradient or all of them together (default:
+    /// `per-tensor`).
+    #[serde(default)]
+    pub grad_clip: GradClip,
+    /// How the initial weights are drawn (default: `glorot-uniform`).
+    #[serde(default)]
+    pub init: Init,
     /// Which reward the replay stores: the environment's, or the authors' CartPole rewrite.
     pub stored_reward: StoredReward,
     /// How a training event makes its steps (default: `independent-minibatches`).
@@ -178,6 +209,22 @@ pub struct DqnConfig {
 }
 
 impl DqnConfig {
+    /// Whether a run's network may change while its transitions count goes from `before` to
+    /// `after` in one batch (`episode_ended`: the batch ends an episode): the learner trains
+    /// after every `train_every_steps`-th transition once the replay holds `learning_starts`,
+    /// or at an episode's end. A sync actor waits for the weights of a mid-episode batch only
+    /// when this holds, and the learner publishes them only then: both ask this one function.
+    pub fn may_train(&self, before: u64, after: u64, episode_ended: bool) -> bool {
+        let holds = |t: u64| t.min(self.replay_capacity as u64) >= self.learning_starts as u64;
+        match self.train_every_steps {
+            0 => episode_ended && holds(after),
+            every => {
+                let last = after / every * every;
+                last > before && holds(last)
+            }
+        }
+    }
+
     /// The field at fault and why.
     pub fn check(&self) -> Result<(), (&'static str, String)> {
         let keras = self.update == UpdateRule::KerasFit;
@@ -318,5 +365,64 @@ impl DqnConfig {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(train_every_steps: u64, learning_starts: usize, replay_capacity: usize) -> DqnConfig {
+        DqnConfig {
+            conv_layers: Vec::new(),
+            hidden: vec![8],
+            learning_rate: 1e-3,
+            learning_rate_end: 1e-3,
+            learning_rate_decay_updates: 1,
+            gamma: 0.99,
+            loss: Loss::Huber,
+            optimizer: OptimizerKind::Adam,
+            optimizer_epsilon: 1e-8,
+            replay_capacity,
+            batch_size: 4,
+            learning_starts,
+            train_every_steps,
+            updates_per_train: 1,
+            target_update_every_updates: 1,
+            target_tau: 1.0,
+            double_dqn: false,
+            grad_clip_norm: 0.0,
+            grad_clip: GradClip::PerTensor,
+            init: Init::GlorotUniform,
+            stored_reward: StoredReward::Env,
+            update: UpdateRule::IndependentMinibatches,
+            fit_sample: FitSample::Transitions(0),
+        }
+    }
+
+    #[test]
+    fn a_batch_may_train_when_it_passes_a_training_step_of_a_full_enough_replay() {
+        let c = config(256, 1000, 100_000);
+        // One transition a batch: the 1024th is the first training step (4 × 256 ≥ 1000).
+        assert!(!c.may_train(767, 768, false), "768 < learning_starts");
+        assert!(!c.may_train(1000, 1001, false));
+        assert!(c.may_train(1023, 1024, false));
+        assert!(!c.may_train(1024, 1025, false));
+        assert!(c.may_train(1279, 1280, false));
+        // A batch of many that passes a multiple, or ends on one.
+        assert!(c.may_train(1200, 1300, false));
+        assert!(!c.may_train(1281, 1535, true), "no multiple of 256 inside");
+        // A replay that can never hold learning_starts never trains (the check refuses such a
+        // config, but the rule says so itself).
+        assert!(!config(256, 1000, 500).may_train(1023, 1024, false));
+        // Training at episode ends only: a mid-episode batch never trains.
+        let at_ends = config(0, 100, 1000);
+        assert!(!at_ends.may_train(200, 201, false));
+        assert!(at_ends.may_train(200, 201, true));
+        assert!(!at_ends.may_train(10, 50, true), "50 < learning_starts");
+        // Every step: every batch past learning_starts.
+        let every = config(1, 10, 1000);
+        assert!(!every.may_train(8, 9, false));
+        assert!(every.may_train(9, 10, false));
     }
 }

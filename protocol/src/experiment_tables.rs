@@ -38,6 +38,11 @@ pub enum EpsilonConfig {
         end: f64,
         /// Environment steps from `start` to `end`.
         steps: u64,
+        /// Uniformly random actions (ε = 1) until the stream has taken `dqn.learning_starts`
+        /// decisions, as Stable-Baselines3 acts before `learning_starts`; the schedule still
+        /// counts those steps (default: false).
+        #[serde(default)]
+        random_before_learning_starts: bool,
     },
 }
 
@@ -162,7 +167,9 @@ impl EpsilonConfig {
                     "must lie in [0, epsilon.start]",
                 )?;
             }
-            EpsilonConfig::Linear { start, end, steps } => {
+            EpsilonConfig::Linear {
+                start, end, steps, ..
+            } => {
                 in_unit_interval(start, "epsilon.start")?;
                 in_unit_interval(end, "epsilon.end")?;
                 check(steps > 0, "epsilon.steps", "must be at least 1")?;

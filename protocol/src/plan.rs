@@ -89,6 +89,11 @@ pub struct ExperimentConfig {
     pub solved_at: f64,
     /// End a run as soon as its average over 100 episodes reaches `solved_at`.
     pub stop_when_solved: bool,
+    /// End a run at the end of the episode in which its decisions (for CartPole, its
+    /// environment steps) reach this many, as Stable-Baselines3's `learn(total_timesteps)`
+    /// counts; 0 (the default): no budget, `episodes` alone bounds the run.
+    #[serde(default)]
+    pub step_budget: u64,
     /// The `[env]` table.
     pub env: EnvConfig,
     /// The `[grid]` table.
@@ -283,6 +288,11 @@ impl ExperimentConfig {
         )?;
         self.epsilon.check()?;
         self.actors.check(self.schedule)?;
+        check(
+            self.step_budget == 0 || (self.warmup_episodes == 0 && self.actors.per_run == 1),
+            "step_budget",
+            "counts the decisions of a run's one stream, all recorded: it needs              warmup_episodes = 0 and actors.per_run = 1",
+        )?;
         self.advice.check()?;
         check(
             !self.grid.agents.contains(&AgentKind::ReuseFirst)

@@ -131,3 +131,52 @@ fn runs_that_take_weights_after_every_batch_repeat_exactly_and_differ_from_episo
         );
     }
 }
+
+#[test]
+fn streams_that_skip_the_weights_no_training_changed_repeat_exactly() {
+    // Stable-Baselines3's rhythm (cartpole-sb3-zoo.toml, smaller): one transition a batch, a
+    // training call every 32. A stream waits only for the batches after which the learner may
+    // have trained (`DqnConfig::may_train`), and acts on the weights it holds in between.
+    let (a, b) = (scratch("det-skip-a"), scratch("det-skip-b"));
+    let body = "preset = \"tuned\"\nepisodes = 1000\nseeds = [0, 1]\nstop_when_solved = false\n\
+                step_budget = 3000\n\
+                [dqn]\nhidden = [32, 32]\nlearning_starts = 200\ntrain_every_steps = 32\n\
+                updates_per_train = 16\ntarget_update_every_updates = 16\ntarget_tau = 1.0\n\
+                init = \"torch-default\"\ngrad_clip = \"global-norm\"\n\
+                [epsilon]\nschedule = \"linear\"\nstart = 1.0\nend = 0.05\nsteps = 1500\n\
+                random_before_learning_starts = true\n\
+                [actors]\nbatch_transitions = 1\nweights_every = \"batch\"\n";
+    let file = write_experiment(&a, "skip", body);
+    run_ok(&file, &a, &["--no-progress", "--learner-workers", "1"]);
+    run_ok(
+        &file,
+        &b,
+        &[
+            "--no-progress",
+            "--actor-processes",
+            "2",
+            "--learner-workers",
+            "2",
+        ],
+    );
+    for run in ["cartpole-baseline-none-s0", "cartpole-baseline-none-s1"] {
+        let first = episodes_without_wall(&a.join("skip"), run);
+        assert_eq!(
+            first,
+            episodes_without_wall(&b.join("skip"), run),
+            "{run}: 1 vs 2 actor processes and learner workers differ"
+        );
+        // The budget ends the run at the episode where it reaches 3 000 decisions.
+        let decisions: Vec<u64> = first
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next_back().unwrap().parse().unwrap())
+            .collect();
+        let total: u64 = decisions.iter().sum();
+        let before_last = total - decisions.last().unwrap();
+        assert!(
+            total >= 3000 && before_last < 3000,
+            "{run}: {total} decisions, {before_last} before the last episode"
+        );
+    }
+}

@@ -21,6 +21,8 @@ pub(crate) struct RunProgress {
     /// The running average after the episode just recorded (for the dashboard).
     pub(crate) average: Option<f64>,
     pub(crate) rewards: Vec<f64>,
+    /// Decisions of the recorded episodes (against `step_budget`).
+    pub(crate) decisions: u64,
     pub(crate) bar: ProgressBar,
     pub(crate) done: bool,
     /// TensorBoard event files (`[results] tensorboard`).
@@ -54,16 +56,15 @@ pub(crate) fn run_progress_of(
     bar.set_style(style);
     bar.set_prefix(spec.name.clone());
     let log = EpisodeLog::open(out, &spec.name, plan.config.env.advisor_view_names())?;
-    let rewards: Vec<f64> = if log.rows > 0 {
+    let recorded = if log.rows > 0 {
         bpa_results::episodes::read_episodes(
             &bpa_results::episodes::run_dir(out, &spec.name).join("episodes.csv"),
         )?
-        .iter()
-        .map(|r| r.reward)
-        .collect()
     } else {
         Vec::new()
     };
+    let rewards: Vec<f64> = recorded.iter().map(|r| r.reward).collect();
+    let decisions: u64 = recorded.iter().map(|r| r.decisions).sum();
     bar.set_position(log.rows);
     let window = &rewards[rewards.len().saturating_sub(AVERAGE_WINDOW)..];
     let average = (!window.is_empty()).then(|| window.iter().sum::<f64>() / window.len() as f64);
@@ -81,7 +82,8 @@ pub(crate) fn run_progress_of(
     };
     Ok(RunProgress {
         events,
-        done: log.rows >= plan.config.episodes || solved,
+        done: log.rows >= plan.config.episodes || solved || budget_spent(plan, decisions),
+        decisions,
         log,
         advice: if spec.is_human() {
             Some(AdviceLog::open(out, &spec.name)?)
@@ -92,6 +94,12 @@ pub(crate) fn run_progress_of(
         average: None,
         bar,
     })
+}
+
+/// Whether a run of `decisions` recorded decisions has spent the plan's `step_budget` (its actor
+/// ends it at the same episode: both count the same decisions).
+fn budget_spent(plan: &Plan, decisions: u64) -> bool {
+    plan.config.step_budget > 0 && decisions >= plan.config.step_budget
 }
 
 /// Appends a recorded episode; returns true when it solved the run (which then ends early).
@@ -108,6 +116,7 @@ pub(crate) fn record(
     let index = run.log.rows;
     run.log.append(s)?;
     run.rewards.push(s.reward);
+    run.decisions += u64::from(s.decisions);
     let window = &run.rewards[run.rewards.len().saturating_sub(AVERAGE_WINDOW)..];
     let avg = window.iter().sum::<f64>() / window.len() as f64;
     if let Some(events) = &mut run.events {
@@ -119,9 +128,14 @@ pub(crate) fn record(
     let solved = plan.config.stop_when_solved
         && run.rewards.len() >= AVERAGE_WINDOW
         && avg >= plan.config.solved_at;
-    if run.log.rows >= plan.config.episodes || solved {
+    let spent = budget_spent(plan, run.decisions);
+    if run.log.rows >= plan.config.episodes || solved || spent {
         run.done = true;
-        let how = if solved { "solved after" } else { "done:" };
+        let how = match (solved, spent) {
+            (true, _) => "solved after",
+            (false, true) => "step budget spent after",
+            (false, false) => "done:",
+        };
         let line = format!(
             "{} {how} {} episodes, average-100 {avg:.1}",
             run.bar.prefix(),

@@ -211,10 +211,12 @@ pub fn first_solved(average_100: &[f64], threshold: f64) -> Option<usize> {
         .map(|(i, _)| i)
 }
 
-/// Whether a run has all it will get: its episodes, or solved with `stop_when_solved`.
+/// Whether a run has all it will get: its episodes, solved with `stop_when_solved`, or its
+/// `step_budget` spent.
 pub fn run_complete(plan: &Plan, run: &RunSummary) -> bool {
     run.episodes as u64 >= plan.config.episodes
         || (plan.config.stop_when_solved && run.first_solved_episode.is_some())
+        || (plan.config.step_budget > 0 && run.decisions >= plan.config.step_budget)
 }
 
 /// One run's figures, from its CSVs.

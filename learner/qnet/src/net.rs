@@ -14,8 +14,9 @@ use bpa_protocol::rng::Rng;
 
 use crate::conv_stack::{self, ConvPass};
 use crate::dense::first_max;
-use crate::init::glorot_param;
+use crate::init::{glorot_param, torch_param};
 use crate::shape::{IMAGE_CHANNELS, NetShape};
+use bpa_protocol::dqn_config::Init;
 
 /// Q-network: optional convolutions (each valid, then ReLU and a 2×2 max-pool) over a square
 /// channel-first image, then an MLP `→ hidden… → actions` with ReLU between layers. The authors'
@@ -39,6 +40,17 @@ impl QNet {
     /// own generator, never burn's global one: Keras's `Dense`/`Conv2D` defaults, glorot-uniform
     /// kernels and zero biases. Errors when the convolutions do not fit the observation.
     pub fn seeded(shape: &NetShape, device: &Device, seed: u64) -> Result<Self, NetError> {
+        QNet::seeded_as(shape, device, seed, Init::GlorotUniform)
+    }
+
+    /// [`QNet::seeded`] with the initial weights of `init`: Keras's defaults, or torch's
+    /// (weights and biases uniform in ±1/√fan_in, fan_in = inputs × receptive field).
+    pub fn seeded_as(
+        shape: &NetShape,
+        device: &Device,
+        seed: u64,
+        init: Init,
+    ) -> Result<Self, NetError> {
         let mut rng = Rng::new(seed);
         let mut convs = Vec::new();
         let mut channels = IMAGE_CHANNELS;
@@ -48,13 +60,17 @@ impl QNet {
                 .init(device);
             // [out, in, k, k]; fans as Keras counts them: channels × receptive field.
             let field = kernel * kernel;
-            conv.weight = glorot_param(
-                [out, channels, kernel, kernel],
-                channels * field,
-                out * field,
-                &mut rng,
-                device,
-            );
+            let dims = [out, channels, kernel, kernel];
+            match init {
+                Init::GlorotUniform => {
+                    conv.weight =
+                        glorot_param(dims, channels * field, out * field, &mut rng, device);
+                }
+                Init::TorchDefault => {
+                    conv.weight = torch_param(dims, channels * field, &mut rng, device);
+                    conv.bias = Some(torch_param([out], channels * field, &mut rng, device));
+                }
+            }
             convs.push(conv);
             channels = out;
         }
@@ -67,7 +83,15 @@ impl QNet {
                 .with_initializer(Initializer::Zeros)
                 .init(device);
             // [inputs, units], as Keras stores a Dense kernel.
-            layer.weight = glorot_param([w[0], w[1]], w[0], w[1], &mut rng, device);
+            match init {
+                Init::GlorotUniform => {
+                    layer.weight = glorot_param([w[0], w[1]], w[0], w[1], &mut rng, device);
+                }
+                Init::TorchDefault => {
+                    layer.weight = torch_param([w[0], w[1]], w[0], &mut rng, device);
+                    layer.bias = Some(torch_param([w[1]], w[0], &mut rng, device));
+                }
+            }
             layers.push(layer);
         }
         Ok(QNet {
