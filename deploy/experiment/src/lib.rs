@@ -460,6 +460,48 @@ mod tests {
     }
 
     #[test]
+    fn the_sb3_options_name_their_field_and_the_known_values() {
+        let e =
+            parse("name = \"t\"\npreset = \"tuned\"\nstep_budget = 5000\nwarmup_episodes = 2\n")
+                .unwrap_err();
+        assert!(
+            e.contains("field `step_budget`") && e.contains("warmup_episodes = 0"),
+            "{e}"
+        );
+        let e = parse("name = \"t\"\npreset = \"tuned\"\n[dqn]\ninit = \"he\"\n").unwrap_err();
+        assert!(
+            e.contains("init") && e.contains("glorot-uniform") && e.contains("torch-default"),
+            "{e}"
+        );
+        let e =
+            parse("name = \"t\"\npreset = \"tuned\"\n[dqn]\ngrad_clip = \"global\"\n").unwrap_err();
+        assert!(
+            e.contains("grad_clip") && e.contains("per-tensor") && e.contains("global-norm"),
+            "{e}"
+        );
+        let e = parse(
+            "name = \"t\"\npreset = \"tuned\"\n[epsilon]\nschedule = \"linear\"\n\
+             random_before_learning_starts = 1\n",
+        )
+        .unwrap_err();
+        // serde names the tagged table, not the key inside it.
+        assert!(
+            e.contains("field `epsilon`") && e.contains("expected a boolean"),
+            "{e}"
+        );
+        // The shipped SB3 file loads with all of them.
+        let c = parse(
+            &std::fs::read_to_string(
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/cartpole-sb3-zoo.toml"),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(c.step_budget, 50_000);
+        assert_eq!(c.dqn.init, bpa_protocol::dqn_config::Init::TorchDefault);
+    }
+
+    #[test]
     fn navigation_errors_name_the_field() {
         // A navigation file: `env` lines, then the `[dqn]` table and what follows it.
         let nav = |env: &str, rest: &str| {
