@@ -39,44 +39,15 @@ fn plan(random_before_learning_starts: bool) -> Plan {
     Plan { config, runs }
 }
 
-/// Greedy decisions among the first `decisions` of run 0's stream.
-fn greedy_calls(plan: &Plan, decisions: u64) -> u64 {
+/// Plays run 0's stream for `decisions` decisions: how many the network was asked for, and how
+/// many episodes ended.
+fn play(plan: &Plan, decisions: u64) -> (u64, u64) {
     let mut stream = Stream::new(plan, 0, 0).unwrap();
     let mut net = Counting(0);
-    while stream.total_steps() < decisions {
-        assert_ne!(
-            stream.state,
-            StreamState::Finished,
-            "the stream ran out of episodes"
-        );
-        // A sync stream waits for weights at each episode's start: these are always there.
-        if stream.state != StreamState::Running {
-            stream.weights_arrived(u64::MAX, u64::MAX);
-        }
-        stream.step(&mut net, None, None).unwrap();
-    }
-    net.0
-}
-
-#[test]
-fn actions_are_uniform_until_learning_starts_then_the_schedule_holds() {
-    assert_eq!(greedy_calls(&plan(false), 500), 500, "ε 0: always greedy");
-    assert_eq!(
-        greedy_calls(&plan(true), 500),
-        200,
-        "random for the first 300 decisions, greedy after"
-    );
-    // The random start plays both actions: a pole pushed one way only falls within ~10 steps,
-    // so 300 random decisions last far more episodes' worth than 300 greedy ones.
-    let mut stream = Stream::new(&plan(true), 0, 0).unwrap();
-    let mut net = Counting(0);
     let mut episodes = 0;
-    while stream.total_steps() < 300 {
-        assert_ne!(
-            stream.state,
-            StreamState::Finished,
-            "the stream ran out of episodes"
-        );
+    while stream.total_steps() < decisions {
+        assert_ne!(stream.state, StreamState::Finished, "the stream ran out of episodes");
+        // A sync stream waits for weights at each episode's start: these are always there.
         if stream.state != StreamState::Running {
             stream.weights_arrived(u64::MAX, u64::MAX);
         }
@@ -84,9 +55,22 @@ fn actions_are_uniform_until_learning_starts_then_the_schedule_holds() {
             episodes += 1;
         }
     }
+    (net.0, episodes)
+}
+
+#[test]
+fn actions_are_uniform_until_learning_starts_then_the_schedule_holds() {
+    assert_eq!(play(&plan(false), 500).0, 500, "ε 0: always greedy");
     assert_eq!(
-        net.0, 0,
-        "nothing asked of the network before learning starts"
+        play(&plan(true), 500).0,
+        200,
+        "random for the first 300 decisions, greedy after"
     );
+    // The random start plays both actions: a pole pushed one way only falls within ~10 steps,
+    // so 300 random decisions last fewer episodes than 300 greedy ones would.
+    let (asked, episodes) = play(&plan(true), 300);
+    assert_eq!(asked, 0, "nothing asked of the network before learning starts");
     assert!(episodes < 25, "{episodes} episodes in 300 random steps");
+    let (_, pushed) = play(&plan(false), 300);
+    assert!(pushed > episodes, "{pushed} episodes pushed one way, {episodes} random");
 }
