@@ -535,12 +535,12 @@ fn round(
                 // Weights that no training changed are not waited for (nor published): the
                 // stream goes on with the ones it has, which are the learner's.
                 let after = stream.sent();
-                let changes = plan.config.actors.per_run > 1
-                    || plan
+                if per_batch
+                    && ended.is_none()
+                    && plan
                         .config
-                        .dqn
-                        .may_train(after - batch.len() as u64, after, false);
-                if per_batch && ended.is_none() && changes {
+                        .batch_may_change_weights(after - batch.len() as u64, after)
+                {
                     stream.wait_for_sent();
                 }
             }

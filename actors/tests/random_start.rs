@@ -46,7 +46,11 @@ fn play(plan: &Plan, decisions: u64) -> (u64, u64) {
     let mut net = Counting(0);
     let mut episodes = 0;
     while stream.total_steps() < decisions {
-        assert_ne!(stream.state, StreamState::Finished, "the stream ran out of episodes");
+        assert_ne!(
+            stream.state,
+            StreamState::Finished,
+            "the stream ran out of episodes"
+        );
         // A sync stream waits for weights at each episode's start: these are always there.
         if stream.state != StreamState::Running {
             stream.weights_arrived(u64::MAX, u64::MAX);
@@ -69,8 +73,14 @@ fn actions_are_uniform_until_learning_starts_then_the_schedule_holds() {
     // The random start plays both actions: a pole pushed one way only falls within ~10 steps,
     // so 300 random decisions last fewer episodes than 300 greedy ones would.
     let (asked, episodes) = play(&plan(true), 300);
-    assert_eq!(asked, 0, "nothing asked of the network before learning starts");
+    assert_eq!(
+        asked, 0,
+        "nothing asked of the network before learning starts"
+    );
     assert!(episodes < 25, "{episodes} episodes in 300 random steps");
     let (_, pushed) = play(&plan(false), 300);
-    assert!(pushed > episodes, "{pushed} episodes pushed one way, {episodes} random");
+    assert!(
+        pushed > episodes,
+        "{pushed} episodes pushed one way, {episodes} random"
+    );
 }

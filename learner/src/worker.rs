@@ -268,7 +268,7 @@ impl Worker<'_> {
 
     /// Sync: weights go out at every episode end (the actor waits for that version), and with
     /// `actors.weights_every = "batch"` after every batch that may have trained
-    /// (`DqnConfig::may_train`, which the actor asks too: it waits for no others; with several
+    /// (`ExperimentConfig::batch_may_change_weights`, which the actor asks too: it waits for no others; with several
     /// streams per run, after every batch). Async: when they or the counts of
     /// what was taken in changed, at most every ASYNC_PUBLISH_EVERY.
     fn publish_due(&mut self, i: usize, consumed: &Consumed) -> Result<bool> {
@@ -284,8 +284,7 @@ impl Worker<'_> {
                 consumed.episodes_ended > 0
                     || (config.actors.weights_every == WeightsEvery::Batch
                         && consumed.transitions > 0
-                        && (config.actors.per_run > 1
-                            || config.dqn.may_train(before, after, false)))
+                        && config.batch_may_change_weights(before, after))
             }
             Schedule::Async => {
                 (consumed.updates > 0

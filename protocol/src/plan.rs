@@ -244,6 +244,15 @@ impl ExperimentConfig {
         }
     }
 
+    /// Whether a sync run's weights may change while one of its streams' batches takes its
+    /// transitions from `before` to `after` mid-episode: with one stream a run, when the batch
+    /// may have trained ([`DqnConfig::may_train`]); with several, always (a stream does not
+    /// know the others' counts). The actor waits for new weights after such a batch, and the
+    /// learner publishes them: both ask this.
+    pub fn batch_may_change_weights(&self, before: u64, after: u64) -> bool {
+        self.actors.per_run > 1 || self.dqn.may_train(before, after, false)
+    }
+
     /// Checks every value a deserialiser cannot check by type.
     pub fn validate(&self) -> Result<(), FieldError> {
         let view = self.env.advisor_view_names();
