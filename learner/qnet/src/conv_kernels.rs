@@ -20,7 +20,9 @@ const CHANNEL_GROUP: usize = 4;
 const GRAD_CHUNK: usize = 4;
 
 /// `fn $name($args)`: calls `$body` compiled for AVX-512F, else for AVX2 with FMA, else for the baseline
-/// CPU, whichever this CPU has (the same loops, so the same results).
+/// CPU, whichever this CPU has (the same loops, so the same results). `$body::<true>` may keep
+/// twice as many sums in registers: AVX-512 has 32 vector registers of 16 lanes, AVX2 16 of 8, and
+/// the tiles sized for AVX-512 spill to the stack under AVX2 (3-4x slower on an AVX2-only EPYC).
 macro_rules! dispatch_by_cpu {
     ($name:ident, $body:ident, ($($arg:ident: $ty:ty),* $(,)?)) => {
         fn $name($($arg: $ty),*) {
@@ -28,11 +30,11 @@ macro_rules! dispatch_by_cpu {
             {
                 #[target_feature(enable = "avx512f")]
                 fn avx512($($arg: $ty),*) {
-                    $body($($arg),*)
+                    $body::<true>($($arg),*)
                 }
                 #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) {
-                    $body($($arg),*)
+                    $body::<false>($($arg),*)
                 }
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     // SAFETY: the CPU has AVX-512F, checked just above.
@@ -45,7 +47,7 @@ macro_rules! dispatch_by_cpu {
                     return unsafe { avx2($($arg),*) };
                 }
             }
-            $body($($arg),*)
+            $body::<false>($($arg),*)
         }
     };
 }
@@ -145,7 +147,7 @@ dispatch_by_cpu!(
 );
 
 #[inline(always)]
-fn forward_sample_body(
+fn forward_sample_body<const WIDE: bool>(
     g: &ConvGeometry,
     padded: &[f32],
     grouped: &[f32],
@@ -159,11 +161,13 @@ fn forward_sample_body(
             let at = Block { group, oh };
             // several blocks at a time: more independent sums keep both FMA units busy, and each
             // weight is loaded once for all of them
+            // (AVX-512 only: one block's 4 channels × 16 lanes already take 8 of AVX2's 16
+            // registers)
             let mut block = 0;
             while block < g.blocks() {
                 block += match g.blocks() - block {
-                    4.. => forward_blocks::<4>(g, padded, wg, bias, at, block, y),
-                    2.. => forward_blocks::<2>(g, padded, wg, bias, at, block, y),
+                    4.. if WIDE => forward_blocks::<4>(g, padded, wg, bias, at, block, y),
+                    2.. if WIDE => forward_blocks::<2>(g, padded, wg, bias, at, block, y),
                     _ => forward_blocks::<1>(g, padded, wg, bias, at, block, y),
                 };
             }
@@ -388,7 +392,12 @@ dispatch_by_cpu!(
 /// Adds one sample to the per-lane sums: weight `[o][c][kh][kw]`'s lanes, then each bias's.
 /// Each lane sums over output rows, then blocks, in order.
 #[inline(always)]
-fn grad_sample_body(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32]) {
+fn grad_sample_body<const WIDE: bool>(
+    g: &ConvGeometry,
+    padded: &[f32],
+    dpad: &[f32],
+    lanes: &mut [f32],
+) {
     let (k, os) = (g.kernel, g.out_side());
     let drow = g.blocks() * LANES;
     let (wlanes, blanes) = lanes.split_at_mut(g.weight_len() * LANES);
@@ -406,7 +415,7 @@ fn grad_sample_body(g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut 
                 let mut kw = 0;
                 while kw < k {
                     kw += match k - kw {
-                        8.. => grad_tile::<8>(g, padded, dpad, tap, kw, wlanes),
+                        8.. if WIDE => grad_tile::<8>(g, padded, dpad, tap, kw, wlanes),
                         4.. => grad_tile::<4>(g, padded, dpad, tap, kw, wlanes),
                         2.. => grad_tile::<2>(g, padded, dpad, tap, kw, wlanes),
                         _ => grad_tile::<1>(g, padded, dpad, tap, kw, wlanes),
@@ -673,7 +682,8 @@ mod tests {
     #[test]
     fn the_vector_code_gives_the_baseline_cpus_bits() {
         // the bodies called directly are compiled for the baseline x86-64 (libm's fused
-        // multiply-add); through the dispatchers they run as AVX-512 or AVX2 where the CPU can
+        // multiply-add); through the dispatchers they run as AVX-512 or AVX2 where the CPU can.
+        // Both tilings (AVX-512's wide one and the narrow one) sum every value in one order.
         for g in SHAPES {
             let x = values(g.input_len(), 10);
             let w = values(g.weight_len(), 11);
@@ -681,20 +691,26 @@ mod tests {
             let mut padded = Vec::new();
             pad_sample(&g, &x, &mut padded);
             let grouped = group_weights(&g, &w);
-            let mut baseline = vec![0.0f32; g.output_len()];
-            forward_sample_body(&g, &padded, &grouped, &bias, &mut baseline);
-            assert_eq!(forward(&g, &x, &w, &bias), baseline, "{g:?} forward");
+            let mut narrow = vec![0.0f32; g.output_len()];
+            forward_sample_body::<false>(&g, &padded, &grouped, &bias, &mut narrow);
+            let mut wide = vec![0.0f32; g.output_len()];
+            forward_sample_body::<true>(&g, &padded, &grouped, &bias, &mut wide);
+            assert_eq!(forward(&g, &x, &w, &bias), narrow, "{g:?} forward");
+            assert_eq!(wide, narrow, "{g:?} forward, wide tiles");
 
             let dy = values(g.output_len(), 13);
             let mut dpad = Vec::new();
             pad_output(&g, &dy, &mut dpad);
             let mut lanes = vec![0.0f32; (g.weight_len() + g.out_channels) * LANES];
-            grad_sample_body(&g, &padded, &dpad, &mut lanes);
+            grad_sample_body::<false>(&g, &padded, &dpad, &mut lanes);
+            let mut wide = vec![0.0f32; lanes.len()];
+            grad_sample_body::<true>(&g, &padded, &dpad, &mut wide);
             assert_eq!(
                 weight_grad(&g, &x, &dy),
                 reduce_lanes(&lanes, g.weight_len()),
                 "{g:?} weight gradient"
             );
+            assert_eq!(wide, lanes, "{g:?} weight gradient, wide tiles");
         }
     }
 
