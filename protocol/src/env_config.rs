@@ -164,7 +164,7 @@ impl EnvConfig {
             (
                 !navigation || !self.layout.is_empty(),
                 "env.layout",
-                "name a layout (rooms, open, corridor, flat) or a layout file".into(),
+                "name a layout (rooms, open, corridor, flat, mybot) or a layout file".into(),
             ),
             (
                 self.max_steps > 0,

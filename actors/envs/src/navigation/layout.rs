@@ -7,11 +7,12 @@ use serde::Deserialize;
 pub const WALL_THICKNESS: f32 = 0.2;
 
 /// The layouts shipped with BPA, by name.
-pub const BUILT_IN: [(&str, &str); 4] = [
+pub const BUILT_IN: [(&str, &str); 5] = [
     ("rooms", include_str!("../../layouts/rooms.toml")),
     ("open", include_str!("../../layouts/open.toml")),
     ("corridor", include_str!("../../layouts/corridor.toml")),
     ("flat", include_str!("../../layouts/flat.toml")),
+    ("mybot", include_str!("../../layouts/mybot.toml")),
 ];
 
 /// An axis-aligned box, metres.
