@@ -76,6 +76,22 @@ fn band(curves: &[Vec<f64>]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// The outline of the mean ± std band: the upper edge left to right, then the lower edge back,
+/// the lower edge no lower than the axis's `floor` (0 for rewards that are never negative; a
+/// navigation baseline's −2 800 keeps its band around its curve).
+fn band_outline(stats: &[(f64, f64)], floor: f64) -> Vec<(f64, f64)> {
+    let upper = stats
+        .iter()
+        .enumerate()
+        .map(|(i, (m, s))| (i as f64, m + s));
+    let lower = stats
+        .iter()
+        .enumerate()
+        .rev()
+        .map(|(i, (m, s))| (i as f64, (m - s).max(floor)));
+    upper.chain(lower).collect()
+}
+
 /// Writes `rewards.png`: each panel's series as mean ± std bands, with `threshold` as a line.
 pub fn plot_rewards(
     path: &Path,
@@ -145,21 +161,7 @@ pub fn plot_rewards(
         for (k, series) in panel.series.iter().enumerate() {
             let colour = COLOURS[k % COLOURS.len()];
             let stats = band(&series.curves);
-            let upper: Vec<(f64, f64)> = stats
-                .iter()
-                .enumerate()
-                .map(|(i, (m, s))| (i as f64, m + s))
-                .collect();
-            let lower: Vec<(f64, f64)> = stats
-                .iter()
-                .enumerate()
-                .map(|(i, (m, s))| (i as f64, (m - s).max(0.0)))
-                .collect();
-            let polygon: Vec<(f64, f64)> = upper
-                .iter()
-                .cloned()
-                .chain(lower.iter().rev().cloned())
-                .collect();
+            let polygon = band_outline(&stats, y_min);
             chart
                 .draw_series(std::iter::once(Polygon::new(
                     polygon,
@@ -299,4 +301,28 @@ pub fn plot_clusters(
     root.present()
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_band_of_negative_rewards_stays_around_its_mean() {
+        // two episodes of a navigation baseline: mean −2 800 ± 300, then −1 000 ± 200
+        let stats = [(-2800.0, 300.0), (-1000.0, 200.0)];
+        let outline = band_outline(&stats, -4000.0);
+        assert_eq!(
+            outline,
+            vec![
+                (0.0, -2500.0),
+                (1.0, -800.0),
+                (1.0, -1200.0),
+                (0.0, -3100.0)
+            ]
+        );
+        // the axis's floor still bounds the lower edge (CartPole's 0)
+        let outline = band_outline(&[(10.0, 30.0)], 0.0);
+        assert_eq!(outline, vec![(0.0, 40.0), (0.0, 0.0)]);
+    }
 }
