@@ -306,11 +306,11 @@ mod tests {
         );
         for (from, to, field) in [
             (
-                "obstacle_distance_m = 0.6",
+                "obstacle_distance_m = 0.8",
                 "obstacle_distance_m = 7.0",
                 "env.obstacle_distance_m",
             ),
-            ("obstacle_distance_m = 0.6", "", "env.obstacle_distance_m"),
+            ("obstacle_distance_m = 0.8", "", "env.obstacle_distance_m"),
             (
                 "fit_sample = \"episode-steps\"",
                 "fit_sample = \"episode\"",
