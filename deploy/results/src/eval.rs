@@ -30,8 +30,8 @@ pub struct PolicyArgs {
     /// The environment (a checkpoint's own plan decides when --policy is a checkpoint).
     #[arg(long, value_enum, default_value = "cartpole")]
     pub env: EnvChoice,
-    /// Navigation layout: a name shipped in actors/envs/layouts/ (rooms, open, corridor, flat, mybot) or
-    /// a file [default: a checkpoint's own, else rooms].
+    /// Navigation layout: a name shipped in actors/envs/layouts/ (rooms, open, corridor, flat,
+    /// mybot) or a file [default: a checkpoint's own, else rooms].
     #[arg(long)]
     pub layout: Option<String>,
     /// `oracle` (the scripted CartPole expert or the navigation planner), or a checkpoint

@@ -159,10 +159,9 @@ fn forward_sample_body<const WIDE: bool>(
         let wg = &grouped[group * taps * CHANNEL_GROUP..][..taps * CHANNEL_GROUP];
         for oh in 0..g.out_side() {
             let at = Block { group, oh };
-            // several blocks at a time: more independent sums keep both FMA units busy, and each
-            // weight is loaded once for all of them
-            // (AVX-512 only: one block's 4 channels × 16 lanes already take 8 of AVX2's 16
-            // registers)
+            // several blocks at a time (AVX-512 only: one block's 4 channels × 16 lanes already
+            // take 8 of AVX2's 16 registers): more independent sums keep both FMA units busy, and
+            // each weight is loaded once for all of them
             let mut block = 0;
             while block < g.blocks() {
                 block += match g.blocks() - block {
