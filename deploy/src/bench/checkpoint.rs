@@ -19,7 +19,7 @@ use bpa_protocol::plan::DqnConfig;
 use bpa_protocol::rng::Rng;
 use bpa_qnet::NetShape;
 
-use super::navigation::update_seconds;
+use super::navigation::{Observations, update_seconds};
 
 /// A trainer whose replay is full of `capacity` transitions in episodes of `episode_len` steps
 /// (observations random; nothing trains).
@@ -104,7 +104,7 @@ fn measure(
         v[v.len() / 2]
     };
     let (encode, write) = (median(&mut encode), median(&mut write));
-    let update = update_seconds(shape, image, 50)?;
+    let update = update_seconds(shape, image, Observations::Noise, 50)?;
     out.insert(format!("{label}_bytes"), json!(bytes));
     out.insert(format!("{label}_encode_ms"), json!(round(encode * 1e3)));
     out.insert(format!("{label}_write_fsync_ms"), json!(round(write * 1e3)));

@@ -46,21 +46,62 @@ fn seconds_per(n: u32, mut f: impl FnMut()) -> f64 {
     start.elapsed().as_secs_f64() / f64::from(n)
 }
 
-/// Update time of a DQN of `shape` on a replay of random observations, batch 32.
-pub fn update_seconds(shape: &NetShape, image: bool, n: u32) -> Result<f64> {
+/// What a benchmark's replay holds.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Observations {
+    /// Uniform random values: no two observations share a pixel.
+    Noise,
+    /// The `flat` layout's frames under random actions, as the navigation grid stores them:
+    /// one background, the robot in a different place in each.
+    Frames,
+}
+
+/// A replay of 2 000 transitions of `shape`'s observations.
+fn filled_replay(shape: &NetShape, image: bool, observations: Observations) -> Result<Replay> {
+    const ROWS: usize = 2_000;
     let mut rng = Rng::new(3);
     let d = shape.obs_dim;
-    let mut replay = Replay::with_frames(d, 2_000, image);
-    for _ in 0..2_000 {
-        let s: Vec<f32> = (0..d).map(|_| (rng.below(256) as f32) / 255.0).collect();
-        replay.push_obs(
-            Obs::F32(&s),
-            rng.below(shape.actions as u64) as u8,
-            0.0,
-            Obs::F32(&s),
-            false,
-        );
+    let mut replay = Replay::with_frames(d, ROWS, image);
+    let actions = shape.actions as u64;
+    match observations {
+        Observations::Noise => {
+            for _ in 0..ROWS {
+                let s: Vec<f32> = (0..d).map(|_| (rng.below(256) as f32) / 255.0).collect();
+                let a = rng.below(actions) as u8;
+                replay.push_obs(Obs::F32(&s), a, 0.0, Obs::F32(&s), false);
+            }
+        }
+        Observations::Frames => {
+            let layout = Layout::load("flat").map_err(anyhow::Error::msg)?;
+            let mut env = Navigation::new(layout, NavObservation::Image, 300);
+            env.reset(&mut rng);
+            let (mut s, mut next) = (vec![0f32; d], vec![0f32; d]);
+            env.observe(&mut s);
+            for _ in 0..ROWS {
+                let a = rng.below(actions) as u8;
+                let out = env.step(a as usize);
+                env.observe(&mut next);
+                replay.push_obs(Obs::F32(&s), a, 0.0, Obs::F32(&next), out.terminated);
+                if out.terminated || out.truncated {
+                    env.reset(&mut rng);
+                    env.observe(&mut next);
+                }
+                std::mem::swap(&mut s, &mut next);
+            }
+        }
     }
+    Ok(replay)
+}
+
+/// Update time of a DQN of `shape` on a replay of `observations`, batch 32.
+pub fn update_seconds(
+    shape: &NetShape,
+    image: bool,
+    observations: Observations,
+    n: u32,
+) -> Result<f64> {
+    let replay = filled_replay(shape, image, observations)?;
+    let mut rng = Rng::new(4);
     let mut config = plain_config(shape.hidden.clone(), 32, 2_000);
     config.conv_layers = shape.conv.clone();
     let mut dqn = Dqn::new(shape, &config, 1).map_err(anyhow::Error::msg)?;
@@ -105,8 +146,9 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
     let cnn_infer_burn = seconds_per(300, || {
         let _ = std::hint::black_box(greedy_actions(&cnn, &frame, cnn_shape.obs_dim, &device));
     });
-    let mlp_update = update_seconds(&mlp_shape, false, 500)?;
-    let cnn_update = update_seconds(&cnn_shape, true, 30)?;
+    let mlp_update = update_seconds(&mlp_shape, false, Observations::Noise, 500)?;
+    let cnn_update = update_seconds(&cnn_shape, true, Observations::Noise, 30)?;
+    let cnn_update_frames = update_seconds(&cnn_shape, true, Observations::Frames, 30)?;
     // Four significant figures.
     let ratio = |a: f64, b: f64| {
         let r = a / b;
@@ -127,6 +169,8 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
         "ratio_cnn_vs_mlp_inference_time": ratio(cnn_infer, mlp_infer),
         "train_step_ms_mlp_24-24_batch_32": (mlp_update * 1e6).round() / 1e3,
         "train_step_ms_cnn_paper_batch_32": (cnn_update * 1e6).round() / 1e3,
+        "train_step_ms_cnn_paper_batch_32_frames": (cnn_update_frames * 1e6).round() / 1e3,
+        "ratio_cnn_train_step_frames_vs_noise": ratio(cnn_update_frames, cnn_update),
         "ratio_cnn_vs_mlp_train_step_time": ratio(cnn_update, mlp_update),
     }))
 }

@@ -13,11 +13,9 @@
 use rayon::prelude::*;
 
 /// Output columns computed together: one 512-bit or two 256-bit vectors.
-const LANES: usize = 16;
+pub(crate) const LANES: usize = 16;
 /// Output channels computed together (each input value loaded once for all of them).
 const CHANNEL_GROUP: usize = 4;
-/// Samples whose weight gradient one task sums; the partial sums are added in chunk order.
-const GRAD_CHUNK: usize = 4;
 
 /// `fn $name($args)`: calls `$body` compiled for AVX-512F, else for AVX2 with FMA, else for the baseline
 /// CPU, whichever this CPU has (the same loops, so the same results). `$body::<true>` may keep
@@ -25,7 +23,7 @@ const GRAD_CHUNK: usize = 4;
 /// the tiles sized for AVX-512 spill to the stack under AVX2 (3-4x slower on an AVX2-only EPYC).
 macro_rules! dispatch_by_cpu {
     ($name:ident, $body:ident, ($($arg:ident: $ty:ty),* $(,)?)) => {
-        fn $name($($arg: $ty),*) {
+        pub(crate) fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f")]
@@ -51,6 +49,7 @@ macro_rules! dispatch_by_cpu {
         }
     };
 }
+pub(crate) use dispatch_by_cpu;
 
 /// A valid, stride-1 convolution of square `side × side` maps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -85,6 +84,13 @@ impl ConvGeometry {
     fn blocks(&self) -> usize {
         self.out_side().div_ceil(LANES)
     }
+    /// The whole output map.
+    pub(crate) fn whole(&self) -> Part {
+        Part {
+            rows: 0..self.out_side(),
+            blocks: 0..self.blocks(),
+        }
+    }
     /// Row length of the padded input: every block may read `LANES + kernel - 1` values.
     fn padded_row(&self) -> usize {
         self.blocks() * LANES + self.kernel - 1
@@ -95,7 +101,7 @@ impl ConvGeometry {
 }
 
 /// One sample's input rows, zero-padded on the right so that every block reads whole lanes.
-fn pad_sample(g: &ConvGeometry, x: &[f32], out: &mut Vec<f32>) {
+pub(crate) fn pad_sample(g: &ConvGeometry, x: &[f32], out: &mut Vec<f32>) {
     let row = g.padded_row();
     out.clear();
     out.resize(g.in_channels * g.side * row, 0.0);
@@ -106,7 +112,7 @@ fn pad_sample(g: &ConvGeometry, x: &[f32], out: &mut Vec<f32>) {
 
 /// `w [out, in, k, k]` as groups of CHANNEL_GROUP output channels, tap-major
 /// (`[group][in][k][k][CHANNEL_GROUP]`), missing channels zero.
-fn group_weights(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
+pub(crate) fn group_weights(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
     let taps = g.in_channels * g.kernel * g.kernel;
     let mut out = vec![0.0; g.groups() * taps * CHANNEL_GROUP];
     for o in 0..g.out_channels {
@@ -126,7 +132,7 @@ pub fn forward(g: &ConvGeometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32>
     let sample = |(xs, ys): (&[f32], &mut [f32])| {
         let mut padded = Vec::new();
         pad_sample(g, xs, &mut padded);
-        forward_sample(g, &padded, &grouped, bias, ys);
+        forward_sample(g, &padded, &grouped, bias, g.whole(), ys);
     };
     if n > 1 {
         x.par_chunks_exact(g.input_len())
@@ -143,8 +149,16 @@ pub fn forward(g: &ConvGeometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32>
 dispatch_by_cpu!(
     forward_sample,
     forward_sample_body,
-    (g: &ConvGeometry, padded: &[f32], grouped: &[f32], bias: &[f32], y: &mut [f32])
+    (g: &ConvGeometry, padded: &[f32], grouped: &[f32], bias: &[f32], part: Part, y: &mut [f32])
 );
+
+/// The part of an output map a forward pass computes: output rows, and blocks of `LANES`
+/// output columns. Values outside it are left as they are in `y`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Part {
+    pub rows: std::ops::Range<usize>,
+    pub blocks: std::ops::Range<usize>,
+}
 
 #[inline(always)]
 fn forward_sample_body<const WIDE: bool>(
@@ -152,19 +166,20 @@ fn forward_sample_body<const WIDE: bool>(
     padded: &[f32],
     grouped: &[f32],
     bias: &[f32],
+    part: Part,
     y: &mut [f32],
 ) {
     let taps = g.in_channels * g.kernel * g.kernel;
     for group in 0..g.groups() {
         let wg = &grouped[group * taps * CHANNEL_GROUP..][..taps * CHANNEL_GROUP];
-        for oh in 0..g.out_side() {
+        for oh in part.rows.clone() {
             let at = Block { group, oh };
             // several blocks at a time (AVX-512 only: one block's 4 channels × 16 lanes already
             // take 8 of AVX2's 16 registers): more independent sums keep both FMA units busy, and
             // each weight is loaded once for all of them
-            let mut block = 0;
-            while block < g.blocks() {
-                block += match g.blocks() - block {
+            let mut block = part.blocks.start;
+            while block < part.blocks.end {
+                block += match part.blocks.end - block {
                     4.. if WIDE => forward_blocks::<4>(g, padded, wg, bias, at, block, y),
                     2.. if WIDE => forward_blocks::<2>(g, padded, wg, bias, at, block, y),
                     _ => forward_blocks::<1>(g, padded, wg, bias, at, block, y),
@@ -289,32 +304,6 @@ pub fn unpool(g: &ConvGeometry, n: usize, dpooled: &[f32], winners: &[u32]) -> V
     dy
 }
 
-/// The gradients of the loss with respect to `w` and `bias`, given the input `x` and the
-/// gradient `dy` of the convolution's output (both as [`forward`] lays them out).
-pub fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
-    let n = x.len() / g.input_len();
-    let chunks: Vec<(Vec<f32>, Vec<f32>)> = (0..n.div_ceil(GRAD_CHUNK))
-        .into_par_iter()
-        .map(|chunk| {
-            let mut lanes = vec![0.0f32; (g.weight_len() + g.out_channels) * LANES];
-            let (mut padded, mut dpad) = (Vec::new(), Vec::new());
-            for s in chunk * GRAD_CHUNK..((chunk + 1) * GRAD_CHUNK).min(n) {
-                pad_sample(g, &x[s * g.input_len()..][..g.input_len()], &mut padded);
-                pad_output(g, &dy[s * g.output_len()..][..g.output_len()], &mut dpad);
-                grad_sample(g, &padded, &dpad, &mut lanes);
-            }
-            reduce_lanes(&lanes, g.weight_len())
-        })
-        .collect();
-    let mut dw = vec![0.0f32; g.weight_len()];
-    let mut db = vec![0.0f32; g.out_channels];
-    for (cw, cb) in chunks {
-        dw.iter_mut().zip(cw).for_each(|(a, v)| *a += v);
-        db.iter_mut().zip(cb).for_each(|(a, v)| *a += v);
-    }
-    (dw, db)
-}
-
 /// The gradient with respect to the input `x` of a loss whose gradient with respect to the
 /// output is `dy`: the full correlation of `dy` with the flipped kernels, computed as a valid
 /// [`forward`] over `dy` padded by `kernel - 1` on every side.
@@ -350,125 +339,6 @@ pub fn input_grad(g: &ConvGeometry, dy: &[f32], w: &[f32]) -> Vec<f32> {
         }
     }
     forward(&back, &padded, &flipped, &vec![0.0; g.in_channels])
-}
-
-/// One sample's output gradient with each row zero-padded to whole blocks.
-fn pad_output(g: &ConvGeometry, dy: &[f32], out: &mut Vec<f32>) {
-    let (os, row) = (g.out_side(), g.blocks() * LANES);
-    out.clear();
-    out.resize(g.out_channels * os * row, 0.0);
-    for (src, dst) in dy.chunks_exact(os).zip(out.chunks_exact_mut(row)) {
-        dst[..os].copy_from_slice(src);
-    }
-}
-
-/// Sums each weight's (and bias's) lanes in a fixed order.
-fn reduce_lanes(lanes: &[f32], weights: usize) -> (Vec<f32>, Vec<f32>) {
-    let sums: Vec<f32> = lanes
-        .chunks_exact(LANES)
-        .map(|l| {
-            let mut half = [0.0f32; LANES / 2];
-            for i in 0..LANES / 2 {
-                half[i] = l[i] + l[i + LANES / 2];
-            }
-            let mut total = 0.0;
-            for v in half {
-                total += v;
-            }
-            total
-        })
-        .collect();
-    let (w, b) = sums.split_at(weights);
-    (w.to_vec(), b.to_vec())
-}
-
-dispatch_by_cpu!(
-    grad_sample,
-    grad_sample_body,
-    (g: &ConvGeometry, padded: &[f32], dpad: &[f32], lanes: &mut [f32])
-);
-
-/// Adds one sample to the per-lane sums: weight `[o][c][kh][kw]`'s lanes, then each bias's.
-/// Each lane sums over output rows, then blocks, in order.
-#[inline(always)]
-fn grad_sample_body<const WIDE: bool>(
-    g: &ConvGeometry,
-    padded: &[f32],
-    dpad: &[f32],
-    lanes: &mut [f32],
-) {
-    let (k, os) = (g.kernel, g.out_side());
-    let drow = g.blocks() * LANES;
-    let (wlanes, blanes) = lanes.split_at_mut(g.weight_len() * LANES);
-    for o in 0..g.out_channels {
-        let bl: &mut [f32; LANES] = (&mut blanes[o * LANES..][..LANES]).try_into().unwrap();
-        for d in dpad[o * os * drow..][..os * drow].chunks_exact(LANES) {
-            for l in 0..LANES {
-                bl[l] += d[l];
-            }
-        }
-        for c in 0..g.in_channels {
-            for kh in 0..k {
-                let tap = Tap { o, c, kh };
-                // the row's taps in tiles whose sums stay in registers over the whole map
-                let mut kw = 0;
-                while kw < k {
-                    kw += match k - kw {
-                        8.. if WIDE => grad_tile::<8>(g, padded, dpad, tap, kw, wlanes),
-                        4.. => grad_tile::<4>(g, padded, dpad, tap, kw, wlanes),
-                        2.. => grad_tile::<2>(g, padded, dpad, tap, kw, wlanes),
-                        _ => grad_tile::<1>(g, padded, dpad, tap, kw, wlanes),
-                    };
-                }
-            }
-        }
-    }
-}
-
-/// One kernel row of one output and input channel pair.
-#[derive(Clone, Copy)]
-struct Tap {
-    o: usize,
-    c: usize,
-    kh: usize,
-}
-
-/// Adds the gradient lanes of `T` neighbouring kernel columns from `kw0` on, over the whole
-/// output map. Returns `T`.
-#[inline(always)]
-fn grad_tile<const T: usize>(
-    g: &ConvGeometry,
-    padded: &[f32],
-    dpad: &[f32],
-    tap: Tap,
-    kw0: usize,
-    wlanes: &mut [f32],
-) -> usize {
-    let (k, os, row) = (g.kernel, g.out_side(), g.padded_row());
-    let drow = g.blocks() * LANES;
-    let base = ((tap.o * g.in_channels + tap.c) * k + tap.kh) * k + kw0;
-    let stored = &mut wlanes[base * LANES..][..T * LANES];
-    let mut a = [[0.0f32; LANES]; T];
-    for (sums, lanes) in a.iter_mut().zip(stored.chunks_exact(LANES)) {
-        sums.copy_from_slice(lanes);
-    }
-    for oh in 0..os {
-        let d = &dpad[(tap.o * os + oh) * drow..][..drow];
-        let line = &padded[(tap.c * g.side + oh + tap.kh) * row + kw0..];
-        for (b, ds) in d.chunks_exact(LANES).enumerate() {
-            let ds: &[f32; LANES] = ds.try_into().unwrap();
-            for (t, sums) in a.iter_mut().enumerate() {
-                let xs: &[f32; LANES] = line[b * LANES + t..][..LANES].try_into().unwrap();
-                for l in 0..LANES {
-                    sums[l] = ds[l].mul_add(xs[l], sums[l]);
-                }
-            }
-        }
-    }
-    for (sums, lanes) in a.iter().zip(stored.chunks_exact_mut(LANES)) {
-        lanes.copy_from_slice(sums);
-    }
-    T
 }
 
 #[cfg(test)]
@@ -564,46 +434,6 @@ mod tests {
     }
 
     #[test]
-    fn the_weight_gradient_is_the_derivative_of_a_weighted_sum() {
-        // L = Σ dy · y, so dL/dw = Σ dy · x over every tap, and dL/db = Σ dy.
-        for g in SHAPES {
-            let n = 5;
-            let x = values(n * g.input_len(), 4);
-            let dy = values(n * g.output_len(), 5);
-            let (dw, db) = weight_grad(&g, &x, &dy);
-            let (k, os, s) = (g.kernel, g.out_side(), g.side);
-            for o in 0..g.out_channels {
-                let mut want_b = 0.0f64;
-                for b in 0..n {
-                    for p in 0..os * os {
-                        want_b += dy[(b * g.out_channels + o) * os * os + p] as f64;
-                    }
-                }
-                assert!((db[o] as f64 - want_b).abs() < 1e-3, "{g:?} bias {o}");
-                for c in 0..g.in_channels {
-                    for kh in 0..k {
-                        for kw in 0..k {
-                            let mut want = 0.0f64;
-                            for b in 0..n {
-                                for oh in 0..os {
-                                    for ow in 0..os {
-                                        let d = dy[((b * g.out_channels + o) * os + oh) * os + ow];
-                                        let xi =
-                                            ((b * g.in_channels + c) * s + oh + kh) * s + ow + kw;
-                                        want += d as f64 * x[xi] as f64;
-                                    }
-                                }
-                            }
-                            let got = dw[((o * g.in_channels + c) * k + kh) * k + kw] as f64;
-                            assert!((got - want).abs() < 1e-3, "{g:?}: {got} against {want}");
-                        }
-                    }
-                }
-            }
-        }
-    }
-
-    #[test]
     fn the_input_gradient_is_the_derivative_of_a_weighted_sum() {
         // L = Σ dy · y, so dL/dx[c][i][j] = Σ dy[o][i-kh][j-kw] · w[o][c][kh][kw].
         for g in SHAPES {
@@ -691,40 +521,11 @@ mod tests {
             pad_sample(&g, &x, &mut padded);
             let grouped = group_weights(&g, &w);
             let mut narrow = vec![0.0f32; g.output_len()];
-            forward_sample_body::<false>(&g, &padded, &grouped, &bias, &mut narrow);
+            forward_sample_body::<false>(&g, &padded, &grouped, &bias, g.whole(), &mut narrow);
             let mut wide = vec![0.0f32; g.output_len()];
-            forward_sample_body::<true>(&g, &padded, &grouped, &bias, &mut wide);
+            forward_sample_body::<true>(&g, &padded, &grouped, &bias, g.whole(), &mut wide);
             assert_eq!(forward(&g, &x, &w, &bias), narrow, "{g:?} forward");
             assert_eq!(wide, narrow, "{g:?} forward, wide tiles");
-
-            let dy = values(g.output_len(), 13);
-            let mut dpad = Vec::new();
-            pad_output(&g, &dy, &mut dpad);
-            let mut lanes = vec![0.0f32; (g.weight_len() + g.out_channels) * LANES];
-            grad_sample_body::<false>(&g, &padded, &dpad, &mut lanes);
-            let mut wide = vec![0.0f32; lanes.len()];
-            grad_sample_body::<true>(&g, &padded, &dpad, &mut wide);
-            assert_eq!(
-                weight_grad(&g, &x, &dy),
-                reduce_lanes(&lanes, g.weight_len()),
-                "{g:?} weight gradient"
-            );
-            assert_eq!(wide, lanes, "{g:?} weight gradient, wide tiles");
         }
-    }
-
-    #[test]
-    fn the_weight_gradient_is_the_same_bits_on_any_number_of_threads() {
-        let g = SHAPES[0];
-        let x = values(9 * g.input_len(), 6);
-        let dy = values(9 * g.output_len(), 7);
-        let pool = |threads| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| weight_grad(&g, &x, &dy))
-        };
-        assert_eq!(pool(1), pool(3));
     }
 }

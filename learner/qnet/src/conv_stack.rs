@@ -10,8 +10,10 @@ use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 
 use crate::conv_kernels::{self as kernels, ConvGeometry};
+use crate::{conv_grad, conv_reuse};
 
 /// One convolution block's geometry and parameters, read out of the module.
+#[derive(Debug, Clone)]
 pub struct ConvLayer {
     /// Its sizes.
     pub geometry: ConvGeometry,
@@ -88,14 +90,29 @@ pub struct ConvPass {
     n: usize,
 }
 
+/// Batches at least this large are computed against a reference image ([`conv_reuse`]): the
+/// reference's pass costs one sample's, which a batch of frames that share a background repays.
+const REUSE_FROM_BATCH: usize = 4;
+
 /// Runs `states` (`n` observations) through `layers`.
 pub fn forward(layers: Vec<ConvLayer>, states: &[f32], n: usize) -> ConvPass {
     let mut inputs = Vec::with_capacity(layers.len().saturating_sub(1));
     let mut winners = Vec::with_capacity(layers.len());
     let mut current: Option<Vec<f32>> = None;
+    let mut reference = (n >= REUSE_FROM_BATCH && !states.is_empty())
+        .then(|| conv_reuse::reference_of(states, n, states.len() / n));
     for layer in &layers {
         let x = current.as_deref().unwrap_or(states);
-        let y = kernels::forward(&layer.geometry, x, &layer.weight, &layer.bias);
+        let g = &layer.geometry;
+        let y = match reference.take() {
+            Some(r) => {
+                let (y, reference_out) =
+                    conv_reuse::forward_reusing(g, x, &layer.weight, &layer.bias, &r);
+                reference = Some(kernels::relu_pool(g, &reference_out).0);
+                y
+            }
+            None => kernels::forward(g, x, &layer.weight, &layer.bias),
+        };
         let (pooled, won) = kernels::relu_pool(&layer.geometry, &y);
         if let Some(previous) = current.take() {
             inputs.push(previous);
@@ -134,14 +151,112 @@ impl ConvPass {
         let mut dpooled = dout.to_vec();
         for (i, layer) in self.layers.iter().enumerate().rev() {
             let g = &layer.geometry;
-            let dy = kernels::unpool(g, self.n, &dpooled, &self.winners[i]);
             let x = if i == 0 { states } else { &self.inputs[i - 1] };
-            let (dw, db) = kernels::weight_grad(g, x, &dy);
+            let (dw, db) = conv_grad::weight_grad(g, x, &dpooled, &self.winners[i]);
             if i > 0 {
+                let dy = kernels::unpool(g, self.n, &dpooled, &self.winners[i]);
                 dpooled = kernels::input_grad(g, &dy, &layer.weight);
             }
             grads.push((layer, dw, db));
         }
         Ok(grads)
+    }
+}
+
+/// The stack for one state at a time, as an actor acts: each block keeps the last input it saw
+/// and its output, and recomputes only the rows and blocks of columns that see a value the new
+/// input does not share with the last one ([`conv_reuse::changed_part`]). Between two steps of
+/// a navigation episode only the pixels around the robot change. Every output value is the one
+/// a whole pass gives, to the bit; new weights need a new cache.
+#[derive(Debug, Clone)]
+pub struct FrameCache {
+    layers: Vec<ConvLayer>,
+    /// Per block: its kernels grouped for the forward kernel.
+    grouped: Vec<Vec<f32>>,
+    /// Per block: the last input (empty before the first state) and its convolution's output.
+    last: Vec<(Vec<f32>, Vec<f32>)>,
+    padded: Vec<f32>,
+}
+
+impl FrameCache {
+    /// A cache for `layers` (no state seen yet).
+    pub fn new(layers: Vec<ConvLayer>) -> Self {
+        let grouped = layers
+            .iter()
+            .map(|l| kernels::group_weights(&l.geometry, &l.weight))
+            .collect();
+        let last = layers
+            .iter()
+            .map(|l| (Vec::new(), vec![0.0; l.geometry.output_len()]))
+            .collect();
+        FrameCache {
+            layers,
+            grouped,
+            last,
+            padded: Vec::new(),
+        }
+    }
+
+    /// The stack's output for one state (`[channels, side, side]` of the last block, pooled).
+    pub fn forward(&mut self, state: &[f32]) -> Vec<f32> {
+        let mut current = state.to_vec();
+        for ((layer, grouped), (input, output)) in
+            self.layers.iter().zip(&self.grouped).zip(&mut self.last)
+        {
+            let g = &layer.geometry;
+            let part = if input.len() == current.len() {
+                conv_reuse::changed_part(g, &current, input)
+            } else {
+                Some(g.whole())
+            };
+            if let Some(part) = part {
+                kernels::pad_sample(g, &current, &mut self.padded);
+                kernels::forward_sample(g, &self.padded, grouped, &layer.bias, part, output);
+                input.clone_from(&current);
+            }
+            current = kernels::relu_pool(g, output).0;
+        }
+        current
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::net::QNet;
+    use crate::shape::NetShape;
+
+    #[test]
+    fn the_frame_cache_gives_a_whole_passs_bits_as_the_robot_moves() {
+        let shape = NetShape::paper_cnn();
+        let net = QNet::seeded(&shape, &Default::default(), 7).unwrap();
+        let layers = || net.conv_layers(shape.obs_dim).unwrap().unwrap();
+        let mut cache = FrameCache::new(layers());
+        let side = 64;
+        let background: Vec<f32> = (0..shape.obs_dim)
+            .map(|i| ((i * 31) % 89) as f32 / 89.0)
+            .collect();
+        // a 6 × 6 "robot" walking right and down, then a frame that shares nothing, then the
+        // background again
+        let mut frames: Vec<Vec<f32>> = (0..12)
+            .map(|t| {
+                let mut f = background.clone();
+                for c in 0..3 {
+                    for r in 10 + 3 * t..16 + 3 * t {
+                        for col in 5 + 4 * t..11 + 4 * t {
+                            f[(c * side + r) * side + col] = 1.0 - c as f32 * 0.3;
+                        }
+                    }
+                }
+                f
+            })
+            .collect();
+        frames.push(background.iter().map(|v| 1.0 - v).collect());
+        frames.push(background.clone());
+        frames.push(background.clone());
+        for (t, frame) in frames.iter().enumerate() {
+            let whole = forward(layers(), frame, 1).values;
+            assert_eq!(cache.forward(frame), whole, "frame {t}");
+        }
     }
 }

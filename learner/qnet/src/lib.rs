@@ -11,7 +11,9 @@
 
 #![warn(missing_docs)]
 
+pub mod conv_grad;
 pub mod conv_kernels;
+pub mod conv_reuse;
 pub mod conv_stack;
 pub mod dense;
 pub mod init;

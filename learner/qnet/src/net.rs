@@ -168,11 +168,21 @@ impl QNet {
     /// MLP); [`QNet::add_conv_grads`] takes a gradient back through it.
     pub fn conv_pass(&self, states: &[f32], obs_dim: usize) -> Result<Option<ConvPass>, NetError> {
         let n = whole_states(states, obs_dim)?;
+        Ok(self
+            .conv_layers(obs_dim)?
+            .map(|layers| conv_stack::forward(layers, states, n)))
+    }
+
+    /// The convolution blocks read out of the module, for observations of `obs_dim` values;
+    /// `None` for a network without any.
+    pub fn conv_layers(
+        &self,
+        obs_dim: usize,
+    ) -> Result<Option<Vec<conv_stack::ConvLayer>>, NetError> {
         if self.convs.is_empty() {
             return Ok(None);
         }
-        let layers = conv_stack::layers(&self.convs, obs_dim)?;
-        Ok(Some(conv_stack::forward(layers, states, n)))
+        conv_stack::layers(&self.convs, obs_dim).map(Some)
     }
 
     /// Registers every convolution's kernel and bias gradient in `grads`, from the `pass` over

@@ -1,26 +1,44 @@
 //! A network that acts: greedy actions one state at a time, its dense layers as plain arrays.
 
 use crate::NetError;
+use std::sync::Mutex;
+
+use crate::conv_stack::FrameCache;
 use crate::dense::DenseLayers;
 use crate::net::QNet;
 
-/// A network to act with: an image network's convolutions by our kernels ([`QNet::conv_pass`]),
-/// then the dense layers through a plain copy of them ([`DenseLayers`]).
-#[derive(Debug, Clone)]
+/// A network to act with: an image network's convolutions by our kernels, through a cache of
+/// the last state's ([`FrameCache`]), then the dense layers through a plain copy of them
+/// ([`DenseLayers`]).
+#[derive(Debug)]
 pub struct GreedyPolicy {
     net: QNet,
     /// The dense layers as plain arrays, copied whenever the weights change.
     dense: DenseLayers,
+    /// An image network's convolutions, made anew whenever the weights change.
+    frames: Option<Mutex<FrameCache>>,
     obs_dim: usize,
+}
+
+impl Clone for GreedyPolicy {
+    fn clone(&self) -> Self {
+        GreedyPolicy {
+            net: self.net.clone(),
+            dense: self.dense.clone(),
+            // a clone starts with no state seen: the same outputs, recomputed once
+            frames: frame_cache(&self.net, self.obs_dim).ok().flatten(),
+            obs_dim: self.obs_dim,
+        }
+    }
 }
 
 impl GreedyPolicy {
     /// Acts with `net` (on an inference device) on states of `obs_dim` values.
     pub fn new(net: QNet, obs_dim: usize) -> Result<Self, NetError> {
-        let dense = DenseLayers::of(&net)?;
         Ok(GreedyPolicy {
+            dense: DenseLayers::of(&net)?,
+            frames: frame_cache(&net, obs_dim)?,
             net,
-            dense,
             obs_dim,
         })
     }
@@ -28,7 +46,9 @@ impl GreedyPolicy {
     /// Loads weights produced by [`QNet::to_bytes`]; on an error the policy is left as it was.
     pub fn load_bytes(&mut self, bytes: &[u8]) -> Result<(), NetError> {
         let net = self.net.clone().load_bytes(bytes)?;
-        self.dense = DenseLayers::of(&net)?;
+        let dense = DenseLayers::of(&net)?;
+        self.frames = frame_cache(&net, self.obs_dim)?;
+        self.dense = dense;
         self.net = net;
         Ok(())
     }
@@ -42,11 +62,22 @@ impl GreedyPolicy {
                 self.obs_dim
             )));
         }
-        match self.net.conv_pass(obs, self.obs_dim)? {
-            Some(pass) => self.dense.greedy(&pass.values),
+        match self.frames.as_ref().map(Mutex::lock) {
+            Some(Ok(mut frames)) => self.dense.greedy(&frames.forward(obs)),
+            // a cache left by a panic mid-pass may be half updated: a whole pass instead
+            Some(Err(_)) => match self.net.conv_pass(obs, self.obs_dim)? {
+                Some(pass) => self.dense.greedy(&pass.values),
+                None => self.dense.greedy(obs),
+            },
             None => self.dense.greedy(obs),
         }
     }
+}
+
+/// The cache of `net`'s convolutions, when it has any.
+fn frame_cache(net: &QNet, obs_dim: usize) -> Result<Option<Mutex<FrameCache>>, NetError> {
+    let layers = net.conv_layers(obs_dim)?;
+    Ok(layers.map(|layers| Mutex::new(FrameCache::new(layers))))
 }
 
 #[cfg(test)]

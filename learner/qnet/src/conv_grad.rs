@@ -1,0 +1,296 @@
+//! The weight and bias gradient of a convolution block (convolution, ReLU, 2×2 max-pool), taken
+//! from the pool's side. Only a pool's winner passes a gradient back, and only where the ReLU
+//! let it through, so at most one output value in four has one: the gradient sums over those
+//! winners instead of over the whole output map. Each winner `(o, oh, ow)` with gradient `d`
+//! adds `d · x[c][oh + kh][ow .. ow + k]` to the kernel row `w[o][c][kh][..]`, a vector of `k`
+//! neighbouring taps.
+//!
+//! The order is fixed: chunks of [`GRAD_CHUNK`] samples (their sums added in chunk order), and
+//! inside a chunk sample, output channel and pooled position in order, each step a fused
+//! multiply-add. So the result is the same bits on any number of threads and on every x86-64
+//! CPU.
+
+use rayon::prelude::*;
+
+use crate::conv_kernels::{ConvGeometry, dispatch_by_cpu, pooled_side};
+
+/// Samples whose gradient one task sums; the partial sums are added in chunk order.
+const GRAD_CHUNK: usize = 4;
+
+/// The gradients of the loss with respect to a block's kernel `[out, in, k, k]` and bias
+/// `[out]`, from its input `x` (`n` samples), the gradient `dpooled` of its pooled output and
+/// the pool's `winners` ([`crate::conv_kernels::relu_pool`], both `[n, out, pooled, pooled]`).
+pub fn weight_grad(
+    g: &ConvGeometry,
+    x: &[f32],
+    dpooled: &[f32],
+    winners: &[u32],
+) -> (Vec<f32>, Vec<f32>) {
+    let n = x.len() / g.input_len();
+    let ps = pooled_side(g);
+    let per_sample = g.out_channels * ps * ps;
+    let chunks: Vec<Vec<f32>> = (0..n.div_ceil(GRAD_CHUNK))
+        .into_par_iter()
+        .map(|chunk| {
+            let mut sums = vec![0.0f32; g.weight_len() + g.out_channels];
+            for s in chunk * GRAD_CHUNK..((chunk + 1) * GRAD_CHUNK).min(n) {
+                let pooled = s * per_sample..(s + 1) * per_sample;
+                let (Some(d), Some(won)) = (dpooled.get(pooled.clone()), winners.get(pooled))
+                else {
+                    continue;
+                };
+                let xs = &x[s * g.input_len()..][..g.input_len()];
+                grad_sample(g, xs, d, won, s * g.output_len(), &mut sums);
+            }
+            sums
+        })
+        .collect();
+    let mut total = vec![0.0f32; g.weight_len() + g.out_channels];
+    for sums in chunks {
+        total.iter_mut().zip(sums).for_each(|(a, v)| *a += v);
+    }
+    let db = total.split_off(g.weight_len());
+    (total, db)
+}
+
+dispatch_by_cpu!(
+    grad_sample,
+    grad_sample_body,
+    (g: &ConvGeometry, x: &[f32], dpooled: &[f32], winners: &[u32], first: usize, sums: &mut [f32])
+);
+
+/// Adds one sample to `sums` (the kernel's gradient, then the bias's). `winners` index the
+/// batch's output; this sample's begins at `first`.
+#[inline(always)]
+fn grad_sample_body<const WIDE: bool>(
+    g: &ConvGeometry,
+    x: &[f32],
+    dpooled: &[f32],
+    winners: &[u32],
+    first: usize,
+    sums: &mut [f32],
+) {
+    match g.kernel {
+        8 => grad_sample_k::<8>(g, x, dpooled, winners, first, sums),
+        4 => grad_sample_k::<4>(g, x, dpooled, winners, first, sums),
+        2 => grad_sample_k::<2>(g, x, dpooled, winners, first, sums),
+        _ => grad_sample_any(g, x, dpooled, winners, first, sums),
+    }
+}
+
+/// The winners of one sample that pass a gradient: `(o, oh, ow, d)`.
+fn passing<'a>(
+    g: &'a ConvGeometry,
+    dpooled: &'a [f32],
+    winners: &'a [u32],
+    first: usize,
+) -> impl Iterator<Item = (usize, usize, usize, f32)> + 'a {
+    let (os, ps) = (g.out_side(), pooled_side(g));
+    dpooled
+        .iter()
+        .zip(winners)
+        .enumerate()
+        .filter_map(move |(i, (&d, &won))| {
+            let o = i / (ps * ps);
+            let at = (won as usize).checked_sub(first + o * os * os)?;
+            (d != 0.0 && at < os * os).then_some((o, at / os, at % os, d))
+        })
+}
+
+/// [`grad_sample_body`] for a kernel of side `K`: each kernel row is one vector.
+#[inline(always)]
+fn grad_sample_k<const K: usize>(
+    g: &ConvGeometry,
+    x: &[f32],
+    dpooled: &[f32],
+    winners: &[u32],
+    first: usize,
+    sums: &mut [f32],
+) {
+    let (c_in, side) = (g.in_channels, g.side);
+    let (dw, db) = sums.split_at_mut(g.weight_len());
+    for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
+        db[o] += d;
+        for c in 0..c_in {
+            for kh in 0..K {
+                let xs: &[f32; K] = x[(c * side + oh + kh) * side + ow..][..K]
+                    .try_into()
+                    .expect("a slice of K");
+                let row: &mut [f32; K] = (&mut dw[((o * c_in + c) * K + kh) * K..][..K])
+                    .try_into()
+                    .expect("a slice of K");
+                for (a, &v) in row.iter_mut().zip(xs) {
+                    *a = d.mul_add(v, *a);
+                }
+            }
+        }
+    }
+}
+
+/// [`grad_sample_body`] for any kernel side.
+fn grad_sample_any(
+    g: &ConvGeometry,
+    x: &[f32],
+    dpooled: &[f32],
+    winners: &[u32],
+    first: usize,
+    sums: &mut [f32],
+) {
+    let (c_in, side, k) = (g.in_channels, g.side, g.kernel);
+    let (dw, db) = sums.split_at_mut(g.weight_len());
+    for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
+        db[o] += d;
+        for c in 0..c_in {
+            for kh in 0..k {
+                let xs = &x[(c * side + oh + kh) * side + ow..][..k];
+                let row = &mut dw[((o * c_in + c) * k + kh) * k..][..k];
+                for (a, &v) in row.iter_mut().zip(xs) {
+                    *a = d.mul_add(v, *a);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conv_kernels::{forward, relu_pool, unpool};
+
+    fn values(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s % 2000) as f32 / 1000.0 - 1.0
+            })
+            .collect()
+    }
+
+    const SHAPES: [ConvGeometry; 4] = [
+        // the paper's first layer, and kernels of 4, 3 (no vector path) and 2
+        ConvGeometry {
+            in_channels: 3,
+            out_channels: 4,
+            kernel: 8,
+            side: 64,
+        },
+        ConvGeometry {
+            in_channels: 4,
+            out_channels: 8,
+            kernel: 4,
+            side: 28,
+        },
+        ConvGeometry {
+            in_channels: 2,
+            out_channels: 5,
+            kernel: 3,
+            side: 21,
+        },
+        ConvGeometry {
+            in_channels: 8,
+            out_channels: 16,
+            kernel: 2,
+            side: 12,
+        },
+    ];
+
+    /// A block's input, the pool's winners of its forward pass, and a gradient of the pooled
+    /// output, for `n` samples.
+    fn case(g: &ConvGeometry, n: usize) -> (Vec<f32>, Vec<f32>, Vec<u32>) {
+        let x = values(n * g.input_len(), 4);
+        let y = forward(
+            g,
+            &x,
+            &values(g.weight_len(), 5),
+            &values(g.out_channels, 6),
+        );
+        let (pooled, winners) = relu_pool(g, &y);
+        (x, values(pooled.len(), 7), winners)
+    }
+
+    #[test]
+    fn the_weight_gradient_is_the_derivative_of_a_weighted_sum() {
+        // L = Σ dy · y with dy the unpooled gradient, so dL/dw = Σ dy · x over every tap, and
+        // dL/db = Σ dy.
+        for g in SHAPES {
+            let n = 5;
+            let (x, dpooled, winners) = case(&g, n);
+            let dy = unpool(&g, n, &dpooled, &winners);
+            let (dw, db) = weight_grad(&g, &x, &dpooled, &winners);
+            let (k, os, s) = (g.kernel, g.out_side(), g.side);
+            for o in 0..g.out_channels {
+                let mut want_b = 0.0f64;
+                for b in 0..n {
+                    for p in 0..os * os {
+                        want_b += dy[(b * g.out_channels + o) * os * os + p] as f64;
+                    }
+                }
+                assert!((db[o] as f64 - want_b).abs() < 1e-3, "{g:?} bias {o}");
+                for c in 0..g.in_channels {
+                    for kh in 0..k {
+                        for kw in 0..k {
+                            let mut want = 0.0f64;
+                            for b in 0..n {
+                                for oh in 0..os {
+                                    for ow in 0..os {
+                                        let d = dy[((b * g.out_channels + o) * os + oh) * os + ow];
+                                        let xi =
+                                            ((b * g.in_channels + c) * s + oh + kh) * s + ow + kw;
+                                        want += d as f64 * x[xi] as f64;
+                                    }
+                                }
+                            }
+                            let got = dw[((o * g.in_channels + c) * k + kh) * k + kw] as f64;
+                            assert!((got - want).abs() < 1e-3, "{g:?}: {got} against {want}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_weight_gradient_is_the_same_bits_on_any_number_of_threads_and_cpus() {
+        for g in SHAPES {
+            let n = 9;
+            let (x, dpooled, winners) = case(&g, n);
+            let pool = |threads| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap()
+                    .install(|| weight_grad(&g, &x, &dpooled, &winners))
+            };
+            let one = pool(1);
+            assert_eq!(one, pool(3), "{g:?}");
+            // the body called directly is compiled for the baseline x86-64 (libm's fused
+            // multiply-add); `weight_grad` runs it as AVX-512 or AVX2 where the CPU can
+            let mut baseline = vec![0.0f32; g.weight_len() + g.out_channels];
+            let per_sample = dpooled.len() / n;
+            for s in 0..GRAD_CHUNK {
+                let at = s * per_sample..(s + 1) * per_sample;
+                let xs = &x[s * g.input_len()..][..g.input_len()];
+                let first = s * g.output_len();
+                grad_sample_body::<false>(
+                    &g,
+                    xs,
+                    &dpooled[at.clone()],
+                    &winners[at],
+                    first,
+                    &mut baseline,
+                );
+            }
+            let first_chunk = weight_grad(
+                &g,
+                &x[..GRAD_CHUNK * g.input_len()],
+                &dpooled[..GRAD_CHUNK * per_sample],
+                &winners[..GRAD_CHUNK * per_sample],
+            );
+            let db = baseline.split_off(g.weight_len());
+            assert_eq!(first_chunk, (baseline, db), "{g:?}");
+        }
+    }
+}

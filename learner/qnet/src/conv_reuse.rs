@@ -1,0 +1,186 @@
+//! The forward pass of a batch of images that share most of their pixels: the navigation frames
+//! are one background with the robot drawn over it, so two frames differ in a patch of about
+//! 15 × 15 of their 64 × 64 pixels. An output value whose receptive field holds the same inputs
+//! as a reference image's is that image's output to the bit (every value is summed in one fixed
+//! order, [`crate::conv_kernels`]), so each sample computes only the rows and blocks of columns
+//! that see a pixel it does not share with the reference, and copies the rest from the
+//! reference's output. The result is the same bits as [`kernels::forward`]'s, however much the
+//! images share; it is only faster when they share much.
+
+use rayon::prelude::*;
+
+use crate::conv_kernels::{self as kernels, ConvGeometry, LANES, Part};
+
+/// A reference image for `n` samples of `len` values each: per value, the one that at least two
+/// of the first, middle and last samples hold (bit for bit), else the first's. For frames that
+/// share a background and show the robot in different places this is the background.
+pub fn reference_of(x: &[f32], n: usize, len: usize) -> Vec<f32> {
+    let sample = |i: usize| &x[i * len..][..len];
+    let (a, b, c) = (sample(0), sample(n / 2), sample(n - 1));
+    a.iter()
+        .zip(b)
+        .zip(c)
+        .map(|((&a, &b), &c)| {
+            if a.to_bits() != b.to_bits() && b.to_bits() == c.to_bits() {
+                b
+            } else {
+                a
+            }
+        })
+        .collect()
+}
+
+/// The outputs of `g` that see an input value in which `x` (one sample) differs from
+/// `reference` (bit for bit), as whole rows and blocks: `None` when the two are the same.
+pub(crate) fn changed_part(g: &ConvGeometry, x: &[f32], reference: &[f32]) -> Option<Part> {
+    let side = g.side;
+    let (mut rows, mut cols) = ((usize::MAX, 0), (usize::MAX, 0));
+    for (i, (xs, rs)) in x
+        .chunks_exact(side)
+        .zip(reference.chunks_exact(side))
+        .enumerate()
+    {
+        let differs = |(a, b): (&f32, &f32)| a.to_bits() != b.to_bits();
+        let Some(first) = xs.iter().zip(rs).position(differs) else {
+            continue;
+        };
+        let last = xs.iter().zip(rs).rposition(differs).unwrap_or(first);
+        let row = i % side;
+        rows = (rows.0.min(row), rows.1.max(row));
+        cols = (cols.0.min(first), cols.1.max(last));
+    }
+    if rows.0 == usize::MAX {
+        return None;
+    }
+    // input row r feeds output rows r + 1 - kernel ..= r (as far as the map goes); columns alike
+    let (reach, last) = (g.kernel - 1, g.out_side() - 1);
+    let first_col = cols.0.saturating_sub(reach);
+    Some(Part {
+        rows: rows.0.saturating_sub(reach)..rows.1.min(last) + 1,
+        blocks: first_col / LANES..cols.1.min(last) / LANES + 1,
+    })
+}
+
+/// [`kernels::forward`] of `x` (`n` samples) that computes only what each sample does not
+/// share with `reference` (one sample): returns the batch's output and the reference's.
+pub fn forward_reusing(
+    g: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    reference: &[f32],
+) -> (Vec<f32>, Vec<f32>) {
+    let reference_out = kernels::forward(g, reference, w, bias);
+    let grouped = kernels::group_weights(g, w);
+    let mut out = vec![0.0f32; x.len() / g.input_len() * g.output_len()];
+    x.par_chunks_exact(g.input_len())
+        .zip(out.par_chunks_exact_mut(g.output_len()))
+        .for_each_init(Vec::new, |padded, (xs, ys)| {
+            ys.copy_from_slice(&reference_out);
+            if let Some(part) = changed_part(g, xs, reference) {
+                kernels::pad_sample(g, xs, padded);
+                kernels::forward_sample(g, padded, &grouped, bias, part, ys);
+            }
+        });
+    (out, reference_out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` frames of one background (noise) with a 5 × 4 patch of other values at a place of
+    /// each frame's own, on every channel.
+    fn frames(g: &ConvGeometry, n: usize) -> (Vec<f32>, Vec<f32>) {
+        let len = g.input_len();
+        let background: Vec<f32> = (0..len).map(|i| ((i * 37) % 101) as f32 / 101.0).collect();
+        let mut x = Vec::with_capacity(n * len);
+        for s in 0..n {
+            let mut frame = background.clone();
+            let (top, left) = ((s * 7) % (g.side - 5), (s * 13) % (g.side - 4));
+            for c in 0..g.in_channels {
+                for r in top..top + 5 {
+                    for col in left..left + 4 {
+                        frame[(c * g.side + r) * g.side + col] = 0.9 - s as f32 * 0.01;
+                    }
+                }
+            }
+            x.extend(frame);
+        }
+        (x, background)
+    }
+
+    const GEOMETRIES: [ConvGeometry; 3] = [
+        // the paper's first two layers, and one whose map is a single block
+        ConvGeometry {
+            in_channels: 3,
+            out_channels: 4,
+            kernel: 8,
+            side: 64,
+        },
+        ConvGeometry {
+            in_channels: 4,
+            out_channels: 8,
+            kernel: 4,
+            side: 28,
+        },
+        ConvGeometry {
+            in_channels: 8,
+            out_channels: 16,
+            kernel: 2,
+            side: 12,
+        },
+    ];
+
+    fn weights(g: &ConvGeometry) -> (Vec<f32>, Vec<f32>) {
+        let w = (0..g.weight_len())
+            .map(|i| ((i * 53) % 97) as f32 / 97.0 - 0.5)
+            .collect();
+        let b = (0..g.out_channels).map(|o| o as f32 * 0.1 - 0.2).collect();
+        (w, b)
+    }
+
+    #[test]
+    fn the_reference_of_frames_is_their_background() {
+        let g = GEOMETRIES[0];
+        let (x, background) = frames(&g, 9);
+        assert_eq!(reference_of(&x, 9, g.input_len()), background);
+    }
+
+    #[test]
+    fn reusing_the_reference_gives_the_full_passs_bits() {
+        for g in GEOMETRIES {
+            let (w, bias) = weights(&g);
+            let n = 9;
+            let (x, _) = frames(&g, n);
+            let full = kernels::forward(&g, &x, &w, &bias);
+            let reference = reference_of(&x, n, g.input_len());
+            let (reused, reference_out) = forward_reusing(&g, &x, &w, &bias, &reference);
+            assert_eq!(reused, full, "{g:?}: frames over one background");
+            assert_eq!(reference_out, kernels::forward(&g, &reference, &w, &bias));
+            // a reference that shares nothing with the samples: every value is computed
+            let other: Vec<f32> = reference.iter().map(|v| v + 1.0).collect();
+            assert_eq!(forward_reusing(&g, &x, &w, &bias, &other).0, full, "{g:?}");
+        }
+    }
+
+    #[test]
+    fn a_patch_changes_only_the_outputs_that_see_it() {
+        let g = GEOMETRIES[0];
+        let reference = vec![0.0f32; g.input_len()];
+        assert_eq!(changed_part(&g, &reference, &reference), None);
+        let mut x = reference.clone();
+        // one pixel of the last channel at row 20, column 40: output rows 13..=20 see it, and
+        // output columns 33..=40, all in the third block of 16
+        x[(2 * g.side + 20) * g.side + 40] = 1.0;
+        let part = changed_part(&g, &x, &reference).unwrap();
+        assert_eq!(part.rows, 13..21);
+        assert_eq!(part.blocks, 2..3);
+        // at the map's corner the part stops at its edges
+        let mut corner = reference.clone();
+        corner[g.input_len() - 1] = 1.0;
+        let part = changed_part(&g, &corner, &reference).unwrap();
+        assert_eq!(part.rows, 56..57);
+        assert_eq!(part.blocks, 3..4);
+    }
+}
