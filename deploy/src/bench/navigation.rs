@@ -1,7 +1,8 @@
 //! `bpa bench navigation`: the navigation domain's costs beside CartPole's, measured in the same
-//! run: environment steps per second with and without rendering the 64×64 image, and the paper's
-//! CNN's inference (as actors act, and with its dense layers in burn) and training step against
-//! the paper's CartPole MLP.
+//! run: environment steps per second with and without rendering the 64×64 image; the paper's
+//! CNN's inference on an episode's frames (as actors act, through the policy's frame cache, and
+//! as a whole pass with its dense layers in burn); and its training step, on random images and on
+//! the frames the grid stores, against the paper's CartPole MLP.
 
 use std::time::Instant;
 
@@ -93,6 +94,25 @@ fn filled_replay(shape: &NetShape, image: bool, observations: Observations) -> R
     Ok(replay)
 }
 
+/// `steps` consecutive frames of the `flat` layout under random actions.
+fn episode_frames(obs_dim: usize, steps: usize) -> Result<Vec<Vec<f32>>> {
+    let layout = Layout::load("flat").map_err(anyhow::Error::msg)?;
+    let mut env = Navigation::new(layout, NavObservation::Image, 300);
+    let mut rng = Rng::new(5);
+    env.reset(&mut rng);
+    let mut frames = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let mut frame = vec![0f32; obs_dim];
+        env.observe(&mut frame);
+        frames.push(frame);
+        let out = env.step(rng.below(env.num_actions() as u64) as usize);
+        if out.terminated || out.truncated {
+            env.reset(&mut rng);
+        }
+    }
+    Ok(frames)
+}
+
 /// Update time of a DQN of `shape` on a replay of `observations`, batch 32.
 pub fn update_seconds(
     shape: &NetShape,
@@ -131,7 +151,10 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
     let cnn_shape = NetShape::paper_cnn();
     let cnn = QNet::new(&cnn_shape, &device).map_err(anyhow::Error::msg)?;
     let state = [0.01f32, 0.02, 0.03, 0.04];
-    let frame = vec![0.5f32; cnn_shape.obs_dim];
+    // an episode's frames in order, as an actor sees them: the policy's cache recomputes only
+    // what changed since the last one
+    let frames = episode_frames(cnn_shape.obs_dim, 300)?;
+    let mut next_frame = frames.iter().cycle();
     // As actors act (`GreedyPolicy`: the dense layers copied out of burn) ...
     let mlp_policy = GreedyPolicy::new(mlp, 4).map_err(anyhow::Error::msg)?;
     let cnn_policy =
@@ -140,11 +163,13 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
         let _ = std::hint::black_box(mlp_policy.greedy(std::hint::black_box(&state)));
     });
     let cnn_infer = seconds_per(300, || {
-        let _ = std::hint::black_box(cnn_policy.greedy(&frame));
+        let frame = next_frame.next().expect("a cycle of frames");
+        let _ = std::hint::black_box(cnn_policy.greedy(frame));
     });
-    // ... and, as the baseline, with the dense layers in burn.
+    // ... and, as the baseline, a whole pass of each frame with the dense layers in burn.
     let cnn_infer_burn = seconds_per(300, || {
-        let _ = std::hint::black_box(greedy_actions(&cnn, &frame, cnn_shape.obs_dim, &device));
+        let frame = next_frame.next().expect("a cycle of frames");
+        let _ = std::hint::black_box(greedy_actions(&cnn, frame, cnn_shape.obs_dim, &device));
     });
     let mlp_update = update_seconds(&mlp_shape, false, Observations::Noise, 500)?;
     let cnn_update = update_seconds(&cnn_shape, true, Observations::Noise, 30)?;
@@ -164,8 +189,8 @@ pub fn bench_navigation(steps: u64) -> Result<serde_json::Value> {
         "ratio_navigation_image_vs_sensors": ratio(nav_image, nav_sensors),
         "inference_ms_mlp_24-24": (mlp_infer * 1e9).round() / 1e6,
         "inference_ms_cnn_paper": (cnn_infer * 1e6).round() / 1e3,
-        "inference_ms_cnn_paper_dense_in_burn": (cnn_infer_burn * 1e6).round() / 1e3,
-        "ratio_cnn_inference_burn_vs_copy": ratio(cnn_infer_burn, cnn_infer),
+        "inference_ms_cnn_paper_whole_pass_dense_in_burn": (cnn_infer_burn * 1e6).round() / 1e3,
+        "ratio_cnn_inference_whole_pass_vs_policy": ratio(cnn_infer_burn, cnn_infer),
         "ratio_cnn_vs_mlp_inference_time": ratio(cnn_infer, mlp_infer),
         "train_step_ms_mlp_24-24_batch_32": (mlp_update * 1e6).round() / 1e3,
         "train_step_ms_cnn_paper_batch_32": (cnn_update * 1e6).round() / 1e3,

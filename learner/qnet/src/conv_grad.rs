@@ -1,13 +1,16 @@
-//! The weight and bias gradient of a convolution block (convolution, ReLU, 2×2 max-pool), taken
-//! from the pool's side. Only a pool's winner passes a gradient back, and only where the ReLU
-//! let it through, so at most one output value in four has one: the gradient sums over those
-//! winners instead of over the whole output map. Each winner `(o, oh, ow)` with gradient `d`
-//! adds `d · x[c][oh + kh][ow .. ow + k]` to the kernel row `w[o][c][kh][..]`, a vector of `k`
-//! neighbouring taps.
+//! The backward pass of a convolution block (convolution, ReLU, 2×2 max-pool), taken from the
+//! pool's side. Only a pool's winner passes a gradient back, and only where the ReLU let it
+//! through, so at most one output value in four has one: both gradients sum over those winners
+//! instead of over the whole output map. A winner `(o, oh, ow)` with gradient `d` adds
+//! - to the kernel row `w[o][c][kh][..]`, `d · x[c][oh + kh][ow .. ow + k]`;
+//! - to the input's gradient row `dx[c][oh + kh][ow .. ow + k]`, `d · w[o][c][kh][..]`;
 //!
-//! The order is fixed: chunks of [`GRAD_CHUNK`] samples (their sums added in chunk order), and
-//! inside a chunk sample, output channel and pooled position in order, each step a fused
-//! multiply-add. So the result is the same bits on any number of threads and on every x86-64
+//! each a vector of `k` neighbouring taps.
+//!
+//! The order is fixed: for the kernel, chunks of [`GRAD_CHUNK`] samples (their sums added in
+//! chunk order), and inside a chunk sample, output channel and pooled position in order; for the
+//! input, output channel and pooled position in order, sample by sample. Each step is a fused
+//! multiply-add, so the results are the same bits on any number of threads and on every x86-64
 //! CPU.
 
 use rayon::prelude::*;
@@ -75,6 +78,90 @@ fn grad_sample_body<const WIDE: bool>(
         4 => grad_sample_k::<4>(g, x, dpooled, winners, first, sums),
         2 => grad_sample_k::<2>(g, x, dpooled, winners, first, sums),
         _ => grad_sample_any(g, x, dpooled, winners, first, sums),
+    }
+}
+
+/// The gradient with respect to a block's input (`[n, in, side, side]`), from the gradient
+/// `dpooled` of its pooled output, the pool's `winners` and the kernel `w` `[out, in, k, k]`.
+pub fn input_grad(g: &ConvGeometry, dpooled: &[f32], winners: &[u32], w: &[f32]) -> Vec<f32> {
+    let ps = pooled_side(g);
+    let per_sample = (g.out_channels * ps * ps).max(1);
+    let n = dpooled.len() / per_sample;
+    let mut dx = vec![0.0f32; n * g.input_len()];
+    dx.par_chunks_exact_mut(g.input_len())
+        .enumerate()
+        .for_each(|(s, dxs)| {
+            let pooled = s * per_sample..(s + 1) * per_sample;
+            if let (Some(d), Some(won)) = (dpooled.get(pooled.clone()), winners.get(pooled)) {
+                input_grad_sample(g, d, won, s * g.output_len(), w, dxs);
+            }
+        });
+    dx
+}
+
+dispatch_by_cpu!(
+    input_grad_sample,
+    input_grad_sample_body,
+    (g: &ConvGeometry, dpooled: &[f32], winners: &[u32], first: usize, w: &[f32], dx: &mut [f32])
+);
+
+/// One sample's input gradient `dx`; `winners` index the batch's output, this sample's begins
+/// at `first`.
+#[inline(always)]
+fn input_grad_sample_body<const WIDE: bool>(
+    g: &ConvGeometry,
+    dpooled: &[f32],
+    winners: &[u32],
+    first: usize,
+    w: &[f32],
+    dx: &mut [f32],
+) {
+    match g.kernel {
+        8 => input_grad_sample_k::<8>(g, dpooled, winners, first, w, dx),
+        4 => input_grad_sample_k::<4>(g, dpooled, winners, first, w, dx),
+        2 => input_grad_sample_k::<2>(g, dpooled, winners, first, w, dx),
+        k => {
+            let (c_in, side) = (g.in_channels, g.side);
+            for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
+                for c in 0..c_in {
+                    for kh in 0..k {
+                        let ws = &w[((o * c_in + c) * k + kh) * k..][..k];
+                        let row = &mut dx[(c * side + oh + kh) * side + ow..][..k];
+                        for (a, &v) in row.iter_mut().zip(ws) {
+                            *a = d.mul_add(v, *a);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`input_grad_sample_body`] for a kernel of side `K`: each row is one vector.
+#[inline(always)]
+fn input_grad_sample_k<const K: usize>(
+    g: &ConvGeometry,
+    dpooled: &[f32],
+    winners: &[u32],
+    first: usize,
+    w: &[f32],
+    dx: &mut [f32],
+) {
+    let (c_in, side) = (g.in_channels, g.side);
+    for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
+        for c in 0..c_in {
+            for kh in 0..K {
+                let ws: &[f32; K] = w[((o * c_in + c) * K + kh) * K..][..K]
+                    .try_into()
+                    .expect("a slice of K");
+                let row: &mut [f32; K] = (&mut dx[(c * side + oh + kh) * side + ow..][..K])
+                    .try_into()
+                    .expect("a slice of K");
+                for (a, &v) in row.iter_mut().zip(ws) {
+                    *a = d.mul_add(v, *a);
+                }
+            }
+        }
     }
 }
 
@@ -253,6 +340,45 @@ mod tests {
     }
 
     #[test]
+    fn the_input_gradient_is_the_derivative_of_a_weighted_sum() {
+        // L = Σ dy · y with dy the unpooled gradient, so
+        // dL/dx[c][i][j] = Σ dy[o][i-kh][j-kw] · w[o][c][kh][kw].
+        for g in SHAPES {
+            let n = 2;
+            let (_, dpooled, winners) = case(&g, n);
+            let dy = unpool(&g, n, &dpooled, &winners);
+            let w = values(g.weight_len(), 8);
+            let dx = input_grad(&g, &dpooled, &winners, &w);
+            assert_eq!(dx.len(), n * g.input_len());
+            let (k, os, s) = (g.kernel, g.out_side(), g.side);
+            for b in 0..n {
+                for c in 0..g.in_channels {
+                    for i in 0..s {
+                        for j in 0..s {
+                            let mut want = 0.0f64;
+                            for o in 0..g.out_channels {
+                                for kh in 0..k.min(i + 1) {
+                                    for kw in 0..k.min(j + 1) {
+                                        let (oh, ow) = (i - kh, j - kw);
+                                        if oh < os && ow < os {
+                                            let d =
+                                                dy[((b * g.out_channels + o) * os + oh) * os + ow];
+                                            let wi = ((o * g.in_channels + c) * k + kh) * k + kw;
+                                            want += d as f64 * w[wi] as f64;
+                                        }
+                                    }
+                                }
+                            }
+                            let got = dx[((b * g.in_channels + c) * s + i) * s + j] as f64;
+                            assert!((got - want).abs() < 1e-4, "{g:?}: {got} against {want}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn the_weight_gradient_is_the_same_bits_on_any_number_of_threads_and_cpus() {
         for g in SHAPES {
             let n = 9;
@@ -291,6 +417,26 @@ mod tests {
             );
             let db = baseline.split_off(g.weight_len());
             assert_eq!(first_chunk, (baseline, db), "{g:?}");
+
+            // the input gradient, sample by sample
+            let w = values(g.weight_len(), 8);
+            let dx = input_grad(&g, &dpooled, &winners, &w);
+            let one = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .unwrap()
+                .install(|| input_grad(&g, &dpooled, &winners, &w));
+            assert_eq!(dx, one, "{g:?} input gradient");
+            let mut baseline = vec![0.0f32; g.input_len()];
+            input_grad_sample_body::<false>(
+                &g,
+                &dpooled[..per_sample],
+                &winners[..per_sample],
+                0,
+                &w,
+                &mut baseline,
+            );
+            assert_eq!(dx[..g.input_len()], baseline[..], "{g:?} input gradient");
         }
     }
 }

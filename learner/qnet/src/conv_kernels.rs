@@ -1,14 +1,14 @@
 //! Convolution kernels of our own for an image network's convolution blocks (valid, stride-1
-//! convolution, then ReLU and a 2×2 max-pool): the forward pass, the weight and bias gradient, and
-//! the input gradient (a forward pass of the padded output gradient with the flipped kernels).
-//! Each works on blocks of 16 output columns that the compiler turns into vector code (AVX-512 or
-//! AVX2 where the CPU has them, chosen at run time), over the batch on rayon's pool. burn's own
-//! convolution spent most of the paper CNN's update here (docs/ARCHITECTURE.md).
+//! convolution, then ReLU and a 2×2 max-pool): the forward pass, over a whole map or a part of
+//! it, and the pool. The forward pass works on blocks of 16 output columns that the compiler turns
+//! into vector code (AVX-512 or AVX2 where the CPU has them, chosen at run time), over the batch on
+//! rayon's pool. burn's own convolution spent most of the paper CNN's update here
+//! (docs/ARCHITECTURE.md). The gradients are [`crate::conv_grad`]'s.
 //!
-//! Every output value is summed in one fixed order (input channel, kernel row, kernel column; the
-//! weight gradient over fixed chunks of the batch, then output rows and blocks, then 16 lanes),
+//! Every output value is summed in one fixed order (input channel, kernel row, kernel column),
 //! each step a fused multiply-add (`f32::mul_add`: one rounding, whether the CPU does it or libm),
-//! so results are the same bits on every x86-64 CPU and with any number of threads.
+//! so a value is the same bits on every x86-64 CPU, with any number of threads, and whichever
+//! part of the map it is computed with ([`crate::conv_reuse`] relies on it).
 
 use rayon::prelude::*;
 
@@ -103,8 +103,11 @@ impl ConvGeometry {
 /// One sample's input rows, zero-padded on the right so that every block reads whole lanes.
 pub(crate) fn pad_sample(g: &ConvGeometry, x: &[f32], out: &mut Vec<f32>) {
     let row = g.padded_row();
-    out.clear();
-    out.resize(g.in_channels * g.side * row, 0.0);
+    // a buffer of this geometry already has zeros wherever the rows below do not write
+    if out.len() != g.in_channels * g.side * row {
+        out.clear();
+        out.resize(g.in_channels * g.side * row, 0.0);
+    }
     for (src, dst) in x.chunks_exact(g.side).zip(out.chunks_exact_mut(row)) {
         dst[..g.side].copy_from_slice(src);
     }
@@ -129,19 +132,19 @@ pub fn forward(g: &ConvGeometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32>
     let n = x.len() / g.input_len();
     let grouped = group_weights(g, w);
     let mut out = vec![0.0f32; n * g.output_len()];
-    let sample = |(xs, ys): (&[f32], &mut [f32])| {
-        let mut padded = Vec::new();
-        pad_sample(g, xs, &mut padded);
-        forward_sample(g, &padded, &grouped, bias, g.whole(), ys);
+    let sample = |padded: &mut Vec<f32>, (xs, ys): (&[f32], &mut [f32])| {
+        pad_sample(g, xs, padded);
+        forward_sample(g, padded, &grouped, bias, g.whole(), ys);
     };
     if n > 1 {
         x.par_chunks_exact(g.input_len())
             .zip(out.par_chunks_exact_mut(g.output_len()))
-            .for_each(sample);
+            .for_each_init(Vec::new, sample);
     } else {
+        let mut padded = Vec::new();
         x.chunks_exact(g.input_len())
             .zip(out.chunks_exact_mut(g.output_len()))
-            .for_each(sample);
+            .for_each(|pair| sample(&mut padded, pair));
     }
     out
 }
@@ -259,18 +262,52 @@ pub fn pooled_side(g: &ConvGeometry) -> usize {
 /// index in `y` of the value that won (the first maximum, rows before columns), or `u32::MAX`
 /// where the ReLU gave 0, so that no gradient flows.
 pub fn relu_pool(g: &ConvGeometry, y: &[f32]) -> (Vec<f32>, Vec<u32>) {
+    let ps = pooled_side(g);
+    let per_sample = g.out_channels * ps * ps;
+    let n = y.len() / g.output_len().max(1);
+    let mut pooled = vec![0.0f32; n * per_sample];
+    let mut winners = vec![u32::MAX; n * per_sample];
+    let cells = PoolCells {
+        rows: 0..ps,
+        cols: 0..ps,
+    };
+    for (s, ((ys, values), won)) in y
+        .chunks_exact(g.output_len())
+        .zip(pooled.chunks_exact_mut(per_sample))
+        .zip(winners.chunks_exact_mut(per_sample))
+        .enumerate()
+    {
+        pool_cells(g, ys, &cells, s * g.output_len(), values, won);
+    }
+    (pooled, winners)
+}
+
+/// A rectangle of a pooled map: its rows and columns.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct PoolCells {
+    pub rows: std::ops::Range<usize>,
+    pub cols: std::ops::Range<usize>,
+}
+
+/// [`relu_pool`] of the `cells` of every channel of one sample's output `y`, written into that
+/// sample's `values` and `winners`; the winners index a batch in which this sample's output
+/// begins at `base`.
+pub(crate) fn pool_cells(
+    g: &ConvGeometry,
+    y: &[f32],
+    cells: &PoolCells,
+    base: usize,
+    values: &mut [f32],
+    winners: &mut [u32],
+) {
     let (os, ps) = (g.out_side(), pooled_side(g));
-    let planes = y.len() / (os * os);
-    let mut pooled = vec![0.0f32; planes * ps * ps];
-    let mut winners = vec![u32::MAX; planes * ps * ps];
     let offsets = [0, 1, os, os + 1];
-    for plane in 0..planes {
-        for ph in 0..ps {
-            let top = plane * os * os + 2 * ph * os;
+    for o in 0..g.out_channels {
+        for ph in cells.rows.clone() {
+            let top = o * os * os + 2 * ph * os;
             let (upper, lower) = (&y[top..][..os], &y[top + os..][..os]);
-            let at = (plane * ps + ph) * ps;
-            let (values, won) = (&mut pooled[at..][..ps], &mut winners[at..][..ps]);
-            for pw in 0..ps {
+            let at = (o * ps + ph) * ps;
+            for pw in cells.cols.clone() {
                 let window = [
                     upper[2 * pw],
                     upper[2 * pw + 1],
@@ -283,14 +320,14 @@ pub fn relu_pool(g: &ConvGeometry, y: &[f32]) -> (Vec<f32>, Vec<u32>) {
                         (best, which) = (v, k);
                     }
                 }
-                if best > 0.0 {
-                    values[pw] = best;
-                    won[pw] = (top + 2 * pw + offsets[which]) as u32;
-                }
+                (values[at + pw], winners[at + pw]) = if best > 0.0 {
+                    (best, (base + top + 2 * pw + offsets[which]) as u32)
+                } else {
+                    (0.0, u32::MAX)
+                };
             }
         }
     }
-    (pooled, winners)
 }
 
 /// The gradient of the convolution's output from that of [`relu_pool`]'s (`n` samples).
@@ -302,43 +339,6 @@ pub fn unpool(g: &ConvGeometry, n: usize, dpooled: &[f32], winners: &[u32]) -> V
         }
     }
     dy
-}
-
-/// The gradient with respect to the input `x` of a loss whose gradient with respect to the
-/// output is `dy`: the full correlation of `dy` with the flipped kernels, computed as a valid
-/// [`forward`] over `dy` padded by `kernel - 1` on every side.
-pub fn input_grad(g: &ConvGeometry, dy: &[f32], w: &[f32]) -> Vec<f32> {
-    let (k, os) = (g.kernel, g.out_side());
-    let pad = k - 1;
-    let back = ConvGeometry {
-        in_channels: g.out_channels,
-        out_channels: g.in_channels,
-        kernel: k,
-        side: os + 2 * pad,
-    };
-    // w'[c][o][kh][kw] = w[o][c][k-1-kh][k-1-kw]
-    let mut flipped = vec![0.0f32; g.weight_len()];
-    for o in 0..g.out_channels {
-        for c in 0..g.in_channels {
-            for kh in 0..k {
-                for kw in 0..k {
-                    flipped[((c * g.out_channels + o) * k + kh) * k + kw] =
-                        w[((o * g.in_channels + c) * k + k - 1 - kh) * k + k - 1 - kw];
-                }
-            }
-        }
-    }
-    let n = dy.len() / g.output_len();
-    let mut padded = vec![0.0f32; n * back.input_len()];
-    for (plane, dst) in dy
-        .chunks_exact(os * os)
-        .zip(padded.chunks_exact_mut(back.side * back.side))
-    {
-        for (r, src) in plane.chunks_exact(os).enumerate() {
-            dst[(r + pad) * back.side + pad..][..os].copy_from_slice(src);
-        }
-    }
-    forward(&back, &padded, &flipped, &vec![0.0; g.in_channels])
 }
 
 #[cfg(test)]
@@ -430,48 +430,6 @@ mod tests {
                 ours[..g.output_len()],
                 "alone or in a batch, the same bits"
             );
-        }
-    }
-
-    #[test]
-    fn the_input_gradient_is_the_derivative_of_a_weighted_sum() {
-        // L = Σ dy · y, so dL/dx[c][i][j] = Σ dy[o][i-kh][j-kw] · w[o][c][kh][kw].
-        for g in SHAPES {
-            let n = 2;
-            let w = values(g.weight_len(), 8);
-            let dy = values(n * g.output_len(), 9);
-            let dx = input_grad(&g, &dy, &w);
-            assert_eq!(dx.len(), n * g.input_len());
-            let (k, os, s) = (g.kernel, g.out_side(), g.side);
-            for b in 0..n {
-                for c in 0..g.in_channels {
-                    for i in 0..s {
-                        for j in 0..s {
-                            let mut want = 0.0f64;
-                            for o in 0..g.out_channels {
-                                for kh in 0..k {
-                                    for kw in 0..k {
-                                        let (Some(oh), Some(ow)) =
-                                            (i.checked_sub(kh), j.checked_sub(kw))
-                                        else {
-                                            continue;
-                                        };
-                                        if oh < os && ow < os {
-                                            want += dy
-                                                [((b * g.out_channels + o) * os + oh) * os + ow]
-                                                as f64
-                                                * w[((o * g.in_channels + c) * k + kh) * k + kw]
-                                                    as f64;
-                                        }
-                                    }
-                                }
-                            }
-                            let got = dx[((b * g.in_channels + c) * s + i) * s + j] as f64;
-                            assert!((got - want).abs() < 1e-4, "{g:?}: {got} against {want}");
-                        }
-                    }
-                }
-            }
         }
     }
 

@@ -9,7 +9,7 @@
 
 use rayon::prelude::*;
 
-use crate::conv_kernels::{self as kernels, ConvGeometry, LANES, Part};
+use crate::conv_kernels::{self as kernels, ConvGeometry, LANES, Part, PoolCells};
 
 /// A reference image for `n` samples of `len` values each: per value, the one that at least two
 /// of the first, middle and last samples hold (bit for bit), else the first's. For frames that
@@ -61,28 +61,69 @@ pub(crate) fn changed_part(g: &ConvGeometry, x: &[f32], reference: &[f32]) -> Op
     })
 }
 
-/// [`kernels::forward`] of `x` (`n` samples) that computes only what each sample does not
-/// share with `reference` (one sample): returns the batch's output and the reference's.
-pub fn forward_reusing(
+/// A block's pooled output for a batch: the values and the pool's winners (as
+/// [`kernels::relu_pool`] gives them), and the reference's pooled values.
+pub struct Pooled {
+    /// `[n, out, pooled, pooled]`.
+    pub values: Vec<f32>,
+    /// The index in the batch's convolution output of each value's winner.
+    pub winners: Vec<u32>,
+    /// The reference's pooled values: the next block's reference.
+    pub reference: Vec<f32>,
+}
+
+/// [`kernels::forward`] then [`kernels::relu_pool`] of `x` (`n` samples), computing only what
+/// each sample does not share with `reference` (one sample): the rest of its pooled values and
+/// winners are the reference's. The convolution's output itself is never kept whole.
+pub fn forward_pool_reusing(
     g: &ConvGeometry,
     x: &[f32],
     w: &[f32],
     bias: &[f32],
     reference: &[f32],
-) -> (Vec<f32>, Vec<f32>) {
-    let reference_out = kernels::forward(g, reference, w, bias);
+) -> Pooled {
+    let reference_y = kernels::forward(g, reference, w, bias);
+    let (reference_pooled, reference_won) = kernels::relu_pool(g, &reference_y);
+    drop(reference_y);
     let grouped = kernels::group_weights(g, w);
-    let mut out = vec![0.0f32; x.len() / g.input_len() * g.output_len()];
+    let per_sample = reference_pooled.len();
+    let n = x.len() / g.input_len();
+    let mut values = vec![0.0f32; n * per_sample];
+    let mut winners = vec![0u32; n * per_sample];
+    let scratch = || (Vec::new(), vec![0.0f32; g.output_len()]);
     x.par_chunks_exact(g.input_len())
-        .zip(out.par_chunks_exact_mut(g.output_len()))
-        .for_each_init(Vec::new, |padded, (xs, ys)| {
-            ys.copy_from_slice(&reference_out);
-            if let Some(part) = changed_part(g, xs, reference) {
-                kernels::pad_sample(g, xs, padded);
-                kernels::forward_sample(g, padded, &grouped, bias, part, ys);
+        .zip(values.par_chunks_exact_mut(per_sample))
+        .zip(winners.par_chunks_exact_mut(per_sample))
+        .enumerate()
+        .for_each_init(scratch, |(padded, y), (s, ((xs, vs), ws))| {
+            let base = s * g.output_len();
+            vs.copy_from_slice(&reference_pooled);
+            for (won, &r) in ws.iter_mut().zip(&reference_won) {
+                *won = if r == u32::MAX { r } else { r + base as u32 };
             }
+            let Some(part) = changed_part(g, xs, reference) else {
+                return;
+            };
+            // whole pooling windows: rows from an even one to an even one (blocks are even)
+            let os = g.out_side();
+            let part = Part {
+                rows: (part.rows.start & !1)..((part.rows.end + 1) & !1).min(os),
+                blocks: part.blocks,
+            };
+            kernels::pad_sample(g, xs, padded);
+            kernels::forward_sample(g, padded, &grouped, bias, part.clone(), y);
+            let ps = kernels::pooled_side(g);
+            let cells = PoolCells {
+                rows: part.rows.start / 2..(part.rows.end / 2).min(ps),
+                cols: part.blocks.start * LANES / 2..(part.blocks.end * LANES / 2).min(ps),
+            };
+            kernels::pool_cells(g, y, &cells, base, vs, ws);
         });
-    (out, reference_out)
+    Pooled {
+        values,
+        winners,
+        reference: reference_pooled,
+    }
 }
 
 #[cfg(test)]
@@ -153,14 +194,17 @@ mod tests {
             let (w, bias) = weights(&g);
             let n = 9;
             let (x, _) = frames(&g, n);
-            let full = kernels::forward(&g, &x, &w, &bias);
+            let full = kernels::relu_pool(&g, &kernels::forward(&g, &x, &w, &bias));
             let reference = reference_of(&x, n, g.input_len());
-            let (reused, reference_out) = forward_reusing(&g, &x, &w, &bias, &reference);
-            assert_eq!(reused, full, "{g:?}: frames over one background");
-            assert_eq!(reference_out, kernels::forward(&g, &reference, &w, &bias));
+            let reused = forward_pool_reusing(&g, &x, &w, &bias, &reference);
+            assert_eq!(reused.values, full.0, "{g:?}: frames over one background");
+            assert_eq!(reused.winners, full.1, "{g:?}: the winners");
+            let reference_y = kernels::forward(&g, &reference, &w, &bias);
+            assert_eq!(reused.reference, kernels::relu_pool(&g, &reference_y).0);
             // a reference that shares nothing with the samples: every value is computed
             let other: Vec<f32> = reference.iter().map(|v| v + 1.0).collect();
-            assert_eq!(forward_reusing(&g, &x, &w, &bias, &other).0, full, "{g:?}");
+            let apart = forward_pool_reusing(&g, &x, &w, &bias, &other);
+            assert_eq!((apart.values, apart.winners), full, "{g:?}");
         }
     }
 

@@ -87,7 +87,6 @@ pub struct ConvPass {
     inputs: Vec<Vec<f32>>,
     /// Per block: the pool's winners (see [`kernels::relu_pool`]).
     winners: Vec<Vec<u32>>,
-    n: usize,
 }
 
 /// Batches at least this large are computed against a reference image ([`conv_reuse`]): the
@@ -104,16 +103,14 @@ pub fn forward(layers: Vec<ConvLayer>, states: &[f32], n: usize) -> ConvPass {
     for layer in &layers {
         let x = current.as_deref().unwrap_or(states);
         let g = &layer.geometry;
-        let y = match reference.take() {
+        let (pooled, won) = match reference.take() {
             Some(r) => {
-                let (y, reference_out) =
-                    conv_reuse::forward_reusing(g, x, &layer.weight, &layer.bias, &r);
-                reference = Some(kernels::relu_pool(g, &reference_out).0);
-                y
+                let out = conv_reuse::forward_pool_reusing(g, x, &layer.weight, &layer.bias, &r);
+                reference = Some(out.reference);
+                (out.values, out.winners)
             }
-            None => kernels::forward(g, x, &layer.weight, &layer.bias),
+            None => kernels::relu_pool(g, &kernels::forward(g, x, &layer.weight, &layer.bias)),
         };
-        let (pooled, won) = kernels::relu_pool(&layer.geometry, &y);
         if let Some(previous) = current.take() {
             inputs.push(previous);
         }
@@ -128,7 +125,6 @@ pub fn forward(layers: Vec<ConvLayer>, states: &[f32], n: usize) -> ConvPass {
         layers,
         inputs,
         winners,
-        n,
     }
 }
 
@@ -154,8 +150,7 @@ impl ConvPass {
             let x = if i == 0 { states } else { &self.inputs[i - 1] };
             let (dw, db) = conv_grad::weight_grad(g, x, &dpooled, &self.winners[i]);
             if i > 0 {
-                let dy = kernels::unpool(g, self.n, &dpooled, &self.winners[i]);
-                dpooled = kernels::input_grad(g, &dy, &layer.weight);
+                dpooled = conv_grad::input_grad(g, &dpooled, &self.winners[i], &layer.weight);
             }
             grads.push((layer, dw, db));
         }
