@@ -52,10 +52,22 @@ enum Frames {
 
 impl Frames {
     fn new(image: bool) -> Self {
+        Frames::with_capacity(image, 0)
+    }
+
+    /// Frames with room for `values` values where the allocator grants it, reserved (not yet
+    /// touched) so that the store does not copy itself each time it doubles.
+    fn with_capacity(image: bool, values: usize) -> Self {
+        // a refusal only means growing as it goes
+        fn reserved<T>(values: usize) -> Vec<T> {
+            let mut v = Vec::new();
+            let _ = v.try_reserve_exact(values);
+            v
+        }
         if image {
-            Frames::Bytes(Vec::new())
+            Frames::Bytes(reserved(values))
         } else {
-            Frames::F32(Vec::new())
+            Frames::F32(reserved(values))
         }
     }
 
@@ -276,7 +288,7 @@ impl Replay {
             capacity,
             len: 0,
             next: 0,
-            next_states: Frames::new(image),
+            next_states: Frames::with_capacity(image, capacity.saturating_mul(obs_dim)),
             states: vec![StateRef::Previous; capacity],
             own_states: Frames::new(image),
             free_own: Vec::new(),

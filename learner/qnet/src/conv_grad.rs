@@ -73,12 +73,17 @@ fn grad_sample_body<const WIDE: bool>(
     first: usize,
     sums: &mut [f32],
 ) {
-    match g.kernel {
-        8 => grad_sample_k::<8>(g, x, dpooled, winners, first, sums),
-        4 => grad_sample_k::<4>(g, x, dpooled, winners, first, sums),
-        2 => grad_sample_k::<2>(g, x, dpooled, winners, first, sums),
-        _ => grad_sample_any(g, x, dpooled, winners, first, sums),
-    }
+    let (c_in, side, k) = (g.in_channels, g.side, g.kernel);
+    let (dw, db) = sums.split_at_mut(g.weight_len());
+    // x[c][oh + kh][ow ..] times d, into the kernel row w[o][c][kh][..]
+    let at = |t: Tap| {
+        (
+            (t.c * side + t.oh + t.kh) * side + t.ow,
+            ((t.o * c_in + t.c) * k + t.kh) * k,
+        )
+    };
+    let bias = |o: usize, d: f32| db[o] += d;
+    add_rows(g, dpooled, winners, first, x, dw, at, bias);
 }
 
 /// The gradient with respect to a block's input (`[n, in, side, side]`), from the gradient
@@ -116,53 +121,15 @@ fn input_grad_sample_body<const WIDE: bool>(
     w: &[f32],
     dx: &mut [f32],
 ) {
-    match g.kernel {
-        8 => input_grad_sample_k::<8>(g, dpooled, winners, first, w, dx),
-        4 => input_grad_sample_k::<4>(g, dpooled, winners, first, w, dx),
-        2 => input_grad_sample_k::<2>(g, dpooled, winners, first, w, dx),
-        k => {
-            let (c_in, side) = (g.in_channels, g.side);
-            for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
-                for c in 0..c_in {
-                    for kh in 0..k {
-                        let ws = &w[((o * c_in + c) * k + kh) * k..][..k];
-                        let row = &mut dx[(c * side + oh + kh) * side + ow..][..k];
-                        for (a, &v) in row.iter_mut().zip(ws) {
-                            *a = d.mul_add(v, *a);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// [`input_grad_sample_body`] for a kernel of side `K`: each row is one vector.
-#[inline(always)]
-fn input_grad_sample_k<const K: usize>(
-    g: &ConvGeometry,
-    dpooled: &[f32],
-    winners: &[u32],
-    first: usize,
-    w: &[f32],
-    dx: &mut [f32],
-) {
-    let (c_in, side) = (g.in_channels, g.side);
-    for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
-        for c in 0..c_in {
-            for kh in 0..K {
-                let ws: &[f32; K] = w[((o * c_in + c) * K + kh) * K..][..K]
-                    .try_into()
-                    .expect("a slice of K");
-                let row: &mut [f32; K] = (&mut dx[(c * side + oh + kh) * side + ow..][..K])
-                    .try_into()
-                    .expect("a slice of K");
-                for (a, &v) in row.iter_mut().zip(ws) {
-                    *a = d.mul_add(v, *a);
-                }
-            }
-        }
-    }
+    let (c_in, side, k) = (g.in_channels, g.side, g.kernel);
+    // the kernel row w[o][c][kh][..] times d, into dx[c][oh + kh][ow ..]
+    let at = |t: Tap| {
+        (
+            ((t.o * c_in + t.c) * k + t.kh) * k,
+            (t.c * side + t.oh + t.kh) * side + t.ow,
+        )
+    };
+    add_rows(g, dpooled, winners, first, w, dx, at, |_, _| {});
 }
 
 /// The winners of one sample that pass a gradient: `(o, oh, ow, d)`.
@@ -184,54 +151,60 @@ fn passing<'a>(
         })
 }
 
-/// [`grad_sample_body`] for a kernel of side `K`: each kernel row is one vector.
+/// One tap row of one winner: output channel `o` at `(oh, ow)`, input channel `c`, kernel row
+/// `kh`.
+#[derive(Clone, Copy)]
+struct Tap {
+    o: usize,
+    c: usize,
+    kh: usize,
+    oh: usize,
+    ow: usize,
+}
+
+/// For every winner of one sample that passes a gradient `d`, and each of its tap rows `t`:
+/// `dst[j..j + k] += d · src[i..i + k]` where `(i, j) = at(t)`; `each(o, d)` once per winner.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn grad_sample_k<const K: usize>(
+fn add_rows(
     g: &ConvGeometry,
-    x: &[f32],
     dpooled: &[f32],
     winners: &[u32],
     first: usize,
-    sums: &mut [f32],
+    src: &[f32],
+    dst: &mut [f32],
+    at: impl Fn(Tap) -> (usize, usize),
+    mut each: impl FnMut(usize, f32),
 ) {
-    let (c_in, side) = (g.in_channels, g.side);
-    let (dw, db) = sums.split_at_mut(g.weight_len());
-    for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
-        db[o] += d;
-        for c in 0..c_in {
-            for kh in 0..K {
-                let xs: &[f32; K] = x[(c * side + oh + kh) * side + ow..][..K]
-                    .try_into()
-                    .expect("a slice of K");
-                let row: &mut [f32; K] = (&mut dw[((o * c_in + c) * K + kh) * K..][..K])
-                    .try_into()
-                    .expect("a slice of K");
-                for (a, &v) in row.iter_mut().zip(xs) {
-                    *a = d.mul_add(v, *a);
-                }
-            }
-        }
+    // a kernel side known at compile time makes each row one vector (0: any side)
+    match g.kernel {
+        8 => add_rows_k::<8>(g, dpooled, winners, first, src, dst, &at, &mut each),
+        4 => add_rows_k::<4>(g, dpooled, winners, first, src, dst, &at, &mut each),
+        2 => add_rows_k::<2>(g, dpooled, winners, first, src, dst, &at, &mut each),
+        _ => add_rows_k::<0>(g, dpooled, winners, first, src, dst, &at, &mut each),
     }
 }
 
-/// [`grad_sample_body`] for any kernel side.
-fn grad_sample_any(
+/// [`add_rows`] for a kernel of side `K` (0: `g.kernel`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn add_rows_k<const K: usize>(
     g: &ConvGeometry,
-    x: &[f32],
     dpooled: &[f32],
     winners: &[u32],
     first: usize,
-    sums: &mut [f32],
+    src: &[f32],
+    dst: &mut [f32],
+    at: &impl Fn(Tap) -> (usize, usize),
+    each: &mut impl FnMut(usize, f32),
 ) {
-    let (c_in, side, k) = (g.in_channels, g.side, g.kernel);
-    let (dw, db) = sums.split_at_mut(g.weight_len());
+    let k = if K == 0 { g.kernel } else { K };
     for (o, oh, ow, d) in passing(g, dpooled, winners, first) {
-        db[o] += d;
-        for c in 0..c_in {
+        each(o, d);
+        for c in 0..g.in_channels {
             for kh in 0..k {
-                let xs = &x[(c * side + oh + kh) * side + ow..][..k];
-                let row = &mut dw[((o * c_in + c) * k + kh) * k..][..k];
-                for (a, &v) in row.iter_mut().zip(xs) {
+                let (i, j) = at(Tap { o, c, kh, oh, ow });
+                for (a, &v) in dst[j..][..k].iter_mut().zip(&src[i..][..k]) {
                     *a = d.mul_add(v, *a);
                 }
             }
@@ -242,46 +215,20 @@ fn grad_sample_any(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::conv_kernels::test_data::{PAPER_LAYERS, values};
     use crate::conv_kernels::{forward, relu_pool, unpool};
 
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s % 2000) as f32 / 1000.0 - 1.0
-            })
-            .collect()
-    }
-
     const SHAPES: [ConvGeometry; 4] = [
-        // the paper's first layer, and kernels of 4, 3 (no vector path) and 2
-        ConvGeometry {
-            in_channels: 3,
-            out_channels: 4,
-            kernel: 8,
-            side: 64,
-        },
-        ConvGeometry {
-            in_channels: 4,
-            out_channels: 8,
-            kernel: 4,
-            side: 28,
-        },
+        // the paper's layers, kernels of 8, 4 and 2, and a kernel of 3 (no vector path)
+        PAPER_LAYERS[0],
+        PAPER_LAYERS[1],
         ConvGeometry {
             in_channels: 2,
             out_channels: 5,
             kernel: 3,
             side: 21,
         },
-        ConvGeometry {
-            in_channels: 8,
-            out_channels: 16,
-            kernel: 2,
-            side: 12,
-        },
+        PAPER_LAYERS[2],
     ];
 
     /// A block's input, the pool's winners of its forward pass, and a gradient of the pooled

@@ -341,8 +341,50 @@ pub fn unpool(g: &ConvGeometry, n: usize, dpooled: &[f32], winners: &[u32]) -> V
     dy
 }
 
+/// What the kernels' tests share.
+#[cfg(test)]
+pub(crate) mod test_data {
+    use super::ConvGeometry;
+
+    /// `n` values in [-1, 1) from `seed` (xorshift).
+    pub fn values(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s % 2000) as f32 / 1000.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// The paper CNN's three blocks on a 64 × 64 RGB image.
+    pub const PAPER_LAYERS: [ConvGeometry; 3] = [
+        ConvGeometry {
+            in_channels: 3,
+            out_channels: 4,
+            kernel: 8,
+            side: 64,
+        },
+        ConvGeometry {
+            in_channels: 4,
+            out_channels: 8,
+            kernel: 4,
+            side: 28,
+        },
+        ConvGeometry {
+            in_channels: 8,
+            out_channels: 16,
+            kernel: 2,
+            side: 12,
+        },
+    ];
+}
+
 #[cfg(test)]
 mod tests {
+    use super::test_data::{PAPER_LAYERS, values};
     use super::*;
 
     /// The textbook definition, summed in f64.
@@ -372,26 +414,9 @@ mod tests {
         y
     }
 
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s % 2000) as f32 / 1000.0 - 1.0
-            })
-            .collect()
-    }
-
     const SHAPES: [ConvGeometry; 4] = [
         // the paper's first layer, and three that exercise the channel, column and tap tails
-        ConvGeometry {
-            in_channels: 3,
-            out_channels: 4,
-            kernel: 8,
-            side: 64,
-        },
+        PAPER_LAYERS[0],
         ConvGeometry {
             in_channels: 2,
             out_channels: 6,

@@ -40,6 +40,10 @@ pub(crate) fn changed_part(g: &ConvGeometry, x: &[f32], reference: &[f32]) -> Op
         .zip(reference.chunks_exact(side))
         .enumerate()
     {
+        // most rows are the reference's: one comparison of their bytes says so
+        if bytemuck::cast_slice::<f32, u8>(xs) == bytemuck::cast_slice::<f32, u8>(rs) {
+            continue;
+        }
         let differs = |(a, b): (&f32, &f32)| a.to_bits() != b.to_bits();
         let Some(first) = xs.iter().zip(rs).position(differs) else {
             continue;
@@ -129,6 +133,7 @@ pub fn forward_pool_reusing(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::conv_kernels::test_data::PAPER_LAYERS;
 
     /// `n` frames of one background (noise) with a 5 × 4 patch of other values at a place of
     /// each frame's own, on every channel.
@@ -151,27 +156,8 @@ mod tests {
         (x, background)
     }
 
-    const GEOMETRIES: [ConvGeometry; 3] = [
-        // the paper's first two layers, and one whose map is a single block
-        ConvGeometry {
-            in_channels: 3,
-            out_channels: 4,
-            kernel: 8,
-            side: 64,
-        },
-        ConvGeometry {
-            in_channels: 4,
-            out_channels: 8,
-            kernel: 4,
-            side: 28,
-        },
-        ConvGeometry {
-            in_channels: 8,
-            out_channels: 16,
-            kernel: 2,
-            side: 12,
-        },
-    ];
+    /// The paper's three blocks: maps of four, two and one block of columns.
+    const GEOMETRIES: [ConvGeometry; 3] = PAPER_LAYERS;
 
     fn weights(g: &ConvGeometry) -> (Vec<f32>, Vec<f32>) {
         let w = (0..g.weight_len())
