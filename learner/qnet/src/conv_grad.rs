@@ -204,8 +204,18 @@ fn add_rows_k<const K: usize>(
         for c in 0..g.in_channels {
             for kh in 0..k {
                 let (i, j) = at(Tap { o, c, kh, oh, ow });
-                for (a, &v) in dst[j..][..k].iter_mut().zip(&src[i..][..k]) {
-                    *a = d.mul_add(v, *a);
+                let (from, to) = (&src[i..][..k], &mut dst[j..][..k]);
+                if K > 0 {
+                    // as arrays of K, the row is one vector
+                    let from: &[f32; K] = from.try_into().expect("a row of K");
+                    let to: &mut [f32; K] = to.try_into().expect("a row of K");
+                    for l in 0..K {
+                        to[l] = d.mul_add(from[l], to[l]);
+                    }
+                } else {
+                    for (a, &v) in to.iter_mut().zip(from) {
+                        *a = d.mul_add(v, *a);
+                    }
                 }
             }
         }
