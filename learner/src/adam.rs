@@ -29,6 +29,17 @@ pub struct MomentsError {
     pub id: u64,
 }
 
+/// One parameter's values and gradient as plain arrays, for a step outside burn's modules
+/// ([`crate::dense_step`]).
+pub struct FlatParam<'a> {
+    /// The parameter's id (its moments are kept under it).
+    pub id: ParamId,
+    /// Its values, stepped in place.
+    pub values: &'a mut [f32],
+    /// Its gradient.
+    pub grad: &'a [f32],
+}
+
 /// burn's `AdamConfig` defaults.
 pub const BETA_1: f32 = 0.9;
 /// burn's `AdamConfig` default for β₂.
@@ -138,6 +149,17 @@ pub(crate) fn step_on_host<const D: usize>(
         return Param::from_mapped_value(id, tensor, mapper);
     };
     step(id, &mut theta, &g);
+    with_values(id, tensor, mapper, theta)
+}
+
+/// The parameter `id` rebuilt from `values` (its tensor's shape, device and autodiff flags).
+pub(crate) fn with_values<const D: usize>(
+    id: ParamId,
+    tensor: Tensor<D>,
+    mapper: burn::module::ParamMapper<Tensor<D>>,
+    values: Vec<f32>,
+) -> Param<Tensor<D>> {
+    let theta = values;
     let require_grad = tensor.is_require_grad();
     let strategy = tensor.gradient_checkpointing_strategy();
     let mut updated =
@@ -161,6 +183,13 @@ impl ModuleMapper for AdamMapper<'_> {
 }
 
 impl Adam {
+    /// One step of each parameter in `params`, values stepped in place.
+    pub fn step_flat(&mut self, lr: f64, params: &mut [FlatParam<'_>]) {
+        for p in params {
+            self.step_one(p.id, lr as f32, p.values, p.grad);
+        }
+    }
+
     /// One Adam step of parameter `id`'s values `theta` on its gradient `g`.
     fn step_one(&mut self, id: ParamId, lr: f32, theta: &mut [f32], g: &[f32]) {
         let adam = self;

@@ -10,7 +10,8 @@ use bpa_protocol::dqn_config::GradClip;
 use bpa_protocol::plan::{DqnConfig, FitSample, Loss, OptimizerKind, UpdateRule};
 use bpa_protocol::rng::Rng;
 
-use crate::adam::{Adam, AdamState};
+use crate::adam::{Adam, AdamState, FlatParam};
+use crate::dense_step::{FlatMlp, Grads, Pass, loss_and_gradient};
 pub use crate::dqn_error::DqnError;
 use crate::dqn_error::read_error;
 use crate::nadam::{Nadam, NadamKind, NadamState};
@@ -80,6 +81,13 @@ impl Optimizer {
         match self {
             Optimizer::Adam(adam) => adam.step(lr, net, grads),
             Optimizer::Nadam(nadam) => nadam.step(lr, net, grads),
+        }
+    }
+
+    fn step_flat(&mut self, lr: f64, params: &mut [FlatParam<'_>]) {
+        match self {
+            Optimizer::Adam(adam) => adam.step_flat(lr, params),
+            Optimizer::Nadam(nadam) => nadam.step_flat(lr, params),
         }
     }
 }
@@ -155,6 +163,14 @@ pub struct Dqn {
     online: QNet,
     /// Frozen copy that gives the bootstrap values, on the inference device.
     target: QNet,
+    /// For an MLP, the online and target networks' values as plain arrays: the update runs on
+    /// these ([`crate::dense_step`]) and writes the online values back into `online`. `None`
+    /// for an image network, whose update runs in burn's graph.
+    online_mlp: Option<FlatMlp>,
+    target_mlp: Option<FlatMlp>,
+    /// The dense update's buffers, kept between steps.
+    pass: Pass,
+    grads: Grads,
     optimizer: Optimizer,
     updates: u64,
     minibatch: Minibatch,
@@ -172,12 +188,17 @@ impl Dqn {
         let online = QNet::seeded_as(shape, &train_device, seed, config.init)?;
         let target = online.valid();
         let optimizer = Optimizer::of(config);
+        let online_mlp = FlatMlp::of(&online)?;
         Ok(Dqn {
             config: config.clone(),
             train_device,
             infer_device,
             online,
             target,
+            target_mlp: online_mlp.clone(),
+            online_mlp,
+            pass: Pass::default(),
+            grads: Grads::default(),
             optimizer,
             updates: 0,
             minibatch: Minibatch::default(),
@@ -232,6 +253,8 @@ impl Dqn {
             })?;
         dqn.optimizer = dqn.optimizer.restore(state.optimizer)?;
         dqn.updates = state.updates;
+        dqn.online_mlp = FlatMlp::of(&dqn.online)?;
+        dqn.target_mlp = FlatMlp::of(&dqn.target)?;
         Ok(dqn)
     }
 
@@ -356,6 +379,27 @@ impl Dqn {
     /// `Q_target(s', argmax_a' Q_online(s', a'))`.
     fn bootstrap(&self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
         let b = mb.actions.len();
+        if let (Some(target), Some(online)) = (&self.target_mlp, &self.online_mlp) {
+            let next_q = target.q_values(&mb.next_states, b); // [b × actions]
+            let a = target.outputs().max(1);
+            let gamma = self.config.gamma as f32;
+            let online_q = if self.config.double_dqn {
+                online.q_values(&mb.next_states, b)
+            } else {
+                Vec::new()
+            };
+            return Ok((0..b)
+                .map(|i| {
+                    let row = &next_q[i * a..(i + 1) * a];
+                    let next = if self.config.double_dqn {
+                        row[bpa_qnet::dense::first_max(&online_q[i * a..(i + 1) * a])]
+                    } else {
+                        row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+                    };
+                    mb.rewards[i] + gamma * mb.not_done[i] * next
+                })
+                .collect());
+        }
         let next_q_target = self
             .target
             .forward_states(&mb.next_states, d, &self.infer_device)?; // [b, actions]
@@ -394,6 +438,9 @@ impl Dqn {
         targets: Targets,
     ) -> Result<f32, DqnError> {
         let b = states.len() / d.max(1);
+        if let Some(mlp) = self.online_mlp.take() {
+            return Ok(self.dense_step(mlp, states, b, targets));
+        }
         // An image network's convolutions are ours, outside burn's graph: their output enters
         // as a leaf, and their gradients are taken back from that leaf's gradient below.
         let pass = self.online.conv_pass(states, d)?;
@@ -470,6 +517,43 @@ impl Dqn {
         let online = self.online.clone();
         let lr = self.learning_rate();
         self.online = self.optimizer.step(lr, online, grads);
+        self.count_update();
+        Ok(loss_value)
+    }
+
+    /// [`Dqn::gradient_step`] for an MLP, on its plain copy ([`crate::dense_step`]): the same
+    /// arithmetic, the stepped values written back into `online`. Returns the loss before it.
+    fn dense_step(&mut self, mut mlp: FlatMlp, states: &[f32], b: usize, targets: Targets) -> f32 {
+        let a = mlp.outputs();
+        let q = mlp.forward(states, b, &mut self.pass);
+        self.last_mean_max_q = mean_max(q, a);
+        let (loss, dq) = match &targets {
+            Targets::TakenAction { actions, values } => {
+                loss_and_gradient(self.config.loss, q, a, Some(actions), values)
+            }
+            Targets::EveryOutput(values) => loss_and_gradient(self.config.loss, q, a, None, values),
+        };
+        mlp.backward(&mut self.pass, &dq, &mut self.grads);
+        if self.config.grad_clip == GradClip::GlobalNorm && self.config.grad_clip_norm > 0.0 {
+            let coefficient = crate::grad_clip::coefficient(
+                self.grads.squared_norm().sqrt(),
+                self.config.grad_clip_norm,
+            );
+            if coefficient < 1.0 {
+                self.grads.scale(coefficient as f32);
+            }
+        }
+        let lr = self.learning_rate();
+        self.optimizer
+            .step_flat(lr, &mut mlp.params_with(&self.grads));
+        self.online = mlp.write_into(self.online.clone());
+        self.online_mlp = Some(mlp);
+        self.count_update();
+        loss
+    }
+
+    /// Counts an update, and copies the target network when that is due.
+    fn count_update(&mut self) {
         self.updates += 1;
         if self.config.target_update_every_updates > 0
             && self
@@ -478,11 +562,13 @@ impl Dqn {
         {
             self.sync_target();
         }
-        Ok(loss_value)
     }
 
     /// Q-values of the online network for a batch of states (`[n × obs_dim]`, flat).
     pub fn q_values(&self, states: &[f32], obs_dim: usize) -> Result<Vec<f32>, DqnError> {
+        if let Some(mlp) = &self.online_mlp {
+            return Ok(mlp.q_values(states, states.len() / obs_dim.max(1)));
+        }
         self.online
             .valid()
             .forward_states(states, obs_dim, &self.infer_device)?
@@ -496,6 +582,7 @@ impl Dqn {
         let tau = self.config.target_tau as f32;
         if tau >= 1.0 {
             self.target = self.online.valid();
+            self.target_mlp = self.online_mlp.clone();
             return;
         }
         let mut online = CollectParams(Vec::new());
@@ -505,6 +592,25 @@ impl Dqn {
             tau,
         };
         self.target = self.target.clone().map(&mut blend);
+        // A copy that cannot be read back leaves the bootstrap to burn's forward pass.
+        if self.online_mlp.is_some() {
+            self.target_mlp = FlatMlp::of(&self.target).ok().flatten();
+        }
+    }
+
+    /// This DQN with its update in burn's graph even for an MLP (the reference the dense update
+    /// is tested against).
+    #[cfg(test)]
+    pub(crate) fn in_burn_only(mut self) -> Self {
+        self.online_mlp = None;
+        self.target_mlp = None;
+        self
+    }
+
+    /// The online network as burn holds it.
+    #[cfg(test)]
+    pub(crate) fn online_net(&self) -> &QNet {
+        &self.online
     }
 
     /// The policy (online network) weights as bytes.
@@ -681,6 +787,7 @@ mod tests {
         );
         let mut dqn = Dqn::new(&shape, &config, 0).unwrap();
         dqn.online = keras_fixture::network(&fixture.initial, &dqn.train_device);
+        dqn.online_mlp = FlatMlp::of(&dqn.online).unwrap();
         for (k, call) in fixture.calls.iter().enumerate() {
             // The authors' update_target() at the episode's end, before the call.
             dqn.sync_target();

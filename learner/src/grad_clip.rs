@@ -44,13 +44,19 @@ impl ModuleVisitor for Scale<'_> {
     }
 }
 
+/// What every gradient is multiplied by when their global norm is `total` (clipping applies
+/// only below 1).
+pub fn coefficient(total: f64, max_norm: f64) -> f64 {
+    max_norm / (total + NORM_EPSILON)
+}
+
 /// Clips the gradients of `module` in `grads` to a global L2 norm of `max_norm`; returns the
 /// norm before clipping.
 pub fn clip_global_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f64) -> f64 {
     let mut norm = SquaredNorm { grads, sum: 0.0 };
     module.visit(&mut norm);
     let total = norm.sum.sqrt();
-    let coefficient = max_norm / (total + NORM_EPSILON);
+    let coefficient = coefficient(total, max_norm);
     if coefficient < 1.0 {
         module.visit(&mut Scale {
             grads,

@@ -12,6 +12,7 @@
 #![warn(missing_docs)]
 
 pub mod adam;
+pub mod dense_step;
 pub mod dqn;
 pub mod dqn_error;
 pub mod grad_clip;

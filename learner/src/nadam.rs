@@ -33,7 +33,7 @@ use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
-use crate::adam::{MomentsError, TINY, TINY_GRADIENT, clip_scale, step_on_host};
+use crate::adam::{FlatParam, MomentsError, TINY, TINY_GRADIENT, clip_scale, step_on_host};
 
 /// Keras's defaults: `Nadam(learning_rate, beta_1=0.9, beta_2=0.999, epsilon=1e-7)`.
 pub const BETA_1: f64 = 0.9;
@@ -150,6 +150,26 @@ impl Nadam {
 
     /// One step of every parameter of `module` that has a gradient in `grads`.
     pub fn step<M: Module>(&mut self, lr: f64, module: M, mut grads: GradientsParams) -> M {
+        let schedule = self.next_schedule(lr);
+        let mut mapper = NadamMapper {
+            nadam: self,
+            grads: &mut grads,
+            schedule,
+        };
+        module.map(&mut mapper)
+    }
+
+    /// One step of each parameter in `params`, in that order (the module's visiting order, for
+    /// Keras 2.15's Π), values stepped in place.
+    pub fn step_flat(&mut self, lr: f64, params: &mut [FlatParam<'_>]) {
+        let schedule = self.next_schedule(lr);
+        for p in params {
+            self.step_one(p.id, &schedule, p.values, p.grad);
+        }
+    }
+
+    /// Counts a step and returns its schedule (the legacy Π multiplied once here).
+    fn next_schedule(&mut self, lr: f64) -> Schedule {
         self.t += 1;
         let t = self.t as f64;
         let u_t = BETA_1 * (1.0 - 0.5 * SCHEDULE_BASE.powf(self.kind.exponent(t)));
@@ -157,17 +177,12 @@ impl Nadam {
         if self.kind == NadamKind::Legacy {
             self.u_product *= u_t;
         }
-        let mut mapper = NadamMapper {
-            nadam: self,
-            grads: &mut grads,
-            schedule: Schedule {
-                u_t,
-                u_next,
-                beta_2_power: BETA_2.powf(t),
-                lr,
-            },
-        };
-        module.map(&mut mapper)
+        Schedule {
+            u_t,
+            u_next,
+            beta_2_power: BETA_2.powf(t),
+            lr,
+        }
     }
 }
 

@@ -121,6 +121,11 @@ impl QNet {
         self.forward_head(image)
     }
 
+    /// Whether the network has convolutions (an image network) or is a plain MLP.
+    pub fn has_convolutions(&self) -> bool {
+        !self.convs.is_empty()
+    }
+
     /// The dense layers, first to last (ReLU between them, none after the last).
     pub fn dense_layers(&self) -> &[Linear] {
         &self.layers
