@@ -25,6 +25,7 @@ use bpa_qnet::QNet;
 
 use crate::adam::{FlatParam, with_values};
 use crate::dqn_error::{DqnError, read_error};
+use crate::relu_product;
 
 /// One dense layer: `out = x · weight + bias`, `weight` stored `[inputs × units]` as burn keeps it.
 #[derive(Debug, Clone)]
@@ -53,6 +54,8 @@ pub(crate) struct Pass {
     /// The backward pass's scratch: the gradient at the current layer's output and input.
     grad_out: Vec<f32>,
     grad_in: Vec<f32>,
+    /// A transposed operand.
+    transposed: Vec<f32>,
 }
 
 /// A gradient for each parameter of a [`FlatMlp`], layer by layer.
@@ -114,15 +117,19 @@ impl FlatMlp {
             let (before, after) = pass.outputs.split_at_mut(l);
             let x = if l == 0 { &pass.input } else { &before[l - 1] };
             let out = &mut after[0];
-            out.clear();
-            out.resize(rows * layer.units, 0.0);
-            // out = x · W, then + bias, as burn's `Linear` takes them.
-            product(
-                Operand::rows(out, layer.units),
-                Operand::rows(x, layer.inputs),
-                Operand::rows(&layer.weight, layer.units),
-                (rows, layer.units, layer.inputs),
-            );
+            sized(out, rows * layer.units);
+            // out = x · W, then + bias, as burn's `Linear` takes them; after the first layer, x
+            // is a ReLU's output.
+            if l == 0 || !relu_product::sums_like_gemm(layer.inputs) {
+                product(
+                    Operand::rows(out, layer.units),
+                    Operand::rows(x, layer.inputs),
+                    Operand::rows(&layer.weight, layer.units),
+                    (rows, layer.units, layer.inputs),
+                );
+            } else {
+                relu_product::product(x, &layer.weight, out, (rows, layer.inputs, layer.units));
+            }
             for row in out.chunks_exact_mut(layer.units) {
                 for (o, &b) in row.iter_mut().zip(&layer.bias) {
                     *o += b;
@@ -161,15 +168,20 @@ impl FlatMlp {
             };
             let dz = &pass.grad_out;
             let (dw, db) = &mut grads.layers[l];
-            // dW = xᵀ · dz: xᵀ is x read column-wise.
-            dw.clear();
-            dw.resize(layer.inputs * layer.units, 0.0);
-            product(
-                Operand::rows(dw, layer.units),
-                Operand::columns(x, layer.inputs),
-                Operand::rows(dz, layer.units),
-                (layer.inputs, layer.units, rows),
-            );
+            // dW = xᵀ · dz: xᵀ is x read column-wise (after the first layer, a ReLU's output
+            // transposed, its zeros skipped).
+            sized(dw, layer.inputs * layer.units);
+            if l == 0 || !relu_product::sums_like_gemm(rows) {
+                product(
+                    Operand::rows(dw, layer.units),
+                    Operand::columns(x, layer.inputs),
+                    Operand::rows(dz, layer.units),
+                    (layer.inputs, layer.units, rows),
+                );
+            } else {
+                relu_product::transpose(x, rows, layer.inputs, &mut pass.transposed);
+                relu_product::product(&pass.transposed, dz, dw, (layer.inputs, rows, layer.units));
+            }
             // The bias's gradient: dz summed over the rows, in row order.
             db.clear();
             db.resize(layer.units, 0.0);
@@ -181,16 +193,26 @@ impl FlatMlp {
             if l == 0 {
                 break;
             }
-            // dx = dz · Wᵀ, then through the previous layer's ReLU.
+            // dx = dz · Wᵀ (dz is zero wherever this layer's ReLU was, or for the last layer
+            // at every action not taken), then through the previous layer's ReLU.
             let dx = &mut pass.grad_in;
-            dx.clear();
-            dx.resize(rows * layer.inputs, 0.0);
-            product(
-                Operand::rows(dx, layer.inputs),
-                Operand::rows(dz, layer.units),
-                Operand::columns(&layer.weight, layer.units),
-                (rows, layer.inputs, layer.units),
-            );
+            sized(dx, rows * layer.inputs);
+            if relu_product::sums_like_gemm(layer.units) {
+                relu_product::transpose(
+                    &layer.weight,
+                    layer.inputs,
+                    layer.units,
+                    &mut pass.transposed,
+                );
+                relu_product::product(dz, &pass.transposed, dx, (rows, layer.units, layer.inputs));
+            } else {
+                product(
+                    Operand::rows(dx, layer.inputs),
+                    Operand::rows(dz, layer.units),
+                    Operand::columns(&layer.weight, layer.units),
+                    (rows, layer.inputs, layer.units),
+                );
+            }
             for (g, &out) in dx.iter_mut().zip(&pass.outputs[l - 1]) {
                 if !(out.is_nan() || out > 0.0) {
                     *g = 0.0;
@@ -266,6 +288,11 @@ impl ModuleMapper for WriteValues {
         let (id, tensor, mapper) = param.consume();
         with_values(id, tensor, mapper, values)
     }
+}
+
+/// `buffer` with `len` values, for a product to overwrite: its old values are left (no zeroing).
+fn sized(buffer: &mut Vec<f32>, len: usize) {
+    buffer.resize(len, 0.0);
 }
 
 /// A matrix operand: its values and the strides of its rows and columns.
@@ -438,7 +465,7 @@ mod tests {
         vec![
             (
                 "Stable-Baselines3's: Adam, Huber, global-norm clipping, torch's initialiser",
-                vec![64, 64],
+                vec![256, 128],
                 DqnConfig {
                     loss: Loss::Huber,
                     optimizer_epsilon: 1e-8,
@@ -447,7 +474,7 @@ mod tests {
                     init: Init::TorchDefault,
                     updates_per_train: 4,
                     target_update_every_updates: 8,
-                    ..base(vec![64, 64], 64)
+                    ..base(vec![256, 128], 64)
                 },
             ),
             (
@@ -479,7 +506,7 @@ mod tests {
     }
 
     fn values(dqn: &Dqn) -> Vec<(Vec<f32>, Vec<f32>)> {
-        FlatMlp::of(dqn.online_net())
+        FlatMlp::of(&dqn.online_net())
             .unwrap()
             .unwrap()
             .layers

@@ -159,7 +159,8 @@ pub struct Dqn {
     config: DqnConfig,
     train_device: Device,
     infer_device: Device,
-    /// Trained network, on the autodiff device.
+    /// Trained network, on the autodiff device. For an MLP only its parameters' ids and shapes
+    /// count: the values are `online_mlp`'s (read it through [`Dqn::online`]).
     online: QNet,
     /// Frozen copy that gives the bootstrap values, on the inference device.
     target: QNet,
@@ -221,7 +222,7 @@ impl Dqn {
     /// count), for a checkpoint.
     pub fn state(&self) -> Result<DqnState, DqnError> {
         Ok(DqnState {
-            online: self.online.to_bytes()?,
+            online: self.online().to_bytes()?,
             target: self.target.to_bytes()?,
             optimizer: self.optimizer.state(),
             updates: self.updates,
@@ -546,7 +547,6 @@ impl Dqn {
         let lr = self.learning_rate();
         self.optimizer
             .step_flat(lr, &mut mlp.params_with(&self.grads));
-        self.online = mlp.write_into(self.online.clone());
         self.online_mlp = Some(mlp);
         self.count_update();
         loss
@@ -581,12 +581,12 @@ impl Dqn {
     pub fn sync_target(&mut self) {
         let tau = self.config.target_tau as f32;
         if tau >= 1.0 {
-            self.target = self.online.valid();
+            self.target = self.online().valid();
             self.target_mlp = self.online_mlp.clone();
             return;
         }
         let mut online = CollectParams(Vec::new());
-        self.online.valid().visit(&mut online);
+        self.online().valid().visit(&mut online);
         let mut blend = BlendParams {
             online: online.0.into_iter(),
             tau,
@@ -609,18 +609,27 @@ impl Dqn {
 
     /// The online network as burn holds it.
     #[cfg(test)]
-    pub(crate) fn online_net(&self) -> &QNet {
-        &self.online
+    pub(crate) fn online_net(&self) -> QNet {
+        self.online().into_owned()
+    }
+
+    /// The online network: for an MLP, its plain copy's values written into burn's module (the
+    /// copy is what the update steps).
+    fn online(&self) -> std::borrow::Cow<'_, QNet> {
+        match &self.online_mlp {
+            Some(mlp) => std::borrow::Cow::Owned(mlp.write_into(self.online.clone())),
+            None => std::borrow::Cow::Borrowed(&self.online),
+        }
     }
 
     /// The policy (online network) weights as bytes.
     pub fn policy_bytes(&self) -> Result<Vec<u8>, NetError> {
-        self.online.valid().to_bytes()
+        self.online().valid().to_bytes()
     }
 
     /// Writes the policy to a burnpack checkpoint file.
     pub fn save_policy(&self, path: &std::path::Path) -> Result<(), DqnError> {
-        self.online
+        self.online()
             .valid()
             .save_file(path)
             .map_err(|e| DqnError::Save {
@@ -818,7 +827,7 @@ mod tests {
                 "call {k}: loss {loss}, Keras {}",
                 call.loss
             );
-            keras_fixture::assert_matches(&dqn.online, &call.after, &format!("call {k}"));
+            keras_fixture::assert_matches(&dqn.online_net(), &call.after, &format!("call {k}"));
         }
     }
 

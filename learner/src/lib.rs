@@ -20,6 +20,7 @@ pub mod grad_clip;
 mod keras_fixture;
 pub mod nadam;
 pub mod process;
+mod relu_product;
 pub mod replay;
 pub mod saver;
 pub mod trainer;
