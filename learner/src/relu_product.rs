@@ -48,19 +48,21 @@ fn product_avx2(a: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usiz
 
 #[inline(always)]
 fn product_body(a: &[f32], b: &[f32], out: &mut [f32], (rows, inner, cols): (usize, usize, usize)) {
-    let mut nonzero: Vec<(usize, f32)> = Vec::with_capacity(inner);
+    let mut all: Vec<(usize, f32)> = vec![(0, 0.0); inner];
     for r in 0..rows {
-        nonzero.clear();
+        // The nonzero terms, gathered without a branch (which way a ReLU went is a coin toss
+        // for the branch predictor): every term is written, and the count moves past nonzero ones.
+        let mut n = 0;
         for (j, &v) in a[r * inner..(r + 1) * inner].iter().enumerate() {
-            if v != 0.0 {
-                nonzero.push((j, v));
-            }
+            all[n] = (j, v);
+            n += usize::from(v != 0.0);
         }
+        let nonzero = &all[..n];
         let row = &mut out[r * cols..(r + 1) * cols];
         let mut c0 = 0;
         while c0 + BLOCK <= cols {
             let mut sum = [0.0f32; BLOCK];
-            for &(j, v) in &nonzero {
+            for &(j, v) in nonzero {
                 let from: &[f32; BLOCK] = b[j * cols + c0..][..BLOCK]
                     .try_into()
                     .expect("a block of BLOCK");
@@ -74,7 +76,7 @@ fn product_body(a: &[f32], b: &[f32], out: &mut [f32], (rows, inner, cols): (usi
         if c0 < cols {
             let rest = &mut row[c0..];
             rest.fill(0.0);
-            for &(j, v) in &nonzero {
+            for &(j, v) in nonzero {
                 for (s, &w) in rest.iter_mut().zip(&b[j * cols + c0..(j + 1) * cols]) {
                     *s = v.mul_add(w, *s);
                 }
@@ -85,10 +87,16 @@ fn product_body(a: &[f32], b: &[f32], out: &mut [f32], (rows, inner, cols): (usi
 
 /// `to[cols × rows]` = the transpose of `from[rows × cols]`.
 pub(crate) fn transpose(from: &[f32], rows: usize, cols: usize, to: &mut Vec<f32>) {
+    /// Tiles of this side, so that the rows written stay in the cache while a tile fills them.
+    const TILE: usize = 16;
     to.resize(rows * cols, 0.0);
-    for (r, row) in from.chunks_exact(cols).take(rows).enumerate() {
-        for (c, &v) in row.iter().enumerate() {
-            to[c * rows + r] = v;
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                for c in c0..(c0 + TILE).min(cols) {
+                    to[c * rows + r] = from[r * cols + c];
+                }
+            }
         }
     }
 }
