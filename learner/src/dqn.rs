@@ -598,10 +598,9 @@ impl Dqn {
         }
     }
 
-    /// This DQN with its update in burn's graph even for an MLP (the reference the dense update
-    /// is tested against).
-    #[cfg(test)]
-    pub(crate) fn in_burn_only(mut self) -> Self {
+    /// This DQN with its update in burn's graph even for an MLP: the reference the dense update
+    /// ([`crate::dense_step`]) is tested and benchmarked against. The same results, slower.
+    pub fn in_burn_only(mut self) -> Self {
         self.online_mlp = None;
         self.target_mlp = None;
         self

@@ -87,15 +87,68 @@ fn product_body(a: &[f32], b: &[f32], out: &mut [f32], (rows, inner, cols): (usi
 
 /// `to[cols × rows]` = the transpose of `from[rows × cols]`.
 pub(crate) fn transpose(from: &[f32], rows: usize, cols: usize, to: &mut Vec<f32>) {
-    /// Tiles of this side, so that the rows written stay in the cache while a tile fills them.
-    const TILE: usize = 16;
+    assert!(
+        from.len() >= rows * cols,
+        "a transpose's operand does not fit its shape"
+    );
     to.resize(rows * cols, 0.0);
-    for r0 in (0..rows).step_by(TILE) {
-        for c0 in (0..cols).step_by(TILE) {
-            for r in r0..(r0 + TILE).min(rows) {
-                for c in c0..(c0 + TILE).min(cols) {
-                    to[c * rows + r] = from[r * cols + c];
-                }
+    let (mut rows8, mut cols8) = (0, 0);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            (rows8, cols8) = (rows / 8 * 8, cols / 8 * 8);
+            // SAFETY: the CPU has AVX2 (checked just above); `from` holds `rows × cols` values
+            // and `to` as many (checked and resized above).
+            unsafe { transpose_8x8_blocks(from, rows, cols, to) };
+        }
+    }
+    // What the 8 × 8 blocks left: the last rows and columns (all of it without AVX2).
+    for r in 0..rows {
+        let c_from = if r < rows8 { cols8 } else { 0 };
+        for c in c_from..cols {
+            to[c * rows + r] = from[r * cols + c];
+        }
+    }
+}
+
+/// The transpose of every whole 8 × 8 block, eight rows of eight lanes at a time.
+///
+/// # Safety
+/// The CPU has AVX2; `from` and `to` hold at least `rows × cols` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transpose_8x8_blocks(from: &[f32], rows: usize, cols: usize, to: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let (f, t) = (from.as_ptr(), to.as_mut_ptr());
+    for r0 in (0..rows / 8 * 8).step_by(8) {
+        for c0 in (0..cols / 8 * 8).step_by(8) {
+            // SAFETY: rows r0..r0+8 and columns c0..c0+8 lie inside both matrices.
+            unsafe {
+                let row = |i: usize| _mm256_loadu_ps(f.add((r0 + i) * cols + c0));
+                let (a0, a1, a2, a3) = (row(0), row(1), row(2), row(3));
+                let (a4, a5, a6, a7) = (row(4), row(5), row(6), row(7));
+                // Pairs of rows interleaved, then quadruples, then the two halves swapped.
+                let (t0, t1) = (_mm256_unpacklo_ps(a0, a1), _mm256_unpackhi_ps(a0, a1));
+                let (t2, t3) = (_mm256_unpacklo_ps(a2, a3), _mm256_unpackhi_ps(a2, a3));
+                let (t4, t5) = (_mm256_unpacklo_ps(a4, a5), _mm256_unpackhi_ps(a4, a5));
+                let (t6, t7) = (_mm256_unpacklo_ps(a6, a7), _mm256_unpackhi_ps(a6, a7));
+                let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+                let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+                let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+                let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+                let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+                let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+                let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+                let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+                let column = |j: usize, v| _mm256_storeu_ps(t.add((c0 + j) * rows + r0), v);
+                column(0, _mm256_permute2f128_ps::<0x20>(s0, s4));
+                column(1, _mm256_permute2f128_ps::<0x20>(s1, s5));
+                column(2, _mm256_permute2f128_ps::<0x20>(s2, s6));
+                column(3, _mm256_permute2f128_ps::<0x20>(s3, s7));
+                column(4, _mm256_permute2f128_ps::<0x31>(s0, s4));
+                column(5, _mm256_permute2f128_ps::<0x31>(s1, s5));
+                column(6, _mm256_permute2f128_ps::<0x31>(s2, s6));
+                column(7, _mm256_permute2f128_ps::<0x31>(s3, s7));
             }
         }
     }
@@ -141,5 +194,19 @@ mod tests {
         let mut t = Vec::new();
         transpose(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2, 3, &mut t);
         assert_eq!(t, vec![1.0, 4.0, 2.0, 5.0, 3.0, 6.0]);
+        // Whole 8 × 8 blocks and the rows and columns they leave.
+        for (rows, cols) in [(8, 8), (64, 256), (19, 13), (7, 24)] {
+            let from: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            transpose(&from, rows, cols, &mut t);
+            for r in 0..rows {
+                for c in 0..cols {
+                    assert_eq!(
+                        t[c * rows + r],
+                        from[r * cols + c],
+                        "{rows} × {cols} at {r}, {c}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -6,6 +6,7 @@
 //!   zenoh on loopback (a real `bpa run` of a random-action experiment), beside the rate of
 //!   decoding and inserting the same batches in one process without zenoh.
 //! - `learner`: DQN updates per second (batch 128) for the paper's 24-24 MLP and wider ones,
+//!   Stable-Baselines3's update on RL-Zoo's settings against the same update in burn's graph,
 //!   the `tuned` preset's own update (its network, batch, Double DQN and soft target), and
 //!   single-state inference, each against the 24-24 update; inference as actors run it (the
 //!   dense layers copied out of burn) also against the same network through burn's tensors.
@@ -180,7 +181,12 @@ fn updates_per_second(
     rng: &mut Rng,
     n: u32,
 ) -> Result<f64> {
-    let mut dqn = Dqn::new(shape, config, 1).map_err(anyhow::Error::msg)?;
+    let dqn = Dqn::new(shape, config, 1).map_err(anyhow::Error::msg)?;
+    rate_of(dqn, replay, rng, n)
+}
+
+/// Gradient steps per second of `dqn` after 50 training events to warm up.
+fn rate_of(mut dqn: Dqn, replay: &Replay, rng: &mut Rng, n: u32) -> Result<f64> {
     for _ in 0..50 {
         dqn.train(replay, rng, 0).map_err(anyhow::Error::msg)?;
     }
@@ -249,6 +255,37 @@ fn bench_learner() -> Result<serde_json::Value> {
     out.insert(
         format!("ratio_vs_mlp_24-24_{tuned_label}"),
         json!((tuned_rate / baseline * 1000.0).round() / 1000.0),
+    );
+    // Stable-Baselines3's update on RL-Zoo's settings (cartpole-sb3-zoo.toml: 256-256, batch 64,
+    // Adam, Huber, global-norm clipping), on the MLP's plain copy against burn's graph.
+    let zoo = DqnConfig {
+        loss: bpa_protocol::plan::Loss::Huber,
+        learning_rate: 2.3e-3,
+        learning_rate_end: 2.3e-3,
+        grad_clip: bpa_protocol::dqn_config::GradClip::GlobalNorm,
+        grad_clip_norm: 10.0,
+        init: bpa_protocol::dqn_config::Init::TorchDefault,
+        target_update_every_updates: 128,
+        ..bpa_learner::dqn::plain_config(vec![256, 256], 64, 10_000)
+    };
+    let zoo_shape = NetShape::mlp(4, vec![256, 256], 2);
+    let mut zoo_rates = Vec::new();
+    for in_burn in [true, false] {
+        let dqn = Dqn::new(&zoo_shape, &zoo, 1).map_err(anyhow::Error::msg)?;
+        let dqn = if in_burn { dqn.in_burn_only() } else { dqn };
+        zoo_rates.push(rate_of(dqn, &replay, &mut rng, 1000)?);
+    }
+    out.insert(
+        "updates_per_second_sb3_zoo_256-256_batch_64_burn_graph".into(),
+        json!(zoo_rates[0].round()),
+    );
+    out.insert(
+        "updates_per_second_sb3_zoo_256-256_batch_64".into(),
+        json!(zoo_rates[1].round()),
+    );
+    out.insert(
+        "ratio_sb3_zoo_update_vs_burn_graph".into(),
+        json!((zoo_rates[1] / zoo_rates[0] * 1000.0).round() / 1000.0),
     );
     // The paper preset's update (batch 32, Nadam) against the same with Adam, both measured here.
     let shape = NetShape::mlp(4, vec![24, 24], 2);
