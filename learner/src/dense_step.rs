@@ -54,8 +54,9 @@ pub(crate) struct Pass {
     /// The backward pass's scratch: the gradient at the current layer's output and input.
     grad_out: Vec<f32>,
     grad_in: Vec<f32>,
-    /// A transposed operand.
+    /// A transposed operand, and a product to transpose.
     transposed: Vec<f32>,
+    product: Vec<f32>,
 }
 
 /// A gradient for each parameter of a [`FlatMlp`], layer by layer.
@@ -178,6 +179,18 @@ impl FlatMlp {
                     Operand::rows(dz, layer.units),
                     (layer.inputs, layer.units, rows),
                 );
+            } else if relu_product::zeros(dz) > relu_product::zeros(x) {
+                // dz has more zeros to skip: dWᵀ = dzᵀ · x (the same terms in the same order,
+                // each product's factors swapped), then transposed back.
+                relu_product::transpose(dz, rows, layer.units, &mut pass.transposed);
+                sized(&mut pass.product, layer.units * layer.inputs);
+                relu_product::product(
+                    &pass.transposed,
+                    x,
+                    &mut pass.product,
+                    (layer.units, rows, layer.inputs),
+                );
+                relu_product::transpose_into(&pass.product, layer.units, layer.inputs, dw);
             } else {
                 relu_product::transpose(x, rows, layer.inputs, &mut pass.transposed);
                 relu_product::product(&pass.transposed, dz, dw, (layer.inputs, rows, layer.units));
@@ -257,13 +270,14 @@ impl FlatMlp {
 }
 
 impl Grads {
-    /// The sum of every gradient's squares, each parameter summed in f64 in order and the
-    /// parameters added in burn's visiting order ([`crate::grad_clip`]'s arithmetic).
+    /// The sum of every gradient's squares, each parameter's as [`crate::grad_clip::squared_sum`]
+    /// takes it and the parameters added in burn's visiting order ([`crate::grad_clip`]'s
+    /// arithmetic).
     pub(crate) fn squared_norm(&self) -> f64 {
         self.layers
             .iter()
             .flat_map(|(dw, db)| [dw, db])
-            .map(|g| g.iter().map(|&v| f64::from(v) * f64::from(v)).sum::<f64>())
+            .map(|g| crate::grad_clip::squared_sum(g))
             .sum()
     }
 

@@ -169,8 +169,11 @@ pub struct Dqn {
     /// for an image network, whose update runs in burn's graph.
     online_mlp: Option<FlatMlp>,
     target_mlp: Option<FlatMlp>,
-    /// The dense update's buffers, kept between steps.
+    /// The dense update's buffers, kept between steps: the update's pass, the bootstrap's
+    /// passes of the target (and, for Double DQN, the online) network.
     pass: Pass,
+    target_pass: Pass,
+    double_pass: Pass,
     grads: Grads,
     optimizer: Optimizer,
     updates: u64,
@@ -199,6 +202,8 @@ impl Dqn {
             target_mlp: online_mlp.clone(),
             online_mlp,
             pass: Pass::default(),
+            target_pass: Pass::default(),
+            double_pass: Pass::default(),
             grads: Grads::default(),
             optimizer,
             updates: 0,
@@ -365,7 +370,7 @@ impl Dqn {
 
     /// Every target of a `fit`, before its first step (`[rows × actions]`): the network's own
     /// outputs, the taken action's replaced by its bootstrapped value.
-    fn fit_targets(&self, rows: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
+    fn fit_targets(&mut self, rows: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
         let taken = self.bootstrap(rows, d)?;
         let mut targets = self.q_values(&rows.states, d)?;
         let a = targets.len() / rows.actions.len().max(1);
@@ -378,16 +383,16 @@ impl Dqn {
     /// `r + γ · (1 − terminated) · next value` of every row of `mb`, the next value from the
     /// target network: `max_a' Q_target(s', a')`, or with double DQN
     /// `Q_target(s', argmax_a' Q_online(s', a'))`.
-    fn bootstrap(&self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
+    fn bootstrap(&mut self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
         let b = mb.actions.len();
         if let (Some(target), Some(online)) = (&self.target_mlp, &self.online_mlp) {
-            let next_q = target.q_values(&mb.next_states, b); // [b × actions]
+            let next_q = target.forward(&mb.next_states, b, &mut self.target_pass); // [b × actions]
             let a = target.outputs().max(1);
             let gamma = self.config.gamma as f32;
-            let online_q = if self.config.double_dqn {
-                online.q_values(&mb.next_states, b)
+            let online_q: &[f32] = if self.config.double_dqn {
+                online.forward(&mb.next_states, b, &mut self.double_pass)
             } else {
-                Vec::new()
+                &[]
             };
             return Ok((0..b)
                 .map(|i| {

@@ -22,10 +22,7 @@ impl ModuleVisitor for SquaredNorm<'_> {
         if let Some(g) = self.grads.get::<D>(param.id)
             && let Ok(values) = g.into_data().try_into_vec::<f32>()
         {
-            self.sum += values
-                .iter()
-                .map(|&v| f64::from(v) * f64::from(v))
-                .sum::<f64>();
+            self.sum += squared_sum(&values);
         }
     }
 }
@@ -42,6 +39,26 @@ impl ModuleVisitor for Scale<'_> {
             self.grads.register::<D>(param.id, g.mul_scalar(self.scale));
         }
     }
+}
+
+/// The sum of the squares of `values`, in f64: eight running sums (value i into sum i mod 8)
+/// added in order at the end, so that the additions need not wait on each other. A tensor's
+/// squares are added so; the tensors' sums then one after the other, in visiting order.
+pub fn squared_sum(values: &[f32]) -> f64 {
+    let mut sums = [0.0f64; 8];
+    let chunks = values.chunks_exact(8);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (s, &v) in sums.iter_mut().zip(chunk) {
+            let v = f64::from(v);
+            *s += v * v;
+        }
+    }
+    for (s, &v) in sums.iter_mut().zip(rest) {
+        let v = f64::from(v);
+        *s += v * v;
+    }
+    sums.iter().sum()
 }
 
 /// What every gradient is multiplied by when their global norm is `total` (clipping applies

@@ -85,13 +85,23 @@ fn product_body(a: &[f32], b: &[f32], out: &mut [f32], (rows, inner, cols): (usi
     }
 }
 
+/// How many of `values` are zero.
+pub(crate) fn zeros(values: &[f32]) -> usize {
+    values.iter().map(|&v| usize::from(v == 0.0)).sum()
+}
+
 /// `to[cols × rows]` = the transpose of `from[rows × cols]`.
 pub(crate) fn transpose(from: &[f32], rows: usize, cols: usize, to: &mut Vec<f32>) {
-    assert!(
-        from.len() >= rows * cols,
-        "a transpose's operand does not fit its shape"
-    );
     to.resize(rows * cols, 0.0);
+    transpose_into(from, rows, cols, to);
+}
+
+/// [`transpose`] into a buffer of `rows × cols` values (or more).
+pub(crate) fn transpose_into(from: &[f32], rows: usize, cols: usize, to: &mut [f32]) {
+    assert!(
+        from.len() >= rows * cols && to.len() >= rows * cols,
+        "a transpose's operands do not fit their shape"
+    );
     let (mut rows8, mut cols8) = (0, 0);
     #[cfg(target_arch = "x86_64")]
     {
@@ -187,6 +197,34 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_weight_gradient_skips_the_zeros_of_either_factor_with_the_same_bits() {
+        // dW = xᵀ · dz, and its transpose dzᵀ · x: the same terms in the same order.
+        let mut rng = bpa_protocol::rng::Rng::new(8);
+        let (rows, inputs, units) = (64, 96, 130);
+        let mut sparse = |n: usize, zero_below: f64| -> Vec<f32> {
+            (0..n)
+                .map(|_| {
+                    let v = rng.uniform(-1.0, 1.0);
+                    if v < zero_below { 0.0 } else { v as f32 }
+                })
+                .collect()
+        };
+        let x = sparse(rows * inputs, 0.0);
+        let dz = sparse(rows * units, 0.5);
+        let (mut xt, mut dzt) = (Vec::new(), Vec::new());
+        transpose(&x, rows, inputs, &mut xt);
+        transpose(&dz, rows, units, &mut dzt);
+        let mut dw = vec![0.0; inputs * units];
+        product(&xt, &dz, &mut dw, (inputs, rows, units));
+        let mut dwt = vec![0.0; units * inputs];
+        product(&dzt, &x, &mut dwt, (units, rows, inputs));
+        let mut back = vec![0.0; inputs * units];
+        transpose_into(&dwt, units, inputs, &mut back);
+        assert_eq!(back, dw);
+        assert!(zeros(&dz) > zeros(&x));
     }
 
     #[test]
