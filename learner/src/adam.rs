@@ -152,14 +152,14 @@ pub(crate) fn step_on_host<const D: usize>(
     with_values(id, tensor, mapper, theta)
 }
 
-/// The parameter `id` rebuilt from `values` (its tensor's shape, device and autodiff flags).
+/// The parameter `id` rebuilt from the values `theta` (its tensor's shape, device and autodiff
+/// flags).
 pub(crate) fn with_values<const D: usize>(
     id: ParamId,
     tensor: Tensor<D>,
     mapper: burn::module::ParamMapper<Tensor<D>>,
-    values: Vec<f32>,
+    theta: Vec<f32>,
 ) -> Param<Tensor<D>> {
-    let theta = values;
     let require_grad = tensor.is_require_grad();
     let strategy = tensor.gradient_checkpointing_strategy();
     let mut updated =

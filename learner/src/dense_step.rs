@@ -3,12 +3,13 @@
 //! For a network without convolutions, [`crate::dqn::Dqn`] keeps a copy of the online and target
 //! networks' dense layers here ([`FlatMlp`]) and runs the update itself: the forward pass keeping
 //! each layer's output, the loss's gradient, the backward pass, the optimiser's step on the
-//! copied values, and the stepped values written back into burn's module (same parameter ids,
-//! so checkpoints, published weights and the optimiser's moments are what they were).
+//! copied values. The values are written into burn's module when it is read ([`FlatMlp::write_into`],
+//! same parameter ids, so checkpoints, published weights and the optimiser's moments are what
+//! they were).
 //!
-//! It computes what burn computes, in the same order: every matrix product is one `gemm` call
-//! with the operands burn's flex backend hands it (a transposed operand as strides, not a
-//! copy), a bias is added after its product, a bias's gradient is a column sum in row order,
+//! It computes what burn computes, in the same order: every matrix product is the `gemm` call
+//! burn's flex backend makes (a transposed operand as strides, not a copy) or, over a ReLU's
+//! output, [`crate::relu_product`]'s, which forms the same sums; a bias is added after its product, a bias's gradient is a column sum in row order,
 //! ReLU passes a gradient where its output is above zero, and the losses' gradients take burn's
 //! arithmetic (`tests`: the same weights to the bit after a run of updates). What it leaves out
 //! is burn's per-operation cost: on the Stable-Baselines3 settings (256-256, batch 64) the

@@ -164,9 +164,9 @@ pub struct Dqn {
     online: QNet,
     /// Frozen copy that gives the bootstrap values, on the inference device.
     target: QNet,
-    /// For an MLP, the online and target networks' values as plain arrays: the update runs on
-    /// these ([`crate::dense_step`]) and writes the online values back into `online`. `None`
-    /// for an image network, whose update runs in burn's graph.
+    /// For an MLP, the online and target networks' values as plain arrays: the update and the
+    /// bootstrap run on these ([`crate::dense_step`]), and `online` is written from the first
+    /// when it is read. `None` for an image network, whose update runs in burn's graph.
     online_mlp: Option<FlatMlp>,
     target_mlp: Option<FlatMlp>,
     /// The dense update's buffers, kept between steps: the update's pass, the bootstrap's
@@ -385,27 +385,38 @@ impl Dqn {
     /// `Q_target(s', argmax_a' Q_online(s', a'))`.
     fn bootstrap(&mut self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
         let b = mb.actions.len();
-        if let (Some(target), Some(online)) = (&self.target_mlp, &self.online_mlp) {
-            let next_q = target.forward(&mb.next_states, b, &mut self.target_pass); // [b × actions]
-            let a = target.outputs().max(1);
-            let gamma = self.config.gamma as f32;
-            let online_q: &[f32] = if self.config.double_dqn {
-                online.forward(&mb.next_states, b, &mut self.double_pass)
-            } else {
-                &[]
-            };
-            return Ok((0..b)
-                .map(|i| {
-                    let row = &next_q[i * a..(i + 1) * a];
-                    let next = if self.config.double_dqn {
-                        row[bpa_qnet::dense::first_max(&online_q[i * a..(i + 1) * a])]
-                    } else {
-                        row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
-                    };
-                    mb.rewards[i] + gamma * mb.not_done[i] * next
-                })
-                .collect());
-        }
+        let next_value = match (&self.target_mlp, &self.online_mlp) {
+            (Some(target), Some(online)) => {
+                let a = target.outputs().max(1);
+                let next_q = target.forward(&mb.next_states, b, &mut self.target_pass);
+                let online_q: &[f32] = if self.config.double_dqn {
+                    online.forward(&mb.next_states, b, &mut self.double_pass)
+                } else {
+                    &[]
+                };
+                next_q
+                    .chunks_exact(a)
+                    .enumerate()
+                    .map(|(i, row)| {
+                        if self.config.double_dqn {
+                            row[bpa_qnet::dense::first_max(&online_q[i * a..(i + 1) * a])]
+                        } else {
+                            row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+                        }
+                    })
+                    .collect()
+            }
+            _ => self.next_values_in_burn(mb, d)?,
+        };
+        let gamma = self.config.gamma as f32;
+        Ok((0..b)
+            .map(|i| mb.rewards[i] + gamma * mb.not_done[i] * next_value[i])
+            .collect())
+    }
+
+    /// The next value of every row of `mb` ([`Dqn::bootstrap`]) through burn's forward passes.
+    fn next_values_in_burn(&self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
+        let b = mb.actions.len();
         let next_q_target = self
             .target
             .forward_states(&mb.next_states, d, &self.infer_device)?; // [b, actions]
@@ -429,10 +440,7 @@ impl Dqn {
                 batch: b,
             });
         }
-        let gamma = self.config.gamma as f32;
-        Ok((0..b)
-            .map(|i| mb.rewards[i] + gamma * mb.not_done[i] * next_value[i])
-            .collect())
+        Ok(next_value)
     }
 
     /// One optimiser step of the online network towards `targets` on `states` (`[b × d]`);
@@ -528,7 +536,7 @@ impl Dqn {
     }
 
     /// [`Dqn::gradient_step`] for an MLP, on its plain copy ([`crate::dense_step`]): the same
-    /// arithmetic, the stepped values written back into `online`. Returns the loss before it.
+    /// arithmetic, the values stepped in the copy. Returns the loss before it.
     fn dense_step(&mut self, mut mlp: FlatMlp, states: &[f32], b: usize, targets: Targets) -> f32 {
         let a = mlp.outputs();
         let q = mlp.forward(states, b, &mut self.pass);
