@@ -26,7 +26,7 @@ use bpa_qnet::QNet;
 
 use crate::adam::{FlatParam, with_values};
 use crate::dqn_error::{DqnError, read_error};
-use crate::relu_product;
+use crate::{narrow_product, relu_product};
 
 /// One dense layer: `out = x · weight + bias`, `weight` stored `[inputs × units]` as burn keeps it.
 #[derive(Debug, Clone)]
@@ -129,6 +129,14 @@ impl FlatMlp {
                     Operand::rows(&layer.weight, layer.units),
                     (rows, layer.units, layer.inputs),
                 );
+            } else if narrow_product::takes(layer.units) {
+                relu_product::transpose(x, rows, layer.inputs, &mut pass.transposed);
+                narrow_product::product_of_transposed(
+                    &pass.transposed,
+                    &layer.weight,
+                    out,
+                    (rows, layer.inputs, layer.units),
+                );
             } else {
                 relu_product::product(x, &layer.weight, out, (rows, layer.inputs, layer.units));
             }
@@ -180,6 +188,9 @@ impl FlatMlp {
                     Operand::rows(dz, layer.units),
                     (layer.inputs, layer.units, rows),
                 );
+            } else if narrow_product::takes(layer.units) {
+                // A few columns (the last layer's): x is already xᵀ transposed.
+                narrow_product::product_of_transposed(x, dz, dw, (layer.inputs, rows, layer.units));
             } else if relu_product::zeros(dz) > relu_product::zeros(x) {
                 // dz has more zeros to skip: dWᵀ = dzᵀ · x (the same terms in the same order,
                 // each product's factors swapped), then transposed back.

@@ -1,0 +1,163 @@
+//! Products into a few columns: a Q-network's last layer (one column per action) and that
+//! layer's weight gradient. [`crate::relu_product`] sums each output row on its own, which for
+//! two columns is two chains of dependent multiply-adds and a list of nonzero terms per row: its
+//! time went into the waiting, not the arithmetic. Here eight rows lie in one vector, so every
+//! multiply-add of a tile of rows and columns is independent of the others.
+//!
+//! `out[r][c] = Σ_j a[r][j] · b[j][c]` over every term, `j` in increasing order, each one fused
+//! multiply-add into a running sum that starts at zero. Those are `gemm`'s sums where
+//! [`crate::relu_product::sums_like_gemm`], and `relu_product`'s: a zero term adds +0 or −0 to a
+//! sum that is never −0, which leaves the sum as it was.
+//!
+//! The left operand comes transposed (`a_t[j][r]`), so that consecutive rows are adjacent: a
+//! weight gradient `xᵀ · dz` has it as `x` itself.
+
+/// The most columns this path takes; wider products go to [`crate::relu_product`] or `gemm`.
+const MAX_COLUMNS: usize = 7;
+
+/// Rows in one vector of eight lanes.
+const LANES: usize = 8;
+
+/// Whether a product into `cols` columns takes this path.
+pub(crate) fn takes(cols: usize) -> bool {
+    (1..=MAX_COLUMNS).contains(&cols)
+}
+
+/// `out[rows × cols] = a · b` from `a_t[inner × rows]` (the transpose of `a`) and
+/// `b[inner × cols]`, row-major, for `cols` that [`takes`] allows.
+pub(crate) fn product_of_transposed(
+    a_t: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+    (rows, inner, cols): (usize, usize, usize),
+) {
+    assert!(
+        takes(cols)
+            && a_t.len() >= inner * rows
+            && b.len() >= inner * cols
+            && out.len() >= rows * cols,
+        "a narrow product's operands do not fit their shapes"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            return unsafe { by_columns_avx2(a_t, b, out, (rows, inner, cols)) };
+        }
+    }
+    by_columns(a_t, b, out, (rows, inner, cols));
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn by_columns_avx2(a_t: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usize)) {
+    by_columns(a_t, b, out, dims);
+}
+
+/// The columns as a constant, and with them how many vectors of rows a tile holds: at most
+/// eight vectors of sums, which stay in registers.
+#[inline(always)]
+fn by_columns(a_t: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usize)) {
+    match dims.2 {
+        1 => tiles::<1, 4>(a_t, b, out, dims),
+        2 => tiles::<2, 4>(a_t, b, out, dims),
+        3 => tiles::<3, 2>(a_t, b, out, dims),
+        4 => tiles::<4, 2>(a_t, b, out, dims),
+        5 => tiles::<5, 1>(a_t, b, out, dims),
+        6 => tiles::<6, 1>(a_t, b, out, dims),
+        _ => tiles::<7, 1>(a_t, b, out, dims),
+    }
+}
+
+/// Tiles of `G` vectors of rows by `C` columns, then the rows they leave one at a time.
+#[inline(always)]
+fn tiles<const C: usize, const G: usize>(
+    a_t: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+    (rows, inner, _): (usize, usize, usize),
+) {
+    let tile = G * LANES;
+    let mut r0 = 0;
+    while r0 + tile <= rows {
+        let mut sum = [[[0.0f32; LANES]; C]; G];
+        for j in 0..inner {
+            let a = &a_t[j * rows + r0..j * rows + r0 + tile];
+            let bj = &b[j * C..j * C + C];
+            for g in 0..G {
+                for c in 0..C {
+                    for l in 0..LANES {
+                        sum[g][c][l] = a[g * LANES + l].mul_add(bj[c], sum[g][c][l]);
+                    }
+                }
+            }
+        }
+        for (g, sums) in sum.iter().enumerate() {
+            for (c, lanes) in sums.iter().enumerate() {
+                for (l, &s) in lanes.iter().enumerate() {
+                    out[(r0 + g * LANES + l) * C + c] = s;
+                }
+            }
+        }
+        r0 += tile;
+    }
+    for r in r0..rows {
+        let mut sum = [0.0f32; C];
+        for j in 0..inner {
+            let a = a_t[j * rows + r];
+            for c in 0..C {
+                sum[c] = a.mul_add(b[j * C + c], sum[c]);
+            }
+        }
+        out[r * C..(r + 1) * C].copy_from_slice(&sum);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_narrow_product_gives_the_sums_of_every_term_in_order() {
+        let mut rng = bpa_protocol::rng::Rng::new(5);
+        for (rows, inner, cols) in [
+            (64, 256, 2),
+            (256, 64, 2),
+            (37, 70, 3),
+            (5, 9, 7),
+            (64, 64, 1),
+        ] {
+            // A ReLU's output on the left: zeros among its terms.
+            let a: Vec<f32> = (0..rows * inner)
+                .map(|_| rng.uniform(-1.0, 1.0).max(0.0) as f32)
+                .collect();
+            let b: Vec<f32> = (0..inner * cols)
+                .map(|_| rng.uniform(-1.0, 1.0) as f32)
+                .collect();
+            let mut a_t = Vec::new();
+            crate::relu_product::transpose(&a, rows, inner, &mut a_t);
+            let mut got = vec![f32::NAN; rows * cols];
+            product_of_transposed(&a_t, &b, &mut got, (rows, inner, cols));
+            let mut sparse = vec![f32::NAN; rows * cols];
+            crate::relu_product::product(&a, &b, &mut sparse, (rows, inner, cols));
+            for r in 0..rows {
+                for c in 0..cols {
+                    let mut want = 0.0f32;
+                    for j in 0..inner {
+                        want = a[r * inner + j].mul_add(b[j * cols + c], want);
+                    }
+                    assert_eq!(
+                        got[r * cols + c],
+                        want,
+                        "({rows}, {inner}, {cols}) at {r}, {c}"
+                    );
+                }
+            }
+            assert_eq!(
+                got, sparse,
+                "({rows}, {inner}, {cols}): the zero-skipping product"
+            );
+        }
+    }
+}
