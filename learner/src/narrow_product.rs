@@ -49,14 +49,78 @@ pub(crate) fn product_of_transposed(
     by_columns(a_t, b, out, (rows, inner, cols));
 }
 
+/// [`tiles_avx2`] with the columns as a constant (see [`by_columns`]).
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; the operands fit their shapes (checked by the caller).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn by_columns_avx2(a_t: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usize)) {
-    by_columns(a_t, b, out, dims);
+unsafe fn by_columns_avx2(a_t: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usize)) {
+    // SAFETY: as this function's.
+    unsafe {
+        match dims.2 {
+            1 => tiles_avx2::<1, 4>(a_t, b, out, dims),
+            2 => tiles_avx2::<2, 4>(a_t, b, out, dims),
+            3 => tiles_avx2::<3, 2>(a_t, b, out, dims),
+            4 => tiles_avx2::<4, 2>(a_t, b, out, dims),
+            5 => tiles_avx2::<5, 1>(a_t, b, out, dims),
+            6 => tiles_avx2::<6, 1>(a_t, b, out, dims),
+            _ => tiles_avx2::<7, 1>(a_t, b, out, dims),
+        }
+    }
+}
+
+/// [`tiles`] in AVX2 registers: `G × C` vectors of sums, `G` of rows and one broadcast column
+/// value, at most 13 of the 16 registers.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; `a_t` holds `inner × rows` values, `b` `inner × C` and `out`
+/// `rows × C`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn tiles_avx2<const C: usize, const G: usize>(
+    a_t: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+    (rows, inner, cols): (usize, usize, usize),
+) {
+    use std::arch::x86_64::*;
+    let tile = G * LANES;
+    let mut r0 = 0;
+    while r0 + tile <= rows {
+        let mut sum = [[_mm256_setzero_ps(); C]; G];
+        for j in 0..inner {
+            // SAFETY: rows r0..r0 + tile of row j of a_t, and row j of b, lie inside them.
+            unsafe {
+                let a = a_t.as_ptr().add(j * rows + r0);
+                let rows_of: [__m256; G] =
+                    std::array::from_fn(|g| _mm256_loadu_ps(a.add(g * LANES)));
+                for c in 0..C {
+                    let bc = _mm256_set1_ps(*b.get_unchecked(j * C + c));
+                    for g in 0..G {
+                        sum[g][c] = _mm256_fmadd_ps(rows_of[g], bc, sum[g][c]);
+                    }
+                }
+            }
+        }
+        for (g, sums) in sum.iter().enumerate() {
+            for (c, &v) in sums.iter().enumerate() {
+                let mut lanes = [0.0f32; LANES];
+                // SAFETY: `lanes` holds eight values.
+                unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
+                for (l, s) in lanes.into_iter().enumerate() {
+                    out[(r0 + g * LANES + l) * C + c] = s;
+                }
+            }
+        }
+        r0 += tile;
+    }
+    // The rows the tiles leave, one at a time (the portable path's remainder).
+    remainder::<C>(a_t, b, out, (rows, inner, cols), r0);
 }
 
 /// The columns as a constant, and with them how many vectors of rows a tile holds: at most
-/// eight vectors of sums, which stay in registers.
+/// eight vectors of sums. The portable path, and the reference of the AVX2 one.
 #[inline(always)]
 fn by_columns(a_t: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usize)) {
     match dims.2 {
@@ -76,7 +140,7 @@ fn tiles<const C: usize, const G: usize>(
     a_t: &[f32],
     b: &[f32],
     out: &mut [f32],
-    (rows, inner, _): (usize, usize, usize),
+    (rows, inner, cols): (usize, usize, usize),
 ) {
     let tile = G * LANES;
     let mut r0 = 0;
@@ -102,7 +166,19 @@ fn tiles<const C: usize, const G: usize>(
         }
         r0 += tile;
     }
-    for r in r0..rows {
+    remainder::<C>(a_t, b, out, (rows, inner, cols), r0);
+}
+
+/// Rows `from..rows`, one at a time.
+#[inline(always)]
+fn remainder<const C: usize>(
+    a_t: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+    (rows, inner, _): (usize, usize, usize),
+    from: usize,
+) {
+    for r in from..rows {
         let mut sum = [0.0f32; C];
         for j in 0..inner {
             let a = a_t[j * rows + r];
