@@ -90,15 +90,15 @@ unsafe fn tiles_avx2<const C: usize, const G: usize>(
     while r0 + tile <= rows {
         let mut sum = [[_mm256_setzero_ps(); C]; G];
         for j in 0..inner {
-            // SAFETY: rows r0..r0 + tile of row j of a_t, and row j of b, lie inside them.
+            // SAFETY: rows r0..r0 + tile of row j of a_t lie inside it.
             unsafe {
                 let a = a_t.as_ptr().add(j * rows + r0);
                 let rows_of: [__m256; G] =
                     std::array::from_fn(|g| _mm256_loadu_ps(a.add(g * LANES)));
-                for c in 0..C {
-                    let bc = _mm256_set1_ps(*b.get_unchecked(j * C + c));
-                    for g in 0..G {
-                        sum[g][c] = _mm256_fmadd_ps(rows_of[g], bc, sum[g][c]);
+                for (c, &value) in b[j * C..(j + 1) * C].iter().enumerate() {
+                    let bc = _mm256_set1_ps(value);
+                    for (sums, &row) in sum.iter_mut().zip(&rows_of) {
+                        sums[c] = _mm256_fmadd_ps(row, bc, sums[c]);
                     }
                 }
             }
