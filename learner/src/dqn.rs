@@ -15,6 +15,7 @@ use crate::dense_step::{FlatMlp, Grads, Pass, loss_and_gradient};
 pub use crate::dqn_error::DqnError;
 use crate::dqn_error::read_error;
 use crate::nadam::{Nadam, NadamKind, NadamState};
+use crate::next_value_memo::NextValueMemo;
 use crate::replay::{Minibatch, Replay};
 use bpa_qnet::{NetError, NetShape, QNet};
 
@@ -175,6 +176,11 @@ pub struct Dqn {
     target_pass: Pass,
     double_pass: Pass,
     grads: Grads,
+    /// Next values by replay slot within a training call ([`crate::next_value_memo`]), and the
+    /// rows of a batch it does not hold yet with their next states.
+    next_values: NextValueMemo,
+    unknown_rows: Vec<usize>,
+    unknown_states: Vec<f32>,
     optimizer: Optimizer,
     updates: u64,
     minibatch: Minibatch,
@@ -205,6 +211,9 @@ impl Dqn {
             target_pass: Pass::default(),
             double_pass: Pass::default(),
             grads: Grads::default(),
+            next_values: NextValueMemo::default(),
+            unknown_rows: Vec::new(),
+            unknown_states: Vec::new(),
             optimizer,
             updates: 0,
             minibatch: Minibatch::default(),
@@ -284,11 +293,21 @@ impl Dqn {
     ) -> Result<(f32, u64), DqnError> {
         match self.config.update {
             UpdateRule::IndependentMinibatches => {
-                let mut loss = 0.0;
-                for _ in 0..self.config.updates_per_train {
-                    loss = self.update(replay, rng)?;
+                // The replay stays as it is for the whole call: a slot's next value holds until
+                // the target changes (Double DQN's depends on the online network, which changes
+                // at every step).
+                if !self.config.double_dqn && self.target_mlp.is_some() {
+                    self.next_values.start();
                 }
-                Ok((loss, u64::from(self.config.updates_per_train)))
+                let mut loss = Ok(0.0);
+                for _ in 0..self.config.updates_per_train {
+                    loss = self.update(replay, rng);
+                    if loss.is_err() {
+                        break;
+                    }
+                }
+                self.next_values.stop();
+                Ok((loss?, u64::from(self.config.updates_per_train)))
             }
             UpdateRule::KerasFit => {
                 let n = self.config.fit_sample.rows(episode_steps);
@@ -386,6 +405,9 @@ impl Dqn {
     fn bootstrap(&mut self, mb: &Minibatch, d: usize) -> Result<Vec<f32>, DqnError> {
         let b = mb.actions.len();
         let next_value = match (&self.target_mlp, &self.online_mlp) {
+            (Some(_), Some(_)) if self.next_values.active() && mb.slots.len() == b => {
+                self.remembered_next_values(mb, d)
+            }
             (Some(target), Some(online)) => {
                 let a = target.outputs().max(1);
                 let next_q = target.forward(&mb.next_states, b, &mut self.target_pass);
@@ -401,7 +423,7 @@ impl Dqn {
                         if self.config.double_dqn {
                             row[bpa_qnet::dense::first_max(&online_q[i * a..(i + 1) * a])]
                         } else {
-                            row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+                            largest(row)
                         }
                     })
                     .collect()
@@ -412,6 +434,40 @@ impl Dqn {
         Ok((0..b)
             .map(|i| mb.rewards[i] + gamma * mb.not_done[i] * next_value[i])
             .collect())
+    }
+
+    /// The next value of every row of `mb` (`max_a' Q_target(s', a')`, [`Dqn::bootstrap`])
+    /// from the memo, computed for the slots it does not hold yet, which it then keeps.
+    fn remembered_next_values(&mut self, mb: &Minibatch, d: usize) -> Vec<f32> {
+        let b = mb.actions.len();
+        let mut next_value = vec![0.0; b];
+        self.unknown_rows.clear();
+        self.unknown_states.clear();
+        for (i, &slot) in mb.slots.iter().enumerate() {
+            match self.next_values.get(slot) {
+                Some(v) => next_value[i] = v,
+                None => {
+                    self.unknown_rows.push(i);
+                    self.unknown_states
+                        .extend_from_slice(&mb.next_states[i * d..(i + 1) * d]);
+                }
+            }
+        }
+        if let Some(target) = &self.target_mlp
+            && !self.unknown_rows.is_empty()
+        {
+            let a = target.outputs().max(1);
+            let next_q = target.forward(
+                &self.unknown_states,
+                self.unknown_rows.len(),
+                &mut self.target_pass,
+            );
+            for (&i, row) in self.unknown_rows.iter().zip(next_q.chunks_exact(a)) {
+                next_value[i] = largest(row);
+                self.next_values.keep(mb.slots[i], next_value[i]);
+            }
+        }
+        next_value
     }
 
     /// The next value of every row of `mb` ([`Dqn::bootstrap`]) through burn's forward passes.
@@ -592,6 +648,7 @@ impl Dqn {
 
     /// Moves the target network towards the online one by `target_tau` (1: a copy).
     pub fn sync_target(&mut self) {
+        self.next_values.forget();
         let tau = self.config.target_tau as f32;
         if tau >= 1.0 {
             self.target = self.online().valid();
@@ -680,6 +737,11 @@ impl ModuleMapper for BlendParams {
 }
 
 /// The mean over rows of `actions` values of each row's largest.
+/// The largest of a row of Q-values (−∞ for none).
+fn largest(row: &[f32]) -> f32 {
+    row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+}
+
 fn mean_max(q: &[f32], actions: usize) -> f32 {
     let rows = q.len() / actions.max(1);
     if rows == 0 {
@@ -822,6 +884,7 @@ mod tests {
                     .iter()
                     .map(|&t| if t { 0.0 } else { 1.0 })
                     .collect(),
+                slots: Vec::new(),
             };
             let targets = dqn.fit_targets(&rows, d).unwrap();
             for (j, (ours, keras)) in targets.iter().zip(call.targets.concat()).enumerate() {
@@ -861,6 +924,7 @@ mod tests {
             rewards: vec![1.0; 16],
             next_states: (0..64).map(|k| (k as f32 * 0.11).cos()).collect(),
             not_done: vec![1.0; 16],
+            slots: Vec::new(),
         };
         let q = dqn.q_values(&rows.states, 4).unwrap();
         let want: f32 = q

@@ -31,39 +31,130 @@ pub(crate) fn product(
     );
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && std::arch::is_x86_feature_detected!("popcnt")
         {
-            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            // SAFETY: the CPU has AVX2, FMA and POPCNT, checked just above.
             return unsafe { product_avx2(a, b, out, (rows, inner, cols)) };
         }
     }
-    product_body(a, b, out, (rows, inner, cols));
+    product_body(a, b, out, (rows, inner, cols), nonzero_terms);
 }
 
+/// # Safety
+/// The CPU has AVX2, FMA and POPCNT.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn product_avx2(a: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usize)) {
-    product_body(a, b, out, dims);
+#[target_feature(enable = "avx2,fma,popcnt")]
+unsafe fn product_avx2(a: &[f32], b: &[f32], out: &mut [f32], dims: (usize, usize, usize)) {
+    // SAFETY: as this function's; `product_body` gives the gathering buffers of a row's length
+    // and eight more.
+    product_body(a, b, out, dims, |row, terms| unsafe {
+        nonzero_terms_avx2(row, terms)
+    });
+}
+
+/// A row's nonzero terms: their positions and values, in increasing position. The buffers hold
+/// eight values more than a row, for [`nonzero_terms_avx2`]'s whole-vector stores.
+#[derive(Default)]
+struct Terms {
+    at: Vec<u32>,
+    value: Vec<f32>,
+}
+
+/// Gathers the nonzero values of `row` (NaN counts as nonzero, as `!= 0.0` has it) into
+/// `terms`; returns how many there are. Every value is written, and the count moves past the
+/// nonzero ones: no branch on which way a ReLU went (a coin toss for the branch predictor).
+fn nonzero_terms(row: &[f32], terms: &mut Terms) -> usize {
+    let mut n = 0;
+    for (j, &v) in row.iter().enumerate() {
+        terms.at[n] = j as u32;
+        terms.value[n] = v;
+        n += usize::from(v != 0.0);
+    }
+    n
+}
+
+/// For each mask of eight lanes, the lanes that are set, in increasing order, one byte each.
+#[cfg(target_arch = "x86_64")]
+const SET_LANES: [u64; 256] = {
+    let mut table = [0u64; 256];
+    let mut mask = 0;
+    while mask < 256 {
+        let (mut packed, mut n, mut lane) = (0u64, 0, 0);
+        while lane < 8 {
+            if mask & (1 << lane) != 0 {
+                packed |= (lane as u64) << (8 * n);
+                n += 1;
+            }
+            lane += 1;
+        }
+        table[mask] = packed;
+        mask += 1;
+    }
+    table
+};
+
+/// [`nonzero_terms`] eight values at a time: a vector's nonzero lanes are moved to its front
+/// (a permutation looked up by their mask) and the whole vector is stored; the count moves on by
+/// the number of them.
+///
+/// # Safety
+/// The CPU has AVX2 and POPCNT; `terms` holds `row.len() + 8` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn nonzero_terms_avx2(row: &[f32], terms: &mut Terms) -> usize {
+    use std::arch::x86_64::*;
+    let (at, value) = (terms.at.as_mut_ptr(), terms.value.as_mut_ptr());
+    let mut n = 0;
+    let whole = row.len() / 8 * 8;
+    let mut positions = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    for j0 in (0..whole).step_by(8) {
+        // SAFETY: values j0..j0 + 8 of `row` exist; at most n + 8 ≤ row.len() + 8 values of
+        // `terms` are written.
+        unsafe {
+            let v = _mm256_loadu_ps(row.as_ptr().add(j0));
+            let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(v, _mm256_setzero_ps()));
+            let mask = mask as usize & 0xff;
+            let order = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(SET_LANES[mask] as i64));
+            _mm256_storeu_ps(value.add(n), _mm256_permutevar8x32_ps(v, order));
+            _mm256_storeu_si256(
+                at.add(n).cast::<__m256i>(),
+                _mm256_permutevar8x32_epi32(positions, order),
+            );
+            n += mask.count_ones() as usize;
+        }
+        positions = _mm256_add_epi32(positions, _mm256_set1_epi32(8));
+    }
+    for (j, &v) in row.iter().enumerate().skip(whole) {
+        terms.at[n] = j as u32;
+        terms.value[n] = v;
+        n += usize::from(v != 0.0);
+    }
+    n
 }
 
 #[inline(always)]
-fn product_body(a: &[f32], b: &[f32], out: &mut [f32], (rows, inner, cols): (usize, usize, usize)) {
-    let mut all: Vec<(usize, f32)> = vec![(0, 0.0); inner];
+fn product_body(
+    a: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+    (rows, inner, cols): (usize, usize, usize),
+    gather: impl Fn(&[f32], &mut Terms) -> usize,
+) {
+    let mut terms = Terms {
+        at: vec![0; inner + 8],
+        value: vec![0.0; inner + 8],
+    };
     for r in 0..rows {
-        // The nonzero terms, gathered without a branch (which way a ReLU went is a coin toss
-        // for the branch predictor): every term is written, and the count moves past nonzero ones.
-        let mut n = 0;
-        for (j, &v) in a[r * inner..(r + 1) * inner].iter().enumerate() {
-            all[n] = (j, v);
-            n += usize::from(v != 0.0);
-        }
-        let nonzero = &all[..n];
+        let n = gather(&a[r * inner..(r + 1) * inner], &mut terms);
+        let nonzero = terms.at[..n].iter().zip(&terms.value[..n]);
         let row = &mut out[r * cols..(r + 1) * cols];
         let mut c0 = 0;
         while c0 + BLOCK <= cols {
             let mut sum = [0.0f32; BLOCK];
-            for &(j, v) in nonzero {
-                let from: &[f32; BLOCK] = b[j * cols + c0..][..BLOCK]
+            for (&j, &v) in nonzero.clone() {
+                let from: &[f32; BLOCK] = b[j as usize * cols + c0..][..BLOCK]
                     .try_into()
                     .expect("a block of BLOCK");
                 for l in 0..BLOCK {
@@ -76,7 +167,8 @@ fn product_body(a: &[f32], b: &[f32], out: &mut [f32], (rows, inner, cols): (usi
         if c0 < cols {
             let rest = &mut row[c0..];
             rest.fill(0.0);
-            for &(j, v) in nonzero {
+            for (&j, &v) in nonzero {
+                let j = j as usize;
                 for (s, &w) in rest.iter_mut().zip(&b[j * cols + c0..(j + 1) * cols]) {
                     *s = v.mul_add(w, *s);
                 }
@@ -90,9 +182,13 @@ pub(crate) fn zeros(values: &[f32]) -> usize {
     values.iter().map(|&v| usize::from(v == 0.0)).sum()
 }
 
-/// `to[cols × rows]` = the transpose of `from[rows × cols]`.
+/// The transpose of `from[rows × cols]` into the first `cols × rows` values of `to`, which
+/// grows to hold them and never shrinks: a buffer that takes operands of several sizes in turn
+/// is not zeroed again each time it grows back.
 pub(crate) fn transpose(from: &[f32], rows: usize, cols: usize, to: &mut Vec<f32>) {
-    to.resize(rows * cols, 0.0);
+    if to.len() < rows * cols {
+        to.resize(rows * cols, 0.0);
+    }
     transpose_into(from, rows, cols, to);
 }
 
@@ -200,6 +296,44 @@ mod tests {
     }
 
     #[test]
+    fn both_gatherings_find_the_same_nonzero_terms() {
+        // Negative zero is zero; NaN is not (as `!= 0.0` has it); rows of whole vectors and not.
+        let mut rng = bpa_protocol::rng::Rng::new(6);
+        for len in [0, 1, 7, 8, 9, 64, 70, 256] {
+            let row: Vec<f32> = (0..len)
+                .map(|j| match j % 11 {
+                    3 => -0.0,
+                    7 => f32::NAN,
+                    _ => rng.uniform(-1.0, 1.0).max(0.0) as f32,
+                })
+                .collect();
+            let buffers = || Terms {
+                at: vec![0; len + 8],
+                value: vec![0.0; len + 8],
+            };
+            let mut scalar = buffers();
+            let n = nonzero_terms(&row, &mut scalar);
+            let want: Vec<u32> = (0..len as u32)
+                .filter(|&j| row[j as usize] != 0.0)
+                .collect();
+            assert_eq!(scalar.at[..n], want[..], "length {len}");
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("popcnt")
+            {
+                let mut simd = buffers();
+                // SAFETY: the CPU has AVX2 and POPCNT; the buffers hold len + 8 values.
+                let m = unsafe { nonzero_terms_avx2(&row, &mut simd) };
+                assert_eq!(simd.at[..m], want[..], "length {len}");
+                let bits = |t: &Terms, n: usize| -> Vec<u32> {
+                    t.value[..n].iter().map(|v| v.to_bits()).collect()
+                };
+                assert_eq!(bits(&simd, m), bits(&scalar, n), "length {len}");
+            }
+        }
+    }
+
+    #[test]
     fn a_weight_gradient_skips_the_zeros_of_either_factor_with_the_same_bits() {
         // dW = xᵀ · dz, and its transpose dzᵀ · x: the same terms in the same order.
         let mut rng = bpa_protocol::rng::Rng::new(8);
@@ -232,6 +366,9 @@ mod tests {
         let mut t = Vec::new();
         transpose(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2, 3, &mut t);
         assert_eq!(t, vec![1.0, 4.0, 2.0, 5.0, 3.0, 6.0]);
+        // A smaller one into the same buffer: its first values, the rest left.
+        transpose(&[7.0, 8.0], 1, 2, &mut t);
+        assert_eq!(t, vec![7.0, 8.0, 2.0, 5.0, 3.0, 6.0]);
         // Whole 8 × 8 blocks and the rows and columns they leave.
         for (rows, cols) in [(8, 8), (64, 256), (19, 13), (7, 24)] {
             let from: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();

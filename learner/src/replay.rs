@@ -22,6 +22,8 @@ pub struct Minibatch {
     pub next_states: Vec<f32>,
     /// 1.0 where the next state bootstraps, 0.0 where the episode terminated.
     pub not_done: Vec<f32>,
+    /// The replay slot each row came from (empty for rows that came from elsewhere).
+    pub slots: Vec<usize>,
 }
 
 impl Minibatch {
@@ -31,6 +33,7 @@ impl Minibatch {
         self.actions.clear();
         self.rewards.clear();
         self.not_done.clear();
+        self.slots.clear();
     }
 }
 
@@ -476,6 +479,7 @@ impl Replay {
         out.rewards.push(self.rewards[i]);
         out.not_done
             .push(if self.terminated[i] { 0.0 } else { 1.0 });
+        out.slots.push(i);
     }
 }
 
