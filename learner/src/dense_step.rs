@@ -58,6 +58,9 @@ pub(crate) struct Pass {
     /// A transposed operand, and a product to transpose.
     transposed: Vec<f32>,
     product: Vec<f32>,
+    /// A gradient's columns that are not all zero, and those columns side by side.
+    live: Vec<usize>,
+    compact: Vec<f32>,
 }
 
 /// A gradient for each parameter of a [`FlatMlp`], layer by layer.
@@ -191,21 +194,63 @@ impl FlatMlp {
             } else if narrow_product::takes(layer.units) {
                 // A few columns (the last layer's): x is already xᵀ transposed.
                 narrow_product::product_of_transposed(x, dz, dw, (layer.inputs, rows, layer.units));
-            } else if relu_product::zeros(dz) > relu_product::zeros(x) {
-                // dz has more zeros to skip: dWᵀ = dzᵀ · x (the same terms in the same order,
-                // each product's factors swapped), then transposed back.
-                relu_product::transpose(dz, rows, layer.units, &mut pass.transposed);
-                sized(&mut pass.product, layer.units * layer.inputs);
-                relu_product::product(
-                    &pass.transposed,
-                    x,
-                    &mut pass.product,
-                    (layer.units, rows, layer.inputs),
-                );
-                relu_product::transpose_into(&pass.product, layer.units, layer.inputs, dw);
             } else {
-                relu_product::transpose(x, rows, layer.inputs, &mut pass.transposed);
-                relu_product::product(&pass.transposed, dz, dw, (layer.inputs, rows, layer.units));
+                // Three ways to the same sums, of which the one with fewest multiply-adds is
+                // taken: dz's zeros skipped (dzᵀ · x), or x's over dz's columns that are not
+                // all zero (a ReLU unit that was off for every row gives a zero column; most of
+                // them are off for good), or x's over all of them.
+                let (nonzero_dz, nonzero_x) = (
+                    dz.len() - relu_product::zeros(dz),
+                    x.len() - relu_product::zeros(x),
+                );
+                relu_product::live_columns(dz, rows, layer.units, &mut pass.live);
+                let width = pass.live.len().div_ceil(8) * 8;
+                if nonzero_dz * layer.inputs < nonzero_x * width.min(layer.units) {
+                    // dWᵀ = dzᵀ · x (the same terms in the same order, each product's factors
+                    // swapped), then transposed back.
+                    relu_product::transpose(dz, rows, layer.units, &mut pass.transposed);
+                    sized(&mut pass.product, layer.units * layer.inputs);
+                    relu_product::product(
+                        &pass.transposed,
+                        x,
+                        &mut pass.product,
+                        (layer.units, rows, layer.inputs),
+                    );
+                    relu_product::transpose_into(&pass.product, layer.units, layer.inputs, dw);
+                } else if width < layer.units {
+                    // dW's live columns = xᵀ · dz's live columns (padded with zero ones to a
+                    // multiple of 8), the rest zero: the same terms, less the zero ones.
+                    relu_product::gather_columns(
+                        dz,
+                        (rows, layer.units),
+                        &pass.live,
+                        width,
+                        &mut pass.compact,
+                    );
+                    relu_product::transpose(x, rows, layer.inputs, &mut pass.transposed);
+                    sized(&mut pass.product, layer.inputs * width);
+                    relu_product::product(
+                        &pass.transposed,
+                        &pass.compact,
+                        &mut pass.product,
+                        (layer.inputs, rows, width),
+                    );
+                    relu_product::scatter_columns(
+                        &pass.product,
+                        (layer.inputs, width),
+                        &pass.live,
+                        layer.units,
+                        dw,
+                    );
+                } else {
+                    relu_product::transpose(x, rows, layer.inputs, &mut pass.transposed);
+                    relu_product::product(
+                        &pass.transposed,
+                        dz,
+                        dw,
+                        (layer.inputs, rows, layer.units),
+                    );
+                }
             }
             // The bias's gradient: dz summed over the rows, in row order.
             db.clear();

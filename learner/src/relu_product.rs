@@ -150,20 +150,12 @@ fn product_body(
         let n = gather(&a[r * inner..(r + 1) * inner], &mut terms);
         let nonzero = terms.at[..n].iter().zip(&terms.value[..n]);
         let row = &mut out[r * cols..(r + 1) * cols];
-        let mut c0 = 0;
-        while c0 + BLOCK <= cols {
-            let mut sum = [0.0f32; BLOCK];
-            for (&j, &v) in nonzero.clone() {
-                let from: &[f32; BLOCK] = b[j as usize * cols + c0..][..BLOCK]
-                    .try_into()
-                    .expect("a block of BLOCK");
-                for l in 0..BLOCK {
-                    sum[l] = v.mul_add(from[l], sum[l]);
-                }
-            }
-            row[c0..c0 + BLOCK].copy_from_slice(&sum);
-            c0 += BLOCK;
-        }
+        // Blocks of 64 columns, then one each of 32, 16 and 8, then single columns: every
+        // block's sums stay in registers.
+        let mut c0 = blocks::<BLOCK>(nonzero.clone(), b, cols, row, 0);
+        c0 = blocks::<32>(nonzero.clone(), b, cols, row, c0);
+        c0 = blocks::<16>(nonzero.clone(), b, cols, row, c0);
+        c0 = blocks::<8>(nonzero.clone(), b, cols, row, c0);
         if c0 < cols {
             let rest = &mut row[c0..];
             rest.fill(0.0);
@@ -173,6 +165,84 @@ fn product_body(
                     *s = v.mul_add(w, *s);
                 }
             }
+        }
+    }
+}
+
+/// The sums of `row`'s columns `c0..` in blocks of `W`, as many as fit; returns the first
+/// column left.
+#[inline(always)]
+fn blocks<'t, const W: usize>(
+    nonzero: impl Iterator<Item = (&'t u32, &'t f32)> + Clone,
+    b: &[f32],
+    cols: usize,
+    row: &mut [f32],
+    mut c0: usize,
+) -> usize {
+    while c0 + W <= cols {
+        let mut sum = [0.0f32; W];
+        for (&j, &v) in nonzero.clone() {
+            let from: &[f32; W] = b[j as usize * cols + c0..][..W]
+                .try_into()
+                .expect("a block of W");
+            for l in 0..W {
+                sum[l] = v.mul_add(from[l], sum[l]);
+            }
+        }
+        row[c0..c0 + W].copy_from_slice(&sum);
+        c0 += W;
+    }
+    c0
+}
+
+/// The columns of `m[rows × cols]` with a nonzero value (NaN counts), in increasing order.
+pub(crate) fn live_columns(m: &[f32], rows: usize, cols: usize, live: &mut Vec<usize>) {
+    let mut any = vec![false; cols];
+    for row in m[..rows * cols].chunks_exact(cols) {
+        for (a, &v) in any.iter_mut().zip(row) {
+            *a |= v != 0.0;
+        }
+    }
+    live.clear();
+    live.extend(any.iter().enumerate().filter(|(_, a)| **a).map(|(c, _)| c));
+}
+
+/// `to[rows × width]` = the columns `live` of `from[rows × cols]`, then zeros up to `width`.
+pub(crate) fn gather_columns(
+    from: &[f32],
+    (rows, cols): (usize, usize),
+    live: &[usize],
+    width: usize,
+    to: &mut Vec<f32>,
+) {
+    to.clear();
+    to.resize(rows * width, 0.0);
+    for (row, out) in from[..rows * cols]
+        .chunks_exact(cols)
+        .zip(to.chunks_exact_mut(width))
+    {
+        for (o, &c) in out.iter_mut().zip(live) {
+            *o = row[c];
+        }
+    }
+}
+
+/// `to[rows × cols]` = zeros, with `from[rows × width]`'s first `live.len()` columns put back
+/// at the columns `live`.
+pub(crate) fn scatter_columns(
+    from: &[f32],
+    (rows, width): (usize, usize),
+    live: &[usize],
+    cols: usize,
+    to: &mut [f32],
+) {
+    for (row, out) in from[..rows * width]
+        .chunks_exact(width)
+        .zip(to[..rows * cols].chunks_exact_mut(cols))
+    {
+        out.fill(0.0);
+        for (&v, &c) in row.iter().zip(live) {
+            out[c] = v;
         }
     }
 }
@@ -267,7 +337,14 @@ mod tests {
     #[test]
     fn skipping_zeros_gives_the_sums_of_every_term_in_order() {
         let mut rng = bpa_protocol::rng::Rng::new(4);
-        for (rows, inner, cols) in [(5, 70, 130), (64, 256, 256), (3, 9, 2), (1, 1, 64)] {
+        for (rows, inner, cols) in [
+            (5, 70, 130),
+            (64, 256, 256),
+            (3, 9, 2),
+            (1, 1, 64),
+            (4, 64, 120),
+            (2, 30, 61),
+        ] {
             let a: Vec<f32> = (0..rows * inner)
                 .map(|_| {
                     let v = rng.uniform(-1.0, 1.0) as f32;
@@ -359,6 +436,42 @@ mod tests {
         transpose_into(&dwt, units, inputs, &mut back);
         assert_eq!(back, dw);
         assert!(zeros(&dz) > zeros(&x));
+    }
+
+    #[test]
+    fn a_weight_gradient_over_the_live_columns_only_has_the_same_bits() {
+        // dz with columns that are zero in every row (units off for the whole batch).
+        let mut rng = bpa_protocol::rng::Rng::new(10);
+        let (rows, inputs, units) = (64, 96, 130);
+        let x: Vec<f32> = (0..rows * inputs)
+            .map(|_| rng.uniform(-1.0, 1.0).max(0.0) as f32)
+            .collect();
+        let dz: Vec<f32> = (0..rows * units)
+            .map(|k| {
+                let v = rng.uniform(-1.0, 1.0) as f32;
+                if (k % units) % 3 == 0 || v < -0.5 {
+                    0.0
+                } else {
+                    v
+                }
+            })
+            .collect();
+        let mut xt = Vec::new();
+        transpose(&x, rows, inputs, &mut xt);
+        let mut want = vec![f32::NAN; inputs * units];
+        product(&xt, &dz, &mut want, (inputs, rows, units));
+        let mut live = Vec::new();
+        live_columns(&dz, rows, units, &mut live);
+        assert_eq!(live, (0..units).filter(|c| c % 3 != 0).collect::<Vec<_>>());
+        let width = live.len().div_ceil(8) * 8;
+        let mut compact = Vec::new();
+        gather_columns(&dz, (rows, units), &live, width, &mut compact);
+        let mut narrow = vec![f32::NAN; inputs * width];
+        product(&xt, &compact, &mut narrow, (inputs, rows, width));
+        let mut got = vec![f32::NAN; inputs * units];
+        scatter_columns(&narrow, (inputs, width), &live, units, &mut got);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
     }
 
     #[test]
