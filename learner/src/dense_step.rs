@@ -61,6 +61,19 @@ pub(crate) struct Pass {
     /// A gradient's columns that are not all zero, and those columns side by side.
     live: Vec<usize>,
     compact: Vec<f32>,
+    /// [`input_gradient`]'s buffers.
+    over_live: OverLive,
+}
+
+/// The buffers of a layer's input gradient over the live units only: the live units of the
+/// layer below, `dz`'s live columns side by side (transposed), the weights between the two
+/// sets, and the gradient's live columns (transposed).
+#[derive(Debug, Default)]
+struct OverLive {
+    inputs: Vec<usize>,
+    dz_t: Vec<f32>,
+    weights: Vec<f32>,
+    dx_t: Vec<f32>,
 }
 
 /// A gradient for each parameter of a [`FlatMlp`], layer by layer.
@@ -180,6 +193,8 @@ impl FlatMlp {
                 &pass.outputs[l - 1]
             };
             let dz = &pass.grad_out;
+            // Whether `pass.live` holds dz's live columns yet.
+            let mut live_known = false;
             let (dw, db) = &mut grads.layers[l];
             // dW = xᵀ · dz: xᵀ is x read column-wise (after the first layer, a ReLU's output
             // transposed, its zeros skipped).
@@ -204,6 +219,7 @@ impl FlatMlp {
                     x.len() - relu_product::zeros(x),
                 );
                 relu_product::live_columns(dz, rows, layer.units, &mut pass.live);
+                live_known = true;
                 let width = pass.live.len().div_ceil(8) * 8;
                 if nonzero_dz * layer.inputs < nonzero_x * width.min(layer.units) {
                     // dWᵀ = dzᵀ · x (the same terms in the same order, each product's factors
@@ -268,13 +284,16 @@ impl FlatMlp {
             let dx = &mut pass.grad_in;
             sized(dx, rows * layer.inputs);
             if relu_product::sums_like_gemm(layer.units) {
-                relu_product::transpose(
-                    &layer.weight,
-                    layer.inputs,
-                    layer.units,
-                    &mut pass.transposed,
+                if !live_known {
+                    relu_product::live_columns(dz, rows, layer.units, &mut pass.live);
+                }
+                input_gradient(
+                    layer,
+                    (dz, x, rows),
+                    &pass.live,
+                    (&mut pass.transposed, &mut pass.over_live),
+                    dx,
                 );
-                relu_product::product(dz, &pass.transposed, dx, (rows, layer.units, layer.inputs));
             } else {
                 product(
                     Operand::rows(dx, layer.inputs),
@@ -358,6 +377,56 @@ impl ModuleMapper for WriteValues {
         };
         let (id, tensor, mapper) = param.consume();
         with_values(id, tensor, mapper, values)
+    }
+}
+
+/// The gradient at a hidden layer's input before the ReLU below it, `dx = dz · Wᵀ` over
+/// `rows`, given `live`, the columns of `dz` that are not all zero. Of the two ways to the same
+/// sums, the one that should take less time is taken: over every column, skipping `dz`'s zeros,
+/// on the transposed weight; or, with [`crate::dense_columns`], only between `dz`'s live columns
+/// and the live units of the layer below (`x`'s columns not all zero: the others' gradient is
+/// zeroed by their ReLU), every term, about twice as fast a multiply-add (its operand stays in
+/// the first-level cache). Columns of `dx` outside the live units are zero.
+fn input_gradient(
+    layer: &FlatLayer,
+    (dz, x, rows): (&[f32], &[f32], usize),
+    live: &[usize],
+    (transposed, over): (&mut Vec<f32>, &mut OverLive),
+    dx: &mut [f32],
+) {
+    let (inputs, units) = (layer.inputs, layer.units);
+    if rows == 0 {
+        return;
+    }
+    relu_product::live_columns(x, rows, inputs, &mut over.inputs);
+    let nonzero_dz = dz.len() - relu_product::zeros(dz);
+    if live.len() * over.inputs.len() * rows >= 2 * nonzero_dz * inputs {
+        relu_product::transpose(&layer.weight, inputs, units, transposed);
+        relu_product::product(dz, transposed, dx, (rows, units, inputs));
+        return;
+    }
+    let (k, m) = (live.len(), over.inputs.len());
+    // dz's live columns, transposed: [k × rows].
+    relu_product::gather_columns(dz, (rows, units), live, k, transposed);
+    relu_product::transpose(transposed, rows, k, &mut over.dz_t);
+    // W between the live units below (rows of W) and dz's live columns: [m × k].
+    over.weights.clear();
+    for &i in &over.inputs {
+        let row = &layer.weight[i * units..(i + 1) * units];
+        over.weights.extend(live.iter().map(|&j| row[j]));
+    }
+    sized(&mut over.dx_t, m * rows);
+    crate::dense_columns::product_into_transposed(
+        &over.dz_t,
+        &over.weights,
+        &mut over.dx_t,
+        (rows, k, m),
+    );
+    dx[..rows * inputs].fill(0.0);
+    for (column, &i) in over.dx_t.chunks_exact(rows).zip(&over.inputs) {
+        for (r, &g) in column.iter().enumerate() {
+            dx[r * inputs + i] = g;
+        }
     }
 }
 
@@ -506,6 +575,72 @@ mod tests {
     use bpa_protocol::plan::{DqnConfig, FitSample, OptimizerKind, UpdateRule};
     use bpa_protocol::rng::Rng;
     use bpa_qnet::NetShape;
+
+    #[test]
+    fn an_input_gradient_over_the_live_units_has_the_bits_of_the_whole_product() {
+        let mut rng = Rng::new(13);
+        let (rows, inputs, units) = (64, 96, 130);
+        let layer = FlatLayer {
+            inputs,
+            units,
+            weight: (0..inputs * units)
+                .map(|_| rng.uniform(-1.0, 1.0) as f32)
+                .collect(),
+            bias: vec![0.0; units],
+            weight_id: ParamId::new(),
+            bias_id: None,
+        };
+        // The layer below's output with units off for the whole batch, and dz with zero columns.
+        let x: Vec<f32> = (0..rows * inputs)
+            .map(|k| {
+                let v = rng.uniform(-1.0, 1.0).max(0.0) as f32;
+                if (k % inputs) % 3 == 1 { 0.0 } else { v }
+            })
+            .collect();
+        let mut dz: Vec<f32> = (0..rows * units)
+            .map(|k| {
+                let v = rng.uniform(-1.0, 1.0) as f32;
+                if (k % units) % 3 == 0 || v < -0.6 {
+                    0.0
+                } else {
+                    v
+                }
+            })
+            .collect();
+        let relu = |dx: &mut [f32]| {
+            for (g, &out) in dx.iter_mut().zip(&x) {
+                if !(out.is_nan() || out > 0.0) {
+                    *g = 0.0;
+                }
+            }
+        };
+        let bits = |v: &[f32]| v.iter().map(|g| g.to_bits()).collect::<Vec<_>>();
+        for all_zero in [false, true] {
+            if all_zero {
+                dz.fill(0.0);
+            }
+            let mut transposed = Vec::new();
+            relu_product::transpose(&layer.weight, inputs, units, &mut transposed);
+            let mut want = vec![f32::NAN; rows * inputs];
+            relu_product::product(&dz, &transposed, &mut want, (rows, units, inputs));
+            relu(&mut want);
+            let mut live = Vec::new();
+            relu_product::live_columns(&dz, rows, units, &mut live);
+            let (mut scratch, mut over) = (Vec::new(), OverLive::default());
+            let mut got = vec![f32::NAN; rows * inputs];
+            input_gradient(
+                &layer,
+                (&dz, &x, rows),
+                &live,
+                (&mut scratch, &mut over),
+                &mut got,
+            );
+            relu(&mut got);
+            assert_eq!(bits(&got), bits(&want), "all zero: {all_zero}");
+            // The live units' way was the one taken (the other leaves dx_t empty).
+            assert_eq!(over.dx_t.is_empty(), all_zero);
+        }
+    }
 
     fn replay(rows: usize) -> Replay {
         let mut rng = Rng::new(11);

@@ -217,6 +217,9 @@ pub(crate) fn gather_columns(
 ) {
     to.clear();
     to.resize(rows * width, 0.0);
+    if width == 0 || cols == 0 {
+        return;
+    }
     for (row, out) in from[..rows * cols]
         .chunks_exact(cols)
         .zip(to.chunks_exact_mut(width))
@@ -236,6 +239,10 @@ pub(crate) fn scatter_columns(
     cols: usize,
     to: &mut [f32],
 ) {
+    if width == 0 || cols == 0 {
+        to[..rows * cols].fill(0.0);
+        return;
+    }
     for (row, out) in from[..rows * width]
         .chunks_exact(width)
         .zip(to[..rows * cols].chunks_exact_mut(cols))
@@ -472,6 +479,11 @@ mod tests {
         scatter_columns(&narrow, (inputs, width), &live, units, &mut got);
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&got), bits(&want));
+        // No live column at all: an empty gather, and zeros scattered.
+        gather_columns(&dz, (rows, units), &[], 0, &mut compact);
+        assert!(compact.is_empty());
+        scatter_columns(&compact, (inputs, 0), &[], units, &mut got);
+        assert!(got.iter().all(|&v| v == 0.0));
     }
 
     #[test]
