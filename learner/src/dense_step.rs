@@ -578,6 +578,7 @@ mod tests {
 
     #[test]
     fn an_input_gradient_over_the_live_units_has_the_bits_of_the_whole_product() {
+        use crate::relu_product::bits;
         let mut rng = Rng::new(13);
         let (rows, inputs, units) = (64, 96, 130);
         let layer = FlatLayer {
@@ -614,7 +615,6 @@ mod tests {
                 }
             }
         };
-        let bits = |v: &[f32]| v.iter().map(|g| g.to_bits()).collect::<Vec<_>>();
         for all_zero in [false, true] {
             if all_zero {
                 dz.fill(0.0);

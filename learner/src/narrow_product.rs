@@ -193,6 +193,7 @@ fn remainder<const C: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::relu_product::{bits, sequential_product};
 
     #[test]
     fn a_narrow_product_gives_the_sums_of_every_term_in_order() {
@@ -215,24 +216,21 @@ mod tests {
             crate::relu_product::transpose(&a, rows, inner, &mut a_t);
             let mut got = vec![f32::NAN; rows * cols];
             product_of_transposed(&a_t, &b, &mut got, (rows, inner, cols));
+            let want = bits(&sequential_product(&a, &b, (rows, inner, cols)));
+            assert_eq!(bits(&got), want, "({rows}, {inner}, {cols})");
             let mut sparse = vec![f32::NAN; rows * cols];
             crate::relu_product::product(&a, &b, &mut sparse, (rows, inner, cols));
-            for r in 0..rows {
-                for c in 0..cols {
-                    let mut want = 0.0f32;
-                    for j in 0..inner {
-                        want = a[r * inner + j].mul_add(b[j * cols + c], want);
-                    }
-                    assert_eq!(
-                        got[r * cols + c],
-                        want,
-                        "({rows}, {inner}, {cols}) at {r}, {c}"
-                    );
-                }
-            }
             assert_eq!(
-                got, sparse,
-                "({rows}, {inner}, {cols}): the zero-skipping product"
+                bits(&sparse),
+                want,
+                "({rows}, {inner}, {cols}): zeros skipped"
+            );
+            let mut portable = vec![f32::NAN; rows * cols];
+            by_columns(&a_t, &b, &mut portable, (rows, inner, cols));
+            assert_eq!(
+                bits(&portable),
+                want,
+                "({rows}, {inner}, {cols}): the portable path"
             );
         }
     }

@@ -337,6 +337,31 @@ unsafe fn transpose_8x8_blocks(from: &[f32], rows: usize, cols: usize, to: &mut 
     }
 }
 
+/// `a · b` one term at a time, the inner index in order, from zero: the sums that every
+/// product of this crate gives.
+#[cfg(test)]
+pub(crate) fn sequential_product(
+    a: &[f32],
+    b: &[f32],
+    (rows, inner, cols): (usize, usize, usize),
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; rows * cols];
+    for r in 0..rows {
+        for c in 0..cols {
+            for j in 0..inner {
+                out[r * cols + c] = a[r * inner + j].mul_add(b[j * cols + c], out[r * cols + c]);
+            }
+        }
+    }
+    out
+}
+
+/// The bit patterns of `values`, for comparisons in which −0 and +0 differ.
+#[cfg(test)]
+pub(crate) fn bits(values: &[f32]) -> Vec<u32> {
+    values.iter().map(|v| v.to_bits()).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -363,19 +388,11 @@ mod tests {
                 .collect();
             let mut got = vec![f32::NAN; rows * cols];
             product(&a, &b, &mut got, (rows, inner, cols));
-            for r in 0..rows {
-                for c in 0..cols {
-                    let mut want = 0.0f32;
-                    for j in 0..inner {
-                        want = a[r * inner + j].mul_add(b[j * cols + c], want);
-                    }
-                    assert_eq!(
-                        got[r * cols + c],
-                        want,
-                        "({rows}, {inner}, {cols}) at {r}, {c}"
-                    );
-                }
-            }
+            assert_eq!(
+                bits(&got),
+                bits(&sequential_product(&a, &b, (rows, inner, cols))),
+                "({rows}, {inner}, {cols})"
+            );
         }
     }
 
@@ -409,10 +426,11 @@ mod tests {
                 // SAFETY: the CPU has AVX2 and POPCNT; the buffers hold len + 8 values.
                 let m = unsafe { nonzero_terms_avx2(&row, &mut simd) };
                 assert_eq!(simd.at[..m], want[..], "length {len}");
-                let bits = |t: &Terms, n: usize| -> Vec<u32> {
-                    t.value[..n].iter().map(|v| v.to_bits()).collect()
-                };
-                assert_eq!(bits(&simd, m), bits(&scalar, n), "length {len}");
+                assert_eq!(
+                    bits(&simd.value[..m]),
+                    bits(&scalar.value[..n]),
+                    "length {len}"
+                );
             }
         }
     }
@@ -477,7 +495,6 @@ mod tests {
         product(&xt, &compact, &mut narrow, (inputs, rows, width));
         let mut got = vec![f32::NAN; inputs * units];
         scatter_columns(&narrow, (inputs, width), &live, units, &mut got);
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&got), bits(&want));
         // No live column at all: an empty gather, and zeros scattered.
         gather_columns(&dz, (rows, units), &[], 0, &mut compact);
