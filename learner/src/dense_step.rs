@@ -193,8 +193,15 @@ impl FlatMlp {
                 &pass.outputs[l - 1]
             };
             let dz = &pass.grad_out;
-            // Whether `pass.live` holds dz's live columns yet.
-            let mut live_known = false;
+            // After the first layer, how sparse dz is: its nonzero values, and its columns that
+            // are not all zero (a ReLU unit that was off for every row gives a zero column; most
+            // of them are off for good). Both products below choose their way by these.
+            let nonzero_dz = if l == 0 {
+                0
+            } else {
+                relu_product::live_columns(dz, rows, layer.units, &mut pass.live);
+                dz.len() - relu_product::zeros(dz)
+            };
             let (dw, db) = &mut grads.layers[l];
             // dW = xᵀ · dz: xᵀ is x read column-wise (after the first layer, a ReLU's output
             // transposed, its zeros skipped).
@@ -211,15 +218,9 @@ impl FlatMlp {
                 narrow_product::product_of_transposed(x, dz, dw, (layer.inputs, rows, layer.units));
             } else {
                 // Three ways to the same sums, of which the one with fewest multiply-adds is
-                // taken: dz's zeros skipped (dzᵀ · x), or x's over dz's columns that are not
-                // all zero (a ReLU unit that was off for every row gives a zero column; most of
-                // them are off for good), or x's over all of them.
-                let (nonzero_dz, nonzero_x) = (
-                    dz.len() - relu_product::zeros(dz),
-                    x.len() - relu_product::zeros(x),
-                );
-                relu_product::live_columns(dz, rows, layer.units, &mut pass.live);
-                live_known = true;
+                // taken: dz's zeros skipped (dzᵀ · x), or x's over dz's live columns, or x's over
+                // all of them.
+                let nonzero_x = x.len() - relu_product::zeros(x);
                 let width = pass.live.len().div_ceil(8) * 8;
                 if nonzero_dz * layer.inputs < nonzero_x * width.min(layer.units) {
                     // dWᵀ = dzᵀ · x (the same terms in the same order, each product's factors
@@ -284,13 +285,10 @@ impl FlatMlp {
             let dx = &mut pass.grad_in;
             sized(dx, rows * layer.inputs);
             if relu_product::sums_like_gemm(layer.units) {
-                if !live_known {
-                    relu_product::live_columns(dz, rows, layer.units, &mut pass.live);
-                }
                 input_gradient(
                     layer,
                     (dz, x, rows),
-                    &pass.live,
+                    (nonzero_dz, &pass.live),
                     (&mut pass.transposed, &mut pass.over_live),
                     dx,
                 );
@@ -381,7 +379,8 @@ impl ModuleMapper for WriteValues {
 }
 
 /// The gradient at a hidden layer's input before the ReLU below it, `dx = dz · Wᵀ` over
-/// `rows`, given `live`, the columns of `dz` that are not all zero. Of the two ways to the same
+/// `rows`, given how many of `dz`'s values are nonzero and `live`, its columns that are not all
+/// zero. Of the two ways to the same
 /// sums, the one that should take less time is taken: over every column, skipping `dz`'s zeros,
 /// on the transposed weight; or, with [`crate::dense_columns`], only between `dz`'s live columns
 /// and the live units of the layer below (`x`'s columns not all zero: the others' gradient is
@@ -390,7 +389,7 @@ impl ModuleMapper for WriteValues {
 fn input_gradient(
     layer: &FlatLayer,
     (dz, x, rows): (&[f32], &[f32], usize),
-    live: &[usize],
+    (nonzero_dz, live): (usize, &[usize]),
     (transposed, over): (&mut Vec<f32>, &mut OverLive),
     dx: &mut [f32],
 ) {
@@ -399,7 +398,6 @@ fn input_gradient(
         return;
     }
     relu_product::live_columns(x, rows, inputs, &mut over.inputs);
-    let nonzero_dz = dz.len() - relu_product::zeros(dz);
     if live.len() * over.inputs.len() * rows >= 2 * nonzero_dz * inputs {
         relu_product::transpose(&layer.weight, inputs, units, transposed);
         relu_product::product(dz, transposed, dx, (rows, units, inputs));
@@ -422,12 +420,9 @@ fn input_gradient(
         &mut over.dx_t,
         (rows, k, m),
     );
-    dx[..rows * inputs].fill(0.0);
-    for (column, &i) in over.dx_t.chunks_exact(rows).zip(&over.inputs) {
-        for (r, &g) in column.iter().enumerate() {
-            dx[r * inputs + i] = g;
-        }
-    }
+    // Back to rows of the batch, each live unit's column in its place.
+    relu_product::transpose(&over.dx_t, m, rows, transposed);
+    relu_product::scatter_columns(transposed, (rows, m), &over.inputs, inputs, dx);
 }
 
 /// `buffer` with `len` values, for a product to overwrite: its old values are left (no zeroing).
@@ -626,12 +621,13 @@ mod tests {
             relu(&mut want);
             let mut live = Vec::new();
             relu_product::live_columns(&dz, rows, units, &mut live);
+            let nonzero_dz = dz.len() - relu_product::zeros(&dz);
             let (mut scratch, mut over) = (Vec::new(), OverLive::default());
             let mut got = vec![f32::NAN; rows * inputs];
             input_gradient(
                 &layer,
                 (&dz, &x, rows),
-                &live,
+                (nonzero_dz, &live),
                 (&mut scratch, &mut over),
                 &mut got,
             );

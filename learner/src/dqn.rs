@@ -736,12 +736,12 @@ impl ModuleMapper for BlendParams {
     }
 }
 
-/// The mean over rows of `actions` values of each row's largest.
 /// The largest of a row of Q-values (−∞ for none).
 fn largest(row: &[f32]) -> f32 {
     row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
 }
 
+/// The mean over rows of `actions` values of each row's largest.
 fn mean_max(q: &[f32], actions: usize) -> f32 {
     let rows = q.len() / actions.max(1);
     if rows == 0 {
@@ -749,7 +749,7 @@ fn mean_max(q: &[f32], actions: usize) -> f32 {
     }
     let sum: f64 = q
         .chunks_exact(actions)
-        .map(|row| f64::from(row.iter().copied().fold(f32::NEG_INFINITY, f32::max)))
+        .map(|row| f64::from(largest(row)))
         .sum();
     (sum / rows as f64) as f32
 }
