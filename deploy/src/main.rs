@@ -2,22 +2,17 @@
 //! line and calls the library crates: `bpa-launch` for `run` and `resume`, the role crates for
 //! `learner`, `actor`, `advisor` and `human`, `bpa-results` for `report`, `eval` and `render`.
 
+mod allocator;
 mod bench;
 mod cli;
 mod elbow;
 
 use clap::Parser;
 
-/// mimalloc instead of glibc's allocator: the actors' rounds, the advisor's answers and burn's
-/// updates allocate small buffers by the million, and glibc's spent a quarter of those threads'
-/// time (`perf`). `cartpole-paper.toml` 58.9/60.5 -> 51.9/54.8 s with the same episodes;
-/// docs/ARCHITECTURE.md, "Advice", has the figures.
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 fn main() -> std::process::ExitCode {
     // SAFETY: the first line of main: no other thread exists yet.
     unsafe { bpa_protocol::session::default_zenoh_runtime() };
+    allocator::configure();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
     tracing_subscriber::fmt()

@@ -439,9 +439,10 @@ glorot-uniform kernels and zero biases as Keras's `Dense` does, drawn from our o
 generator. `navigation-paper.toml` plays the authors' robot protocol (decisions near obstacles \
 only, 300-step episodes, their fit of the episode's steps); its robot decides at the start of \
 each episode, where theirs drove straight first, and a decision's transition runs to the next \
-decision (docs/METHOD.md §4). `navigation-every-step.toml` and `navigation-rooms.toml` keep \
-Keras 2.15's Nadam, our independent minibatches and a decision at every step, with which their \
-layouts were calibrated.
+decision, and its CNN has ReLU, valid convolutions and a linear output where theirs is linear \
+with `same` padding and a softmax (docs/METHOD.md §4). `navigation-every-step.toml` and \
+`navigation-rooms.toml` keep Keras 2.15's Nadam, our independent minibatches and a decision at \
+every step, with which their layouts were calibrated.
 - The `tuned` preset is ours, not the paper's: Double DQN, Huber loss, linear exploration, \
 training every few steps; see `deploy/experiments/presets/tuned.toml`.
 - Episodes are reported as the environment's reward (steps balanced); the learner stores the \
