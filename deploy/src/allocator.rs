@@ -19,9 +19,9 @@ const PURGE_DECOMMITS_ENV: &str = "MIMALLOC_PURGE_DECOMMITS";
 /// when it needs memory, so the next large buffer a learner allocates in the same place does not
 /// fault in and zero every page again. The image network's batches (frames, convolution outputs,
 /// pool winners: megabytes each, allocated every fit) had the kernel zeroing pages for 8.6 % of
-/// the navigation grid's samples (`perf`); the grid took 264 s against 281 s back to back, with
-/// the same episodes (docs/ARCHITECTURE.md, "The CPU path of the paper's CNN"). The resident size
-/// the OS reports then counts such pages until it reclaims them.
+/// the navigation grid's samples (`perf`); the grid took 268.7 s against 281.8 s back to back,
+/// with the same episodes (deploy/experiments/README.md, "The code's memory, and the allocator").
+/// The resident size the OS reports then counts such pages until it reclaims them.
 pub fn configure() {
     if std::env::var_os(PURGE_DECOMMITS_ENV).is_none() {
         // SAFETY: mimalloc's options are plain integers it reads atomically; setting one is
@@ -37,13 +37,13 @@ mod tests {
     #[test]
     fn the_purge_option_index_is_mimallocs_purge_decommits() {
         // The defaults of mimalloc 3 (`src/options.c`) tell the options around it apart:
-        // arena_eager_commit 2, purge_decommits 1, allow_large_os_pages 0, purge_delay 1000 ms
-        // (index 15).
+        // arena_eager_commit 2, purge_decommits 1, allow_large_os_pages 0, purge_delay 1000 ms.
+        const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
         // SAFETY: reading options is allowed at any time.
         let get = |o| unsafe { libmimalloc_sys::mi_option_get(o) };
         assert_eq!(get(PURGE_DECOMMITS - 1), 2, "arena_eager_commit");
         assert_eq!(get(PURGE_DECOMMITS + 1), 0, "allow_large_os_pages");
-        assert_eq!(get(15), 1000, "purge_delay");
+        assert_eq!(get(PURGE_DELAY), 1000, "purge_delay");
         let by_hand = std::env::var_os(PURGE_DECOMMITS_ENV).is_some();
         if !by_hand {
             assert_eq!(get(PURGE_DECOMMITS), 1, "purge_decommits before");
