@@ -138,13 +138,12 @@ pub fn on_weights(
     }
 }
 
-/// Loads weights from `sample` into `policy` if they are newer; returns their version.
 /// Whether `sample` holds weights of the run under a newer lease than `policy`'s: the run was
 /// rolled back or re-leased after this actor was granted it.
+/// A message that does not decode is left to `apply_weights` to count and log.
 pub fn superseded(sample: &Sample, policy: &RunPolicy) -> bool {
-    let mut quiet = Rejects::default();
-    decode_sample::<PolicyWeights>(sample, "weights", &mut quiet)
-        .is_some_and(|w| w.lease > policy.lease)
+    bpa_protocol::codec::decode::<PolicyWeights>(&sample.payload().to_bytes())
+        .is_ok_and(|w| w.lease > policy.lease)
 }
 
 /// Loads the weights in `sample` into run `run`'s `policy`, counting what is refused; the version

@@ -4,7 +4,7 @@
 //! Owns: the update ([`dqn`], its errors in [`dqn_error`]; an MLP's update on plain arrays outside burn's graph in `dense_step`, its ReLU-sparse products in `relu_product`, its products into a few columns in `narrow_product`, its input gradients over the live units in `dense_columns`, the bootstrap's next values kept within a training call in `next_value_memo`) with its optimisers (Adam with burn's formula in [`adam`], Keras's two Nadams in [`nadam`], both one pass per parameter; clipping by the global norm in
 //! [`grad_clip`]),
 //! replay ([`replay`]), the per-run training schedule ([`trainer`]), the workers that train the
-//! runs on every core ([`worker`]) and the process loop ([`process`]) that feeds them; runs are
+//! runs on every core ([`worker`]) and the process loop ([`process`]) that feeds them and answers weight queries (`weights_query`); runs are
 //! checkpointed through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
 //! the protocol and `bpa-qnet`; never on the environments, the actors, the advisor or the
 //! launcher.
@@ -27,4 +27,5 @@ mod relu_product;
 pub mod replay;
 pub mod saver;
 pub mod trainer;
+mod weights_query;
 pub mod worker;

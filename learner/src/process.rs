@@ -425,7 +425,7 @@ fn feed(
             return Ok(());
         }
         while let Ok(query) = queries.try_recv() {
-            answer(&query, keys, index_of, latest, rejects);
+            crate::weights_query::answer(&query, keys, index_of, latest, rejects);
         }
         let wait = if stopping.is_some() {
             STOP_DRAIN_QUIET
@@ -453,26 +453,6 @@ fn feed(
         if !hand(i, Work::Batch(i, sample)) {
             return Ok(());
         }
-    }
-}
-
-/// Answers a weights query with the run's latest weights.
-fn answer(
-    query: &zenoh::query::Query,
-    keys: &Keys,
-    index_of: &BTreeMap<&str, usize>,
-    latest: &[Mutex<Vec<u8>>],
-    rejects: &mut Rejects,
-) {
-    let key = query.key_expr().as_str().to_string();
-    match keys.run_of(&key).and_then(|r| index_of.get(r)) {
-        Some(&i) => {
-            let message = latest[i].lock().map(|m| m.clone()).unwrap_or_default();
-            if let Err(e) = query.reply(query.key_expr().clone(), message).wait() {
-                tracing::warn!("replying to a weights query on {key}: {e}");
-            }
-        }
-        None => rejects.reject("weights-query", &key, Reason::UnknownRun, &"no such run"),
     }
 }
 
