@@ -13,7 +13,7 @@ use bpa_protocol::encode;
 use bpa_protocol::keys::{Channel, Keys, Role};
 use bpa_protocol::messages::{PolicyWeights, TransitionBatch};
 use bpa_protocol::plan::{ActorAssignment, ExperimentConfig, Plan};
-use bpa_protocol::session::{SessionArgs, free_loopback_port};
+use bpa_protocol::session::loopback_pair;
 use bpa_qnet::{NetShape, QNet};
 
 fn plan() -> Plan {
@@ -35,19 +35,7 @@ fn plan() -> Plan {
 fn a_first_record_that_does_not_load_is_counted_and_asked_for_again() {
     let plan = plan();
     let keys = Keys::new(&plan.config.name).unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let learner = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open()
-    .unwrap();
-    let actor = SessionArgs {
-        connect: vec![endpoint],
-        ..Default::default()
-    }
-    .open()
-    .unwrap();
+    let (learner, actor) = loopback_pair().unwrap();
 
     // The stand-in learner: its token, and a weights queryable whose first answer is a record
     // of another network (4-16-2, not the preset's 4-24-24-2), every later one the right one.

@@ -10,7 +10,7 @@ use bpa_protocol::messages::{
     AdviceQuery, AdviceReply, AdviceRound, AdviceRoundReply, Control, PprUpdate, f32_blob,
 };
 use bpa_protocol::plan::{AgentKind, ExperimentConfig, Plan};
-use bpa_protocol::session::{SessionArgs, free_loopback_port};
+use bpa_protocol::session::loopback_pair;
 use bpa_protocol::{Keys, decode, encode};
 
 fn plan() -> Plan {
@@ -60,19 +60,7 @@ fn advisor_answers_shares_a_runs_table_and_survives_bad_queries() {
     let (core, fitted) = bpa_advisor::process::build(&plan, None).unwrap();
     assert!(fitted.curve.is_none(), "k was fixed");
     assert_eq!(fitted.clusters.k(), 3);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let server = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open()
-    .unwrap();
-    let client = SessionArgs {
-        connect: vec![endpoint],
-        ..Default::default()
-    }
-    .open()
-    .unwrap();
+    let (server, client) = loopback_pair().unwrap();
     let thread_plan = plan.clone();
     let handle = std::thread::spawn(move || {
         let report = bpa_advisor::process::run(

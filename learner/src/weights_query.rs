@@ -41,7 +41,7 @@ mod tests {
     use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 
     use bpa_protocol::keys::Channel;
-    use bpa_protocol::session::{SessionArgs, free_loopback_port};
+    use bpa_protocol::session::loopback_pair;
 
     use super::*;
 
@@ -77,19 +77,7 @@ mod tests {
 
     #[test]
     fn a_query_before_the_first_weights_gets_no_reply_and_one_after_gets_them() {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-        let learner = SessionArgs {
-            listen: vec![endpoint.clone()],
-            ..Default::default()
-        }
-        .open()
-        .unwrap();
-        let actor = SessionArgs {
-            connect: vec![endpoint],
-            ..Default::default()
-        }
-        .open()
-        .unwrap();
+        let (learner, actor) = loopback_pair().unwrap();
         let keys = Keys::new("weights-query").unwrap();
         let key = keys.run_channel("cartpole-s0", Channel::Weights);
         let latest = [Mutex::new(Vec::new())];

@@ -303,6 +303,24 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
     Ok(listener.local_addr()?.port())
 }
 
+/// Two sessions that meet over loopback TCP, with no scouting: the first listens on a free port
+/// of 127.0.0.1, the second connects to it. For tests that put two processes' ends in one.
+pub fn loopback_pair() -> Result<(zenoh::Session, zenoh::Session), SessionError> {
+    let port = free_loopback_port().map_err(|e| SessionError::Open(e.to_string()))?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let listener = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open()?;
+    let connected = SessionArgs {
+        connect: vec![endpoint],
+        ..Default::default()
+    }
+    .open()?;
+    Ok((listener, connected))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

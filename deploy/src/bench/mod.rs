@@ -486,7 +486,6 @@ fn bench_transport(args: &BenchArgs) -> Result<serde_json::Value> {
 fn bench_advice() -> Result<serde_json::Value> {
     use bpa_protocol::keys::{Channel, Role};
     use bpa_protocol::messages::{AdviceQuery, AdviceReply, Control};
-    use bpa_protocol::session::{SessionArgs, free_loopback_port};
     use zenoh::Wait;
 
     let text = "name = \"bench-advice\"\npreset = \"paper\"\nseeds = [0]\n[grid]\nagents = [\"persistent\"]\nadvisors = [\"realistic\"]\n[advice]\nclusters = 3\nfit_states = 5000\n";
@@ -522,17 +521,7 @@ fn bench_advice() -> Result<serde_json::Value> {
     let local_rate = n_local as f64 / start.elapsed().as_secs_f64();
 
     let (core, _) = bpa_advisor::process::build(&plan, None)?;
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port()?);
-    let server = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open()?;
-    let client = SessionArgs {
-        connect: vec![endpoint],
-        ..Default::default()
-    }
-    .open()?;
+    let (server, client) = bpa_protocol::session::loopback_pair()?;
     let thread_plan = plan.clone();
     let handle = std::thread::spawn(move || {
         let r = bpa_advisor::process::run(
