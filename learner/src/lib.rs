@@ -4,8 +4,10 @@
 //! Owns: the update ([`dqn`], its errors in [`dqn_error`]; an MLP's update on plain arrays outside burn's graph in `dense_step`, its ReLU-sparse products in `relu_product`, its products into a few columns in `narrow_product`, its input gradients over the live units in `dense_columns`, the bootstrap's next values kept within a training call in `next_value_memo`) with its optimisers (Adam with burn's formula in [`adam`], Keras's two Nadams in [`nadam`], both one pass per parameter; clipping by the global norm in
 //! [`grad_clip`]),
 //! replay ([`replay`]), the per-run training schedule ([`trainer`]), the workers that train the
-//! runs on every core ([`worker`]) and the process loop ([`process`]) that feeds them and answers weight queries (`weights_query`); runs are
-//! checkpointed through [`saver`] (a writer thread). The network itself is `bpa-qnet`'s. Only `process` talks to zenoh. Depends on
+//! runs on every core ([`worker`]) and the process loop ([`process`]) that feeds them and
+//! answers weight queries (`weights_query`); runs are checkpointed through [`saver`] (a writer
+//! thread). The network itself is `bpa-qnet`'s. Only `process`, with `weights_query`'s replies
+//! and the workers' publishers it hands out, talks to zenoh. Depends on
 //! the protocol and `bpa-qnet`; never on the environments, the actors, the advisor or the
 //! launcher.
 

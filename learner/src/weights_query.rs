@@ -25,10 +25,10 @@ pub(crate) fn answer(
         rejects.reject("weights-query", &key, Reason::UnknownRun, &"no such run");
         return;
     };
-    let message = latest[i].lock().map(|m| m.clone()).unwrap_or_default();
-    if message.is_empty() {
-        return;
-    }
+    let message = match latest[i].lock() {
+        Ok(m) if !m.is_empty() => m.clone(),
+        _ => return,
+    };
     if let Err(e) = query.reply(query.key_expr().clone(), message).wait() {
         tracing::warn!("replying to a weights query on {key}: {e}");
     }

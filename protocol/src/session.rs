@@ -303,7 +303,7 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
     Ok(listener.local_addr()?.port())
 }
 
-/// Two sessions that meet over loopback TCP, with no scouting: the first listens on a free port
+/// Two sessions that meet over loopback TCP (multicast scouting off, as always): the first listens on a free port
 /// of 127.0.0.1, the second connects to it. For tests that put two processes' ends in one.
 pub fn loopback_pair() -> Result<(zenoh::Session, zenoh::Session), SessionError> {
     let port = free_loopback_port().map_err(|e| SessionError::Open(e.to_string()))?;
